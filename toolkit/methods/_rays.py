@@ -1,0 +1,94 @@
+"""Primary rays clipped to the volume box, and the sample lattice they share.
+
+Every ray samples the lattice ``t_k = k·Δ`` measured from its origin (the eye, or the eye plane for
+orthographic cameras). Sample ``k`` stands for the interval ``[t_k - Δ/2, t_k + Δ/2]`` clipped to
+the ray's segment ``[t_near, t_far]`` inside the box; it is taken at ``t_k`` clamped into the segment
+and weighted by the clipped interval length. The lengths therefore add up to the exact segment
+length (a homogeneous slab obeys Beer-Lambert exactly), and the lattice does not depend on where a
+ray enters, so skipping structures can jump along it without changing the image.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from ..camera import ray_box
+
+
+@dataclass
+class RaySet:
+    """The rays of an image that meet the volume.
+
+    ``pixel (N,)`` flat pixel indices; ``origin``, ``direction`` ``(N, 3)`` world (unit direction);
+    ``t_near``, ``t_far`` ``(N,)``; ``k_first``, ``count`` ``(N,)`` int64: the lattice indices of the
+    first sample and the number of samples; ``step`` Δ in world units; ``height``, ``width``.
+    """
+    pixel: torch.Tensor
+    origin: torch.Tensor
+    direction: torch.Tensor
+    t_near: torch.Tensor
+    t_far: torch.Tensor
+    k_first: torch.Tensor
+    count: torch.Tensor
+    step: float
+    height: int
+    width: int
+
+    def __len__(self) -> int:
+        return self.pixel.numel()
+
+    def end_lengths(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """World lengths ``(N,)`` of each ray's first and last sample (partial cells; equal to the
+        whole segment when a ray has a single sample)."""
+        t_first = self.k_first.to(torch.float64) * self.step
+        t_last = (self.k_first + self.count - 1).to(torch.float64) * self.step
+        t0, t1 = self.t_near.to(torch.float64), self.t_far.to(torch.float64)
+        single = self.count == 1
+        first = torch.where(single, t1 - t0, torch.minimum(t_first + self.step / 2, t1) - t0)
+        last = torch.where(single, t1 - t0, t1 - torch.maximum(t_last - self.step / 2, t0))
+        return first.clamp_min(0), last.clamp_min(0)
+
+    def lattice(self, ray_index: torch.Tensor, first: torch.Tensor, n: int):
+        """Samples ``first .. first+n-1`` (per ray, relative to its first sample) of the rays
+        ``ray_index (R,)``: ``t (R, n)`` clamped positions and ``length (R, n)`` (0 beyond the end)."""
+        k = (self.k_first[ray_index] + first)[:, None] + torch.arange(n, device=first.device)
+        return lattice_samples(k, self.t_near[ray_index], self.t_far[ray_index], self.step)
+
+
+def lattice_samples(k: torch.Tensor, t_near: torch.Tensor, t_far: torch.Tensor, step: float):
+    """Lattice indices ``k (R, n)`` -> ``(t, length)`` each ``(R, n)`` (see the module docstring)."""
+    dtype = t_near.dtype
+    tk = k.to(torch.float64) * step
+    lo = torch.maximum(tk - step / 2, t_near[:, None].to(torch.float64))
+    hi = torch.minimum(tk + step / 2, t_far[:, None].to(torch.float64))
+    length = (hi - lo).clamp_min(0)
+    t = torch.minimum(torch.maximum(tk, t_near[:, None].to(torch.float64)), t_far[:, None].to(torch.float64))
+    return t.to(dtype), length.to(dtype)
+
+
+def cast_rays(camera, volume, step_world: float, dtype=torch.float64, device=None) -> RaySet:
+    """Rays of ``camera`` that meet ``volume``'s box, with their lattice ranges (float64 setup)."""
+    origins, dirs = camera.rays(dtype=torch.float64, device=device)
+    h, w = origins.shape[:2]
+    origins = origins.reshape(-1, 3)
+    dirs = dirs.reshape(-1, 3)
+    lo, hi = volume.bounds
+    t0, t1 = ray_box(origins, dirs, lo.to(device), hi.to(device))
+    t0 = t0.clamp_min(camera.near)
+    hit = t0 <= t1
+    pixel = hit.nonzero()[:, 0]
+    t0, t1 = t0[pixel], t1[pixel]
+    k_first = torch.floor(t0 / step_world + 0.5)
+    k_last = torch.floor(t1 / step_world + 0.5)
+    count = (k_last - k_first + 1).clamp_min(1).to(torch.int64)
+    return RaySet(pixel, origins[pixel].to(dtype), dirs[pixel].to(dtype), t0.to(dtype), t1.to(dtype),
+                  k_first.to(torch.int64), count, float(step_world), h, w)
+
+
+def check_step(step) -> float:
+    step = float(step)
+    if not (step > 0 and math.isfinite(step)):
+        raise ValueError(f"step must be a positive number of voxels, got {step}")
+    return step

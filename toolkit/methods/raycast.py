@@ -1,0 +1,430 @@
+"""Image-order ray casting (Levoy 1988), vectorized over chunks of rays and runs of samples.
+
+Per chunk of rays, samples are taken in runs of ``chunk_samples`` along the ray lattice (see
+``_rays``): reconstruction (one batched ``grid_sample`` over all fields the plan needs),
+classification (post, pre, or pre with opacity-weighted colours), optional Blinn-Phong shading, and
+compositing of the run by the scene's operator. Rays that finished or terminated early are dropped
+from the working set after each run (compaction), so dead rays cost nothing.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import torch
+
+from .. import reconstruction as rec
+from ..compositing import Alpha, FirstHit, on_background
+from ..plan import plan as make_plan
+from ..transfer import TransferFunction1D, log_transmittance
+from . import MethodSpec, register
+from ._rays import RaySet, cast_rays, check_step
+
+CLASSIFICATIONS = ("post", "pre", "pre_weighted")
+ORDERS = ("front_to_back", "back_to_front")
+
+
+@dataclass(frozen=True)
+class RaycastOptions:
+    """Knobs of the ray caster.
+
+    step: sample distance in units of the smallest voxel spacing.
+    filter: reconstruction filter: "nearest", "trilinear", "cubic_bspline", "catmull_rom".
+    gradient: "central" (grid central differences, interpolated) or "filter" (the filter's own
+        derivative).
+    classification: "post" (classify the reconstructed value), "pre" (classify the grid, interpolate
+        colour and opacity), "pre_weighted" (interpolate opacity-weighted colours: no colour bleeding).
+    order: "front_to_back" or "back_to_front" compositing (alpha only; same image).
+    early_termination: stop a ray once its opacity reaches this (e.g. 0.99), or None.
+    chunk_rays, chunk_samples: working-set size (speed only, never the image).
+    """
+    step: float = 0.5
+    filter: str = "trilinear"
+    gradient: str = "central"
+    classification: str = "post"
+    order: str = "front_to_back"
+    early_termination: float | None = None
+    chunk_rays: int = 16384
+    chunk_samples: int = 32
+
+    def __post_init__(self):
+        check_step(self.step)
+        rec.check_filter(self.filter)
+        if self.gradient not in rec.GRADIENTS:
+            raise ValueError(f"gradient must be one of {', '.join(rec.GRADIENTS)}; got {self.gradient!r}")
+        if self.classification not in CLASSIFICATIONS:
+            raise ValueError(f"classification must be one of {', '.join(CLASSIFICATIONS)}; "
+                             f"got {self.classification!r}")
+        if self.order not in ORDERS:
+            raise ValueError(f"order must be one of {', '.join(ORDERS)}; got {self.order!r}")
+        if self.early_termination is not None and not (0 < float(self.early_termination) <= 1):
+            raise ValueError(f"early_termination must lie in (0, 1] or be None, got {self.early_termination}")
+        for name in ("chunk_rays", "chunk_samples"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be a positive integer")
+
+
+def supports(scene, options: RaycastOptions) -> None:
+    op = scene.compositing
+    tf = scene.transfer
+    if options.order == "back_to_front" and not isinstance(op, Alpha):
+        raise ValueError("order='back_to_front' applies to alpha compositing only; "
+                         "other operators are order-independent")
+    if options.order == "back_to_front" and options.early_termination is not None:
+        raise ValueError("early_termination needs order='front_to_back' (back to front cannot stop early)")
+    if op.kind in ("profile", "surface") and not isinstance(tf, TransferFunction1D):
+        raise ValueError(f"{op.name} compositing maps the profile through a 1-D value TF; "
+                         f"{type(tf).__name__} is supported with alpha compositing only")
+    if options.classification != "post" and op.kind != "per_sample":
+        raise ValueError(f"classification={options.classification!r} applies to alpha compositing; "
+                         f"{op.name} classifies the reduced profile")
+
+
+# -- view-independent precomputation, cached on the volume -------------------------------------------
+def _timed_cached(volume, key, build, stats):
+    """``volume.cached`` that adds a first-time build to ``stats.precompute_seconds``."""
+    fresh = not volume.is_cached(key)
+    t0 = time.perf_counter()
+    value = volume.cached(key, build)
+    if fresh:
+        stats.precompute_seconds += time.perf_counter() - t0
+    return value
+
+
+def _sampler(scene, opts, pl, stats, dtype):
+    """The GridSampler over the channels this scene samples, and the channel names."""
+    vol, tf = scene.volume, scene.transfer
+    names: list[str] = []
+    parts = []
+    data = vol.data.to(dtype)
+    per_sample = scene.compositing.kind == "per_sample"
+    if per_sample and opts.classification != "post":
+        rgba = _timed_cached(vol, ("classified", tf.key, dtype),
+                             lambda: _classify_grid(vol, tf, dtype), stats)
+        if opts.classification == "pre_weighted":
+            names += ["rw", "gw", "bw", "a"]
+            parts.append(torch.cat([rgba[:3] * rgba[3:], rgba[3:]], 0))
+        else:
+            names += ["r", "g", "b", "a"]
+            parts.append(rgba)
+    else:
+        if "value" in pl.fields or not per_sample:
+            names.append("value")
+            parts.append(data[None])
+    needs_grad = pl.gradient and not (per_sample and opts.classification != "post" and not pl.shading)
+    if needs_grad and opts.gradient == "central":
+        grad = _timed_cached(vol, ("gradient", "central", vol.data.dtype), lambda: rec.grid_gradient(vol), stats)
+        names += ["gx", "gy", "gz"]
+        parts.append(grad.to(dtype))
+    if pl.gradient:
+        stats.ran("gradient")
+    key = ("sampler", tuple(names), opts.filter, opts.classification, tf.key if opts.classification != "post" else None,
+           dtype)
+    sampler = _timed_cached(vol, key, lambda: rec.make_sampler(torch.cat(parts, 0), opts.filter), stats)
+    label_sampler = None
+    if "labels" in tf.needs and opts.classification == "post" and per_sample:
+        label_sampler = _timed_cached(vol, ("sampler", "labels", dtype), lambda: rec.GridSampler(
+            vol.labels.to(dtype)[None], filter="nearest"), stats)
+    return sampler, {n: i for i, n in enumerate(names)}, label_sampler
+
+
+def _classify_grid(volume, tf, dtype) -> torch.Tensor:
+    """Pre-classification: RGBA at every grid point, ``(4, D, H, W)``."""
+    fields = {}
+    if "gradient_magnitude" in tf.needs:
+        fields["gradient_magnitude"] = torch.linalg.vector_norm(rec.grid_gradient(volume), dim=0)
+    if "labels" in tf.needs:
+        fields["labels"] = volume.labels
+    rgba = tf.classify(volume.data.to(torch.float64), **fields)
+    return rgba.movedim(-1, 0).to(dtype).contiguous()
+
+
+# -- the frame -------------------------------------------------------------------------------------
+def render(scene, opts: RaycastOptions, stats):
+    dtype = scene.volume.data.dtype
+    device = scene.volume.data.device
+    vol, cam, op, tf = scene.volume, scene.camera, scene.compositing, scene.transfer
+    pl = make_plan(scene)
+    sampler, ch, label_sampler = _sampler(scene, opts, pl, stats, dtype)
+    if pl.shading:
+        stats.ran("shading")
+    step = opts.step * vol.min_spacing
+    rays = cast_rays(cam, vol, step, dtype=torch.float64, device=device)
+    n_pix = cam.height * cam.width
+    colour = torch.zeros(n_pix, 3, dtype=dtype, device=device)
+    alpha = torch.zeros(n_pix, dtype=dtype, device=device)
+    depth = torch.full((n_pix,), math.inf, dtype=dtype, device=device) if isinstance(op, FirstHit) else None
+    counters = {"rays": len(rays), "rays_terminated_early": 0, "sample_runs": 0}
+    samples = 0
+
+    # per-ray affine map t -> normalized grid coordinates: grid(t) = a + t·b
+    s = torch.tensor(vol.spacing, dtype=torch.float64, device=device)
+    o = torch.tensor(vol.origin, dtype=torch.float64, device=device)
+    scale = sampler.scale.to(torch.float64)
+    a_all = (rays.origin - o) / s * scale - sampler.shift.to(torch.float64)
+    b_all = rays.direction / s * scale
+    unit = tf.unit_distance(vol)
+
+    ctx = _Context(scene, opts, pl, sampler, ch, label_sampler, rays, a_all, b_all, unit, dtype)
+    for start in range(0, len(rays), opts.chunk_rays):
+        idx = torch.arange(start, min(start + opts.chunk_rays, len(rays)), device=device)
+        c, a_, d_, n, terminated = ctx.chunk(idx)
+        colour[rays.pixel[idx]] = c
+        alpha[rays.pixel[idx]] = a_
+        if depth is not None:
+            depth[rays.pixel[idx]] = d_
+        samples += n
+        counters["rays_terminated_early"] += terminated
+    counters["sample_runs"] = ctx.runs
+    stats.samples = int(samples)
+    stats.counters.update(counters)
+    image = on_background(colour, alpha, scene.background).reshape(cam.height, cam.width, 3)
+    return image, alpha.reshape(cam.height, cam.width), None if depth is None else depth.reshape(cam.height, cam.width)
+
+
+class _Context:
+    """What one frame's chunks share; :meth:`chunk` renders one chunk of rays."""
+
+    def __init__(self, scene, opts, pl, sampler, ch, label_sampler, rays: RaySet, a_all, b_all, unit, dtype):
+        self.scene, self.opts, self.pl = scene, opts, pl
+        self.sampler, self.ch, self.label_sampler = sampler, ch, label_sampler
+        self.rays, self.a_all, self.b_all = rays, a_all, b_all
+        self.ratio = 1.0 / unit  # length (world) -> opacity unit distances
+        self.dtype = dtype
+        self.runs = 0
+        # per-ray lattice set-up in float64, kept in the working dtype: sample s of a ray sits at
+        # a_first + s·b_step (its first sample is clamped to the entry point, its last to the exit)
+        step = rays.step
+        t_first = rays.k_first.to(torch.float64) * step
+        self.a_first = (a_all + t_first[:, None] * b_all).to(dtype)
+        self.b_step = (b_all * step).to(dtype)
+        self.g_near = (a_all + rays.t_near[:, None] * b_all).to(dtype)
+        self.g_far = (a_all + rays.t_far[:, None] * b_all).to(dtype)
+        self.t_first = t_first.to(dtype)
+        len_first, len_last = rays.end_lengths()
+        self.len_first, self.len_last = len_first.to(dtype), len_last.to(dtype)
+        self.t_near, self.t_far = rays.t_near.to(dtype), rays.t_far.to(dtype)
+
+    def run(self, idx, s0: int, n: int, need_t: bool):
+        """Samples ``s0 .. s0+n-1`` of rays ``idx (R,)``: coordinates ``(R, n, 3)``, world lengths
+        ``(R, n)`` (0 past a ray's end) and, if ``need_t``, positions ``t (R, n)``."""
+        dev = idx.device
+        sidx = torch.arange(s0, s0 + n, device=dev, dtype=self.dtype)
+        g = torch.addcmul(self.a_first[idx][:, None, :], sidx[None, :, None], self.b_step[idx][:, None, :])
+        rem = self.rays.count[idx] - s0
+        cols = torch.arange(n, device=dev)
+        length = torch.where(cols[None, :] < rem[:, None], torch.tensor(self.rays.step, dtype=self.dtype, device=dev),
+                             torch.zeros((), dtype=self.dtype, device=dev))
+        t = torch.addcmul(self.t_first[idx][:, None], sidx[None, :], torch.tensor(self.rays.step, dtype=self.dtype)) \
+            if need_t else None
+        if s0 == 0:
+            g[:, 0] = self.g_near[idx]
+            length[:, 0] = self.len_first[idx]
+            if t is not None:
+                t[:, 0] = self.t_near[idx]
+        last = rem - 1
+        ends = ((last >= 0) & (last < n)).nonzero()[:, 0]
+        if len(ends):
+            li = last[ends]
+            g[ends, li] = self.g_far[idx[ends]]
+            length[ends, li] = self.len_last[idx[ends]]
+            if t is not None:
+                t[ends, li] = self.t_far[idx[ends]]
+        return g, length, t
+
+    def grid(self, idx, t):
+        """Normalized coordinates ``(R, S, 3)`` of positions ``t (R, S)`` on rays ``idx``."""
+        a = self.a_all[idx].to(self.dtype)
+        b = self.b_all[idx].to(self.dtype)
+        return torch.addcmul(a[:, None, :], t[:, :, None], b[:, None, :])
+
+    def fields(self, idx, t):
+        """Sample every planned field at ``t (R, S)`` on rays ``idx`` -> dict of ``(R, S)`` / ``(3, R, S)``."""
+        return self.fields_at(idx, self.grid(idx, t))
+
+    def fields_at(self, idx, g):
+        """Sample every planned field at sampler coordinates ``g (R, S, 3)``."""
+        out = self.sampler(g)
+        ch = self.ch
+        f = {name: out[i] for name, i in ch.items()}
+        if "gx" in ch:
+            f["gradient"] = out[ch["gx"]:ch["gx"] + 3]
+        elif self.pl.gradient and self.opts.gradient == "filter":
+            f["gradient"] = self._filter_gradient(g)
+        if self.label_sampler is not None:
+            f["labels"] = self.label_sampler(g)[0]
+        return f
+
+    def _filter_gradient(self, g):
+        vol = self.scene.volume
+        index = self.sampler.to_index(g)
+        data = vol.data.to(self.dtype)
+        parts = [rec.sample_index(data, index, filter=self.opts.filter,
+                                  derivative=tuple(int(a == b) for b in range(3))) for a in range(3)]
+        sp = torch.tensor(vol.spacing, dtype=self.dtype, device=g.device)
+        return torch.stack(parts, 0) / sp[:, None, None]
+
+    def classify(self, f, idx, length):
+        """Per-sample RGB ``(3, R, S)`` and ``ln(1 - α')`` ``(R, S)`` after opacity correction."""
+        tf, opts = self.scene.transfer, self.opts
+        if opts.classification == "pre":
+            rgb = torch.stack([f["r"], f["g"], f["b"]], 0)
+            sigma = log_transmittance(f["a"])
+        elif opts.classification == "pre_weighted":
+            a = f["a"]
+            safe = torch.where(a > 1e-12, a, torch.ones_like(a))
+            rgb = torch.stack([f["rw"], f["gw"], f["bw"]], 0) / safe
+            rgb = torch.where(a > 1e-12, rgb, torch.zeros_like(rgb)).clamp(0, 1)
+            sigma = log_transmittance(a)
+        elif isinstance(tf, TransferFunction1D):
+            r, s_ = f["value"].shape
+            table = tf.lookup(f["value"].reshape(-1)).reshape(4, r, s_)
+            rgb, sigma = table[:3], table[3]
+        else:
+            extra = {}
+            if "gradient_magnitude" in tf.needs:
+                extra["gradient_magnitude"] = torch.linalg.vector_norm(f["gradient"], dim=0)
+            if "labels" in tf.needs:
+                extra["labels"] = f["labels"]
+            value = f.get("value", torch.zeros_like(length))
+            rgba = tf.classify(value, **extra)
+            rgb, sigma = rgba.movedim(-1, 0)[:3], log_transmittance(rgba[..., 3])
+        if self.pl.shading:
+            to_eye = -self.rays.direction[idx].to(self.dtype)  # (R, 3)
+            grad = f["gradient"]
+            gm = torch.linalg.vector_norm(grad, dim=0)
+            dot = (grad * to_eye.T[:, :, None]).sum(0).abs()
+            cos = torch.where(gm > 1e-12, dot / gm.clamp_min(1e-12), torch.zeros_like(dot)).clamp(0, 1)
+            rgb = self.scene.shading.shade_cos(rgb.movedim(0, -1), cos).movedim(-1, 0)
+        return rgb, sigma * (length * self.ratio)
+
+    def chunk(self, idx):
+        """Render rays ``idx (R,)``: returns colour ``(R, 3)``, alpha ``(R,)``, depth, samples, #terminated."""
+        op, opts = self.scene.compositing, self.opts
+        rays = self.rays
+        count = rays.count[idx]
+        state = op.start(len(idx), self.dtype, idx.device)
+        out_c = torch.zeros(len(idx), 3, dtype=self.dtype, device=idx.device)
+        out_a = torch.zeros(len(idx), dtype=self.dtype, device=idx.device)
+        out_d = torch.full((len(idx),), math.inf, dtype=self.dtype, device=idx.device)
+        pos = torch.arange(len(idx), device=idx.device)  # positions of the live rays in this chunk
+        live_idx = idx
+        S = opts.chunk_samples
+        n_max = int(count.max()) if len(idx) else 0
+        starts = list(range(0, n_max, S))
+        b2f = opts.order == "back_to_front"
+        if b2f:
+            starts = starts[::-1]
+        samples = 0
+        terminated = 0
+        finished_states = []
+        for s0 in starts:
+            if not b2f:
+                # drop rays that have run out of samples: they are finished
+                keep = count[pos] > s0
+                if not bool(keep.all()):
+                    finished_states.append((pos[~keep], op.select(state, ~keep)))
+                    state = op.select(state, keep)
+                    pos, live_idx = pos[keep], live_idx[keep]
+            else:
+                keep = count[pos] > s0
+                sub = keep.nonzero()[:, 0]
+            if len(pos) == 0:
+                break
+            if b2f:
+                work_pos, work_idx = pos[sub], live_idx[sub]
+                if len(work_pos) == 0:
+                    continue
+            else:
+                work_pos, work_idx = pos, live_idx
+            g, length, t = self.run(work_idx, s0, S, need_t=isinstance(op, FirstHit))
+            samples += int((count[work_pos] - s0).clamp(0, S).sum())
+            f = self.fields_at(work_idx, g)
+            self.runs += 1
+            if op.kind == "per_sample":
+                rgb, log_t = self.classify(f, work_idx, length)
+                if b2f:
+                    sub_state = op.select(state, sub)
+                    op.accumulate_back_to_front(sub_state, rgb=rgb, log_t=log_t)
+                    for k in state:
+                        state[k][sub] = sub_state[k]
+                    continue
+                op.accumulate(state, rgb=rgb, log_t=log_t, value=f.get("value"), length=length)
+            else:
+                op.accumulate(state, value=f["value"], length=length, t=t)
+            alive = op.alive(state, opts.early_termination if op.kind == "per_sample" else 0.0)
+            if alive is not None and not bool(alive.all()):
+                done = ~alive
+                if op.kind == "per_sample":
+                    # stopped before the ray's end: counted as early termination
+                    terminated += int((count[pos][done] > s0 + S).sum())
+                finished_states.append((pos[done], op.select(state, done)))
+                state = op.select(state, alive)
+                pos, live_idx = pos[alive], live_idx[alive]
+        finished_states.append((pos, state))
+        for where, st in finished_states:
+            if len(where) == 0:
+                continue
+            if isinstance(op, FirstHit):
+                c, a_, d_ = self._finish_first_hit(st, idx[where])
+                out_d[where] = d_
+            else:
+                c, a_ = op.finish(st, self.scene.transfer)
+            out_c[where] = c.to(self.dtype)
+            out_a[where] = a_.to(self.dtype)
+        return out_c, out_a, out_d, samples, terminated
+
+    # -- first hit --------------------------------------------------------------------------------
+    def _finish_first_hit(self, state, idx, iterations: int = 12):
+        """Bisection on the bracket ``[t_lo, t_hi]``, then linear (secant) interpolation inside the
+        final bracket; shading with the gradient at the hit."""
+        op = self.scene.compositing
+        thr = op.threshold
+        hit = ~torch.isnan(state["t_hi"])
+        r = len(idx)
+        colour = torch.zeros(r, 3, dtype=self.dtype, device=idx.device)
+        alpha = torch.zeros(r, dtype=self.dtype, device=idx.device)
+        depth = torch.full((r,), math.inf, dtype=self.dtype, device=idx.device)
+        if not bool(hit.any()):
+            return colour, alpha, depth
+        h_idx = idx[hit]
+        lo = state["t_lo"][hit].to(self.dtype)
+        hi = state["t_hi"][hit].to(self.dtype)
+
+        def value_at(t):
+            return self.sampler(self.grid(h_idx, t[:, None]))[self.ch["value"], :, 0]
+
+        v_lo = value_at(lo)
+        v_hi = value_at(hi)
+        # a bracket that starts above the threshold (entry sample) is a hit at its entry
+        entry = v_lo >= thr
+        for _ in range(iterations):
+            mid = (lo + hi) / 2
+            vm = value_at(mid)
+            up = vm >= thr
+            hi = torch.where(up & ~entry, mid, hi)
+            v_hi = torch.where(up & ~entry, vm, v_hi)
+            lo = torch.where(~up & ~entry, mid, lo)
+            v_lo = torch.where(~up & ~entry, vm, v_lo)
+        denom = v_hi - v_lo
+        frac = torch.where(denom.abs() > 1e-12, (thr - v_lo) / torch.where(denom.abs() > 1e-12, denom, torch.ones_like(denom)),
+                           torch.zeros_like(denom)).clamp(0, 1)
+        t_hit = torch.where(entry, lo, lo + frac * (hi - lo))
+        self.scene.volume  # noqa: B018
+        tf = self.scene.transfer
+        base = tf.classify(torch.full_like(t_hit, thr))[..., :3]
+        if self.pl.shading:
+            f = self.fields(h_idx, t_hit[:, None])
+            grad = f["gradient"][:, :, 0].T  # (N, 3)
+            to_eye = -self.rays.direction[h_idx].to(self.dtype)
+            from ..shading import normal_dot_eye
+            base = self.scene.shading.shade_cos(base, normal_dot_eye(grad, to_eye))
+        colour[hit] = base
+        alpha[hit] = 1.0
+        depth[hit] = t_hit
+        return colour, alpha, depth
+
+
+register(MethodSpec("raycast", RaycastOptions, render, supports, "image-order",
+                    "ray casting: chunks of rays, grid_sample reconstruction, post/pre classification"))

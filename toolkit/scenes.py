@@ -1,0 +1,137 @@
+"""The catalogue of named scenes: analytic volumes (with their exact fields) and real data.
+
+``names()`` lists them; ``load(name, size=..., width=..., height=..., **changes)`` builds the scene
+(``changes`` go to :meth:`Scene.replace`, e.g. ``compositing="mip"``). Analytic scenes live on the
+cube [-1, 1]³ sampled with ``size`` points per axis and carry the analytic ``field`` that the
+reference method samples exactly.
+"""
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+import torch
+
+from .camera import Camera
+from .scene import Scene
+from .shading import BlinnPhong
+from .transfer import TransferFunction1D
+from .volume import Volume
+
+_CATALOGUE: dict[str, Callable] = {}
+
+
+def register(name: str):
+    def deco(fn):
+        _CATALOGUE[name] = fn
+        return fn
+    return deco
+
+
+def names() -> list[str]:
+    """Names of the registered scenes."""
+    return list(_CATALOGUE)
+
+
+def load(name: str, *, size: int | None = None, width: int = 128, height: int | None = None,
+         azimuth: float = 30.0, elevation: float = 20.0, fov: float | None = None, **changes) -> Scene:
+    """Build the scene ``name``; ``size`` is the volume's samples per axis (scene default if None)."""
+    if name not in _CATALOGUE:
+        raise ValueError(f"unknown scene {name!r}; available scenes: {', '.join(names())}")
+    if size is not None and (int(size) < 1):
+        raise ValueError(f"size must be a positive integer, got {size}")
+    height = width if height is None else height
+    volume, transfer, extra = _CATALOGUE[name](size)
+    camera = Camera.orbit(volume, azimuth, elevation, width=width, height=height, fov=fov)
+    scene = Scene(volume=volume, transfer=transfer, camera=camera, name=name, **extra)
+    return scene.replace(**changes) if changes else scene
+
+
+def cube_volume(field: Callable[[torch.Tensor], torch.Tensor], size: int, name: str,
+                half: float = 1.0) -> Volume:
+    """Sample ``field`` (world points ``(..., 3)`` float64 -> ``(...)``) on [-half, half]³."""
+    spacing = 2 * half / (size - 1) if size > 1 else 1.0
+    vol = Volume(torch.zeros(size, size, size), spacing=(spacing,) * 3, origin=(-half,) * 3)
+    data = field(vol.grid_points(torch.float64))
+    return Volume(data.to(torch.float32), spacing=vol.spacing, origin=vol.origin, field=field, name=name)
+
+
+# -- analytic fields --------------------------------------------------------------------------------
+def marschner_lobb_field(points: torch.Tensor, fm: float = 6.0, alpha: float = 0.25) -> torch.Tensor:
+    """Marschner & Lobb (1994): ``(1 - sin(πz/2) + α(1 + ρr(√(x²+y²)))) / (2(1 + α))`` with
+    ``ρr(r) = cos(2π fM cos(πr/2))``; values in [0, 1], e.g. ρ(0, 0, 1) = 0.2, ρ(0, 0, -1) = 1."""
+    x, y, z = points[..., 0], points[..., 1], points[..., 2]
+    r = torch.sqrt(x * x + y * y)
+    rho_r = torch.cos(2 * math.pi * fm * torch.cos(math.pi * r / 2))
+    return (1 - torch.sin(math.pi * z / 2) + alpha * (1 + rho_r)) / (2 * (1 + alpha))
+
+
+def gaussian_blob_field(points: torch.Tensor, sigma: float = 0.25) -> torch.Tensor:
+    """``exp(-|x|² / (2σ²))``; its line integral at distance b from the centre is
+    ``σ√(2π) exp(-b²/(2σ²))`` (truncation at the box edge: below 1e-4 for σ = 0.25)."""
+    return torch.exp(-(points ** 2).sum(-1) / (2 * sigma ** 2))
+
+
+def sphere_field(points: torch.Tensor, radius: float = 0.6, ramp: float = 0.05) -> torch.Tensor:
+    """A ball of constant density 1 inside ``radius`` with a linear edge ``ramp`` wide; the
+    0.5 level set is exactly the sphere of ``radius``."""
+    r = torch.linalg.vector_norm(points, dim=-1)
+    return (0.5 + (radius - r) / ramp).clamp(0, 1)
+
+
+SHELL_RADII = (0.3, 0.55, 0.8)
+
+
+def nested_shells_field(points: torch.Tensor, width: float = 0.035) -> torch.Tensor:
+    """Thin Gaussian shells at the radii of :data:`SHELL_RADII`: mostly empty space."""
+    r = torch.linalg.vector_norm(points, dim=-1)
+    return sum(torch.exp(-((r - ri) ** 2) / (2 * width ** 2)) for ri in SHELL_RADII)
+
+
+# -- the scenes -------------------------------------------------------------------------------------
+@register("marschner_lobb")
+def _marschner_lobb(size):
+    vol = cube_volume(marschner_lobb_field, size or 41, "marschner_lobb")
+    tf = TransferFunction1D([(0.0, 0.2, 0.3, 0.9, 0.0), (0.4, 0.2, 0.5, 0.9, 0.0),
+                             (0.5, 0.9, 0.8, 0.5, 0.5), (0.6, 0.9, 0.4, 0.2, 0.0),
+                             (1.0, 0.9, 0.2, 0.1, 0.0)])
+    return vol, tf, {"shading": BlinnPhong()}
+
+
+@register("gaussian_blob")
+def _gaussian_blob(size):
+    vol = cube_volume(gaussian_blob_field, size or 64, "gaussian_blob")
+    tf = TransferFunction1D.from_colormap("inferno", [(0.0, 0.0), (0.1, 0.0), (1.0, 0.15)],
+                                          range=(0.0, 1.0))
+    return vol, tf, {}
+
+
+@register("sphere")
+def _sphere(size):
+    vol = cube_volume(sphere_field, size or 64, "sphere")
+    tf = TransferFunction1D([(0.0, 1.0, 1.0, 1.0, 0.0), (1.0, 0.9, 0.9, 0.8, 0.05)])
+    return vol, tf, {}
+
+
+@register("nested_shells")
+def _nested_shells(size):
+    vol = cube_volume(nested_shells_field, size or 64, "nested_shells")
+    tf = TransferFunction1D([(0.0, 0.0, 0.0, 0.0, 0.0), (0.3, 0.2, 0.4, 1.0, 0.0),
+                             (0.6, 0.3, 0.9, 0.6, 0.2), (1.0, 1.0, 0.5, 0.2, 0.6)])
+    return vol, tf, {}
+
+
+def small_blobs_field(points: torch.Tensor, sigma: float = 0.06) -> torch.Tensor:
+    """Four small Gaussian blobs in otherwise empty space (a sparse scene for skipping)."""
+    centres = torch.tensor([[-0.5, -0.4, -0.3], [0.5, 0.3, -0.5], [-0.3, 0.5, 0.5], [0.4, -0.5, 0.4]],
+                           dtype=points.dtype, device=points.device)
+    d2 = ((points[..., None, :] - centres) ** 2).sum(-1)
+    return torch.exp(-d2 / (2 * sigma ** 2)).sum(-1)
+
+
+@register("small_blobs")
+def _small_blobs(size):
+    vol = cube_volume(small_blobs_field, size or 64, "small_blobs")
+    tf = TransferFunction1D([(0.0, 0.0, 0.0, 0.0, 0.0), (0.2, 0.9, 0.6, 0.2, 0.0),
+                             (1.0, 1.0, 0.9, 0.6, 0.8)])
+    return vol, tf, {}
