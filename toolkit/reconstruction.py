@@ -176,15 +176,18 @@ class SlabSampler:
         r, s, _ = grid.shape
         z = grid[..., 2]
         i0 = z.floor().clamp_(0, max(self.d - 2, 0))
-        fz = (z - i0).clamp_(0, 1)
-        row = torch.addcmul(grid[..., 1], i0, torch.tensor(float(self.h), dtype=grid.dtype))
-        g2 = torch.stack([grid[..., 0], row * self.row_scale - (1.0 if self.row_scale else 0.0)], -1)
+        fz = z - i0
+        g2 = torch.empty(r, s, 2, dtype=grid.dtype, device=grid.device)
+        g2[..., 0] = grid[..., 0]
+        # normalized row of slice i0, row y:  (y + i0·H)·row_scale - 1
+        g2[..., 1] = torch.addcmul(grid[..., 1], i0, torch.tensor(float(self.h), dtype=grid.dtype))
+        g2[..., 1].mul_(self.row_scale).sub_(1.0 if self.row_scale else 0.0)
         batch = 2 if (r % 2 == 0 and r > 1) else 1
         out = F.grid_sample(self.image[:batch], g2.reshape(batch, r // batch, s, 2), mode="bilinear",
                             padding_mode="border", align_corners=True)
-        out = out.permute(1, 0, 2, 3).reshape(2 * self.channels, r, s)
         c = self.channels
-        return torch.lerp(out[:c], out[c:], fz)
+        out = torch.lerp(out[:, :c], out[:, c:], fz.reshape(batch, 1, r // batch, s))  # (batch, C, r/b, s)
+        return out.transpose(0, 1).reshape(c, r, s)
 
 
 def make_sampler(stack: torch.Tensor, filter: str):

@@ -109,7 +109,8 @@ def _sampler(scene, opts, pl, stats, dtype):
             names += ["r", "g", "b", "a"]
             parts.append(rgba)
     else:
-        if "value" in pl.fields or not per_sample:
+        # a label-only TF still gets the value channel: the sampler carries the ray coordinates
+        if "value" in pl.fields or not per_sample or needs_labels_only(tf, opts):
             names.append("value")
             parts.append(data[None])
     needs_grad = pl.gradient and not (per_sample and opts.classification != "post" and not pl.shading)
@@ -127,6 +128,11 @@ def _sampler(scene, opts, pl, stats, dtype):
         label_sampler = _timed_cached(vol, ("sampler", "labels", dtype), lambda: rec.GridSampler(
             vol.labels.to(dtype)[None], filter="nearest"), stats)
     return sampler, {n: i for i, n in enumerate(names)}, label_sampler
+
+
+def needs_labels_only(tf, opts) -> bool:
+    """A post-classified label TF samples only the labels (through its own nearest sampler)."""
+    return tf.needs == frozenset({"labels"}) and opts.classification == "post"
 
 
 def _classify_grid(volume, tf, dtype) -> torch.Tensor:
@@ -253,7 +259,8 @@ class _Context:
         elif self.pl.gradient and self.opts.gradient == "filter":
             f["gradient"] = self._filter_gradient(g)
         if self.label_sampler is not None:
-            f["labels"] = self.label_sampler(g)[0]
+            ls = self.label_sampler  # its own coordinate convention
+            f["labels"] = ls(self.sampler.to_index(g) * ls.scale - ls.shift)[0]
         return f
 
     def _filter_gradient(self, g):

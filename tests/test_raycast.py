@@ -1,0 +1,206 @@
+"""Ray casting against closed forms, the reference, and its own equalities."""
+import math
+
+import pytest
+import torch
+
+import toolkit
+from toolkit.camera import ray_box
+from toolkit.metrics import max_abs_diff, mean_abs_diff
+from toolkit.scenes import cube_volume, gaussian_blob_field, sphere_field
+
+SIGMA = 0.25
+
+
+def _front_camera(vol, size=48, fov=None):
+    return toolkit.Camera.look_at((0, 0, 3), (0, 0, 0), (0, 1, 0), width=size, height=size,
+                                  view_height=2.0, fov=fov)
+
+
+def _grey_tf(opacity=1.0):
+    return toolkit.TransferFunction1D([(0.0, 0, 0, 0, 0), (1.0, 1, 1, 1, opacity)])
+
+
+@pytest.mark.parametrize("method, tol", [("raycast", 4e-3), ("reference", 2e-4)])
+def test_xray_of_gaussian_blob_matches_line_integral(method, tol):
+    vol = cube_volume(gaussian_blob_field, 41, "blob")
+    cam = _front_camera(vol)
+    scene = toolkit.Scene(vol, _grey_tf(), cam, compositing=toolkit.XRay(scale=1.0))
+    res = toolkit.render(scene, method, step=0.5 if method == "raycast" else 0.2)
+    o, _ = cam.rays(torch.float64)
+    b2 = o[..., 0] ** 2 + o[..., 1] ** 2
+    integral = SIGMA * math.sqrt(2 * math.pi) * torch.exp(-b2 / (2 * SIGMA ** 2))
+    inside = (o[..., 0].abs() <= 1) & (o[..., 1].abs() <= 1)
+    expected = torch.where(inside, -torch.expm1(-integral), torch.zeros_like(integral))
+    assert (res.image[..., 0].double() - expected).abs().max() < tol
+
+
+def test_mip_of_gaussian_blob_is_its_peak_profile():
+    vol = cube_volume(gaussian_blob_field, 41, "blob")  # odd size: z = 0 is a grid plane
+    cam = _front_camera(vol)
+    opaque_grey = toolkit.TransferFunction1D([(0.0, 0, 0, 0, 1), (1.0, 1, 1, 1, 1)])  # pixel = max value
+    res = toolkit.render(toolkit.Scene(vol, opaque_grey, cam, compositing="mip"), "raycast", step=0.5)
+    o, _ = cam.rays(torch.float64)
+    expected = torch.exp(-(o[..., 0] ** 2 + o[..., 1] ** 2) / (2 * SIGMA ** 2))
+    inside = (o[..., 0].abs() <= 1) & (o[..., 1].abs() <= 1)
+    err = (res.image[..., 0].double() - expected)[inside].abs().max()
+    # trilinear's own error at the peak: about h²/8·|f''| per axis = 0.005 for h = 0.05, σ = 0.25
+    assert err < 0.012
+
+
+@pytest.mark.parametrize("step", [0.5, 0.37, 3.0])
+@pytest.mark.parametrize("fov", [None, 35.0])
+def test_homogeneous_slab_obeys_beer_lambert(step, fov):
+    alpha0, colour = 0.05, (0.8, 0.4, 0.2)
+    vol = toolkit.Volume(torch.ones(6, 9, 9), spacing=(0.25, 0.25, 0.25), origin=(-1, -1, -0.6))
+    tf = toolkit.TransferFunction1D([(0.0, *colour, alpha0), (2.0, *colour, alpha0)])
+    cam = toolkit.Camera.look_at((0.3, 0.2, 4), (0, 0, 0), (0, 1, 0), width=24, height=24, fov=fov,
+                                 view_height=2.5)
+    res = toolkit.render(toolkit.Scene(vol, tf, cam), "raycast", step=step)
+    o, d = cam.rays(torch.float64)
+    lo, hi = vol.bounds
+    t0, t1 = ray_box(o, d, lo, hi)
+    chord = (t1 - t0.clamp_min(0)).clamp_min(0)
+    expected_a = 1 - (1 - alpha0) ** (chord / vol.min_spacing)
+    assert torch.allclose(res.alpha.double(), expected_a, atol=2e-6)
+    assert torch.allclose(res.image.double(), expected_a[..., None] * torch.tensor(colour, dtype=torch.float64),
+                          atol=2e-6)
+
+
+def _sphere_scene(size=64, shading=None, width=48):
+    # a wide edge ramp (6 voxels) keeps central-difference normals accurate; its 0.5 level is r = 0.6
+    vol = cube_volume(lambda p: sphere_field(p, ramp=0.2), size, "sphere")
+    tf = toolkit.TransferFunction1D([(0.0, 1.0, 0.8, 0.6, 0.0), (1.0, 1.0, 0.8, 0.6, 0.5)])
+    return toolkit.Scene(vol, tf, _front_camera(vol, width), compositing=toolkit.FirstHit(0.5), shading=shading)
+
+
+@pytest.mark.parametrize("method", ["raycast", "reference"])
+def test_first_hit_sphere_depth_and_lambert(method):
+    shading = toolkit.BlinnPhong(ambient=0.0, diffuse=1.0, specular=0.0)
+    scene = _sphere_scene(shading=shading)
+    res = toolkit.render(scene, method, use_field=False) if method == "reference" else toolkit.render(scene, method)
+    o, _ = scene.camera.rays(torch.float64)
+    b2 = o[..., 0] ** 2 + o[..., 1] ** 2
+    hit = b2 < 0.55 ** 2  # away from the silhouette
+    z = torch.sqrt((0.36 - b2).clamp_min(0))
+    depth = 3 - z
+    assert res.depth is not None
+    assert (res.depth.double() - depth)[hit].abs().max() < 0.01
+    lambert = z / 0.6
+    colour = torch.tensor([1.0, 0.8, 0.6], dtype=torch.float64)
+    facing = b2 < 0.45 ** 2  # normals from central differences are least accurate at grazing angles
+    assert (res.image.double() - lambert[..., None] * colour)[facing].abs().max() < 0.04
+    miss = b2 > 0.62 ** 2
+    assert (res.alpha[miss] == 0).all() and (res.alpha[hit] == 1).all()
+
+
+def test_front_to_back_equals_back_to_front():
+    scene = toolkit.scenes.load("nested_shells", size=32, width=48)
+    a = toolkit.render(scene, "raycast", order="front_to_back")
+    b = toolkit.render(scene, "raycast", order="back_to_front")
+    assert max_abs_diff(a.image, b.image) < 1e-5
+    shaded = toolkit.scenes.load("marschner_lobb", size=24, width=32)
+    a = toolkit.render(shaded, "raycast", order="front_to_back", chunk_samples=7)
+    b = toolkit.render(shaded, "raycast", order="back_to_front", chunk_samples=7)
+    assert max_abs_diff(a.image, b.image) < 1e-5
+
+
+def test_halving_the_step_changes_little_with_opacity_correction():
+    scene = toolkit.scenes.load("gaussian_blob", size=32, width=48)
+    a = toolkit.render(scene, "raycast", step=1.0)
+    b = toolkit.render(scene, "raycast", step=0.5)
+    assert mean_abs_diff(a.image, b.image) < 0.01
+    assert b.stats.samples > 1.8 * a.stats.samples
+
+
+def test_pre_equals_post_classification_for_a_linear_tf():
+    scene = toolkit.scenes.load("gaussian_blob", size=32, width=48)
+    scene = scene.replace(transfer=toolkit.TransferFunction1D([(0.0, 0.2, 0.4, 0.6, 0.0), (1.0, 1.0, 0.6, 0.2, 0.3)]))
+    post = toolkit.render(scene, "raycast", classification="post")
+    pre = toolkit.render(scene, "raycast", classification="pre")
+    assert max_abs_diff(post.image, pre.image) < 1e-4
+    weighted = toolkit.render(scene, "raycast", classification="pre_weighted")
+    assert max_abs_diff(post.image, weighted.image) < 0.05
+
+
+def test_early_termination_saves_samples_on_an_opaque_scene():
+    vol = toolkit.Volume(torch.ones(40, 40, 40))  # a solid block: every ray saturates within ~5 voxels
+    tf = toolkit.TransferFunction1D([(0.0, 1, 1, 1, 0.0), (1.0, 0.9, 0.7, 0.5, 0.6)])
+    scene = toolkit.Scene(vol, tf, toolkit.Camera.orbit(vol, 20, 10, width=48, height=48))
+    full = toolkit.render(scene, "raycast")
+    early = toolkit.render(scene, "raycast", early_termination=0.99)
+    assert early.stats.samples * 2 <= full.stats.samples
+    assert early.stats.counters["rays_terminated_early"] > 0
+    assert max_abs_diff(full.image, early.image) <= 0.01
+
+
+@pytest.mark.parametrize("name", ["gaussian_blob", "nested_shells", "sphere"])
+@pytest.mark.parametrize("compositing", ["alpha", "mip", "minip", "average", "xray"])
+def test_raycast_agrees_with_reference(name, compositing):
+    scene = toolkit.scenes.load(name, size=24, width=32, compositing=compositing)
+    ref = toolkit.render(scene, "reference", step=0.25, use_field=False)
+    res = toolkit.render(scene, "raycast", step=0.25)
+    assert max_abs_diff(ref.image, res.image) < 2e-3
+
+
+def test_shaded_scene_agrees_with_reference_and_filters_run():
+    scene = toolkit.scenes.load("marschner_lobb", size=24, width=32)
+    ref = toolkit.render(scene, "reference", step=0.25, use_field=False)
+    res = toolkit.render(scene, "raycast", step=0.25)
+    assert toolkit.metrics.ssim(ref.image, res.image) > 0.99
+    for filt, floor in (("nearest", 0.3), ("cubic_bspline", 0.7), ("catmull_rom", 0.8)):
+        for grad in ("central", "filter"):
+            r = toolkit.render(scene, "raycast", filter=filt, gradient=grad)
+            assert torch.isfinite(r.image).all()
+            assert toolkit.metrics.ssim(r.image, res.image) > floor
+
+
+def test_the_plan_runs_only_what_the_scene_needs():
+    scene = toolkit.scenes.load("gaussian_blob", size=16, width=16)
+    mip = toolkit.render(scene.replace(compositing="mip"), "raycast")
+    assert "gradient" not in mip.stats.stages and "shading" not in mip.stats.stages
+    shaded = toolkit.render(scene.replace(shading=toolkit.BlinnPhong()), "raycast")
+    assert {"gradient", "shading"} <= set(shaded.stats.stages)
+    mip_shaded = toolkit.render(scene.replace(compositing="mip", shading=toolkit.BlinnPhong()), "raycast")
+    assert "gradient" not in mip_shaded.stats.stages  # a MIP is not shaded
+    levoy = scene.replace(transfer=toolkit.TransferFunction2D([(0.5, 1, 1, 1, 0.5)], width=0.1))
+    res = toolkit.render(levoy, "raycast")
+    assert res.stats.stages == ["gradient"]
+    assert res.alpha.max() > 0
+
+
+def test_label_transfer_function_renders():
+    labels = torch.zeros(16, 16, 16, dtype=torch.int64)
+    labels[4:12, 4:12, 4:12] = 1
+    labels[6:10, 6:10, 6:10] = 2
+    vol = toolkit.Volume(torch.rand(16, 16, 16), labels=labels)
+    tf = toolkit.LabelTransferFunction({1: (1, 0, 0, 0.1), 2: (0, 0, 1, 0.9)})
+    scene = toolkit.Scene(vol, tf, toolkit.Camera.orbit(vol, 0, 0, width=24, height=24))
+    post = toolkit.render(scene, "raycast")
+    ref = toolkit.render(scene, "reference", step=0.5)
+    assert max_abs_diff(post.image, ref.image) < 0.05
+    assert post.image[12, 12, 2] > post.image[12, 12, 0]  # the blue core shows through the red
+
+
+def test_frame_cache_is_reused_and_precompute_reported_apart():
+    scene = toolkit.scenes.load("marschner_lobb", size=20, width=16)
+    first = toolkit.render(scene, "raycast")
+    second = toolkit.render(scene.replace(camera=toolkit.Camera.orbit(scene.volume, 80, 10, width=16, height=16)),
+                            "raycast")
+    assert first.stats.precompute_seconds > 0
+    assert second.stats.precompute_seconds == 0
+
+
+def test_unknown_method_and_option_errors_name_what_is_supported():
+    scene = toolkit.scenes.load("gaussian_blob", size=8, width=8)
+    with pytest.raises(ValueError, match="raycast"):
+        toolkit.render(scene, "magic")
+    with pytest.raises(ValueError, match="supported options: step"):
+        toolkit.render(scene, "raycast", stepp=1)
+    with pytest.raises(ValueError, match="step"):
+        toolkit.render(scene, "raycast", step=0)
+    with pytest.raises(ValueError, match="filter"):
+        toolkit.render(scene, "raycast", filter="sinc")
+    with pytest.raises(ValueError, match="front_to_back"):
+        toolkit.render(scene, "raycast", order="back_to_front", early_termination=0.9)
+    assert {"raycast", "reference"} <= set(toolkit.methods())

@@ -1,0 +1,49 @@
+import pytest
+import torch
+
+import toolkit
+
+
+def test_worked_example_from_docstring():
+    vol = toolkit.Volume(torch.zeros(3, 4, 5), spacing=(1, 2, 4), origin=(10, 0, 0))
+    assert vol.dims == (5, 4, 3)
+    lo, hi = vol.bounds
+    assert lo.tolist() == [10, 0, 0] and hi.tolist() == [14, 6, 8]
+    assert vol.index_to_world(torch.tensor([0.0, 1.0, 2.0])).tolist() == [10.0, 2.0, 8.0]
+    assert vol.world_to_index(torch.tensor([12.0, 3.0, 4.0])).tolist() == [2.0, 1.5, 1.0]
+    pts = vol.grid_points()
+    assert pts[2, 1, 0].tolist() == [10.0, 2.0, 8.0]
+
+
+@pytest.mark.parametrize("data, match", [
+    (torch.tensor([[[float("nan")]]]), "NaN"),
+    (torch.tensor([[[float("inf")]]]), "NaN or inf"),
+    (torch.zeros(0, 3, 3), "empty"),
+    (torch.zeros(3, 3), "3-D"),
+])
+def test_bad_data(data, match):
+    with pytest.raises(ValueError, match=match):
+        toolkit.Volume(data)
+
+
+@pytest.mark.parametrize("spacing", [(0, 1, 1), (1, -1, 1), (1, 1)])
+def test_bad_spacing(spacing):
+    with pytest.raises(ValueError, match="spacing"):
+        toolkit.Volume(torch.zeros(2, 2, 2), spacing=spacing)
+
+
+def test_labels_shape_checked():
+    with pytest.raises(ValueError, match="labels"):
+        toolkit.Volume(torch.zeros(2, 2, 2), labels=torch.zeros(2, 2, 3, dtype=torch.int64))
+
+
+def test_cache_reused_and_never_stale():
+    vol = toolkit.Volume(torch.rand(4, 4, 4))
+    calls = []
+    build = lambda: calls.append(1) or float(vol.data.sum())  # noqa: E731
+    a = vol.cached(("sum",), build)
+    b = vol.cached(("sum",), build)
+    assert a == b and len(calls) == 1
+    vol.data += 1  # in-place change: the cache must drop
+    c = vol.cached(("sum",), build)
+    assert len(calls) == 2 and c == pytest.approx(a + 64, rel=1e-5)

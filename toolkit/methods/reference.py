@@ -1,0 +1,234 @@
+"""The oracle: brute-force ray casting in float64, written as the lecture's loops (slides 33–35).
+
+One Python loop steps along all rays at once (vectorized over rays only); every sample is
+reconstructed exactly (the analytic ``field`` when the volume has one, else the exact tensor-product
+filter of :func:`toolkit.reconstruction.sample_index`), classified by the TF's exact evaluation,
+opacity-corrected, shaded, and composited with the textbook recursion:
+
+- front to back:  ``C += (1 - A)·α·c;  A += (1 - A)·α``
+- back to front:  ``C = α·c + (1 - α)·C``
+- first hit: march until the value reaches the threshold, then bisect the bracket to 1e-9.
+
+No early termination, no skipping, tiny steps. Slow on purpose: compare against it, do not ship it.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from .. import reconstruction as rec
+from ..compositing import Alpha, Average, FirstHit, MinIP, MIP, XRay, on_background
+from ..plan import plan as make_plan
+from ..shading import normal_dot_eye
+from ..transfer import TransferFunction1D, correct_opacity
+from . import MethodSpec, register
+from ._rays import cast_rays, check_step, lattice_samples
+
+
+@dataclass(frozen=True)
+class ReferenceOptions:
+    """step: sample distance in units of the smallest spacing (default 0.1, i.e. tiny).
+    filter: reconstruction filter when the grid is sampled. use_field: sample the volume's analytic
+    field when it has one. gradient: "central" or "filter" (as in raycast); with an analytic field
+    the gradient is the field's central difference at 1e-4 of a voxel. order: alpha recursion."""
+    step: float = 0.1
+    filter: str = "trilinear"
+    use_field: bool = True
+    gradient: str = "central"
+    order: str = "front_to_back"
+
+    def __post_init__(self):
+        check_step(self.step)
+        rec.check_filter(self.filter)
+        if self.gradient not in rec.GRADIENTS:
+            raise ValueError(f"gradient must be one of {', '.join(rec.GRADIENTS)}; got {self.gradient!r}")
+        if self.order not in ("front_to_back", "back_to_front"):
+            raise ValueError(f"order must be 'front_to_back' or 'back_to_front'; got {self.order!r}")
+
+
+def supports(scene, options: ReferenceOptions) -> None:
+    op = scene.compositing
+    if op.kind in ("profile", "surface") and not isinstance(scene.transfer, TransferFunction1D):
+        raise ValueError(f"{op.name} compositing maps the profile through a 1-D value TF; "
+                         f"{type(scene.transfer).__name__} is supported with alpha compositing only")
+    if not isinstance(op, (Alpha, MIP, MinIP, Average, XRay, FirstHit)):
+        raise ValueError(f"reference supports alpha, mip, minip, average, xray, first_hit; got {op.name}")
+
+
+class _Field:
+    """Exact float64 value / gradient / labels at world points ``(N, 3)``."""
+
+    def __init__(self, volume, opts):
+        self.volume = volume
+        self.opts = opts
+        self.analytic = volume.field is not None and opts.use_field
+        self.data = volume.data.to(torch.float64)
+        self.spacing = torch.tensor(volume.spacing, dtype=torch.float64)
+        self.origin = torch.tensor(volume.origin, dtype=torch.float64)
+
+    def index(self, p):
+        return (p - self.origin) / self.spacing
+
+    def value(self, p):
+        if self.analytic:
+            return self.volume.field(p).to(torch.float64)
+        return rec.sample_index(self.data, self.index(p), filter=self.opts.filter)
+
+    def gradient(self, p):
+        if self.analytic:
+            h = 1e-4 * self.volume.min_spacing
+            parts = []
+            for a in range(3):
+                e = torch.zeros(3, dtype=torch.float64)
+                e[a] = h
+                parts.append((self.volume.field(p + e) - self.volume.field(p - e)).to(torch.float64) / (2 * h))
+            return torch.stack(parts, -1)
+        if self.opts.gradient == "central":
+            g = rec.central_differences(self.data, self.volume.spacing)
+            return rec.sample_index(g, self.index(p), filter=self.opts.filter).movedim(0, -1)
+        parts = [rec.sample_index(self.data, self.index(p), filter=self.opts.filter,
+                                  derivative=tuple(int(a == b) for b in range(3))) for a in range(3)]
+        return torch.stack(parts, -1) / self.spacing
+
+    def labels(self, p):
+        return rec.sample_index(self.volume.labels.to(torch.float64), self.index(p), filter="nearest")
+
+
+def _classify(scene, field, p, v, need):
+    """RGBA ``(N, 4)`` of samples at ``p (N, 3)`` with values ``v (N,)``."""
+    extra = {}
+    grad = None
+    if "gradient" in need:
+        grad = field.gradient(p)
+    if "gradient_magnitude" in scene.transfer.needs:
+        extra["gradient_magnitude"] = torch.linalg.vector_norm(grad, dim=-1)
+    if "labels" in scene.transfer.needs:
+        extra["labels"] = field.labels(p)
+    return scene.transfer.classify(v, **extra), grad
+
+
+def render(scene, opts: ReferenceOptions, stats):
+    vol, cam, op = scene.volume, scene.camera, scene.compositing
+    pl = make_plan(scene)
+    for stage in pl.stages:
+        stats.ran(stage)
+    field = _Field(vol, opts)
+    step = opts.step * vol.min_spacing
+    rays = cast_rays(cam, vol, step, dtype=torch.float64)
+    n = len(rays)
+    unit = scene.transfer.unit_distance(vol)
+    need = set()
+    if pl.gradient:
+        need.add("gradient")
+    colour = torch.zeros(n, 3, dtype=torch.float64)
+    acc = torch.zeros(n, dtype=torch.float64)  # A: accumulated opacity
+    depth = torch.full((n,), math.inf, dtype=torch.float64)
+    to_eye = -rays.direction
+    count = rays.count
+    n_steps = int(count.max()) if n else 0
+    order = range(n_steps)
+    if isinstance(op, Alpha) and opts.order == "back_to_front":
+        order = range(n_steps - 1, -1, -1)
+    profile = torch.full((n,), -math.inf if isinstance(op, MIP) else math.inf, dtype=torch.float64)
+    integral = torch.zeros(n, dtype=torch.float64)
+    total_length = torch.zeros(n, dtype=torch.float64)
+    found = torch.zeros(n, dtype=torch.bool)
+    prev_t = rays.t_near.clone()
+    samples = 0
+    for j in order:
+        live = (count > j).nonzero()[:, 0]
+        if isinstance(op, FirstHit):
+            live = live[~found[live]]
+        if len(live) == 0:
+            continue
+        k = (rays.k_first[live] + j)[:, None]
+        t, length = lattice_samples(k, rays.t_near[live], rays.t_far[live], step)
+        t, length = t[:, 0], length[:, 0]
+        p = rays.origin[live] + t[:, None] * rays.direction[live]
+        v = field.value(p)
+        samples += len(live)
+        if isinstance(op, Alpha):
+            rgba, grad = _classify(scene, field, p, v, need)
+            c, a = rgba[:, :3], correct_opacity(rgba[:, 3], length / unit)
+            if pl.shading:
+                c = scene.shading.shade(c, grad, to_eye[live])
+            if opts.order == "front_to_back":
+                colour[live] += (1 - acc[live])[:, None] * a[:, None] * c
+                acc[live] += (1 - acc[live]) * a
+            else:
+                colour[live] = a[:, None] * c + (1 - a)[:, None] * colour[live]
+                acc[live] = a + (1 - a) * acc[live]
+        elif isinstance(op, (MIP, MinIP)):
+            v = torch.where(length > 0, v, profile[live])
+            profile[live] = torch.maximum(profile[live], v) if isinstance(op, MIP) else torch.minimum(profile[live], v)
+        elif isinstance(op, (Average, XRay)):
+            integral[live] += v * length
+            total_length[live] += length
+        elif isinstance(op, FirstHit):
+            hit = (v >= op.threshold) & ((length > 0) | (rays.count[live] == 1))
+            if bool(hit.any()):
+                h = live[hit]
+                lo, hi = prev_t[h], t[hit]
+                t_hit = _bisect(field, rays, h, lo, hi, op.threshold)
+                depth[h] = t_hit
+                found[h] = True
+            prev_t[live] = t
+    stats.samples = samples
+    if isinstance(op, (MIP, MinIP)):
+        hit = torch.isfinite(profile)
+        colour, acc = _through_tf(scene, profile, hit)
+    elif isinstance(op, Average):
+        hit = total_length > 0
+        colour, acc = _through_tf(scene, integral / torch.where(hit, total_length, torch.ones_like(total_length)), hit)
+    elif isinstance(op, XRay):
+        grey = -torch.expm1(-op.scale * integral.clamp_min(0))
+        colour, acc = grey[:, None].expand(-1, 3).clone(), grey
+    elif isinstance(op, FirstHit):
+        h = found.nonzero()[:, 0]
+        p = rays.origin[h] + depth[h, None] * rays.direction[h]
+        base = scene.transfer.classify(torch.full((len(h),), float(op.threshold), dtype=torch.float64))[:, :3]
+        if pl.shading:
+            base = scene.shading.shade_cos(base, normal_dot_eye(field.gradient(p), to_eye[h]))
+        colour[h] = base
+        acc[h] = 1.0
+    img_c = torch.zeros(cam.height * cam.width, 3, dtype=torch.float64)
+    img_a = torch.zeros(cam.height * cam.width, dtype=torch.float64)
+    img_c[rays.pixel] = colour
+    img_a[rays.pixel] = acc
+    image = on_background(img_c, img_a, scene.background).reshape(cam.height, cam.width, 3)
+    dmap = None
+    if isinstance(op, FirstHit):
+        dmap = torch.full((cam.height * cam.width,), math.inf, dtype=torch.float64)
+        dmap[rays.pixel] = depth
+        dmap = dmap.reshape(cam.height, cam.width)
+    return image, img_a.reshape(cam.height, cam.width), dmap
+
+
+def _through_tf(scene, value, hit):
+    rgba = scene.transfer.classify(torch.where(hit, value, torch.zeros_like(value)))
+    a = torch.where(hit, rgba[:, 3], torch.zeros_like(value))
+    return rgba[:, :3] * a[:, None], a
+
+
+def _bisect(field, rays, h, lo, hi, thr, tol=1e-9):
+    """Bisection of ``value(t) = thr`` on ``[lo, hi]`` for rays ``h``; a bracket whose near end is
+    already at or above the threshold (the ray starts inside) returns its near end."""
+    o, d = rays.origin[h], rays.direction[h]
+    v_lo = field.value(o + lo[:, None] * d)
+    inside = v_lo >= thr
+    lo, hi = lo.clone(), hi.clone()
+    entry = lo.clone()
+    iterations = int(max(1, math.ceil(math.log2(max(float((hi - lo).max()), tol) / tol))))
+    for _ in range(min(iterations, 60)):
+        mid = (lo + hi) / 2
+        up = field.value(o + mid[:, None] * d) >= thr
+        hi = torch.where(up, mid, hi)
+        lo = torch.where(up, lo, mid)
+    # inside: the ray's first sample is already above the threshold, so the hit is its entry point
+    return torch.where(inside, entry, (lo + hi) / 2)
+
+
+register(MethodSpec("reference", ReferenceOptions, render, supports, "oracle",
+                    "brute-force float64 ray casting with the analytic field: the oracle"))
