@@ -71,10 +71,9 @@ class Alpha(Compositing):
 
     def accumulate(self, state, *, rgb, log_t, **_):
         """Front to back: transmittance in log space (exact for nearly transparent media)."""
-        inclusive = torch.cumsum(log_t, dim=1) + state["log_t"][:, None]
-        exclusive = (inclusive - log_t).clamp_min(LOG_T_FLOOR)
-        weight = torch.exp(exclusive) * -torch.expm1(log_t)  # T_before · α'
-        state["colour"] += torch.einsum("rs,crs->rc", weight, rgb)
+        inclusive = torch.cumsum(log_t, dim=1).add_(state["log_t"][:, None])
+        weight = torch.sub(inclusive, log_t).clamp_min_(LOG_T_FLOOR).exp_().mul_(torch.expm1(log_t))
+        state["colour"] -= torch.einsum("rs,crs->rc", weight, rgb)  # weight = -T_before·α'
         state["log_t"] = inclusive[:, -1].clamp_min(LOG_T_FLOOR)
 
     def accumulate_back_to_front(self, state, *, rgb, log_t, **_):

@@ -165,25 +165,26 @@ class SlabSampler:
         pair = torch.cat([stack, nxt], 0).reshape(1, 2 * self.channels, d * h, w)
         self.image = pair.expand(2, -1, -1, -1).contiguous()
         self.row_scale = 2.0 / (d * h - 1) if d * h > 1 else 0.0
-        self.scale = torch.tensor([2.0 / (w - 1) if w > 1 else 0.0, 1.0, 1.0], dtype=stack.dtype,
+        # coordinates: x normalized, y pre-scaled to the tall image's normalized rows of slice 0,
+        # z in index units (its integer part selects the slice pair)
+        self.scale = torch.tensor([2.0 / (w - 1) if w > 1 else 0.0, self.row_scale, 1.0], dtype=stack.dtype,
                                   device=stack.device)
-        self.shift = torch.tensor([1.0 if w > 1 else 0.0, 0.0, 0.0], dtype=stack.dtype, device=stack.device)
+        self.shift = torch.tensor([1.0 if w > 1 else 0.0, 1.0 if self.row_scale else 0.0, 0.0],
+                                  dtype=stack.dtype, device=stack.device)
+        self._slice_rows = torch.tensor(float(h) * self.row_scale, dtype=stack.dtype, device=stack.device)
 
     to_index = GridSampler.to_index
 
     def __call__(self, grid: torch.Tensor) -> torch.Tensor:
-        """``(R, S, 3)`` coordinates (x normalized, y and z in index units) -> ``(C, R, S)``."""
+        """``(R, S, 3)`` coordinates in this sampler's convention -> ``(C, R, S)``. ``grid`` is used
+        as scratch space (its y channel is overwritten)."""
         r, s, _ = grid.shape
         z = grid[..., 2]
         i0 = z.floor().clamp_(0, max(self.d - 2, 0))
         fz = z - i0
-        g2 = torch.empty(r, s, 2, dtype=grid.dtype, device=grid.device)
-        g2[..., 0] = grid[..., 0]
-        # normalized row of slice i0, row y:  (y + i0·H)·row_scale - 1
-        g2[..., 1] = torch.addcmul(grid[..., 1], i0, torch.tensor(float(self.h), dtype=grid.dtype))
-        g2[..., 1].mul_(self.row_scale).sub_(1.0 if self.row_scale else 0.0)
+        grid[..., 1].addcmul_(i0, self._slice_rows)  # row of slice i0 in the tall image
         batch = 2 if (r % 2 == 0 and r > 1) else 1
-        out = F.grid_sample(self.image[:batch], g2.reshape(batch, r // batch, s, 2), mode="bilinear",
+        out = F.grid_sample(self.image[:batch], grid[..., :2].reshape(batch, r // batch, s, 2), mode="bilinear",
                             padding_mode="border", align_corners=True)
         c = self.channels
         out = torch.lerp(out[:, :c], out[:, c:], fz.reshape(batch, 1, r // batch, s))  # (batch, C, r/b, s)

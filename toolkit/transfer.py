@@ -137,26 +137,32 @@ class TransferFunction1D(TransferFunction):
                              device=value.device)
         return _interp(value, pts[:, 0], pts[:, 1:])
 
-    def lut(self, dtype=torch.float32, device=None) -> tuple[torch.Tensor, float, float]:
-        """``(table (1, 4, 1, L), lo, hi)``: RGB and ln(1 - α) at ``L`` values evenly over the
-        domain, laid out for :func:`torch.nn.functional.grid_sample` (the fast 2-D path)."""
-        key = (dtype, device)
+    def lut(self, dtype=torch.float32, device=None, log_scale: float = 1.0) -> tuple[torch.Tensor, float, float]:
+        """``(table (1, 4, 2, L), lo, hi)``: RGB and ``log_scale·ln(1 - α)`` at ``L`` values evenly
+        over the domain, laid out for 2-D :func:`torch.nn.functional.grid_sample` (two identical
+        rows, so any row coordinate in [-1, 1] reads the same values)."""
+        key = (dtype, device, float(log_scale))
         if key not in self._luts:
             lo, hi = self.domain
             if hi <= lo:
                 hi = lo + 1.0
             xs = torch.linspace(lo, hi, self.lut_size, dtype=torch.float64)
             rgba = self.classify(xs)
-            table = torch.cat([rgba[:, :3], log_transmittance(rgba[:, 3:])], 1)
-            self._luts[key] = (table.T.reshape(1, 4, 1, -1).to(dtype=dtype, device=device).contiguous(),
-                               lo, hi)
+            table = torch.cat([rgba[:, :3], log_scale * log_transmittance(rgba[:, 3:])], 1)
+            table = table.T.reshape(1, 4, 1, -1).expand(1, 4, 2, -1)
+            self._luts[key] = (table.to(dtype=dtype, device=device).contiguous(), lo, hi)
         return self._luts[key]
 
-    def lookup(self, value: torch.Tensor) -> torch.Tensor:
-        """Fast table lookup: values ``(N,)`` -> ``(4, N)`` rows r, g, b, ln(1 - α)."""
-        table, lo, hi = self.lut(value.dtype, value.device)
-        x = (value.reshape(1, 1, -1) - lo) * (2.0 / (hi - lo)) - 1.0
-        grid = torch.stack([x, torch.zeros_like(x)], dim=-1)
+    def lookup(self, value: torch.Tensor, log_scale: float = 1.0) -> torch.Tensor:
+        """Fast table lookup: values ``(N,)`` -> ``(4, N)`` rows r, g, b, ``log_scale·ln(1 - α)``.
+
+        One 2-D ``grid_sample`` (vectorized and threaded); the grid is the normalized value expanded
+        to both coordinates, so it costs a single elementwise op."""
+        table, lo, hi = self.lut(value.dtype, value.device, log_scale)
+        k = 2.0 / (hi - lo)
+        x = torch.addcmul(torch.tensor(-1.0 - lo * k, dtype=value.dtype, device=value.device),
+                          value.reshape(-1), torch.tensor(k, dtype=value.dtype, device=value.device))
+        grid = x.reshape(1, 1, -1, 1).expand(1, 1, x.numel(), 2)
         out = F.grid_sample(table, grid, mode="bilinear", padding_mode="border", align_corners=True)
         return out.reshape(4, -1)
 

@@ -250,26 +250,29 @@ class _Context:
         return self.fields_at(idx, self.grid(idx, t))
 
     def fields_at(self, idx, g):
-        """Sample every planned field at sampler coordinates ``g (R, S, 3)``."""
+        """Sample every planned field at sampler coordinates ``g (R, S, 3)`` (consumed: the sampler
+        uses it as scratch space)."""
+        need_index = self.label_sampler is not None or ("gx" not in self.ch and self.pl.gradient
+                                                        and self.opts.gradient == "filter")
+        index = self.sampler.to_index(g) if need_index else None
         out = self.sampler(g)
         ch = self.ch
         f = {name: out[i] for name, i in ch.items()}
         if "gx" in ch:
             f["gradient"] = out[ch["gx"]:ch["gx"] + 3]
         elif self.pl.gradient and self.opts.gradient == "filter":
-            f["gradient"] = self._filter_gradient(g)
+            f["gradient"] = self._filter_gradient(index)
         if self.label_sampler is not None:
             ls = self.label_sampler  # its own coordinate convention
-            f["labels"] = ls(self.sampler.to_index(g) * ls.scale - ls.shift)[0]
+            f["labels"] = ls(index * ls.scale - ls.shift)[0]
         return f
 
-    def _filter_gradient(self, g):
+    def _filter_gradient(self, index):
         vol = self.scene.volume
-        index = self.sampler.to_index(g)
         data = vol.data.to(self.dtype)
         parts = [rec.sample_index(data, index, filter=self.opts.filter,
                                   derivative=tuple(int(a == b) for b in range(3))) for a in range(3)]
-        sp = torch.tensor(vol.spacing, dtype=self.dtype, device=g.device)
+        sp = torch.tensor(vol.spacing, dtype=self.dtype, device=index.device)
         return torch.stack(parts, 0) / sp[:, None, None]
 
     def classify(self, f, idx, length):
@@ -286,8 +289,8 @@ class _Context:
             sigma = log_transmittance(a)
         elif isinstance(tf, TransferFunction1D):
             r, s_ = f["value"].shape
-            table = tf.lookup(f["value"].reshape(-1)).reshape(4, r, s_)
-            rgb, sigma = table[:3], table[3]
+            table = tf.lookup(f["value"].reshape(-1), log_scale=self.ratio).reshape(4, r, s_)
+            return self._shade(table[:3], f, idx), table[3] * length  # ln(1 - α') per world length
         else:
             extra = {}
             if "gradient_magnitude" in tf.needs:
@@ -297,6 +300,10 @@ class _Context:
             value = f.get("value", torch.zeros_like(length))
             rgba = tf.classify(value, **extra)
             rgb, sigma = rgba.movedim(-1, 0)[:3], log_transmittance(rgba[..., 3])
+        return self._shade(rgb, f, idx), sigma * (length * self.ratio)
+
+    def _shade(self, rgb, f, idx):
+        """Blinn-Phong headlight shading of ``rgb (3, R, S)`` with the sampled gradient."""
         if self.pl.shading:
             to_eye = -self.rays.direction[idx].to(self.dtype)  # (R, 3)
             grad = f["gradient"]
@@ -304,7 +311,7 @@ class _Context:
             dot = (grad * to_eye.T[:, :, None]).sum(0).abs()
             cos = torch.where(gm > 1e-12, dot / gm.clamp_min(1e-12), torch.zeros_like(dot)).clamp(0, 1)
             rgb = self.scene.shading.shade_cos(rgb.movedim(0, -1), cos).movedim(-1, 0)
-        return rgb, sigma * (length * self.ratio)
+        return rgb
 
     def chunk(self, idx):
         """Render rays ``idx (R,)``: returns colour ``(R, 3)``, alpha ``(R,)``, depth, samples, #terminated."""
