@@ -200,28 +200,19 @@ class FirstHit(Compositing):
 
     def start(self, rays, dtype, device):
         return {"t_lo": torch.full((rays,), math.nan, dtype=dtype, device=device),
-                "t_hi": torch.full((rays,), math.nan, dtype=dtype, device=device),
-                "prev_t": torch.full((rays,), math.nan, dtype=dtype, device=device),
-                "prev_above": torch.zeros(rays, dtype=torch.bool, device=device)}
+                "t_hi": torch.full((rays,), math.nan, dtype=dtype, device=device)}
 
-    def accumulate(self, state, *, value, length, t, **_):
-        """Record, per ray, the first bracket ``[t_lo, t_hi]`` whose far end reaches the threshold."""
-        valid = length > 0
-        above = (value >= self.threshold) & valid
-        # previous valid sample's position for each sample (the bracket's near end)
-        r, s = value.shape
-        prev_t = torch.cat([state["prev_t"][:, None], t[:, :-1]], 1)
-        prev_valid = torch.cat([torch.isfinite(state["prev_t"])[:, None], valid[:, :-1]], 1)
-        first = torch.where(above.any(1), above.to(torch.int8).argmax(1), torch.full((r,), -1, device=value.device))
+    def accumulate(self, state, *, value, length, t, t_prev, **_):
+        """Record, per ray, the first bracket ``[t_prev, t]`` whose far end reaches the threshold
+        (``t_prev`` is the lattice sample before, so skipped empty space does not widen it)."""
+        above = (value >= self.threshold) & (length > 0)
+        r = value.shape[0]
+        first = torch.where(above.any(1), above.to(torch.int8).argmax(1),
+                            torch.full((r,), -1, device=value.device))
         found = (first >= 0) & torch.isnan(state["t_hi"])
         idx = first.clamp_min(0)[:, None]
-        t_hi = t.gather(1, idx)[:, 0]
-        t_lo = torch.where(prev_valid.gather(1, idx)[:, 0], prev_t.gather(1, idx)[:, 0], t_hi)
-        state["t_hi"] = torch.where(found, t_hi, state["t_hi"])
-        state["t_lo"] = torch.where(found, t_lo, state["t_lo"])
-        last = torch.where(valid.any(1), (valid.cumsum(1) * valid).argmax(1), torch.zeros(r, dtype=torch.long, device=value.device))
-        has = valid.any(1)
-        state["prev_t"] = torch.where(has, t.gather(1, last[:, None])[:, 0], state["prev_t"])
+        state["t_hi"] = torch.where(found, t.gather(1, idx)[:, 0], state["t_hi"])
+        state["t_lo"] = torch.where(found, t_prev.gather(1, idx)[:, 0], state["t_lo"])
 
     def alive(self, state, threshold):
         return torch.isnan(state["t_hi"])

@@ -79,10 +79,10 @@ def sphere_field(points: torch.Tensor, radius: float = 0.6, ramp: float = 0.05) 
     return (0.5 + (radius - r) / ramp).clamp(0, 1)
 
 
-SHELL_RADII = (0.3, 0.55, 0.8)
+SHELL_RADII = (0.35, 0.75)
 
 
-def nested_shells_field(points: torch.Tensor, width: float = 0.035) -> torch.Tensor:
+def nested_shells_field(points: torch.Tensor, width: float = 0.03) -> torch.Tensor:
     """Thin Gaussian shells at the radii of :data:`SHELL_RADII`: mostly empty space."""
     r = torch.linalg.vector_norm(points, dim=-1)
     return sum(torch.exp(-((r - ri) ** 2) / (2 * width ** 2)) for ri in SHELL_RADII)
@@ -116,8 +116,8 @@ def _sphere(size):
 @register("nested_shells")
 def _nested_shells(size):
     vol = cube_volume(nested_shells_field, size or 64, "nested_shells")
-    tf = TransferFunction1D([(0.0, 0.0, 0.0, 0.0, 0.0), (0.3, 0.2, 0.4, 1.0, 0.0),
-                             (0.6, 0.3, 0.9, 0.6, 0.2), (1.0, 1.0, 0.5, 0.2, 0.6)])
+    tf = TransferFunction1D([(0.0, 0.0, 0.0, 0.0, 0.0), (0.45, 0.2, 0.4, 1.0, 0.0),
+                             (0.7, 0.3, 0.9, 0.6, 0.25), (1.0, 1.0, 0.5, 0.2, 0.6)])
     return vol, tf, {}
 
 

@@ -23,6 +23,7 @@ from ._rays import RaySet, cast_rays, check_step
 
 CLASSIFICATIONS = ("post", "pre", "pre_weighted")
 ORDERS = ("front_to_back", "back_to_front")
+SKIPPING = (None, "octree", "distance")
 
 
 @dataclass(frozen=True)
@@ -37,7 +38,11 @@ class RaycastOptions:
         colour and opacity), "pre_weighted" (interpolate opacity-weighted colours: no colour bleeding).
     order: "front_to_back" or "back_to_front" compositing (alpha only; same image).
     early_termination: stop a ray once its opacity reaches this (e.g. 0.99), or None.
-    chunk_rays, chunk_samples: working-set size (speed only, never the image).
+    skipping: None, "octree" (leap over the coarsest empty block of the min/max pyramid) or
+        "distance" (leap by the distance field); alpha and first_hit only. Same image, fewer samples.
+    block: cells per block of the octree's finest level (the distance field always works on cells).
+    chunk_rays, chunk_samples: working-set size (speed only, never the image); with skipping a
+        run holds at most 8 samples, so rays get back to leaping soon after they leave matter.
     """
     step: float = 0.5
     filter: str = "trilinear"
@@ -45,6 +50,8 @@ class RaycastOptions:
     classification: str = "post"
     order: str = "front_to_back"
     early_termination: float | None = None
+    skipping: str | None = None
+    block: int = 2
     chunk_rays: int = 16384
     chunk_samples: int = 32
 
@@ -60,7 +67,9 @@ class RaycastOptions:
             raise ValueError(f"order must be one of {', '.join(ORDERS)}; got {self.order!r}")
         if self.early_termination is not None and not (0 < float(self.early_termination) <= 1):
             raise ValueError(f"early_termination must lie in (0, 1] or be None, got {self.early_termination}")
-        for name in ("chunk_rays", "chunk_samples"):
+        if self.skipping not in SKIPPING:
+            raise ValueError(f"skipping must be one of None, 'octree', 'distance'; got {self.skipping!r}")
+        for name in ("chunk_rays", "chunk_samples", "block"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be a positive integer")
 
@@ -76,6 +85,12 @@ def supports(scene, options: RaycastOptions) -> None:
     if op.kind in ("profile", "surface") and not isinstance(tf, TransferFunction1D):
         raise ValueError(f"{op.name} compositing maps the profile through a 1-D value TF; "
                          f"{type(tf).__name__} is supported with alpha compositing only")
+    if options.skipping is not None:
+        if op.name not in ("alpha", "first_hit"):
+            raise ValueError(f"skipping={options.skipping!r} applies to alpha and first_hit compositing "
+                             f"(every sample counts for {op.name})")
+        if options.order != "front_to_back":
+            raise ValueError("skipping needs order='front_to_back'")
     if options.classification != "post" and op.kind != "per_sample":
         raise ValueError(f"classification={options.classification!r} applies to alpha compositing; "
                          f"{op.name} classifies the reduced profile")
@@ -148,6 +163,13 @@ def _classify_grid(volume, tf, dtype) -> torch.Tensor:
 
 # -- the frame -------------------------------------------------------------------------------------
 def render(scene, opts: RaycastOptions, stats):
+    vol = scene.volume
+    rays = cast_rays(scene.camera, vol, opts.step * vol.min_spacing, dtype=torch.float64, device=vol.data.device)
+    return render_rays(scene, opts, stats, rays)
+
+
+def render_rays(scene, opts: RaycastOptions, stats, rays: RaySet):
+    """Ray cast the given rays (hybrid methods pass rays already clipped by an object-order pass)."""
     dtype = scene.volume.data.dtype
     device = scene.volume.data.device
     vol, cam, op, tf = scene.volume, scene.camera, scene.compositing, scene.transfer
@@ -155,8 +177,6 @@ def render(scene, opts: RaycastOptions, stats):
     sampler, ch, label_sampler = _sampler(scene, opts, pl, stats, dtype)
     if pl.shading:
         stats.ran("shading")
-    step = opts.step * vol.min_spacing
-    rays = cast_rays(cam, vol, step, dtype=torch.float64, device=device)
     n_pix = cam.height * cam.width
     colour = torch.zeros(n_pix, 3, dtype=dtype, device=device)
     alpha = torch.zeros(n_pix, dtype=dtype, device=device)
@@ -173,6 +193,8 @@ def render(scene, opts: RaycastOptions, stats):
     unit = tf.unit_distance(vol)
 
     ctx = _Context(scene, opts, pl, sampler, ch, label_sampler, rays, a_all, b_all, unit, dtype)
+    if opts.skipping is not None:
+        ctx.skipper = make_skipper(scene, opts, rays, stats)
     for start in range(0, len(rays), opts.chunk_rays):
         idx = torch.arange(start, min(start + opts.chunk_rays, len(rays)), device=device)
         c, a_, d_, n, terminated = ctx.chunk(idx)
@@ -183,10 +205,29 @@ def render(scene, opts: RaycastOptions, stats):
         samples += n
         counters["rays_terminated_early"] += terminated
     counters["sample_runs"] = ctx.runs
+    counters.update(ctx.counters)
     stats.samples = int(samples)
     stats.counters.update(counters)
     image = on_background(colour, alpha, scene.background).reshape(cam.height, cam.width, 3)
     return image, alpha.reshape(cam.height, cam.width), None if depth is None else depth.reshape(cam.height, cam.width)
+
+
+def make_skipper(scene, opts, rays, stats):
+    """The skipping structure for ``opts.skipping`` (its view-independent parts cached and timed)."""
+    from ._skipping import DistanceSkipper, OctreeSkipper
+
+    stats.ran("skipping")
+    halo = 1 if opts.filter in ("cubic_bspline", "catmull_rom") else 0
+    cls = OctreeSkipper if opts.skipping == "octree" else DistanceSkipper
+    key = ("distance_field", 1, halo, scene.transfer.key, scene.compositing.key) if opts.skipping == "distance" \
+        else ("occupancy", opts.block, halo,
+              scene.transfer.key, scene.compositing.key)
+    fresh = not scene.volume.is_cached(key)
+    t0 = time.perf_counter()
+    skipper = cls(scene, rays, halo, opts.block)
+    if fresh:
+        stats.precompute_seconds += time.perf_counter() - t0
+    return skipper
 
 
 class _Context:
@@ -199,6 +240,8 @@ class _Context:
         self.ratio = 1.0 / unit  # length (world) -> opacity unit distances
         self.dtype = dtype
         self.runs = 0
+        self.skipper = None      # set by skipping modes: .leap(rays, cursor, counters) -> cursor
+        self.counters = {}
         # per-ray lattice set-up in float64, kept in the working dtype: sample s of a ray sits at
         # a_first + s·b_step (its first sample is clamped to the entry point, its last to the exit)
         step = rays.step
@@ -212,32 +255,38 @@ class _Context:
         self.len_first, self.len_last = len_first.to(dtype), len_last.to(dtype)
         self.t_near, self.t_far = rays.t_near.to(dtype), rays.t_far.to(dtype)
 
-    def run(self, idx, s0: int, n: int, need_t: bool):
-        """Samples ``s0 .. s0+n-1`` of rays ``idx (R,)``: coordinates ``(R, n, 3)``, world lengths
-        ``(R, n)`` (0 past a ray's end) and, if ``need_t``, positions ``t (R, n)``."""
+    def run(self, idx, first: torch.Tensor, end: torch.Tensor, n: int, need_t: bool):
+        """Samples ``first .. first+n-1`` (per ray, ``(R,)`` int) of rays ``idx (R,)``, those at or
+        past ``end (R,)`` (exclusive) masked out: coordinates ``(R, n, 3)``, world lengths ``(R, n)``
+        (0 where masked) and, if ``need_t``, positions ``t (R, n)``."""
         dev = idx.device
-        sidx = torch.arange(s0, s0 + n, device=dev, dtype=self.dtype)
-        g = torch.addcmul(self.a_first[idx][:, None, :], sidx[None, :, None], self.b_step[idx][:, None, :])
-        rem = self.rays.count[idx] - s0
         cols = torch.arange(n, device=dev)
+        sidx = (first[:, None] + cols[None, :]).to(self.dtype)
+        g = torch.addcmul(self.a_first[idx][:, None, :], sidx[:, :, None], self.b_step[idx][:, None, :])
+        rem = end - first
         length = torch.where(cols[None, :] < rem[:, None], torch.tensor(self.rays.step, dtype=self.dtype, device=dev),
                              torch.zeros((), dtype=self.dtype, device=dev))
-        t = torch.addcmul(self.t_first[idx][:, None], sidx[None, :], torch.tensor(self.rays.step, dtype=self.dtype)) \
-            if need_t else None
-        if s0 == 0:
-            g[:, 0] = self.g_near[idx]
-            length[:, 0] = self.len_first[idx]
+        t = t_prev = None
+        if need_t:
+            t = torch.addcmul(self.t_first[idx][:, None], sidx, torch.tensor(self.rays.step, dtype=self.dtype))
+            # the lattice sample before each one (where a first-hit bracket starts)
+            t_prev = torch.maximum(t - self.rays.step, self.t_near[idx][:, None])
+        # the first and last samples of a ray stand for partial cells at the box faces
+        starts = (first == 0).nonzero()[:, 0]
+        if len(starts):
+            g[starts, 0] = self.g_near[idx[starts]]
+            length[starts, 0] = self.len_first[idx[starts]]
             if t is not None:
-                t[:, 0] = self.t_near[idx]
-        last = rem - 1
-        ends = ((last >= 0) & (last < n)).nonzero()[:, 0]
+                t[starts, 0] = self.t_near[idx[starts]]
+        last = self.rays.count[idx] - 1 - first
+        ends = ((last >= 0) & (last < n) & (last < rem)).nonzero()[:, 0]
         if len(ends):
             li = last[ends]
             g[ends, li] = self.g_far[idx[ends]]
             length[ends, li] = self.len_last[idx[ends]]
             if t is not None:
                 t[ends, li] = self.t_far[idx[ends]]
-        return g, length, t
+        return g, length, (t, t_prev)
 
     def grid(self, idx, t):
         """Normalized coordinates ``(R, S, 3)`` of positions ``t (R, S)`` on rays ``idx``."""
@@ -314,73 +363,66 @@ class _Context:
         return rgb
 
     def chunk(self, idx):
-        """Render rays ``idx (R,)``: returns colour ``(R, 3)``, alpha ``(R,)``, depth, samples, #terminated."""
+        """Render rays ``idx (R,)``: colour ``(R, 3)``, alpha ``(R,)``, depth, samples, #terminated.
+
+        Each live ray keeps a cursor on its lattice; a run of ``chunk_samples`` samples is taken
+        from every live ray's cursor at once. Skipping moves cursors over empty space first; rays
+        that finish or terminate early leave the working set (compaction)."""
         op, opts = self.scene.compositing, self.opts
-        rays = self.rays
-        count = rays.count[idx]
-        state = op.start(len(idx), self.dtype, idx.device)
-        out_c = torch.zeros(len(idx), 3, dtype=self.dtype, device=idx.device)
-        out_a = torch.zeros(len(idx), dtype=self.dtype, device=idx.device)
-        out_d = torch.full((len(idx),), math.inf, dtype=self.dtype, device=idx.device)
-        pos = torch.arange(len(idx), device=idx.device)  # positions of the live rays in this chunk
-        live_idx = idx
-        S = opts.chunk_samples
-        n_max = int(count.max()) if len(idx) else 0
-        starts = list(range(0, n_max, S))
+        dev = idx.device
+        count = self.rays.count[idx]
+        state = op.start(len(idx), self.dtype, dev)
+        out_c = torch.zeros(len(idx), 3, dtype=self.dtype, device=dev)
+        out_a = torch.zeros(len(idx), dtype=self.dtype, device=dev)
+        out_d = torch.full((len(idx),), math.inf, dtype=self.dtype, device=dev)
+        pos = torch.arange(len(idx), device=dev)  # positions of the live rays within this chunk
+        live = idx
+        S = opts.chunk_samples if self.skipper is None else min(opts.chunk_samples, 8)
         b2f = opts.order == "back_to_front"
-        if b2f:
-            starts = starts[::-1]
-        samples = 0
-        terminated = 0
-        finished_states = []
-        for s0 in starts:
-            if not b2f:
-                # drop rays that have run out of samples: they are finished
-                keep = count[pos] > s0
-                if not bool(keep.all()):
-                    finished_states.append((pos[~keep], op.select(state, ~keep)))
-                    state = op.select(state, keep)
-                    pos, live_idx = pos[keep], live_idx[keep]
-            else:
-                keep = count[pos] > s0
-                sub = keep.nonzero()[:, 0]
-            if len(pos) == 0:
-                break
+        cursor = count.clone() if b2f else torch.zeros_like(count)  # B2F: exclusive end of what is left
+        surface = isinstance(op, FirstHit)
+        samples = terminated = 0
+        finished = []
+        while len(pos):
+            if self.skipper is not None:
+                cursor = self.skipper.leap(live, cursor, self.counters)
+            keep = cursor > 0 if b2f else cursor < count[pos]
+            if not bool(keep.all()):
+                finished.append((pos[~keep], op.select(state, ~keep)))
+                state = op.select(state, keep)
+                pos, live, cursor = pos[keep], live[keep], cursor[keep]
+                if len(pos) == 0:
+                    break
             if b2f:
-                work_pos, work_idx = pos[sub], live_idx[sub]
-                if len(work_pos) == 0:
-                    continue
+                first, end = (cursor - S).clamp_min(0), cursor
             else:
-                work_pos, work_idx = pos, live_idx
-            g, length, t = self.run(work_idx, s0, S, need_t=isinstance(op, FirstHit))
-            samples += int((count[work_pos] - s0).clamp(0, S).sum())
-            f = self.fields_at(work_idx, g)
+                first, end = cursor, count[pos]
+            g, length, t = self.run(live, first, end, S, need_t=surface)
+            samples += int((end - first).clamp(0, S).sum())
+            f = self.fields_at(live, g)
             self.runs += 1
             if op.kind == "per_sample":
-                rgb, log_t = self.classify(f, work_idx, length)
+                rgb, log_t = self.classify(f, live, length)
                 if b2f:
-                    sub_state = op.select(state, sub)
-                    op.accumulate_back_to_front(sub_state, rgb=rgb, log_t=log_t)
-                    for k in state:
-                        state[k][sub] = sub_state[k]
-                    continue
-                op.accumulate(state, rgb=rgb, log_t=log_t, value=f.get("value"), length=length)
+                    op.accumulate_back_to_front(state, rgb=rgb, log_t=log_t)
+                else:
+                    op.accumulate(state, rgb=rgb, log_t=log_t, value=f.get("value"), length=length)
             else:
-                op.accumulate(state, value=f["value"], length=length, t=t)
+                op.accumulate(state, value=f["value"], length=length, t=t[0], t_prev=t[1])
+            cursor = first if b2f else first + S
             alive = op.alive(state, opts.early_termination if op.kind == "per_sample" else 0.0)
             if alive is not None and not bool(alive.all()):
                 done = ~alive
                 if op.kind == "per_sample":
-                    # stopped before the ray's end: counted as early termination
-                    terminated += int((count[pos][done] > s0 + S).sum())
-                finished_states.append((pos[done], op.select(state, done)))
+                    terminated += int((cursor[done] < count[pos][done]).sum())
+                finished.append((pos[done], op.select(state, done)))
                 state = op.select(state, alive)
-                pos, live_idx = pos[alive], live_idx[alive]
-        finished_states.append((pos, state))
-        for where, st in finished_states:
+                pos, live, cursor = pos[alive], live[alive], cursor[alive]
+        finished.append((pos, state))
+        for where, st in finished:
             if len(where) == 0:
                 continue
-            if isinstance(op, FirstHit):
+            if surface:
                 c, a_, d_ = self._finish_first_hit(st, idx[where])
                 out_d[where] = d_
             else:

@@ -1,0 +1,91 @@
+"""Skipping and PARC give brute force's image with far fewer samples, and count what they saved."""
+import pytest
+import torch
+
+import toolkit
+from toolkit import acceleration
+from toolkit.metrics import max_abs_diff
+
+SPARSE = ["nested_shells", "small_blobs"]
+
+
+def _scene(name, compositing="alpha", fov=None):
+    scene = toolkit.scenes.load(name, size=48, width=48, fov=fov)
+    return scene.replace(compositing=compositing)
+
+
+def test_pyramid_bounds_every_cell():
+    vol = toolkit.scenes.load("marschner_lobb", size=21).volume
+    pyr = acceleration.pyramid(vol, block=4)
+    d = vol.data
+    # block (1, 2, 0) in z, y, x covers grid points z 4..8, y 8..12, x 0..4
+    cell = d[4:9, 8:13, 0:5]
+    assert pyr.mins[0][1, 2, 0] == pytest.approx(float(cell.min()))
+    assert pyr.maxs[0][1, 2, 0] == pytest.approx(float(cell.max()))
+    assert pyr.levels >= 3 and tuple(pyr.mins[-1].shape) == (1, 1, 1)
+    assert pyr.maxs[-1].item() == pytest.approx(float(d.max()))
+    assert acceleration.pyramid(vol, block=4) is pyr  # cached per volume
+
+
+@pytest.mark.parametrize("name", SPARSE)
+@pytest.mark.parametrize("skipping", ["octree", "distance"])
+@pytest.mark.parametrize("compositing", ["alpha", "first_hit"])
+def test_skipping_keeps_the_image_with_3x_fewer_samples(name, skipping, compositing):
+    op = toolkit.FirstHit(0.5) if compositing == "first_hit" else "alpha"
+    scene = _scene(name, op)
+    brute = toolkit.render(scene, "raycast")
+    fast = toolkit.render(scene, "raycast", skipping=skipping)
+    assert max_abs_diff(brute.image, fast.image) <= 1 / 255
+    assert fast.stats.samples * 3 <= brute.stats.samples
+    assert fast.stats.counters["samples_skipped"] > 0 and "skipping" in fast.stats.stages
+
+
+@pytest.mark.parametrize("fov", [None, 40.0])
+def test_parc_bounds_rays_without_changing_the_image(fov):
+    for name, options in (("small_blobs", {}), ("nested_shells", {"skipping": "octree", "block": 2})):
+        scene = _scene(name, fov=fov)
+        brute = toolkit.render(scene, "raycast")
+        parc = toolkit.render(scene, "parc", **options)
+        assert max_abs_diff(brute.image, parc.image) <= 1 / 255
+        assert parc.stats.samples * 3 <= brute.stats.samples, name
+        assert parc.stats.counters["rays_bounded_out"] > 0
+
+
+def test_parc_alone_on_shells_still_saves_and_matches():
+    scene = _scene("nested_shells")
+    brute = toolkit.render(scene, "raycast")
+    parc = toolkit.render(scene, "parc")
+    assert max_abs_diff(brute.image, parc.image) <= 1 / 255
+    assert parc.stats.samples < brute.stats.samples  # only the first and last surfaces bound a ray
+
+
+def test_skipping_with_shading_cubic_filter_and_perspective():
+    scene = toolkit.scenes.load("marschner_lobb", size=32, width=40, fov=35)
+    for filt in ("trilinear", "cubic_bspline"):
+        brute = toolkit.render(scene, "raycast", filter=filt)
+        fast = toolkit.render(scene, "raycast", filter=filt, skipping="octree")
+        assert max_abs_diff(brute.image, fast.image) <= 1 / 255
+        assert fast.stats.samples < brute.stats.samples
+
+
+def test_skipping_refuses_order_independent_operators():
+    scene = _scene("small_blobs", "mip")
+    with pytest.raises(ValueError, match="alpha and first_hit"):
+        toolkit.render(scene, "raycast", skipping="octree")
+    with pytest.raises(ValueError, match="alpha and first_hit"):
+        toolkit.render(scene, "parc")
+    with pytest.raises(ValueError, match="skipping"):
+        toolkit.render(_scene("small_blobs"), "raycast", skipping="bsp")
+
+
+def test_distance_field_is_a_safe_bound():
+    scene = _scene("small_blobs")
+    dist = acceleration.distance_field(scene.volume, scene.transfer, scene.compositing)
+    occ = acceleration.occupancy(scene.volume, scene.transfer, scene.compositing, 1)[0]
+    assert (dist[occ] == 0).all() and (dist[~occ] >= 0).all()
+    # brute-force check on a few empty cells: no occupied cell is closer than the bound
+    h = scene.volume.spacing[0]
+    occ_pts = occ.nonzero().double() * h
+    for cell in (~occ).nonzero()[::997][:20]:
+        nearest = torch.linalg.vector_norm(occ_pts - cell.double() * h, dim=1).min()
+        assert dist[tuple(cell)] <= nearest + 1e-9

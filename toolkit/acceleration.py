@@ -1,0 +1,109 @@
+"""Acceleration structures: a min/max block pyramid, its occupancy under a TF, a distance field.
+
+Blocks are ``block`` cells wide along each axis (block ``b`` covers grid points
+``b·block .. (b+1)·block`` inclusive, so every trilinear cell lies in exactly one block). Level 0
+holds the blocks; level ``L + 1`` merges 2×2×2 blocks of level ``L`` (an octree stored as a
+pyramid). All are cached on the volume: the pyramid per volume, occupancy per TF and operator.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+
+
+@dataclass
+class MinMaxPyramid:
+    """``mins[L]``, ``maxs[L]``: ``(nz, ny, nx)`` value ranges of the blocks of level ``L``."""
+    block: int
+    mins: list
+    maxs: list
+
+    @property
+    def levels(self) -> int:
+        return len(self.mins)
+
+
+def _pad_to_blocks(data: torch.Tensor, block: int) -> torch.Tensor:
+    """Replicate-pad ``(D, H, W)`` so each axis has ``nb·block + 1`` points (nb ≥ 1)."""
+    pads = []
+    for n in reversed(data.shape):
+        nb = max(1, math.ceil((n - 1) / block))
+        pads += [0, nb * block + 1 - n]
+    return F.pad(data[None, None], pads, mode="replicate")[0, 0] if any(pads) else data
+
+
+def build_pyramid(volume, block: int = 8, *, halo: int = 0) -> MinMaxPyramid:
+    """Min/max pyramid of ``volume.data``; ``halo`` widens every block by that many samples (for
+    filters whose support reaches beyond the cell, e.g. 1 for cubic filters)."""
+    data = volume.data.to(torch.float64)
+    padded = _pad_to_blocks(data, block)[None, None]
+    k = block + 1 + 2 * halo
+    if halo:
+        padded = F.pad(padded, [halo] * 6, mode="replicate")
+    mx = F.max_pool3d(padded, kernel_size=k, stride=block)[0, 0]
+    mn = -F.max_pool3d(-padded, kernel_size=k, stride=block)[0, 0]
+    mins, maxs = [mn], [mx]
+    while max(mins[-1].shape) > 1:
+        mins.append(-F.max_pool3d(-mins[-1][None, None], 2, 2, ceil_mode=True)[0, 0])
+        maxs.append(F.max_pool3d(maxs[-1][None, None], 2, 2, ceil_mode=True)[0, 0])
+    return MinMaxPyramid(block, mins, maxs)
+
+
+def pyramid(volume, block: int = 8, halo: int = 0) -> MinMaxPyramid:
+    """The cached :func:`build_pyramid`."""
+    return volume.cached(("minmax_pyramid", block, halo), lambda: build_pyramid(volume, block, halo=halo))
+
+
+def block_occupancy(pyr: MinMaxPyramid, transfer, compositing) -> list:
+    """``occupied[L]``: bool ``(nz, ny, nx)`` per level; a block is empty (False) when nothing in it
+    can contribute: for alpha compositing, the TF's opacity is zero over the block's value range
+    (widened by one lookup-table cell, so the fast path's table interpolation is covered too); for
+    first hit, the threshold lies above the block's maximum."""
+    lo, hi = pyr.mins[0], pyr.maxs[0]
+    if compositing.name == "first_hit":
+        occ = hi >= compositing.threshold
+    elif compositing.name == "alpha":
+        shape = lo.shape
+        pad = 0.0
+        if hasattr(transfer, "domain"):
+            d0, d1 = transfer.domain
+            pad = (d1 - d0) / max(getattr(transfer, "lut_size", 1) - 1, 1)
+        amax = transfer.max_opacity_in_range(lo.reshape(-1) - pad, hi.reshape(-1) + pad)
+        occ = (amax > 0).reshape(shape)
+    else:
+        raise ValueError(f"empty-space skipping applies to alpha and first_hit compositing, not {compositing.name}")
+    levels = [occ]
+    while max(levels[-1].shape) > 1:
+        levels.append(F.max_pool3d(levels[-1][None, None].to(torch.float32), 2, 2, ceil_mode=True)[0, 0] > 0)
+    return levels
+
+
+def occupancy(volume, transfer, compositing, block: int = 8, halo: int = 0) -> list:
+    """The cached :func:`block_occupancy` of the volume's pyramid."""
+    key = ("occupancy", block, halo, transfer.key, compositing.key)
+    return volume.cached(key, lambda: block_occupancy(pyramid(volume, block, halo), transfer, compositing))
+
+
+def distance_field(volume, transfer, compositing, block: int = 1, halo: int = 0) -> torch.Tensor:
+    """Per block ``(nz, ny, nx)`` float64 (cells by default: ``block=1``): a lower bound (world
+    units) on the distance from any point of the block to any non-empty block; 0 for non-empty
+    blocks, inf if all are empty.
+
+    Euclidean distance transform of the block grid (centre to centre, anisotropic block sizes),
+    minus one block diagonal so the bound holds for every point of both blocks.
+    """
+    def build():
+        from scipy.ndimage import distance_transform_edt
+
+        occ = occupancy(volume, transfer, compositing, block, halo)[0]
+        size = [block * s for s in (volume.spacing[2], volume.spacing[1], volume.spacing[0])]  # z, y, x
+        if not bool(occ.any()):
+            return torch.full(occ.shape, math.inf, dtype=torch.float64)
+        edt = distance_transform_edt((~occ).numpy(), sampling=size)
+        diag = math.sqrt(sum(s * s for s in size))
+        dist = torch.as_tensor(edt, dtype=torch.float64) - diag
+        return torch.where(occ, torch.zeros_like(dist), dist.clamp_min(0))
+    return volume.cached(("distance_field", block, halo, transfer.key, compositing.key), build)

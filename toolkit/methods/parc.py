@@ -1,0 +1,117 @@
+"""PARC (slide 43): an object-order pass bounds the rays, image-order casting fills them in.
+
+The non-empty blocks of the occupancy pyramid (see :mod:`toolkit.acceleration`) are projected into
+two depth buffers: per pixel, the nearest and farthest depth of any non-empty block whose screen
+footprint covers it (``scatter_reduce`` with amin / amax over each block's projected bounding
+rectangle). Rays are then cast only between the two buffers, with the bounds snapped outward to
+the sample lattice's cell boundaries, so every sample taken is a sample brute force takes, with the
+same weight; pixels no block covers are not cast at all.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from .. import acceleration
+from . import MethodSpec, register
+from ._rays import cast_rays
+from .raycast import RaycastOptions, render_rays, supports as raycast_supports
+
+
+@dataclass(frozen=True)
+class ParcOptions(RaycastOptions):
+    """The ray caster's knobs; ``block`` sets the granularity of the projected blocks (default 4
+    cells). ``skipping`` may be combined (octree or distance leaps between the PARC bounds)."""
+    block: int = 4
+
+
+def supports(scene, options: ParcOptions) -> None:
+    raycast_supports(scene, options)
+    if scene.compositing.name not in ("alpha", "first_hit"):
+        raise ValueError(f"parc bounds rays by non-empty blocks: alpha and first_hit compositing only, "
+                         f"not {scene.compositing.name}")
+
+
+def depth_bounds(scene, block: int, halo: int, chunk: int = 512) -> tuple[torch.Tensor, torch.Tensor, int]:
+    """Near and far depth buffers ``(H·W,)`` (float64, +inf / -inf where no block projects) and the
+    number of projected blocks. Near is a lower bound on the ray parameter ``t`` (camera depth of the
+    nearest corner); far an upper bound (farthest corner distance from the eye)."""
+    vol, cam = scene.volume, scene.camera
+    occ = acceleration.occupancy(vol, scene.transfer, scene.compositing, block, halo)[0]
+    nz = occ.nonzero()  # (N, 3) z, y, x block indices
+    h, w = cam.height, cam.width
+    near = torch.full((h * w,), float("inf"), dtype=torch.float64)
+    far = torch.full((h * w,), float("-inf"), dtype=torch.float64)
+    if len(nz) == 0:
+        return near, far, 0
+    lo_idx = nz.flip(1).to(torch.float64) * block                    # x, y, z index coords
+    dims = torch.tensor(vol.dims, dtype=torch.float64)
+    hi_idx = torch.minimum(lo_idx + block, dims - 1)
+    corners = torch.stack([torch.stack([torch.where(torch.tensor(bool(c & 1)), hi_idx[:, 0], lo_idx[:, 0]),
+                                        torch.where(torch.tensor(bool(c & 2)), hi_idx[:, 1], lo_idx[:, 1]),
+                                        torch.where(torch.tensor(bool(c & 4)), hi_idx[:, 2], lo_idx[:, 2])], -1)
+                           for c in range(8)], 1)                     # (N, 8, 3)
+    world = vol.index_to_world(corners)
+    pix = cam.project(world)                                          # col, row, depth
+    eye = torch.tensor(cam.eye, dtype=torch.float64)
+    dist = torch.linalg.vector_norm(world - eye, dim=-1)
+    z_near = pix[..., 2].amin(1).clamp_min(0)
+    t_far = pix[..., 2].amax(1) if cam.orthographic else dist.amax(1)
+    if not cam.orthographic and bool((pix[..., 2] <= 1e-9).any()):
+        # a block reaching behind the eye has no bounded footprint: it covers the whole image
+        behind = (pix[..., 2] <= 1e-9).any(1)
+        pix[..., 0] = torch.where(behind[:, None], torch.where(torch.arange(8) % 2 == 0, -1e9, 1e9).double(), pix[..., 0])
+        pix[..., 1] = torch.where(behind[:, None], torch.where(torch.arange(8) < 4, -1e9, 1e9).double(), pix[..., 1])
+    c0 = pix[..., 0].amin(1).floor().clamp(0, w - 1).long()
+    c1 = pix[..., 0].amax(1).ceil().clamp(0, w - 1).long()
+    r0 = pix[..., 1].amin(1).floor().clamp(0, h - 1).long()
+    r1 = pix[..., 1].amax(1).ceil().clamp(0, h - 1).long()
+    # one padded rectangle per block, chunked by block count
+    for s in range(0, len(nz), chunk):
+        sl = slice(s, s + chunk)
+        bw = int((c1[sl] - c0[sl]).max()) + 1
+        bh = int((r1[sl] - r0[sl]).max()) + 1
+        cols = c0[sl, None, None] + torch.arange(bw)[None, None, :]
+        rows = r0[sl, None, None] + torch.arange(bh)[None, :, None]
+        inside = (cols <= c1[sl, None, None]) & (rows <= r1[sl, None, None])
+        flat = (rows * w + cols).expand(-1, bh, bw)[inside]
+        zn = z_near[sl, None, None].expand(-1, bh, bw)[inside]
+        tf_ = t_far[sl, None, None].expand(-1, bh, bw)[inside]
+        near.scatter_reduce_(0, flat, zn, reduce="amin")
+        far.scatter_reduce_(0, flat, tf_, reduce="amax")
+    return near, far, len(nz)
+
+
+def render(scene, opts: ParcOptions, stats):
+    vol = scene.volume
+    step = opts.step * vol.min_spacing
+    stats.ran("skipping")
+    halo = 1 if opts.filter in ("cubic_bspline", "catmull_rom") else 0
+    key = ("occupancy", opts.block, halo, scene.transfer.key, scene.compositing.key)
+    fresh = not vol.is_cached(key)
+    import time
+    t0 = time.perf_counter()
+    acceleration.occupancy(vol, scene.transfer, scene.compositing, opts.block, halo)
+    if fresh:
+        stats.precompute_seconds += time.perf_counter() - t0
+    near, far, blocks = depth_bounds(scene, opts.block, halo)
+    rays = cast_rays(scene.camera, vol, step, dtype=torch.float64, device=vol.data.device)
+    n_box = len(rays)
+    nb, fb = near[rays.pixel], far[rays.pixel]
+    # snap outward to lattice cell boundaries so the samples kept have brute force's weights
+    lo = (torch.floor(nb / step + 0.5) - 0.5) * step
+    hi = (torch.floor(fb / step + 0.5) + 0.5) * step
+    t0_, t1_ = torch.maximum(rays.t_near, lo), torch.minimum(rays.t_far, hi)
+    keep = (t0_ <= t1_) & torch.isfinite(nb)
+    rays.pixel, rays.origin, rays.direction = rays.pixel[keep], rays.origin[keep], rays.direction[keep]
+    rays.t_near, rays.t_far = t0_[keep], t1_[keep]
+    rays.k_first = torch.floor(rays.t_near / step + 0.5).to(torch.int64)
+    rays.count = (torch.floor(rays.t_far / step + 0.5).to(torch.int64) - rays.k_first + 1).clamp_min(1)
+    image, alpha, depth = render_rays(scene, opts, stats, rays)
+    stats.counters.update({"blocks_projected": blocks, "rays_in_box": n_box, "rays_bounded_out": n_box - len(rays)})
+    return image, alpha, depth
+
+
+register(MethodSpec("parc", ParcOptions, render, supports, "hybrid",
+                    "PARC: projected non-empty blocks bound the rays in near/far depth buffers"))
