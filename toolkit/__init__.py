@@ -15,7 +15,7 @@ from .shading import BlinnPhong
 from .scene import Scene, RenderResult, RenderStats
 from . import reconstruction, methods
 from .render import render
-from . import scenes, metrics
+from . import scenes, metrics, io, peers, acceleration
 
 __all__ = ["Volume", "TransferFunction", "TransferFunction1D", "TransferFunction2D",
            "LabelTransferFunction", "correct_opacity", "Camera", "Alpha", "MIP", "MinIP", "Average",
