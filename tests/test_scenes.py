@@ -4,10 +4,16 @@ import torch
 import toolkit
 
 
+REAL = {"frog", "mni_brain"}
+
+
 @pytest.mark.parametrize("name", toolkit.scenes.names())
 def test_every_scene_loads_and_renders(name):
-    scene = toolkit.scenes.load(name, size=16, width=16)
-    assert scene.volume.field is not None
+    try:
+        scene = toolkit.scenes.load(name, size=16 if name not in REAL else 32, width=16)
+    except ValueError as exc:  # real data whose package is not installed
+        pytest.skip(str(exc))
+    assert (scene.volume.field is not None) == (name not in REAL)
     res = toolkit.render(scene, "raycast", step=1.0)
     assert torch.isfinite(res.image).all() and res.alpha.max() > 0
 
@@ -23,3 +29,11 @@ def test_field_matches_grid_samples():
 def test_unknown_scene():
     with pytest.raises(ValueError, match="available scenes"):
         toolkit.scenes.load("nope")
+
+
+def test_frog_has_labels_on_the_grid():
+    scene = toolkit.scenes.load("frog", size=64)
+    vol = scene.volume
+    assert vol.labels is not None and vol.labels.shape == vol.data.shape
+    assert max(vol.shape) <= 64 and vol.spacing[2] == 1.5 * vol.spacing[0]  # anisotropic like the file
+    assert "labels" in scene.transfer.needs

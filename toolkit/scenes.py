@@ -135,3 +135,58 @@ def _small_blobs(size):
     tf = TransferFunction1D([(0.0, 0.0, 0.0, 0.0, 0.0), (0.2, 0.9, 0.6, 0.2, 0.0),
                              (1.0, 1.0, 0.9, 0.6, 0.8)])
     return vol, tf, {}
+
+
+# -- real data ------------------------------------------------------------------------------------
+def _downsample(volume: Volume, size: int | None, *, labels: bool) -> Volume:
+    """Stride the volume so its largest axis has at most ``size`` samples (nearest for labels,
+    block means otherwise); spacing grows accordingly, the world box stays put."""
+    if size is None or max(volume.shape) <= size:
+        return volume
+    f = -(-max(volume.shape) // size)  # ceil
+    data = volume.data
+    if labels:
+        small = data[::f, ::f, ::f]
+    else:
+        small = torch.nn.functional.avg_pool3d(data[None, None], f, f, ceil_mode=True)[0, 0]
+    return Volume(small.contiguous(), spacing=tuple(s * f for s in volume.spacing), origin=volume.origin,
+                  labels=small.to(torch.int64) if labels else None, name=volume.name)
+
+
+# Frog tissues (pyvista's bundled labels): 0 background; colours per tissue, skin kept faint
+FROG_TISSUES = {0: (0.0, 0.0, 0.0, 0.0), 1: (0.85, 0.65, 0.55, 0.01), 2: (0.95, 0.95, 0.85, 0.25), 3: (0.8, 0.2, 0.2, 0.3),
+                4: (0.9, 0.5, 0.3, 0.2), 5: (0.6, 0.3, 0.5, 0.3), 6: (0.3, 0.6, 0.3, 0.3),
+                7: (0.9, 0.8, 0.3, 0.3), 8: (0.4, 0.4, 0.9, 0.3), 9: (0.7, 0.4, 0.2, 0.3),
+                10: (0.5, 0.8, 0.8, 0.3), 11: (0.9, 0.3, 0.6, 0.3), 12: (0.6, 0.6, 0.2, 0.3),
+                13: (0.3, 0.3, 0.6, 0.3), 14: (0.8, 0.6, 0.9, 0.3), 15: (0.5, 0.2, 0.2, 0.3),
+                16: (0.2, 0.5, 0.7, 0.3), 17: (0.7, 0.7, 0.7, 0.3)}
+
+
+@register("frog")
+def _frog(size):
+    from .io import frog_path, load as load_volume
+    from .transfer import LabelTransferFunction
+
+    path = frog_path()
+    if path is None:
+        raise ValueError("the frog scene needs pyvista's bundled frog_tissues.vti, which was not found")
+    vol = load_volume(path, name="frog")
+    vol = Volume(vol.data, spacing=vol.spacing, origin=vol.origin, labels=vol.data.round().to(torch.int64),
+                 name="frog")
+    vol = _downsample(vol, 128 if size is None else size, labels=True)
+    tf = LabelTransferFunction(FROG_TISSUES, default=(0.8, 0.8, 0.8, 0.2))
+    return vol, tf, {"background": (1.0, 1.0, 1.0)}
+
+
+@register("mni_brain")
+def _mni_brain(size):
+    from .io import load as load_volume, mni152_path
+
+    path = mni152_path()
+    if path is None:
+        raise ValueError("the mni_brain scene needs the MNI152 template from nilearn: "
+                         "pip install -e '.[data]'")
+    vol = _downsample(load_volume(path, name="mni_brain"), 128 if size is None else size, labels=False)
+    tf = TransferFunction1D.from_colormap("bone", [(0.0, 0.0), (40.0, 0.0), (90.0, 0.02), (160.0, 0.08),
+                                                   (255.0, 0.3)], range=(0.0, 255.0))
+    return vol, tf, {"shading": BlinnPhong()}
