@@ -49,6 +49,11 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--width", type=int, default=256)
     c.add_argument("--out", default="out/compare")
     c.add_argument("--no-vtk", action="store_true", help="leave out the VTK peer")
+
+    b = sub.add_parser("bench", help="the benchmark sweep and its report")
+    b.add_argument("--quick", action="store_true", help="tiny settings: under 5 minutes")
+    b.add_argument("--out", default="out/bench")
+    b.add_argument("--volume", default=None, help="also benchmark this volume file (.vti .nrrd .nii .mha)")
     return p
 
 
@@ -85,6 +90,10 @@ def _run(args) -> int:
     if args.command == "compare":
         from .bench import compare
         compare(args.scene, size=args.size, width=args.width, out=args.out, vtk=not args.no_vtk)
+        return 0
+    if args.command == "bench":
+        from .bench import run_bench
+        run_bench(quick=args.quick, out=args.out, volume=args.volume)
         return 0
     raise ValueError(f"unknown command {args.command!r}")
 

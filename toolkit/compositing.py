@@ -195,6 +195,13 @@ class FirstHit(Compositing):
             raise ValueError(f"FirstHit threshold must be finite, got {self.threshold}")
 
     @property
+    def reach(self) -> float:
+        """The value that counts as reaching the threshold: 1e-6 (relative) below it, so a plateau
+        exactly at the threshold is hit whatever the rounding of the interpolation weights."""
+        t = float(self.threshold)
+        return t - 1e-6 * max(1.0, abs(t))
+
+    @property
     def key(self):
         return (self.name, float(self.threshold))
 
@@ -202,10 +209,12 @@ class FirstHit(Compositing):
         return {"t_lo": torch.full((rays,), math.nan, dtype=dtype, device=device),
                 "t_hi": torch.full((rays,), math.nan, dtype=dtype, device=device)}
 
-    def accumulate(self, state, *, value, length, t, t_prev, **_):
+    def accumulate(self, state, *, value, length, t, t_prev, valid=None, **_):
         """Record, per ray, the first bracket ``[t_prev, t]`` whose far end reaches the threshold
-        (``t_prev`` is the lattice sample before, so skipped empty space does not widen it)."""
-        above = (value >= self.threshold) & (length > 0)
+        (``t_prev`` is the lattice sample before, so skipped empty space does not widen it).
+        ``valid (R, S)`` marks real samples; a ray that only grazes the box has one sample of zero
+        length, and a surface can still be hit there (default: samples with length > 0)."""
+        above = (value >= self.reach) & (length > 0 if valid is None else valid)
         r = value.shape[0]
         first = torch.where(above.any(1), above.to(torch.int8).argmax(1),
                             torch.full((r,), -1, device=value.device))

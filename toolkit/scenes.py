@@ -28,9 +28,9 @@ def register(name: str):
     return deco
 
 
-def names() -> list[str]:
-    """Names of the registered scenes."""
-    return list(_CATALOGUE)
+def names(*, hard: bool | None = None) -> list[str]:
+    """Names of the registered scenes (``hard=True``: only the ``hard_`` cases, False: none of them)."""
+    return [n for n in _CATALOGUE if hard is None or n.startswith("hard_") == hard]
 
 
 def load(name: str, *, size: int | None = None, width: int = 128, height: int | None = None,
@@ -42,7 +42,9 @@ def load(name: str, *, size: int | None = None, width: int = 128, height: int | 
         raise ValueError(f"size must be a positive integer, got {size}")
     height = width if height is None else height
     volume, transfer, extra = _CATALOGUE[name](size)
-    camera = Camera.orbit(volume, azimuth, elevation, width=width, height=height, fov=fov)
+    extra = dict(extra)
+    camera = extra.pop("_camera", None) or Camera.orbit(volume, azimuth, elevation, width=width, height=height,
+                                                         fov=fov)
     scene = Scene(volume=volume, transfer=transfer, camera=camera, name=name, **extra)
     return scene.replace(**changes) if changes else scene
 
@@ -190,3 +192,158 @@ def _mni_brain(size):
     tf = TransferFunction1D.from_colormap("bone", [(0.0, 0.0), (40.0, 0.0), (90.0, 0.02), (160.0, 0.08),
                                                    (255.0, 0.3)], range=(0.0, 255.0))
     return vol, tf, {"shading": BlinnPhong()}
+
+
+# -- hard cases -------------------------------------------------------------------------------------
+# Scenes that stress numerical stability; ``HARD_CASE_OPTIONS`` holds the render options that make
+# a case hard (tiny or huge steps) for tests and benchmarks to apply.
+HARD_CASE_OPTIONS: dict[str, dict] = {"hard_tiny_step": {"step": 1e-3}, "hard_huge_step": {"step": 8.0}}
+
+
+def _blob_volume(size: int, **kw) -> Volume:
+    return cube_volume(gaussian_blob_field, size, "blob")
+
+
+def _hard(name):
+    """Register a hard case: the builder returns ``(volume, transfer, camera or None, extra)``."""
+    def deco(fn):
+        def build(size):
+            vol, tf, cam, extra = fn(size)
+            if cam is not None:
+                extra = dict(extra, _camera=cam)
+            return vol, tf, extra
+        _CATALOGUE[name] = build
+        return fn
+    return deco
+
+
+def _plain_tf(alpha: float, colour=(0.9, 0.7, 0.4)) -> TransferFunction1D:
+    return TransferFunction1D([(0.0, *colour, alpha), (1.0, *colour, alpha)])
+
+
+@_hard("hard_saturated")
+def _hard_saturated(size):
+    return _blob_volume(size or 24), _plain_tf(1.0), None, {}
+
+
+@_hard("hard_transparent")
+def _hard_transparent(size):
+    n = size or 16
+    vol = Volume(torch.ones(n * 16, n, n), spacing=(1.0, 1.0, 1.0), name="long_slab")  # long along z
+    cam = Camera.look_at((n / 2 - 0.5, n / 2 - 0.5, -5.0), (n / 2 - 0.5, n / 2 - 0.5, 0.0), (0, 1, 0),
+                         width=16, height=16, view_height=n * 1.2)
+    return vol, _plain_tf(1e-6), cam, {}
+
+
+@_hard("hard_underflow")
+def _hard_underflow(size):
+    n = size or 16
+    vol = Volume(torch.ones(n * 16, n, n), name="long_slab")
+    cam = Camera.look_at((n / 2 - 0.5, n / 2 - 0.5, -5.0), (n / 2 - 0.5, n / 2 - 0.5, 0.0), (0, 1, 0),
+                         width=16, height=16, view_height=n * 1.2)
+    return vol, _plain_tf(1 - 1e-6), cam, {}
+
+
+@_hard("hard_tiny_step")
+def _hard_tiny_step(size):
+    return _blob_volume(size or 8), TransferFunction1D.from_colormap("magma", [(0.0, 0.0), (1.0, 0.3)]), None, {}
+
+
+@_hard("hard_huge_step")
+def _hard_huge_step(size):
+    return _blob_volume(size or 24), TransferFunction1D.from_colormap("magma", [(0.0, 0.0), (1.0, 0.3)]), None, {}
+
+
+@_hard("hard_axis_rays")
+def _hard_axis_rays(size):
+    """Orthographic rays along -z whose pixel centres sit exactly on grid lines, box faces, edges
+    and corners (box [-4, 4]^2 in x, y; pixels at integer x, y from -5 to 5)."""
+    vol = cube_volume(lambda p: gaussian_blob_field(p / 4), 9, "grid_aligned", half=4.0)
+    cam = Camera.look_at((0.0, 0.0, 10.0), (0.0, 0.0, 0.0), (0, 1, 0), width=11, height=11, view_height=11.0)
+    return vol, TransferFunction1D([(0.0, 1, 1, 1, 0.2), (1.0, 1, 0.5, 0.2, 0.8)]), cam, {}
+
+
+@_hard("hard_camera_on_face")
+def _hard_camera_on_face(size):
+    vol = _blob_volume(size or 24)
+    cam = Camera.look_at((0.0, 0.0, 1.0), (0.0, 0.0, 0.0), (0, 1, 0), width=32, height=32, view_height=2.0)
+    return vol, TransferFunction1D.from_colormap("viridis", [(0.0, 0.0), (1.0, 0.5)]), cam, {}
+
+
+@_hard("hard_camera_inside")
+def _hard_camera_inside(size):
+    vol = _blob_volume(size or 24)
+    cam = Camera.look_at((0.1, 0.2, 0.3), (0.0, 0.0, -1.0), (0, 1, 0), width=32, height=32, fov=90.0)
+    return vol, TransferFunction1D.from_colormap("viridis", [(0.0, 0.02), (1.0, 0.5)]), cam, {}
+
+
+@_hard("hard_looking_away")
+def _hard_looking_away(size):
+    vol = _blob_volume(size or 16)
+    cam = Camera.look_at((0.0, 0.0, 3.0), (0.0, 0.0, 6.0), (0, 1, 0), width=16, height=16, fov=40.0)
+    return vol, _plain_tf(0.5), cam, {}
+
+
+@_hard("hard_near_plane")
+def _hard_near_plane(size):
+    vol = _blob_volume(size or 24)
+    cam = Camera.look_at((0.0, 0.0, 2.5), (0.0, 0.0, 0.0), (0, 1, 0), width=32, height=32, fov=40.0, near=2.4)
+    return vol, TransferFunction1D.from_colormap("viridis", [(0.0, 0.02), (1.0, 0.5)]), cam, {}
+
+
+@_hard("hard_constant_shaded")
+def _hard_constant_shaded(size):
+    n = size or 12
+    vol = Volume(torch.full((n, n, n), 0.5), name="constant")
+    return vol, _plain_tf(0.1), None, {"shading": BlinnPhong()}
+
+
+@_hard("hard_one_slice")
+def _hard_one_slice(size):
+    n = size or 16
+    vol = Volume(torch.rand(1, n, n, generator=torch.Generator().manual_seed(1)), name="one_slice")
+    return vol, _plain_tf(0.5), None, {}
+
+
+@_hard("hard_2x2x2")
+def _hard_2x2x2(size):
+    vol = Volume(torch.tensor([[[0.0, 1.0], [0.5, 0.2]], [[0.9, 0.1], [0.3, 0.7]]]), name="2x2x2")
+    return vol, TransferFunction1D.from_colormap("plasma", [(0.0, 0.1), (1.0, 0.9)]), None, {}
+
+
+@_hard("hard_anisotropic")
+def _hard_anisotropic(size):
+    n = size or 24
+    base = Volume(torch.zeros(max(n // 8, 2), n, n), spacing=(1.0, 1.0, 8.0))
+    p = base.grid_points()
+    c = torch.tensor([(n - 1) / 2, (n - 1) / 2, (base.shape[0] - 1) * 4.0], dtype=torch.float64)
+    data = torch.exp(-((p - c) ** 2).sum(-1) / (2 * (n / 5) ** 2))
+    vol = Volume(data, spacing=(1.0, 1.0, 8.0), name="anisotropic")
+    return vol, TransferFunction1D.from_colormap("viridis", [(0.0, 0.0), (1.0, 0.2)]), None, {}
+
+
+@_hard("hard_out_of_range")
+def _hard_out_of_range(size):
+    vol = Volume(_blob_volume(size or 16).data * 1e4 - 5e3, spacing=(2 / ((size or 16) - 1),) * 3,
+                 origin=(-1.0,) * 3, name="out_of_range")
+    return vol, TransferFunction1D([(0.2, 0.1, 0.2, 0.9, 0.1), (0.8, 0.9, 0.3, 0.1, 0.6)]), None, {}
+
+
+@_hard("hard_plateau")
+def _hard_plateau(size):
+    """A plateau exactly at the first-hit threshold (0.5) around a bump to 1."""
+    f = lambda p: torch.clamp(1.5 - 2 * torch.linalg.vector_norm(p, dim=-1), 0.5, 1.0)  # noqa: E731
+    vol = cube_volume(f, size or 24, "plateau")
+    return vol, _plain_tf(0.3), None, {"compositing": "first_hit"}
+
+
+@_hard("hard_splat_tiny")
+def _hard_splat_tiny(size):
+    """A volume far below a pixel per voxel: 48³ voxels into a 16² image."""
+    return _blob_volume(size or 48), TransferFunction1D.from_colormap("magma", [(0.0, 0.0), (1.0, 0.3)]), None, {}
+
+
+@_hard("hard_splat_huge")
+def _hard_splat_huge(size):
+    """Voxels far above a pixel: a 6³ volume into a 64² image."""
+    return _blob_volume(size or 6), TransferFunction1D.from_colormap("magma", [(0.0, 0.0), (1.0, 0.3)]), None, {}

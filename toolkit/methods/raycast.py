@@ -248,12 +248,16 @@ class _Context:
         t_first = rays.k_first.to(torch.float64) * step
         self.a_first = (a_all + t_first[:, None] * b_all).to(dtype)
         self.b_step = (b_all * step).to(dtype)
-        self.g_near = (a_all + rays.t_near[:, None] * b_all).to(dtype)
-        self.g_far = (a_all + rays.t_far[:, None] * b_all).to(dtype)
+        # first and last samples: their lattice points clamped into the segment (see _rays)
+        t_last = (rays.k_first + rays.count - 1).to(torch.float64) * step
+        t_in = torch.minimum(torch.maximum(t_first, rays.t_near), rays.t_far)
+        t_out = torch.minimum(torch.maximum(t_last, rays.t_near), rays.t_far)
+        self.g_near = (a_all + t_in[:, None] * b_all).to(dtype)
+        self.g_far = (a_all + t_out[:, None] * b_all).to(dtype)
         self.t_first = t_first.to(dtype)
         len_first, len_last = rays.end_lengths()
         self.len_first, self.len_last = len_first.to(dtype), len_last.to(dtype)
-        self.t_near, self.t_far = rays.t_near.to(dtype), rays.t_far.to(dtype)
+        self.t_near, self.t_far = t_in.to(dtype), t_out.to(dtype)
 
     def run(self, idx, first: torch.Tensor, end: torch.Tensor, n: int, need_t: bool):
         """Samples ``first .. first+n-1`` (per ray, ``(R,)`` int) of rays ``idx (R,)``, those at or
@@ -408,7 +412,8 @@ class _Context:
                 else:
                     op.accumulate(state, rgb=rgb, log_t=log_t, value=f.get("value"), length=length)
             else:
-                op.accumulate(state, value=f["value"], length=length, t=t[0], t_prev=t[1])
+                valid = torch.arange(S, device=dev)[None, :] < (end - first)[:, None]
+                op.accumulate(state, value=f["value"], length=length, t=t[0], t_prev=t[1], valid=valid)
             cursor = first if b2f else first + S
             alive = op.alive(state, opts.early_termination if op.kind == "per_sample" else 0.0)
             if alive is not None and not bool(alive.all()):
@@ -436,7 +441,7 @@ class _Context:
         """Bisection on the bracket ``[t_lo, t_hi]``, then linear (secant) interpolation inside the
         final bracket; shading with the gradient at the hit."""
         op = self.scene.compositing
-        thr = op.threshold
+        thr = op.reach
         hit = ~torch.isnan(state["t_hi"])
         r = len(idx)
         colour = torch.zeros(r, 3, dtype=self.dtype, device=idx.device)
@@ -469,7 +474,7 @@ class _Context:
         t_hit = torch.where(entry, lo, lo + frac * (hi - lo))
         self.scene.volume  # noqa: B018
         tf = self.scene.transfer
-        base = tf.classify(torch.full_like(t_hit, thr))[..., :3]
+        base = tf.classify(torch.full_like(t_hit, float(op.threshold)))[..., :3]
         if self.pl.shading:
             f = self.fields(h_idx, t_hit[:, None])
             grad = f["gradient"][:, :, 0].T  # (N, 3)

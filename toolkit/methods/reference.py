@@ -135,7 +135,8 @@ def render(scene, opts: ReferenceOptions, stats):
     integral = torch.zeros(n, dtype=torch.float64)
     total_length = torch.zeros(n, dtype=torch.float64)
     found = torch.zeros(n, dtype=torch.bool)
-    prev_t = rays.t_near.clone()
+    # the bracket of a hit starts at the previous sample (the first sample's own position at entry)
+    prev_t = torch.minimum(torch.maximum(rays.k_first.to(torch.float64) * step, rays.t_near), rays.t_far)
     samples = 0
     for j in order:
         live = (count > j).nonzero()[:, 0]
@@ -167,11 +168,11 @@ def render(scene, opts: ReferenceOptions, stats):
             integral[live] += v * length
             total_length[live] += length
         elif isinstance(op, FirstHit):
-            hit = (v >= op.threshold) & ((length > 0) | (rays.count[live] == 1))
+            hit = v >= op.reach  # every lattice sample counts, even a zero-length one at a corner
             if bool(hit.any()):
                 h = live[hit]
                 lo, hi = prev_t[h], t[hit]
-                t_hit = _bisect(field, rays, h, lo, hi, op.threshold)
+                t_hit = _bisect(field, rays, h, lo, hi, op.reach)
                 depth[h] = t_hit
                 found[h] = True
             prev_t[live] = t
