@@ -246,7 +246,7 @@ def _hard_underflow(size):
 
 @_hard("hard_tiny_step")
 def _hard_tiny_step(size):
-    return _blob_volume(size or 8), TransferFunction1D.from_colormap("magma", [(0.0, 0.0), (1.0, 0.3)]), None, {}
+    return _blob_volume(size or 4), TransferFunction1D.from_colormap("magma", [(0.0, 0.0), (1.0, 0.3)]), None, {}
 
 
 @_hard("hard_huge_step")
