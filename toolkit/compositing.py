@@ -51,8 +51,10 @@ class Compositing:
         return None
 
     def select(self, state: dict, keep: torch.Tensor) -> dict:
-        """The state of the rays at indices ``keep`` (for compacting terminated rays)."""
-        return {k: (v[keep] if torch.is_tensor(v) and v.dim() > 0 else v) for k, v in state.items()}
+        """The state of the rays ``keep`` (a bool mask or int64 indices), for compacting rays."""
+        if keep.dtype == torch.bool:
+            keep = keep.nonzero()[:, 0]
+        return {k: (v.index_select(0, keep) if torch.is_tensor(v) and v.dim() > 0 else v) for k, v in state.items()}
 
     @property
     def key(self) -> tuple:

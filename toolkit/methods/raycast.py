@@ -264,9 +264,11 @@ class _Context:
         past ``end (R,)`` (exclusive) masked out: coordinates ``(R, n, 3)``, world lengths ``(R, n)``
         (0 where masked) and, if ``need_t``, positions ``t (R, n)``."""
         dev = idx.device
+        take = torch.index_select  # much cheaper than advanced indexing for these gathers
         cols = torch.arange(n, device=dev)
         sidx = (first[:, None] + cols[None, :]).to(self.dtype)
-        g = torch.addcmul(self.a_first[idx][:, None, :], sidx[:, :, None], self.b_step[idx][:, None, :])
+        g = torch.addcmul(take(self.a_first, 0, idx)[:, None, :], sidx[:, :, None],
+                          take(self.b_step, 0, idx)[:, None, :])
         rem = end - first
         length = torch.where(cols[None, :] < rem[:, None], torch.tensor(self.rays.step, dtype=self.dtype, device=dev),
                              torch.zeros((), dtype=self.dtype, device=dev))
@@ -278,18 +280,20 @@ class _Context:
         # the first and last samples of a ray stand for partial cells at the box faces
         starts = (first == 0).nonzero()[:, 0]
         if len(starts):
-            g[starts, 0] = self.g_near[idx[starts]]
-            length[starts, 0] = self.len_first[idx[starts]]
+            ray = take(idx, 0, starts)
+            g[starts, 0] = take(self.g_near, 0, ray)
+            length[starts, 0] = take(self.len_first, 0, ray)
             if t is not None:
-                t[starts, 0] = self.t_near[idx[starts]]
-        last = self.rays.count[idx] - 1 - first
+                t[starts, 0] = take(self.t_near, 0, ray)
+        last = take(self.rays.count, 0, idx) - 1 - first
         ends = ((last >= 0) & (last < n) & (last < rem)).nonzero()[:, 0]
         if len(ends):
-            li = last[ends]
-            g[ends, li] = self.g_far[idx[ends]]
-            length[ends, li] = self.len_last[idx[ends]]
+            li = take(last, 0, ends)
+            ray = take(idx, 0, ends)
+            g[ends, li] = take(self.g_far, 0, ray)
+            length[ends, li] = take(self.len_last, 0, ray)
             if t is not None:
-                t[ends, li] = self.t_far[idx[ends]]
+                t[ends, li] = take(self.t_far, 0, ray)
         return g, length, (t, t_prev)
 
     def grid(self, idx, t):
@@ -381,26 +385,34 @@ class _Context:
         out_d = torch.full((len(idx),), math.inf, dtype=self.dtype, device=dev)
         pos = torch.arange(len(idx), device=dev)  # positions of the live rays within this chunk
         live = idx
+        live_count = count
         S = opts.chunk_samples if self.skipper is None else min(opts.chunk_samples, 8)
         b2f = opts.order == "back_to_front"
         cursor = count.clone() if b2f else torch.zeros_like(count)  # B2F: exclusive end of what is left
         surface = isinstance(op, FirstHit)
         samples = terminated = 0
         finished = []
+        take = torch.index_select
+
+        def compact(mask):
+            nonlocal state, pos, live, cursor, live_count
+            gone, kept = (~mask).nonzero()[:, 0], mask.nonzero()[:, 0]
+            finished.append((take(pos, 0, gone), op.select(state, gone)))
+            state = op.select(state, kept)
+            pos, live, cursor, live_count = (take(x, 0, kept) for x in (pos, live, cursor, live_count))
+
         while len(pos):
             if self.skipper is not None:
                 cursor = self.skipper.leap(live, cursor, self.counters)
-            keep = cursor > 0 if b2f else cursor < count[pos]
+            keep = cursor > 0 if b2f else cursor < live_count
             if not bool(keep.all()):
-                finished.append((pos[~keep], op.select(state, ~keep)))
-                state = op.select(state, keep)
-                pos, live, cursor = pos[keep], live[keep], cursor[keep]
+                compact(keep)
                 if len(pos) == 0:
                     break
             if b2f:
                 first, end = (cursor - S).clamp_min(0), cursor
             else:
-                first, end = cursor, count[pos]
+                first, end = cursor, live_count
             g, length, t = self.run(live, first, end, S, need_t=surface)
             samples += int((end - first).clamp(0, S).sum())
             f = self.fields_at(live, g)
@@ -417,12 +429,9 @@ class _Context:
             cursor = first if b2f else first + S
             alive = op.alive(state, opts.early_termination if op.kind == "per_sample" else 0.0)
             if alive is not None and not bool(alive.all()):
-                done = ~alive
                 if op.kind == "per_sample":
-                    terminated += int((cursor[done] < count[pos][done]).sum())
-                finished.append((pos[done], op.select(state, done)))
-                state = op.select(state, alive)
-                pos, live, cursor = pos[alive], live[alive], cursor[alive]
+                    terminated += int(((cursor < live_count) & ~alive).sum())
+                compact(alive)
         finished.append((pos, state))
         for where, st in finished:
             if len(where) == 0:
