@@ -204,3 +204,40 @@ def test_unknown_method_and_option_errors_name_what_is_supported():
     with pytest.raises(ValueError, match="front_to_back"):
         toolkit.render(scene, "raycast", order="back_to_front", early_termination=0.9)
     assert {"raycast", "reference"} <= set(toolkit.methods())
+
+
+def _spike_scene():
+    scene = toolkit.scenes.load("gaussian_blob", size=32, width=40)
+    spike = toolkit.TransferFunction1D([(0.0, 0, 0, 0, 0), (0.45, 1, 0.6, 0.2, 0), (0.5, 1, 0.6, 0.2, 0.9),
+                                        (0.55, 1, 0.6, 0.2, 0), (1.0, 0, 0, 0, 0)])
+    return scene.replace(transfer=spike)
+
+
+def test_preintegration_keeps_thin_tf_features_at_large_steps():
+    scene = _spike_scene()
+    ref = toolkit.render(scene, "reference", step=0.05, use_field=False)
+    post = toolkit.render(scene, "raycast", step=4.0)
+    pre = toolkit.render(scene, "raycast", step=4.0, classification="preintegrated")
+    assert mean_abs_diff(pre.image, ref.image) * 2 < mean_abs_diff(post.image, ref.image)
+    assert toolkit.metrics.ssim(pre.image, ref.image) > toolkit.metrics.ssim(post.image, ref.image)
+
+
+def test_preintegration_equals_post_classification_for_a_linear_tf_at_a_fine_step():
+    scene = toolkit.scenes.load("gaussian_blob", size=24, width=32)
+    scene = scene.replace(transfer=toolkit.TransferFunction1D([(0.0, 0.2, 0.4, 0.6, 0.0), (1.0, 1.0, 0.6, 0.2, 0.4)]))
+    post = toolkit.render(scene, "raycast", step=0.1)
+    pre = toolkit.render(scene, "raycast", step=0.1, classification="preintegrated")
+    assert max_abs_diff(post.image, pre.image) < 2e-3  # the 256² table's own resolution
+    with pytest.raises(ValueError, match="unshaded"):
+        toolkit.render(scene.replace(shading=toolkit.BlinnPhong()), "raycast", classification="preintegrated")
+
+
+def test_preintegration_table_diagonal_is_exact():
+    from toolkit.transfer import preintegration_table
+    tf = toolkit.TransferFunction1D([(0.0, 0.1, 0.2, 0.3, 0.2), (1.0, 0.9, 0.5, 0.1, 0.7)])
+    table = preintegration_table(tf, 0.5, 0.25, size=16)
+    xs = torch.linspace(0, 1, 16, dtype=torch.float64)
+    exact = tf.classify(xs)
+    d = torch.arange(16)
+    assert torch.allclose(table[0, :3, d, d].T, exact[:, :3], atol=1e-12)
+    assert torch.allclose(table[0, 3, d, d], torch.log1p(-exact[:, 3]) * 2 / 0.5, atol=1e-12)

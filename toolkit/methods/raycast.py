@@ -21,7 +21,7 @@ from ..transfer import TransferFunction1D, log_transmittance
 from . import MethodSpec, register
 from ._rays import RaySet, cast_rays, check_step
 
-CLASSIFICATIONS = ("post", "pre", "pre_weighted")
+CLASSIFICATIONS = ("post", "pre", "pre_weighted", "preintegrated")
 ORDERS = ("front_to_back", "back_to_front")
 SKIPPING = (None, "octree", "distance")
 
@@ -35,7 +35,9 @@ class RaycastOptions:
     gradient: "central" (grid central differences, interpolated) or "filter" (the filter's own
         derivative).
     classification: "post" (classify the reconstructed value), "pre" (classify the grid, interpolate
-        colour and opacity), "pre_weighted" (interpolate opacity-weighted colours: no colour bleeding).
+        colour and opacity), "pre_weighted" (interpolate opacity-weighted colours: no colour bleeding),
+        "preintegrated" (Engel et al. 2001: each sample's cell is classified from the values at its
+        two ends through a pre-integrated 2-D table; keeps thin TF features at large steps).
     order: "front_to_back" or "back_to_front" compositing (alpha only; same image).
     early_termination: stop a ray once its opacity reaches this (e.g. 0.99), or None.
     skipping: None, "octree" (leap over the coarsest empty block of the min/max pyramid) or
@@ -91,6 +93,11 @@ def supports(scene, options: RaycastOptions) -> None:
                              f"(every sample counts for {op.name})")
         if options.order != "front_to_back":
             raise ValueError("skipping needs order='front_to_back'")
+    if options.classification == "preintegrated":
+        if op.name != "alpha" or not isinstance(tf, TransferFunction1D):
+            raise ValueError("classification='preintegrated' supports alpha compositing with a 1-D TF only")
+        if scene.shading is not None:
+            raise ValueError("classification='preintegrated' supports unshaded scenes only")
     if options.classification != "post" and op.kind != "per_sample":
         raise ValueError(f"classification={options.classification!r} applies to alpha compositing; "
                          f"{op.name} classifies the reduced profile")
@@ -114,7 +121,7 @@ def _sampler(scene, opts, pl, stats, dtype):
     parts = []
     data = vol.data.to(dtype)
     per_sample = scene.compositing.kind == "per_sample"
-    if per_sample and opts.classification != "post":
+    if per_sample and opts.classification in ("pre", "pre_weighted"):
         rgba = _timed_cached(vol, ("classified", tf.key, dtype),
                              lambda: _classify_grid(vol, tf, dtype), stats)
         if opts.classification == "pre_weighted":
@@ -128,14 +135,16 @@ def _sampler(scene, opts, pl, stats, dtype):
         if "value" in pl.fields or not per_sample or needs_labels_only(tf, opts):
             names.append("value")
             parts.append(data[None])
-    needs_grad = pl.gradient and not (per_sample and opts.classification != "post" and not pl.shading)
+    needs_grad = pl.gradient and not (per_sample and opts.classification in ("pre", "pre_weighted")
+                                      and not pl.shading)
     if needs_grad and opts.gradient == "central":
         grad = _timed_cached(vol, ("gradient", "central", vol.data.dtype), lambda: rec.grid_gradient(vol), stats)
         names += ["gx", "gy", "gz"]
         parts.append(grad.to(dtype))
     if pl.gradient:
         stats.ran("gradient")
-    key = ("sampler", tuple(names), opts.filter, opts.classification, tf.key if opts.classification != "post" else None,
+    pre = opts.classification in ("pre", "pre_weighted")
+    key = ("sampler", tuple(names), opts.filter, opts.classification if pre else "post", tf.key if pre else None,
            dtype)
     sampler = _timed_cached(vol, key, lambda: rec.make_sampler(torch.cat(parts, 0), opts.filter), stats)
     label_sampler = None
@@ -195,6 +204,8 @@ def render_rays(scene, opts: RaycastOptions, stats, rays: RaySet):
     ctx = _Context(scene, opts, pl, sampler, ch, label_sampler, rays, a_all, b_all, unit, dtype)
     if opts.skipping is not None:
         ctx.skipper = make_skipper(scene, opts, rays, stats)
+    if opts.classification == "preintegrated":
+        ctx.preint = _preintegration(scene, rays.step, stats, dtype)
     for start in range(0, len(rays), opts.chunk_rays):
         idx = torch.arange(start, min(start + opts.chunk_rays, len(rays)), device=device)
         c, a_, d_, n, terminated = ctx.chunk(idx)
@@ -210,6 +221,15 @@ def render_rays(scene, opts: RaycastOptions, stats, rays: RaySet):
     stats.counters.update(counters)
     image = on_background(colour, alpha, scene.background).reshape(cam.height, cam.width, 3)
     return image, alpha.reshape(cam.height, cam.width), None if depth is None else depth.reshape(cam.height, cam.width)
+
+
+def _preintegration(scene, step, stats, dtype):
+    """The cached pre-integration table for this TF and step, ``(1, 4, N, N)`` in ``dtype``."""
+    from ..transfer import preintegration_table
+    tf = scene.transfer
+    unit = tf.unit_distance(scene.volume)
+    key = ("preintegration", tf.key, step, unit, dtype)
+    return _timed_cached(scene.volume, key, lambda: preintegration_table(tf, step, unit).to(dtype), stats)
 
 
 def make_skipper(scene, opts, rays, stats):
@@ -240,6 +260,9 @@ class _Context:
         self.ratio = 1.0 / unit  # length (world) -> opacity unit distances
         self.dtype = dtype
         self.runs = 0
+        self.preint = None       # pre-integration table when classification="preintegrated"
+        self.a_dt, self.b_dt = a_all.to(dtype), b_all.to(dtype)
+        self.box = (rays.t_near.to(dtype), rays.t_far.to(dtype))
         self.skipper = None      # set by skipping modes: .leap(rays, cursor, counters) -> cursor
         self.counters = {}
         # per-ray lattice set-up in float64, kept in the working dtype: sample s of a ray sits at
@@ -296,6 +319,16 @@ class _Context:
                 t[ends, li] = take(self.t_far, 0, ray)
         return g, length, (t, t_prev)
 
+    def cell_ends(self, idx, first):
+        """Coordinates ``(R, n+1, 3)`` of the cell boundaries ``t_k - Δ/2`` of samples ``first ..
+        first+n`` on rays ``idx``, clamped into the ray's segment."""
+        n = self.opts.chunk_samples if self.skipper is None else min(self.opts.chunk_samples, 8)
+        take = torch.index_select
+        sidx = (first[:, None] + torch.arange(n + 1, device=idx.device)[None, :]).to(self.dtype) - 0.5
+        t = torch.addcmul(take(self.t_first, 0, idx)[:, None], sidx, torch.tensor(self.rays.step, dtype=self.dtype))
+        t = torch.minimum(torch.maximum(t, take(self.box[0], 0, idx)[:, None]), take(self.box[1], 0, idx)[:, None])
+        return torch.addcmul(take(self.a_dt, 0, idx)[:, None, :], t[:, :, None], take(self.b_dt, 0, idx)[:, None, :])
+
     def grid(self, idx, t):
         """Normalized coordinates ``(R, S, 3)`` of positions ``t (R, S)`` on rays ``idx``."""
         a = self.a_all[idx].to(self.dtype)
@@ -335,6 +368,15 @@ class _Context:
     def classify(self, f, idx, length):
         """Per-sample RGB ``(3, R, S)`` and ``ln(1 - α')`` ``(R, S)`` after opacity correction."""
         tf, opts = self.scene.transfer, self.opts
+        if self.preint is not None:
+            v = f["value"]
+            lo, hi = tf.domain
+            k = 2.0 / ((hi - lo) if hi > lo else 1.0)
+            front, back = v[:, :-1], v[:, 1:]
+            grid = torch.stack([(front - lo) * k - 1, (back - lo) * k - 1], -1).reshape(1, 1, -1, 2)
+            out = torch.nn.functional.grid_sample(self.preint, grid, mode="bilinear", padding_mode="border",
+                                                  align_corners=True).reshape(4, *front.shape)
+            return out[:3], out[3] * length
         if opts.classification == "pre":
             rgb = torch.stack([f["r"], f["g"], f["b"]], 0)
             sigma = log_transmittance(f["a"])
@@ -415,6 +457,9 @@ class _Context:
                 first, end = cursor, live_count
             g, length, t = self.run(live, first, end, S, need_t=surface)
             samples += int((end - first).clamp(0, S).sum())
+            if self.preint is not None:  # the cells' end points instead of their centres
+                g = self.cell_ends(live, first)
+                samples += int((end - first).clamp(0, S).sum()) + len(live)
             f = self.fields_at(live, g)
             self.runs += 1
             if op.kind == "per_sample":
