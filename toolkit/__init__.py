@@ -10,7 +10,7 @@ from .volume import Volume
 from .transfer import (TransferFunction, TransferFunction1D, TransferFunction2D, LabelTransferFunction,
                        correct_opacity)
 from .camera import Camera
-from .compositing import Alpha, MIP, MinIP, Average, XRay, FirstHit
+from .compositing import Alpha, MIP, MinIP, Average, XRay, FirstHit, TwoLevel
 from .shading import BlinnPhong
 from .scene import Scene, RenderResult, RenderStats
 from . import reconstruction, methods
@@ -19,6 +19,6 @@ from . import scenes, metrics, io, peers, acceleration
 
 __all__ = ["Volume", "TransferFunction", "TransferFunction1D", "TransferFunction2D",
            "LabelTransferFunction", "correct_opacity", "Camera", "Alpha", "MIP", "MinIP", "Average",
-           "XRay", "FirstHit", "BlinnPhong", "Scene", "RenderResult", "RenderStats", "render",
+           "XRay", "FirstHit", "TwoLevel", "BlinnPhong", "Scene", "RenderResult", "RenderStats", "render",
            "methods", "reconstruction", "scenes", "metrics"]
 __version__ = "0.1.0"

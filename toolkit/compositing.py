@@ -232,6 +232,100 @@ class FirstHit(Compositing):
         raise RuntimeError("first_hit is finished by the method (refinement needs the field)")
 
 
+@dataclass(frozen=True, eq=False)
+class TwoLevel(Compositing):
+    """Two-level volume rendering (Hauser et al. 2001; slide 12): an operator per labelled region.
+
+    Along a ray, each run of consecutive samples with the same label (``volume.labels``, nearest)
+    is one segment, composited by its region's operator (``per_label[label]``, else ``default``;
+    ``default=None`` leaves unlisted regions out); the segments' results ``(C, A)`` are then
+    alpha-composited front to back. With every region set to "alpha" this is plain alpha
+    compositing. Operators: alpha, mip, minip, average, xray.
+    """
+    per_label: dict
+    default: object = "alpha"
+    name = "two_level"
+    kind = "per_sample"
+
+    def __post_init__(self):
+        if not isinstance(self.per_label, dict) or not self.per_label:
+            raise ValueError("TwoLevel per_label must map labels to operators, e.g. {1: 'mip', 2: 'alpha'}")
+        ops = {int(k): as_compositing(v) for k, v in self.per_label.items()}
+        default = None if self.default is None else as_compositing(self.default)
+        for op in list(ops.values()) + ([default] if default is not None else []):
+            if op.name not in ("alpha", "mip", "minip", "average", "xray"):
+                raise ValueError(f"TwoLevel region operators must be alpha, mip, minip, average or xray; "
+                                 f"got {op.name}")
+        object.__setattr__(self, "per_label", ops)
+        object.__setattr__(self, "default", default)
+
+    @property
+    def key(self):
+        return (self.name, tuple(sorted((k, v.key) for k, v in self.per_label.items())),
+                None if self.default is None else self.default.key)
+
+    def operator_of(self, label: int):
+        return self.per_label.get(int(label), self.default)
+
+    def start(self, rays, dtype, device):
+        z = lambda *shape: torch.zeros(*shape, dtype=dtype, device=device)  # noqa: E731
+        return {"colour": z(rays, 3), "alpha": z(rays), "label": torch.full((rays,), -1, dtype=torch.long, device=device),
+                "seg_colour": z(rays, 3), "seg_log_t": z(rays), "seg_max": torch.full((rays,), -math.inf, dtype=dtype,
+                                                                                       device=device),
+                "seg_min": torch.full((rays,), math.inf, dtype=dtype, device=device), "seg_sum": z(rays),
+                "seg_len": z(rays)}
+
+    def accumulate(self, state, *, rgb, log_t, value, length, labels, transfer, **_):
+        """Fold in a run ``(R, S)`` sample by sample: a label change closes the open segment."""
+        for s in range(value.shape[1]):
+            lab = labels[:, s].round().long()
+            valid = length[:, s] > 0
+            change = valid & (lab != state["label"]) & (state["label"] >= 0)
+            if bool(change.any()):
+                self._close(state, change.nonzero()[:, 0], transfer)
+            state["label"] = torch.where(valid, lab, state["label"])
+            lt = log_t[:, s]
+            state["seg_colour"] += (torch.exp(state["seg_log_t"]) * -torch.expm1(lt))[:, None] * rgb[:, :, s].T
+            state["seg_log_t"] = (state["seg_log_t"] + lt).clamp_min(LOG_T_FLOOR)
+            v = value[:, s]
+            state["seg_max"] = torch.where(valid, torch.maximum(state["seg_max"], v), state["seg_max"])
+            state["seg_min"] = torch.where(valid, torch.minimum(state["seg_min"], v), state["seg_min"])
+            state["seg_sum"] += v * length[:, s]
+            state["seg_len"] += length[:, s]
+
+    def _close(self, state, rays: torch.Tensor, transfer) -> None:
+        """Composite the open segments of ``rays`` (int indices) behind what the rays hold."""
+        labels = state["label"][rays]
+        for lab in labels.unique().tolist():
+            r = rays[labels == lab]
+            op = self.operator_of(lab)
+            if op is not None:
+                c, a = self._segment(op, state, r, transfer)
+                state["colour"][r], state["alpha"][r] = over((state["colour"][r], state["alpha"][r]), (c, a))
+        for k, fill in (("seg_colour", 0.0), ("seg_log_t", 0.0), ("seg_max", -math.inf), ("seg_min", math.inf),
+                        ("seg_sum", 0.0), ("seg_len", 0.0)):
+            state[k][rays] = fill
+
+    @staticmethod
+    def _segment(op, state, r, transfer):
+        if op.name == "alpha":
+            return state["seg_colour"][r], -torch.expm1(state["seg_log_t"][r])
+        if op.name in ("mip", "minip"):
+            v = state["seg_max" if op.name == "mip" else "seg_min"][r]
+            return classify_profile(v, torch.isfinite(v), transfer)
+        if op.name == "average":
+            n = state["seg_len"][r]
+            return classify_profile(state["seg_sum"][r] / n.clamp_min(1e-30), n > 0, transfer)
+        grey = -torch.expm1(-op.scale * state["seg_sum"][r].clamp_min(0))
+        return grey[:, None].expand(-1, 3).clone(), grey
+
+    def finish(self, state, transfer):
+        open_ = (state["label"] >= 0).nonzero()[:, 0]
+        if len(open_):
+            self._close(state, open_, transfer)
+        return state["colour"], state["alpha"]
+
+
 def classify_profile(value: torch.Tensor, hit: torch.Tensor, transfer) -> tuple[torch.Tensor, torch.Tensor]:
     """Map a reduced profile value ``(R,)`` through the TF: ``(C (R, 3), A (R,))``; rays that
     missed the volume (``hit`` False) are transparent."""
@@ -244,7 +338,7 @@ OPERATORS = {"alpha": Alpha, "mip": MIP, "minip": MinIP, "average": Average, "xr
              "first_hit": FirstHit}
 
 
-def as_compositing(op) -> Compositing:
+def as_compositing(op) -> Compositing:  # noqa: F811 (TwoLevel uses it before this point at call time)
     """A compositing object from a name in :data:`OPERATORS` or an operator instance."""
     if isinstance(op, Compositing):
         return op

@@ -34,6 +34,9 @@ def plan(scene) -> Plan:
     if op.kind == "surface":
         needs |= {"value"}
     fields = set(needs) | {"value"} if op.kind != "per_sample" or "labels" not in needs else set(needs)
+    if op.name == "two_level":
+        fields |= {"value", "labels"}
+        needs |= {"labels"}
     if shaded:
         fields.add("gradient")
     gradient = shaded or "gradient_magnitude" in needs or "curvature" in needs

@@ -45,6 +45,8 @@ class Scene:
         object.__setattr__(self, "background", bg)
         if "labels" in self.transfer.needs and self.volume.labels is None:
             raise ValueError("transfer needs labels but the volume has none (Volume(labels=...))")
+        if self.compositing.name == "two_level" and self.volume.labels is None:
+            raise ValueError("TwoLevel compositing needs a labelled volume (Volume(labels=...))")
 
     def replace(self, **changes) -> "Scene":
         return dataclasses.replace(self, **changes)

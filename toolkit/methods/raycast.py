@@ -84,6 +84,12 @@ def supports(scene, options: RaycastOptions) -> None:
                          "other operators are order-independent")
     if options.order == "back_to_front" and options.early_termination is not None:
         raise ValueError("early_termination needs order='front_to_back' (back to front cannot stop early)")
+    if op.name == "two_level":
+        if not isinstance(tf, TransferFunction1D):
+            raise ValueError("two_level compositing maps region profiles through a 1-D value TF only")
+        if options.order != "front_to_back" or options.skipping is not None or options.early_termination:
+            raise ValueError("two_level compositing supports order='front_to_back' without skipping or "
+                             "early termination only")
     if op.kind in ("profile", "surface") and not isinstance(tf, TransferFunction1D):
         raise ValueError(f"{op.name} compositing maps the profile through a 1-D value TF; "
                          f"{type(tf).__name__} is supported with alpha compositing only")
@@ -148,7 +154,7 @@ def _sampler(scene, opts, pl, stats, dtype):
            dtype)
     sampler = _timed_cached(vol, key, lambda: rec.make_sampler(torch.cat(parts, 0), opts.filter), stats)
     label_sampler = None
-    if "labels" in tf.needs and opts.classification == "post" and per_sample:
+    if ("labels" in tf.needs and opts.classification == "post" and per_sample) or scene.compositing.name == "two_level":
         label_sampler = _timed_cached(vol, ("sampler", "labels", dtype), lambda: rec.GridSampler(
             vol.labels.to(dtype)[None], filter="nearest"), stats)
     return sampler, {n: i for i, n in enumerate(names)}, label_sampler
@@ -467,7 +473,8 @@ class _Context:
                 if b2f:
                     op.accumulate_back_to_front(state, rgb=rgb, log_t=log_t)
                 else:
-                    op.accumulate(state, rgb=rgb, log_t=log_t, value=f.get("value"), length=length)
+                    op.accumulate(state, rgb=rgb, log_t=log_t, value=f.get("value"), length=length,
+                                  labels=f.get("labels"), transfer=self.scene.transfer)
             else:
                 valid = torch.arange(S, device=dev)[None, :] < (end - first)[:, None]
                 op.accumulate(state, value=f["value"], length=length, t=t[0], t_prev=t[1], valid=valid)
