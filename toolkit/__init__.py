@@ -8,6 +8,7 @@ torch.Size([128, 128, 3])
 """
 from .volume import Volume
 from .transfer import (TransferFunction, TransferFunction1D, TransferFunction2D, LabelTransferFunction,
+                       CurvatureTransferFunction, FuzzyTransferFunction, RegionOfInterest, StyleTransferFunction,
                        correct_opacity)
 from .camera import Camera
 from .compositing import Alpha, MIP, MinIP, Average, XRay, FirstHit, TwoLevel
@@ -18,7 +19,8 @@ from .render import render
 from . import scenes, metrics, io, peers, acceleration
 
 __all__ = ["Volume", "TransferFunction", "TransferFunction1D", "TransferFunction2D",
-           "LabelTransferFunction", "correct_opacity", "Camera", "Alpha", "MIP", "MinIP", "Average",
+           "LabelTransferFunction", "CurvatureTransferFunction", "FuzzyTransferFunction", "RegionOfInterest",
+           "StyleTransferFunction", "correct_opacity", "Camera", "Alpha", "MIP", "MinIP", "Average",
            "XRay", "FirstHit", "TwoLevel", "BlinnPhong", "Scene", "RenderResult", "RenderStats", "render",
            "methods", "reconstruction", "scenes", "metrics"]
 __version__ = "0.1.0"

@@ -39,6 +39,6 @@ def plan(scene) -> Plan:
         needs |= {"labels"}
     if shaded:
         fields.add("gradient")
-    gradient = shaded or "gradient_magnitude" in needs or "curvature" in needs
+    gradient = shaded or bool({"gradient_magnitude", "curvature", "normal_eye"} & needs)
     hessian = "curvature" in needs
     return Plan(frozenset(fields), gradient, hessian, shaded, "labels" in needs)

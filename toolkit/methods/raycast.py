@@ -147,6 +147,11 @@ def _sampler(scene, opts, pl, stats, dtype):
         grad = _timed_cached(vol, ("gradient", "central", vol.data.dtype), lambda: rec.grid_gradient(vol), stats)
         names += ["gx", "gy", "gz"]
         parts.append(grad.to(dtype))
+    if pl.hessian:
+        hess = _timed_cached(vol, ("hessian", "central", vol.data.dtype), lambda: rec.grid_hessian(vol), stats)
+        names += ["hxx", "hxy", "hxz", "hyy", "hyz", "hzz"]
+        parts.append(torch.stack([hess[0, 0], hess[0, 1], hess[0, 2], hess[1, 1], hess[1, 2], hess[2, 2]]).to(dtype))
+        stats.ran("hessian")
     if pl.gradient:
         stats.ran("gradient")
     pre = opts.classification in ("pre", "pre_weighted")
@@ -158,6 +163,16 @@ def _sampler(scene, opts, pl, stats, dtype):
         label_sampler = _timed_cached(vol, ("sampler", "labels", dtype), lambda: rec.GridSampler(
             vol.labels.to(dtype)[None], filter="nearest"), stats)
     return sampler, {n: i for i, n in enumerate(names)}, label_sampler
+
+
+def eye_normals(grad: torch.Tensor, camera) -> torch.Tensor:
+    """Unit normals ``(..., 3)`` in eye space (x right, y up, z toward the viewer) from gradients
+    ``(..., 3)``, turned to face the viewer; zero where the gradient vanishes."""
+    axes = torch.tensor([camera.right, camera.up, camera.forward], dtype=grad.dtype, device=grad.device)
+    e = grad @ axes.T
+    e = torch.cat([e[..., :2], -e[..., 2:]], -1)  # z toward the viewer
+    n = e / torch.linalg.vector_norm(e, dim=-1, keepdim=True).clamp_min(1e-12)
+    return torch.where(n[..., 2:] < 0, -n, n)
 
 
 def needs_labels_only(tf, opts) -> bool:
@@ -349,7 +364,8 @@ class _Context:
         """Sample every planned field at sampler coordinates ``g (R, S, 3)`` (consumed: the sampler
         uses it as scratch space)."""
         need_index = self.label_sampler is not None or ("gx" not in self.ch and self.pl.gradient
-                                                        and self.opts.gradient == "filter")
+                                                        and self.opts.gradient == "filter") \
+            or "position" in self.scene.transfer.needs
         index = self.sampler.to_index(g) if need_index else None
         out = self.sampler(g)
         ch = self.ch
@@ -361,6 +377,8 @@ class _Context:
         if self.label_sampler is not None:
             ls = self.label_sampler  # its own coordinate convention
             f["labels"] = ls(index * ls.scale - ls.shift)[0]
+        if index is not None:
+            f["index"] = index
         return f
 
     def _filter_gradient(self, index):
@@ -397,15 +415,29 @@ class _Context:
             table = tf.lookup(f["value"].reshape(-1), log_scale=self.ratio).reshape(4, r, s_)
             return self._shade(table[:3], f, idx), table[3] * length  # ln(1 - α') per world length
         else:
-            extra = {}
-            if "gradient_magnitude" in tf.needs:
-                extra["gradient_magnitude"] = torch.linalg.vector_norm(f["gradient"], dim=0)
-            if "labels" in tf.needs:
-                extra["labels"] = f["labels"]
             value = f.get("value", torch.zeros_like(length))
-            rgba = tf.classify(value, **extra)
+            rgba = tf.classify(value, **self.extra_fields(f, idx))
             rgb, sigma = rgba.movedim(-1, 0)[:3], log_transmittance(rgba[..., 3])
         return self._shade(rgb, f, idx), sigma * (length * self.ratio)
+
+    def extra_fields(self, f, idx) -> dict:
+        """The TF inputs beyond the value, each ``(R, S)`` (curvature: a pair), from sampled fields."""
+        tf = self.scene.transfer
+        out = {}
+        if "gradient_magnitude" in tf.needs:
+            out["gradient_magnitude"] = torch.linalg.vector_norm(f["gradient"], dim=0)
+        if "labels" in tf.needs:
+            out["labels"] = f["labels"]
+        if "curvature" in tf.needs:
+            h = torch.stack([f["hxx"], f["hxy"], f["hxz"], f["hxy"], f["hyy"], f["hyz"], f["hxz"], f["hyz"], f["hzz"]],
+                            -1).reshape(*f["hxx"].shape, 3, 3)
+            out["curvature"] = rec.curvatures_from_derivatives(f["gradient"].movedim(0, -1), h)
+        if "normal_eye" in tf.needs:
+            out["normal_eye"] = eye_normals(f["gradient"].movedim(0, -1), self.scene.camera)
+        if "position" in tf.needs:
+            vol = self.scene.volume
+            out["position"] = vol.index_to_world(f["index"])
+        return out
 
     def _shade(self, rgb, f, idx):
         """Blinn-Phong headlight shading of ``rgb (3, R, S)`` with the sampled gradient."""

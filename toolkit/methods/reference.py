@@ -92,6 +92,16 @@ class _Field:
                                   derivative=tuple(int(a == b) for b in range(3))) for a in range(3)]
         return torch.stack(parts, -1) / self.spacing
 
+    def hessian(self, p):
+        """``(N, 3, 3)``: the analytic field's by central differences, else the grid's (interpolated)."""
+        if self.analytic:
+            h = 1e-3 * self.volume.min_spacing
+            eye = torch.eye(3, dtype=torch.float64) * h
+            rows = [(self.gradient(p + eye[a]) - self.gradient(p - eye[a])) / (2 * h) for a in range(3)]
+            out = torch.stack(rows, -2)
+            return (out + out.transpose(-1, -2)) / 2
+        return rec.hessian(self.volume.to(torch.float64), p, filter=self.opts.filter)
+
     def labels(self, p):
         return rec.sample_index(self.volume.labels.to(torch.float64), self.index(p), filter="nearest")
 
@@ -106,6 +116,13 @@ def _classify(scene, field, p, v, need):
         extra["gradient_magnitude"] = torch.linalg.vector_norm(grad, dim=-1)
     if "labels" in scene.transfer.needs:
         extra["labels"] = field.labels(p)
+    if "curvature" in scene.transfer.needs:
+        extra["curvature"] = rec.curvatures_from_derivatives(grad, field.hessian(p))
+    if "normal_eye" in scene.transfer.needs:
+        from .raycast import eye_normals
+        extra["normal_eye"] = eye_normals(grad, scene.camera)
+    if "position" in scene.transfer.needs:
+        extra["position"] = p
     return scene.transfer.classify(v, **extra), grad
 
 
