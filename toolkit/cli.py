@@ -50,6 +50,10 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--out", default="out/compare")
     c.add_argument("--no-vtk", action="store_true", help="leave out the VTK peer")
 
+    lec = sub.add_parser("lectures", help="run every lecture demo (from a checkout) and write its figures")
+    lec.add_argument("--out", default="out/lectures")
+    lec.add_argument("--quick", action="store_true", help="tiny volumes and images")
+
     b = sub.add_parser("bench", help="the benchmark sweep and its report")
     b.add_argument("--quick", action="store_true", help="tiny settings: under 5 minutes")
     b.add_argument("--out", default="out/bench")
@@ -90,6 +94,17 @@ def _run(args) -> int:
     if args.command == "compare":
         from .bench import compare
         compare(args.scene, size=args.size, width=args.width, out=args.out, vtk=not args.no_vtk)
+        return 0
+    if args.command == "lectures":
+        import importlib.util
+        from pathlib import Path
+        script = Path(__file__).resolve().parent.parent / "lectures" / "run_all.py"
+        if not script.exists():
+            raise ValueError("the lectures live in the repository checkout (lectures/), not in the installed package")
+        spec = importlib.util.spec_from_file_location("lectures_run_all", script)
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+        mod.run_all(args.out, quick=args.quick)
         return 0
     if args.command == "bench":
         from .bench import run_bench
