@@ -1,0 +1,1092 @@
+"""Object-order splatting (Westover 1990/1991; EWA: Zwicker et al. 2001; image-aligned sheets:
+Mueller & Crawfis 1998; post-classified sheets: Mueller, Möller & Crawfis 1999) — lecture slides 44–48.
+
+The volume is modelled as a sum of finite, spherically symmetric kernels (``toolkit.footprint``),
+one per voxel, scaled by the voxel spacing. Every voxel that can contribute is *projected*: its
+kernel's integral along the viewing rays — its **footprint** — is read from a precomputed table and
+spread over the pixels it covers. Nothing loops over voxels or pixels in Python; the loops run over
+chunks of sheets and chunks of voxels, and every voxel-to-pixel contribution is a batched
+``index_add_``.
+
+**Footprint geometry.** With ``S = diag(spacing)`` and ``M`` the Jacobian of the map from world to
+*ray space* ``(column, row, camera depth)`` (constant for orthographic cameras; the local affine
+approximation of the projection at the voxel for perspective ones), the kernel in ray space is
+``k(|B⁻¹ y|)`` with ``B = M S``. Its integral along a ray is the elliptical footprint
+``F(√(δqᵀ Σ⁻¹ δq))``, ``Σ = [B Bᵀ]₂ₓ₂`` (the projected kernel's 2-D covariance up to the kernel's
+variance): circular and the same for every view when the spacing is isotropic and the camera
+orthographic, elliptical otherwise (EWA). Antialiasing adds a pixel-sized Gaussian low-pass to the
+footprint's screen covariance (``σ_k²Σ + pixel_variance·I``; exact for the Gaussian kernel, matched
+in the second moment for the others).
+
+**Opacity (classification="pre").** Each voxel is classified (and pre-shaded with its gradient
+normal). Its opacity ``α`` (per opacity unit distance ``Δ0``) is an extinction ``τ = -ln(1 - α)/Δ0``;
+the voxel adds ``τ·m·w(q)`` to the optical depth of pixel ``q``, where ``w`` is its footprint,
+normalized to sum to 1 over the pixels, and ``m`` the ray-space volume of its cell (``|det M|·det S``,
+the kernel's integral in voxel units carried to pixels × world length), halved on each box face the
+voxel lies on (trapezoid rule). A homogeneous region therefore has the ray caster's Beer–Lambert
+optical depth. Colour accumulates premultiplied by the same weights.
+
+**classification="post"** (the default, like the ray caster's) splats the *value* (and gradient)
+instead: each sheet holds its reconstructed field ``∫f ds / ℓ`` over its path length ``ℓ``; along
+every ray the sheet values are interpolated linearly, classified, shaded and opacity-corrected for
+the length of ray each sample stands for (clipped to the box) — the ray caster's post-classification
+with samples taken from the sheets (Mueller, Möller & Crawfis 1999). Splatted values are
+*prefiltered* so the kernel reconstruction interpolates the voxels instead of blurring them
+(``toolkit.footprint.prefilter``: in 3-D, or within the slices for axis-aligned sheets, whose
+whole-kernel sheets reconstruct the 2-D footprint of a slice). Voxels whose whole kernel
+neighbourhood classifies to zero opacity are never splatted.
+
+**Compositing.** ``alpha``: voxels are grouped into sheets — slices perpendicular to the volume axis
+most parallel to the view (``sheet_mode="axis_aligned"``, Westover's sheet buffer) or slabs parallel
+to the image plane that cut every kernel into footprint slices (``"image_aligned"``, Mueller &
+Crawfis: no popping when the major axis switches). Within a sheet optical depth and premultiplied
+colour add up; the sheets are composited front to back. ``xray`` and ``average`` accumulate the line
+integral ``∫f ds`` order-independently in one buffer (the average divides by the ray's length in the
+box). ``mip`` keeps the running maximum of the sheets' reconstructed values.
+
+**Rasterization.** Where all voxels share one footprint (orthographic cameras) a sheet's voxel
+centres are splatted into the sheet image (at half-pixel cells, quadratic B-spline weights), which
+is then convolved once with the footprint (depthwise ``conv2d``); otherwise every voxel gets its own
+elliptical stamp, evaluated in batches.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+
+from .. import reconstruction as rec
+from ..camera import ray_box
+from ..compositing import LOG_T_FLOOR, MIP, Alpha, Average, XRay, classify_profile, on_background
+from ..footprint import DEFAULT_RADIUS, DEFAULT_SIGMA, KERNELS, FootprintTable, footprint_table, prefilter
+from ..plan import plan as make_plan
+from ..shading import normal_dot_eye
+from ..transfer import TransferFunction1D, log_transmittance
+from . import MethodSpec, register
+
+SHEET_MODES = ("axis_aligned", "image_aligned")
+RASTERIZERS = ("auto", "stamp", "convolve")
+CLASSIFICATIONS = ("post", "pre")
+SUPPORTED_OPERATORS = ("alpha", "mip", "average", "xray")
+_SUPPORTED_TF_FIELDS = frozenset({"value", "gradient_magnitude", "labels"})
+SUPERSAMPLE = 2                 # canvas cells per pixel (per axis) of the shared-footprint convolution
+# per-axis variance (px²) the quadratic B-spline splat into those cells adds: 1/4 cell²
+SPLAT_VARIANCE = 0.25 / SUPERSAMPLE ** 2
+
+
+@dataclass(frozen=True)
+class SplatOptions:
+    """Knobs of the splatter.
+
+    kernel: reconstruction kernel: "gaussian" (truncated), "bspline" (radial cubic B-spline) or
+        "tent" (radial linear); all spherically symmetric, normalized to unit integral in voxel units.
+    radius: kernel support radius in voxel units (None: the kernel's default, 2 for gaussian and
+        bspline, 1.5 for tent).
+    sigma: the Gaussian's standard deviation in voxel units (gaussian only).
+    table_resolution: footprint table samples over the radius (the slice table has twice as many
+        depths); tables are built once per kernel and cached.
+    classification: "post" (splat values and gradients, classify and shade along each ray from
+        the sheets, like the ray caster's default), "pre" (classify and shade every voxel, splat
+        colour and extinction: classic splatting), or None: "post", except "pre" for label transfer
+        functions (labels cannot be interpolated). mip, average and xray always reduce values.
+    prefilter: where values are splatted (classification="post", mip, average, xray), splat
+        coefficients prefiltered so that the kernel reconstruction interpolates the voxel values
+        (exactly, in the DCT-I basis; cached per volume and kernel) instead of blurring them by the
+        kernel; the pre-classified splat of colour and opacity is never prefiltered.
+    sheet_mode: "axis_aligned" (sheet buffers perpendicular to the major viewing axis) or
+        "image_aligned" (slabs parallel to the image plane, kernels cut into footprint slices).
+    sheet_thickness: sheet thickness in units of the smallest voxel spacing; axis-aligned sheets
+        hold ``round(thickness·min_spacing/spacing_axis) >= 1`` voxel slices. None: one slice for
+        axis-aligned sheets, half a voxel for image-aligned slabs.
+    subsamples: classification="post": samples per interval between consecutive sheets along each
+        ray (values interpolated linearly between the sheets).
+    antialiasing: convolve every footprint with a pixel-sized Gaussian (the EWA low-pass) and
+        normalize it over the pixels it covers; False samples the footprint at pixel centres as is
+        (aliasing where footprints shrink below a pixel).
+    pixel_variance: variance of the low-pass in pixels² (0.25: σ = half a pixel).
+    rasterize: "auto" (convolution where the footprint is shared: orthographic cameras, for
+        image-aligned slabs when the Gaussian kernel slices separably; per-voxel stamps elsewhere),
+        "stamp", or "convolve" (orthographic only; image-aligned slabs of non-Gaussian kernels then
+        take the central line's slice fractions for the whole footprint, an approximation).
+    cull: mip / average / xray skip voxels with ``|value| <= cull·max|value|`` (0: exact zeros only).
+        Alpha compositing skips voxels whose classified opacity is zero (pre) or whose whole kernel
+        neighbourhood classifies to zero opacity (post).
+    chunk_entries: voxel-pixel contributions evaluated per batch (memory only, never the image).
+    """
+    kernel: str = "gaussian"
+    radius: float | None = None
+    sigma: float = DEFAULT_SIGMA
+    table_resolution: int = 64
+    classification: str | None = None
+    prefilter: bool = True
+    sheet_mode: str = "axis_aligned"
+    sheet_thickness: float | None = None
+    subsamples: int = 2
+    antialiasing: bool = True
+    pixel_variance: float = 0.25
+    rasterize: str = "auto"
+    cull: float = 1e-4
+    chunk_entries: int = 1 << 21
+
+    def __post_init__(self):
+        if self.kernel not in KERNELS:
+            raise ValueError(f"kernel must be one of {', '.join(KERNELS)}; got {self.kernel!r}")
+        if self.radius is not None and not (math.isfinite(float(self.radius)) and 0.5 <= float(self.radius) <= 16):
+            raise ValueError(f"radius must lie in [0.5, 16] voxels or be None, got {self.radius}")
+        if not (math.isfinite(float(self.sigma)) and float(self.sigma) > 0):
+            raise ValueError(f"sigma must be a positive number of voxels, got {self.sigma}")
+        if self.kernel == "gaussian" and float(self.sigma) > self.support:
+            raise ValueError(f"sigma ({self.sigma}) must not exceed the radius ({self.support})")
+        if isinstance(self.table_resolution, bool) or int(self.table_resolution) != self.table_resolution \
+                or not (4 <= int(self.table_resolution) <= 4096):
+            raise ValueError(f"table_resolution must be an integer in [4, 4096], got {self.table_resolution}")
+        if self.classification is not None and self.classification not in CLASSIFICATIONS:
+            raise ValueError(f"classification must be one of {', '.join(CLASSIFICATIONS)}; "
+                             f"got {self.classification!r}")
+        if self.sheet_mode not in SHEET_MODES:
+            raise ValueError(f"sheet_mode must be one of {', '.join(SHEET_MODES)}; got {self.sheet_mode!r}")
+        if self.sheet_thickness is not None and not (math.isfinite(float(self.sheet_thickness))
+                                                     and float(self.sheet_thickness) > 0):
+            raise ValueError(f"sheet_thickness must be a positive number of voxels or None, "
+                             f"got {self.sheet_thickness}")
+        if isinstance(self.subsamples, bool) or int(self.subsamples) != self.subsamples \
+                or not (1 <= int(self.subsamples) <= 64):
+            raise ValueError(f"subsamples must be an integer in [1, 64], got {self.subsamples}")
+        if not isinstance(self.prefilter, bool):
+            raise ValueError(f"prefilter must be True or False, got {self.prefilter!r}")
+        if not isinstance(self.antialiasing, bool):
+            raise ValueError(f"antialiasing must be True or False, got {self.antialiasing!r}")
+        if not (math.isfinite(float(self.pixel_variance)) and float(self.pixel_variance) >= 0):
+            raise ValueError(f"pixel_variance must be a non-negative number of pixels², got {self.pixel_variance}")
+        if self.rasterize not in RASTERIZERS:
+            raise ValueError(f"rasterize must be one of {', '.join(RASTERIZERS)}; got {self.rasterize!r}")
+        if not (math.isfinite(float(self.cull)) and 0 <= float(self.cull) < 1):
+            raise ValueError(f"cull must lie in [0, 1), got {self.cull}")
+        if int(self.chunk_entries) < 1024:
+            raise ValueError(f"chunk_entries must be at least 1024, got {self.chunk_entries}")
+
+    @property
+    def support(self) -> float:
+        """The kernel's support radius in voxel units (``radius`` or the kernel's default)."""
+        return float(self.radius) if self.radius is not None else DEFAULT_RADIUS[self.kernel]
+
+
+def classification(scene, options: SplatOptions) -> str:
+    """The classification a scene gets: the option, or for None "post" ("pre" for label TFs)."""
+    if options.classification is not None:
+        return options.classification
+    return "pre" if "labels" in scene.transfer.needs else "post"
+
+
+def supports(scene, options: SplatOptions) -> None:
+    op, tf = scene.compositing, scene.transfer
+    if not isinstance(op, (Alpha, MIP, Average, XRay)):
+        raise ValueError(f"splat supports {', '.join(SUPPORTED_OPERATORS)} compositing, not {op.name!r} "
+                         f"(a footprint cannot locate a first hit or a minimum; use method='raycast')")
+    if op.kind == "profile" and not isinstance(tf, TransferFunction1D):
+        raise ValueError(f"{op.name} compositing maps the profile through a 1-D value TF; "
+                         f"{type(tf).__name__} is supported with alpha compositing only")
+    extra = set(tf.needs) - _SUPPORTED_TF_FIELDS
+    if extra:
+        raise ValueError(f"splat classifies from {', '.join(sorted(_SUPPORTED_TF_FIELDS))}; "
+                         f"this transfer function needs {', '.join(sorted(extra))}")
+    if isinstance(op, Alpha) and classification(scene, options) == "post" and "labels" in tf.needs:
+        raise ValueError("classification='post' reconstructs values and gradients; a label transfer "
+                         "function needs classification='pre' (labels cannot be interpolated)")
+    if options.rasterize == "convolve":
+        if not scene.camera.orthographic:
+            raise ValueError("rasterize='convolve' needs one shared footprint: an orthographic camera "
+                             "(perspective footprints differ per voxel; use 'stamp' or 'auto')")
+
+
+# -- view-independent precomputation (cached on the volume / per kernel) ----------------------------
+def _cached(volume, key, build, stats):
+    """``volume.cached`` that adds a first-time build to ``stats.precompute_seconds``."""
+    if volume.is_cached(key):
+        return volume.cached(key, build)
+    t0 = time.perf_counter()
+    value = volume.cached(key, build)
+    stats.precompute_seconds += time.perf_counter() - t0
+    return value
+
+
+def _table(opts: SplatOptions, stats) -> FootprintTable:
+    t0 = time.perf_counter()
+    table, fresh = footprint_table(opts.kernel, opts.support, opts.sigma, int(opts.table_resolution))
+    if fresh:
+        stats.precompute_seconds += time.perf_counter() - t0
+    return table
+
+
+@dataclass
+class _Voxels:
+    """The voxels a frame may splat, ``N`` of them, in flat grid order.
+
+    ``flat (N,)`` int64 indices into ``data.reshape(-1)``; ``ijk (N, 3)`` int64 ``(i, j, k)`` =
+    ``(z, y, x)`` indices; ``world (N, 3)`` float64 positions; ``trapezoid (N,)`` cell weights (1/2 per
+    box face the voxel lies on); ``value (N,)``; pre-classified: ``rgb (N, 3)`` and ``log_t (N,)`` =
+    ``ln(1 - α)`` per opacity unit distance; ``gradient (N, 3)`` where the plan needs it.
+    """
+    flat: torch.Tensor
+    ijk: torch.Tensor
+    world: torch.Tensor
+    trapezoid: torch.Tensor
+    value: torch.Tensor
+    rgb: torch.Tensor | None = None
+    log_t: torch.Tensor | None = None
+    gradient: torch.Tensor | None = None
+
+    def __len__(self) -> int:
+        return self.flat.numel()
+
+
+def _make_voxels(volume, keep: torch.Tensor, dtype, values: torch.Tensor | None = None) -> _Voxels:
+    flat = keep.reshape(-1).nonzero()[:, 0]
+    d, h, w = volume.shape
+    i, j, k = flat // (h * w), (flat // w) % h, flat % w
+    ijk = torch.stack([i, j, k], 1)
+    sp = torch.tensor(volume.spacing, dtype=torch.float64, device=flat.device)
+    org = torch.tensor(volume.origin, dtype=torch.float64, device=flat.device)
+    world = org + ijk.flip(1).to(torch.float64) * sp
+    trap = torch.ones(flat.numel(), dtype=dtype, device=flat.device)
+    for idx, n in zip((i, j, k), (d, h, w)):
+        if n > 1:
+            trap = torch.where((idx == 0) | (idx == n - 1), trap * 0.5, trap)
+    value = (volume.data if values is None else values).reshape(-1)[flat].to(dtype)
+    return _Voxels(flat, ijk, world, trap, value)
+
+
+def _tf_fields(volume, tf) -> dict:
+    fields = {}
+    if "gradient_magnitude" in tf.needs:
+        fields["gradient_magnitude"] = torch.linalg.vector_norm(rec.grid_gradient(volume), dim=0)
+    if "labels" in tf.needs:
+        fields["labels"] = volume.labels
+    return fields
+
+
+def _pre_voxels(volume, tf, dtype) -> _Voxels:
+    """Pre-classified voxels with non-zero opacity."""
+    rgba = tf.classify(volume.data.to(torch.float64), **_tf_fields(volume, tf))   # (D, H, W, 4)
+    vox = _make_voxels(volume, rgba[..., 3] > 0, dtype)
+    flat_rgba = rgba.reshape(-1, 4)[vox.flat]
+    vox.rgb = flat_rgba[:, :3].to(dtype).contiguous()
+    vox.log_t = log_transmittance(flat_rgba[:, 3]).to(dtype)
+    return vox
+
+
+def _neighbourhood_range(data: torch.Tensor, reach: int):
+    """Min and max of ``data (D, H, W)`` over the ``(2·reach + 1)³`` box around every voxel."""
+    x = data[None, None]
+    hi, lo = x, -x
+    for k in ((2 * reach + 1, 1, 1), (1, 2 * reach + 1, 1), (1, 1, 2 * reach + 1)):
+        pad = tuple(s // 2 for s in k)
+        hi = F.max_pool3d(hi, k, stride=1, padding=pad)
+        lo = F.max_pool3d(lo, k, stride=1, padding=pad)
+    return -lo[0, 0], hi[0, 0]
+
+
+def _post_voxels(volume, tf, radius: float, dtype, coeffs: torch.Tensor) -> _Voxels:
+    """Voxels that can change a visible reconstructed value: their coefficient is non-zero and the
+    coefficients within twice the kernel radius (everything reconstructed wherever their kernel
+    reaches) span a range — widened to 0, which is what dropping voxels pulls towards — where the
+    transfer function has non-zero opacity. What is culled only ever lands on points that classify
+    to zero opacity (up to the kernel's partition-of-unity ripple)."""
+    reach = int(math.ceil(2 * radius))
+    lo, hi = _neighbourhood_range(coeffs, reach)
+    lo, hi = lo.clamp_max(0), hi.clamp_min(0)
+    visible = _visible_in_range(tf, lo, hi)
+    zero = torch.zeros((), dtype=coeffs.dtype, device=coeffs.device)
+    zero_visible = bool(_visible_in_range(tf, zero, zero))
+    keep = visible & ((coeffs != 0) | zero_visible)
+    return _make_voxels(volume, keep, dtype, coeffs)
+
+
+def _visible_in_range(tf, lo: torch.Tensor, hi: torch.Tensor) -> torch.Tensor:
+    """Whether the transfer function has non-zero opacity somewhere in ``[lo, hi]`` (same shape).
+
+    A piecewise-linear 1-D TF is positive exactly on the segments next to its positive nodes (and
+    beyond its ends if those are positive), so the test is a few interval overlaps; other TFs answer
+    through their ``max_opacity_in_range``."""
+    if not isinstance(tf, TransferFunction1D):
+        out = tf.max_opacity_in_range(lo.reshape(-1).to(torch.float64), hi.reshape(-1).to(torch.float64))
+        return out.reshape(lo.shape) > 0
+    pts = tf.points.tolist()
+    xs, alphas = [p[0] for p in pts], [p[4] for p in pts]
+    segments = []
+    if alphas[0] > 0:
+        segments.append((-math.inf, xs[0]))
+    if alphas[-1] > 0:
+        segments.append((xs[-1], math.inf))
+    for i in range(len(xs) - 1):            # the TF's nodes, not voxels
+        if alphas[i] > 0 or alphas[i + 1] > 0:
+            segments.append((xs[i], xs[i + 1]))
+    for i, a in enumerate(alphas):
+        if a > 0:
+            segments.append((xs[i], xs[i]))
+    out = torch.zeros(lo.shape, dtype=torch.bool, device=lo.device)
+    for s_lo, s_hi in segments:
+        out |= (lo <= s_hi) & (hi >= s_lo)
+    return out
+
+
+def _profile_voxels(volume, cull: float, dtype, coeffs: torch.Tensor) -> _Voxels:
+    """Voxels whose coefficient is not negligible (``|c| > cull·max|c|``)."""
+    mag = coeffs.abs()
+    top = float(mag.max())
+    keep = mag > cull * top if top > 0 else torch.zeros_like(mag, dtype=torch.bool)
+    return _make_voxels(volume, keep, dtype, coeffs)
+
+
+def _coefficients(volume, opts: SplatOptions, table: FootprintTable, dims, stats) -> torch.Tensor:
+    """The values splatted: the data, or its prefiltered coefficients over ``dims`` (cached)."""
+    if not opts.prefilter:
+        return volume.data
+    key = ("splat_prefilter", table.kernel, table.radius, table.sigma, tuple(dims), volume.data.dtype)
+    return _cached(volume, key, lambda: prefilter(volume.data, table, tuple(dims)), stats)
+
+
+# -- footprint geometry -----------------------------------------------------------------------------
+@dataclass
+class Geometry:
+    """Per-voxel screen geometry of the footprints, float64; orthographic fields are shared by all
+    voxels and stored once (leading dimension 1).
+
+    ``q (N, 2)``: projected centre (column, row); ``z (N,)``: camera depth; ``cov (N, 2, 2)``: ``Σ``,
+    the footprint's shape in pixels² per voxel unit² (points at index distance ``r`` from the line
+    through the centre lie on ``δqᵀΣ⁻¹δq = r²``); ``shear (N, 2)``: camera depth of a footprint line's
+    midpoint per pixel offset; ``depth_scale (N,)``: voxel units per unit of camera depth along a
+    ray; ``depth_extent (N,)``: camera-depth half-extent of the kernel per voxel unit of radius;
+    ``mass (N,)``: the cell's ray-space volume ``|det M|·det S / cos θ`` (pixels² × world length).
+    """
+    q: torch.Tensor
+    z: torch.Tensor
+    cov: torch.Tensor
+    shear: torch.Tensor
+    depth_scale: torch.Tensor
+    depth_extent: torch.Tensor
+    mass: torch.Tensor
+
+    def rows(self, name: str, idx):
+        t = getattr(self, name)
+        return t if t.shape[0] == 1 and name not in ("q", "z") else t[idx]
+
+
+def project_footprints(camera, spacing, world: torch.Tensor) -> Geometry:
+    """The EWA geometry of voxel kernels at world points ``world (N, 3)`` (float64) for ``camera``.
+
+    ``spacing`` ``(sx, sy, sz)`` scales the unit kernel. Ray space is (pixel column, pixel row,
+    camera depth); its Jacobian ``M`` (constant for orthographic cameras) maps the kernel's world
+    covariance ``R S² Rᵀ`` (camera axes ``R``) to ``P = M R S² Rᵀ Mᵀ``, whose blocks give the rest.
+    """
+    dev = world.device
+    view = camera.view_matrix(torch.float64, dev)
+    rot = view[:3, :3]
+    cam = world @ rot.T + view[:3, 3]
+    f = camera.height / (2 * camera.half_height)
+    cx, cy = (camera.width - 1) / 2, (camera.height - 1) / 2
+    s2 = torch.tensor(spacing, dtype=torch.float64, device=dev) ** 2
+    wcov = (rot * s2) @ rot.T
+    x, y, z = cam.unbind(-1)
+    if camera.orthographic:
+        q = torch.stack([f * x + cx, -f * y + cy], -1)
+        jac = torch.diag(torch.tensor([f, -f, 1.0], dtype=torch.float64, device=dev))[None]
+        cos = torch.ones(1, dtype=torch.float64, device=dev)
+    else:
+        zs = z.clamp_min(1e-12)
+        q = torch.stack([f * x / zs + cx, -f * y / zs + cy], -1)
+        jac = torch.zeros(len(world), 3, 3, dtype=torch.float64, device=dev)
+        jac[:, 0, 0] = f / zs
+        jac[:, 0, 2] = -f * x / zs ** 2
+        jac[:, 1, 1] = -f / zs
+        jac[:, 1, 2] = f * y / zs ** 2
+        jac[:, 2, 2] = 1.0
+        cos = zs / torch.linalg.vector_norm(cam, dim=-1).clamp_min(1e-12)
+    p = jac @ wcov @ jac.transpose(1, 2)                 # (N, 3, 3) = B Bᵀ
+    cov = p[:, :2, :2]
+    det = cov[:, 0, 0] * cov[:, 1, 1] - cov[:, 0, 1] ** 2
+    inv = torch.stack([torch.stack([cov[:, 1, 1], -cov[:, 0, 1]], -1),
+                       torch.stack([-cov[:, 0, 1], cov[:, 0, 0]], -1)], -2) / det[:, None, None]
+    pz = p[:, :2, 2]
+    shear = (inv @ pz[:, :, None])[:, :, 0]
+    schur = (p[:, 2, 2] - (pz * shear).sum(-1)).clamp_min(1e-300)
+    mass = torch.sqrt(det * schur) / cos
+    return Geometry(q, z, cov, shear, 1.0 / torch.sqrt(schur), torch.sqrt(p[:, 2, 2]), mass)
+
+
+def screen_conic(cov: torch.Tensor, table: FootprintTable, extra_variance: float):
+    """The footprint ellipse after adding ``extra_variance`` px² (the low-pass) to its covariance.
+
+    Returns the conic ``(a, b, c)`` of ``A' = σ_k²(σ_k²Σ + v·I)⁻¹`` (the filtered footprint is
+    ``F(√(δqᵀA'δq))``, ``δqᵀA'δq = a·dx² + 2b·dx·dy + c·dy²``), the support's bounding half-widths
+    ``(hx, hy)`` in pixels and ``√det A'`` (the footprint's continuous normalization), each ``(N,)``.
+    """
+    var = table.variance
+    s00 = var * cov[:, 0, 0] + extra_variance
+    s11 = var * cov[:, 1, 1] + extra_variance
+    s01 = var * cov[:, 0, 1]
+    det = s00 * s11 - s01 * s01
+    a, b, c = var * s11 / det, -var * s01 / det, var * s00 / det
+    rad = table.radius / math.sqrt(var)
+    return (a, b, c), (rad * torch.sqrt(s00), rad * torch.sqrt(s11)), var / torch.sqrt(det)
+
+
+# -- the frame --------------------------------------------------------------------------------------
+class _Frame:
+    """What one frame shares: the scene, options, footprint table, geometry, rays, counters."""
+
+    def __init__(self, scene, opts: SplatOptions, table: FootprintTable, geom: Geometry, dtype, device):
+        self.scene, self.opts, self.table, self.geom = scene, opts, table, geom
+        self.cam, self.vol = scene.camera, scene.volume
+        self.h, self.w = scene.camera.height, scene.camera.width
+        self.dtype, self.device = dtype, device
+        self.entries = 0
+        self.pairs = 0
+        self.convolutions = 0
+        self.n_sheets = 1
+        self.window = None      # a fixed pixel window for every sheet chunk, or None: per chunk
+        self._rays = None
+
+    @property
+    def rays(self):
+        """Per pixel ``origin, direction (H, W, 3)``, ``t_near, t_far (H, W)`` (box), float64."""
+        if self._rays is None:
+            origins, dirs = self.cam.rays(dtype=torch.float64, device=self.device)
+            lo, hi = self.vol.bounds
+            t0, t1 = ray_box(origins.reshape(-1, 3), dirs.reshape(-1, 3), lo, hi)
+            t0 = t0.clamp_min(self.cam.near)
+            self._rays = (origins, dirs, t0.reshape(self.h, self.w), t1.reshape(self.h, self.w))
+        return self._rays
+
+    def box_length(self) -> torch.Tensor:
+        """Length ``(H, W)`` of every pixel's ray inside the volume box (float64)."""
+        _, _, t0, t1 = self.rays
+        return (t1 - t0).clamp_min(0)
+
+    def use_convolution(self, ordered: bool) -> bool:
+        """Whether footprints go through the shared-stamp convolution: orthographic cameras (one
+        footprint for all voxels); for image-aligned slabs also a separable slicing (a Gaussian
+        kernel whose footprint lines all have their midpoint at the voxel's depth: no shear)."""
+        mode = self.opts.rasterize
+        if mode == "stamp" or not self.cam.orthographic:
+            return False
+        if mode == "convolve" or not ordered or self.opts.sheet_mode == "axis_aligned":
+            return True
+        return self.opts.kernel == "gaussian" and float(self.geom.shear.abs().max()) < 1e-9
+
+    def low_pass(self, convolve: bool) -> float:
+        """Variance (px²) added to the footprints: the low-pass, less what the convolution path's
+        B-spline splat adds already."""
+        if not self.opts.antialiasing:
+            return 0.0
+        v = float(self.opts.pixel_variance)
+        return max(v - SPLAT_VARIANCE, 0.0) if convolve else v
+
+    # -- per-voxel stamps -------------------------------------------------------------------------
+    def stamps(self, q, conic, half, amp, window, geometry: bool = False):
+        """Footprint weights of voxels centred at ``q (N, 2)`` on the pixels of ``window = (r0, r1,
+        c0, c1)``, evaluated over a ``(2·hy + 1) × (2·hx + 1)`` box of ``K`` offsets per voxel.
+
+        ``conic``: ``(a, b, c)`` each ``(N,)``; ``amp (N,)``: ``√det A'``, the continuous
+        normalization used without antialiasing (with it, each footprint is normalized to sum 1 over
+        its whole box, pixels outside the window included). Returns the ``E`` non-zero entries inside
+        the window: voxel (row of ``q``) ``(E,)``, local pixel index ``(E,)``, weight ``(E,)``, and with
+        ``geometry`` the offsets ``dx, dy (E,)`` from the centre and the squared index distance
+        ``r2 (E,)``.
+
+        The squared distance ``δqᵀA'δq`` of all ``N·K`` pairs is one matrix product: with the centre
+        offset ``f = round(q) - q`` and the box offset ``o``, ``δq = f + o`` expands into per-voxel
+        coefficients ``(N, 6)`` times per-offset monomials ``(6, K)``.
+        """
+        r0, r1, c0, c1 = window
+        hx, hy = half
+        dt, dev = self.dtype, self.device
+        oyy, oxx = torch.meshgrid(torch.arange(-hy, hy + 1, device=dev), torch.arange(-hx, hx + 1, device=dev),
+                                  indexing="ij")
+        oxx, oyy = oxx.reshape(-1), oyy.reshape(-1)
+        k = oxx.numel()
+        ix, iy = torch.round(q[:, 0]), torch.round(q[:, 1])
+        fx, fy = (ix - q[:, 0]).to(dt), (iy - q[:, 1]).to(dt)
+        a, b, c = (t.to(dt) for t in conic)
+        ox, oy = oxx.to(dt), oyy.to(dt)
+        coef = torch.stack([a * fx * fx + 2 * b * fx * fy + c * fy * fy, 2 * (a * fx + b * fy),
+                            2 * (b * fx + c * fy), a, 2 * b, c], 1)                      # (N, 6)
+        mono = torch.stack([torch.ones_like(ox), ox, oy, ox * ox, ox * oy, oy * oy], 0)  # (6, K)
+        r2 = coef @ mono                                                                  # (N, K)
+        wgt = self.table.squared_lookup(r2)
+        if self.opts.antialiasing:
+            wgt = wgt / wgt.sum(1, keepdim=True).clamp_min(1e-30)
+        else:
+            wgt = wgt * amp.to(dt)[:, None]
+        ixl, iyl = ix.to(torch.int64), iy.to(torch.int64)
+        keep = wgt > 0
+        clipped = (int(ixl.min()) - hx < c0 or int(ixl.max()) + hx >= c1 or
+                   int(iyl.min()) - hy < r0 or int(iyl.max()) + hy >= r1) if len(q) else False
+        if clipped:   # some boxes reach past the window: test the pixels themselves
+            col = ixl[:, None] + oxx[None]
+            row = iyl[:, None] + oyy[None]
+            keep &= (col >= c0) & (col < c1) & (row >= r0) & (row < r1)
+        ent = keep.reshape(-1).nonzero()[:, 0]
+        vi = torch.div(ent, k, rounding_mode="floor")
+        ki = ent - vi * k
+        width = c1 - c0
+        base = (iyl - r0) * width + (ixl - c0)
+        pix = base.index_select(0, vi) + (oyy * width + oxx).index_select(0, ki)
+        self.entries += ent.numel()
+        out = (vi, pix, wgt.reshape(-1).index_select(0, ent))
+        if geometry:
+            out += (fx.index_select(0, vi) + ox.index_select(0, ki), fy.index_select(0, vi) + oy.index_select(0, ki),
+                    r2.reshape(-1).index_select(0, ent))
+        return out
+
+    def conic_for(self, idx, convolve: bool):
+        """Conic, integer half-widths and amplitude of the (filtered) footprints of voxels ``idx``."""
+        cov = self.geom.rows("cov", idx)
+        conic, (hxw, hyw), amp = screen_conic(cov, self.table, self.low_pass(convolve))
+        cap = self.h + self.w
+        hx = int(min(math.ceil(float(hxw.max())), cap)) if hxw.numel() else 0
+        hy = int(min(math.ceil(float(hyw.max())), cap)) if hyw.numel() else 0
+        return conic, (hx, hy), amp
+
+
+def _window(q: torch.Tensor, hx: float, hy: float, h: int, w: int):
+    """Pixel rows/columns ``(r0, r1, c0, c1)`` the footprints of voxels at ``q (N, 2)`` can touch."""
+    if q.numel() == 0:
+        return 0, 0, 0, 0
+    c0 = max(int(math.floor(float(q[:, 0].min()) - hx)) - 1, 0)
+    c1 = min(int(math.ceil(float(q[:, 0].max()) + hx)) + 2, w)
+    r0 = max(int(math.floor(float(q[:, 1].min()) - hy)) - 1, 0)
+    r1 = min(int(math.ceil(float(q[:, 1].max()) + hy)) + 2, h)
+    return r0, max(r1, r0), c0, max(c1, c0)
+
+
+def _expand(t: torch.Tensor, n: int) -> torch.Tensor:
+    return t.expand(n, *t.shape[1:]) if t.shape[0] == 1 else t
+
+
+# -- splatting into sheet buffers -------------------------------------------------------------------
+def _splat(frame: _Frame, idx, local, n: int, vals, ordered: bool):
+    """Splat voxels ``idx (N,)`` into ``n`` sheet buffers by their local sheet index ``local (N,)``:
+    channel values ``vals (N, C)`` × the voxel's mass × its footprint. Returns the buffers
+    ``(C, n, h, w)`` over the window ``(r0, r1, c0, c1)`` they cover (``frame.window`` if set)."""
+    if frame.use_convolution(ordered):
+        return _splat_convolve(frame, idx, local, n, vals)
+    return _splat_stamps(frame, idx, local, n, vals)
+
+
+def _splat_stamps(frame: _Frame, idx, local, n, vals):
+    """Per-voxel elliptical stamps, in batches of ``chunk_entries`` voxel-pixel pairs."""
+    dt = frame.dtype
+    q = frame.geom.q[idx]
+    conic, (hx, hy), amp = frame.conic_for(idx, False)
+    window = frame.window or _window(q, hx, hy, frame.h, frame.w)
+    r0, r1, c0, c1 = window
+    hw = (r1 - r0) * (c1 - c0)
+    chans = vals.shape[1]
+    buf = torch.zeros(chans, n * hw, dtype=dt, device=frame.device)
+    count = len(idx)
+    if hw and count:
+        conic = tuple(_expand(t, count) for t in conic)
+        amp = _expand(amp, count)
+        scaled = (vals * _expand(frame.geom.rows("mass", idx), count).to(dt)[:, None]).T.contiguous()
+        step = max(1, int(frame.opts.chunk_entries) // ((2 * hx + 1) * (2 * hy + 1)))
+        for s in range(0, count, step):
+            e = min(s + step, count)
+            vi, pix, wgt = frame.stamps(q[s:e], tuple(t[s:e] for t in conic), (hx, hy), amp[s:e], window)
+            vi = vi + s
+            flat = pix + local.index_select(0, vi) * hw
+            for ch in range(chans):
+                buf[ch].index_add_(0, flat, wgt * scaled[ch].index_select(0, vi))
+    return buf.reshape(chans, n, r1 - r0, c1 - c0), window
+
+
+def _quadratic_bspline(d: torch.Tensor):
+    """Weights of the quadratic B-spline at offsets ``-1, 0, 1`` from the nearest cell, for
+    positions ``d (N,)`` in ``[-1/2, 1/2]`` relative to it: three ``(N,)`` tensors summing to 1."""
+    return (0.5 * (0.5 - d) ** 2, 0.75 - d * d, 0.5 * (0.5 + d) ** 2)
+
+
+def _splat_convolve(frame: _Frame, idx, local, n, vals):
+    """Shared footprint: splat the voxel centres into sheet canvases at half-pixel resolution with
+    quadratic B-spline weights, then one depthwise ``conv2d`` (stride 2: evaluated at the pixel
+    centres only) of every canvas with the footprint sampled at half-pixel offsets.
+
+    Splatting bilinearly at the pixel resolution itself makes each footprint the linear
+    interpolant of a pixel-sampled kernel, whose lattice sums ripple by ~4 % where voxels project
+    about a pixel apart (homogeneous regions show moiré); half-pixel cells and the smoother
+    B-spline bring that to ~0.2 %. The low-pass is reduced by the variance the B-spline adds
+    (``(1/4)·(1/2)²`` px²)."""
+    dt = frame.dtype
+    q = frame.geom.q[idx]
+    conic, (px, py), _ = frame.conic_for(idx[:1], True)
+    window = frame.window or _window(q, px, py, frame.h, frame.w)
+    r0, r1, c0, c1 = window
+    chans = vals.shape[1]
+    if r1 <= r0 or c1 <= c0 or len(idx) == 0:
+        return torch.zeros(chans, n, r1 - r0, c1 - c0, dtype=dt, device=frame.device), window
+    sub = SUPERSAMPLE
+    kx, ky = sub * px, sub * py                                        # kernel half-widths (canvas cells)
+    a, b, c = (float(t[0]) / sub ** 2 for t in conic)
+    kernel = frame.table.stamp((a, b, c), (kx, ky), normalize=True).to(dtype=dt, device=frame.device) * sub ** 2
+    hc, wc = sub * (r1 - r0 - 1) + 1 + 2 * ky, sub * (c1 - c0 - 1) + 1 + 2 * kx
+    size = hc * wc
+    buf = torch.zeros(chans, n * size + 1, dtype=dt, device=frame.device)
+    x = ((q[:, 0] - c0) * sub + kx).to(dt)
+    y = ((q[:, 1] - r0) * sub + ky).to(dt)
+    xi, yi = torch.round(x), torch.round(y)
+    wx, wy = _quadratic_bspline(x - xi), _quadratic_bspline(y - yi)
+    xi, yi = xi.to(torch.int64), yi.to(torch.int64)
+    scaled = (vals * float(frame.geom.mass[0])).T.contiguous()
+    base = local * size
+    for ddy in (-1, 0, 1):
+        yy = yi + ddy
+        for ddx in (-1, 0, 1):
+            xx = xi + ddx
+            wb = wx[ddx + 1] * wy[ddy + 1]
+            ok = (xx >= 0) & (xx < wc) & (yy >= 0) & (yy < hc)
+            flat = torch.where(ok, base + yy * wc + xx, torch.full_like(xx, n * size))
+            for ch in range(chans):
+                buf[ch].index_add_(0, flat, wb * scaled[ch])
+    frame.entries += 9 * len(idx)
+    canvas = buf[:, :-1].reshape(1, chans * n, hc, wc)
+    weight = kernel[None, None].expand(chans * n, 1, *kernel.shape).contiguous()
+    out = F.conv2d(canvas, weight, stride=sub, groups=chans * n)
+    frame.convolutions += n
+    return out.reshape(chans, n, r1 - r0, c1 - c0), window
+
+
+# -- sheets -----------------------------------------------------------------------------------------
+def major_axis(camera, volume) -> tuple[int, bool]:
+    """The world axis (0 = x, 1 = y, 2 = z) most parallel to the view, and whether the view runs
+    along it in the positive direction (perspective: the direction from the eye to the centre)."""
+    view = torch.tensor(camera.forward, dtype=torch.float64) if camera.orthographic \
+        else volume.center - torch.tensor(camera.eye, dtype=torch.float64)
+    axis = int(view.abs().argmax())
+    return axis, float(view[axis]) > 0
+
+
+class _AxisSheets:
+    """Westover's sheet buffers: voxel slices perpendicular to the major viewing axis, ``per``
+    slices to a sheet, ranked front to back; every voxel's whole kernel goes to its sheet."""
+
+    def __init__(self, frame: _Frame, vox: _Voxels, idx):
+        vol = frame.vol
+        self.frame = frame
+        self.axis, self.ascending = major_axis(frame.cam, vol)
+        self.n_axis = vol.dims[self.axis]
+        thickness = 1.0 if frame.opts.sheet_thickness is None else float(frame.opts.sheet_thickness)
+        self.per = max(1, int(round(thickness * vol.min_spacing / vol.spacing[self.axis])))
+        self.count = (self.n_axis + self.per - 1) // self.per
+        sheet = vox.ijk[idx, 2 - self.axis] // self.per
+        rank = sheet if self.ascending else self.count - 1 - sheet
+        self.rank, order = torch.sort(rank, stable=True)
+        self.order = idx[order]
+
+    def chunks(self, vals_all, chans: int):
+        """Yield ``(buffers (C, n, h, w), window, s0, s1)`` for chunks of sheets, front to back."""
+        frame = self.frame
+        per_chunk = _sheets_per_chunk(frame, chans)
+        for s0 in range(0, self.count, per_chunk):
+            s1 = min(s0 + per_chunk, self.count)
+            lo = int(torch.searchsorted(self.rank, torch.tensor(s0, device=self.rank.device)))
+            hi = int(torch.searchsorted(self.rank, torch.tensor(s1, device=self.rank.device)))
+            idx = self.order[lo:hi]
+            buf, window = _splat(frame, idx, self.rank[lo:hi] - s0, s1 - s0, vals_all[idx], True)
+            yield buf, window, s0, s1
+
+    def _slices(self, s0, s1):
+        rank = torch.arange(s0, s1, dtype=torch.float64, device=self.frame.device)
+        sheet = rank if self.ascending else self.count - 1 - rank
+        i0 = sheet * self.per
+        i1 = torch.clamp(i0 + self.per, max=float(self.n_axis)) - 1
+        return i0, i1
+
+    def path(self, s0: int, s1: int, window) -> torch.Tensor:
+        """Each pixel's path length ``(n, h, w)`` across sheets ``s0 .. s1-1`` (unclipped): what the
+        sheet's kernels integrate to along the ray for a field of ones."""
+        r0, r1, c0, c1 = window
+        d_a = self.frame.rays[1][r0:r1, c0:c1, self.axis].abs().clamp_min(1e-12)
+        i0, i1 = self._slices(s0, s1)
+        return ((i1 - i0 + 1) * self.frame.vol.spacing[self.axis])[:, None, None] / d_a[None]
+
+    def crossings(self, s0: int, s1: int, window) -> torch.Tensor:
+        """Ray parameter ``t (n, h, w)`` where each pixel's ray crosses each sheet's centre plane."""
+        r0, r1, c0, c1 = window
+        origins, dirs = (t[r0:r1, c0:c1, self.axis] for t in self.frame.rays[:2])
+        i0, i1 = self._slices(s0, s1)
+        plane = self.frame.vol.origin[self.axis] + (i0 + i1) / 2 * self.frame.vol.spacing[self.axis]
+        safe = torch.where(dirs.abs() > 1e-12, dirs, torch.full_like(dirs, 1e-12))
+        return (plane[:, None, None] - origins[None]) / safe[None]
+
+
+class _ImageSheets:
+    """Mueller & Crawfis's image-aligned sheets: slabs of camera depth ``Δ`` parallel to the image
+    plane; a kernel is cut by the slab boundaries, and each slab receives the footprint slice
+    ``F(r)·(C(r, ζ₁) - C(r, ζ₀))`` of every footprint line crossing it."""
+
+    def __init__(self, frame: _Frame, vox: _Voxels, idx):
+        self.frame = frame
+        geom, table = frame.geom, frame.table
+        thickness = 0.5 if frame.opts.sheet_thickness is None else float(frame.opts.sheet_thickness)
+        self.delta = thickness * frame.vol.min_spacing
+        z = geom.z[idx]
+        ext = table.radius * geom.rows("depth_extent", idx)
+        self.z0 = float((z - ext).min()) if len(z) else 0.0
+        k_lo = torch.floor((z - ext - self.z0) / self.delta).to(torch.int64)
+        k_hi = torch.floor((z + ext - self.z0) / self.delta).to(torch.int64)
+        self.count = int(k_hi.max()) + 1 if len(z) else 0
+        self.span = int((k_hi - k_lo).max()) + 1 if len(z) else 1
+        self.k_lo, order = torch.sort(k_lo, stable=True)
+        self.k_hi = k_hi[order]
+        self.order = idx[order]
+
+    def chunks(self, vals_all, chans: int):
+        frame = self.frame
+        per_chunk = _sheets_per_chunk(frame, chans)
+        for s0 in range(0, self.count, per_chunk):
+            s1 = min(s0 + per_chunk, self.count)
+            lo = int(torch.searchsorted(self.k_lo, torch.tensor(s0 - self.span + 1, device=self.k_lo.device)))
+            hi = int(torch.searchsorted(self.k_lo, torch.tensor(s1, device=self.k_lo.device)))
+            idx = self.order[lo:hi]
+            if frame.use_convolution(True):
+                buf, window = self._splat_separable(idx, self.k_lo[lo:hi], s0, s1, vals_all[idx])
+            else:
+                buf, window = self._splat(idx, self.k_lo[lo:hi], self.k_hi[lo:hi], s0, s1, vals_all[idx])
+            yield buf, window, s0, s1
+
+    def _splat_separable(self, idx, k_lo, s0, s1, vals):
+        """Orthographic slabs with a separable slicing: every slab a voxel overlaps receives its
+        shared footprint scaled by the fraction of the kernel's central line inside the slab, so the
+        slabs go through the splat-and-convolve path (exact for an untruncated Gaussian,
+        whose footprint lines are all the same Gaussian in depth)."""
+        frame, table, dt = self.frame, self.frame.table, self.frame.dtype
+        geom = frame.geom
+        count = len(idx)
+        j = torch.arange(self.span, device=frame.device)
+        slab = k_lo[:, None] + j[None]                                              # (N, J)
+        ds = float(geom.depth_scale[0])
+        zrel = (geom.z[idx] - self.z0)[:, None]
+        zeta = (slab.to(torch.float64) * self.delta - zrel) * ds
+        zero = torch.zeros_like(zeta)
+        frac = (table.cumulative(zero, zeta + self.delta * ds) - table.cumulative(zero, zeta)).to(dt)
+        keep = ((slab >= s0) & (slab < s1) & (frac > 0)).reshape(-1).nonzero()[:, 0]
+        row = torch.div(keep, self.span, rounding_mode="floor")
+        local = slab.reshape(-1).index_select(0, keep) - s0
+        weighted = vals.index_select(0, row) * frac.reshape(-1).index_select(0, keep)[:, None]
+        frame.pairs += keep.numel()
+        return _splat_convolve(frame, idx.index_select(0, row), local, s1 - s0, weighted)
+
+    def _splat(self, idx, k_lo, k_hi, s0, s1, vals):
+        frame, table, dt = self.frame, self.frame.table, self.frame.dtype
+        geom = frame.geom
+        n = s1 - s0
+        q = geom.q[idx]
+        conic, (hx, hy), amp = frame.conic_for(idx, False)
+        window = frame.window or _window(q, hx, hy, frame.h, frame.w)
+        r0, r1, c0, c1 = window
+        hw = (r1 - r0) * (c1 - c0)
+        chans = vals.shape[1]
+        buf = torch.zeros(chans, n * hw + 1, dtype=dt, device=frame.device)
+        count = len(idx)
+        if hw and count:
+            span = int((k_hi - k_lo).max()) + 1
+            step = max(1, int(frame.opts.chunk_entries) // ((2 * hx + 1) * (2 * hy + 1) * span))
+            conic = tuple(_expand(t, count) for t in conic)
+            amp = _expand(amp, count)
+            shear = _expand(geom.rows("shear", idx), count).to(dt)
+            shear_x, shear_y = shear[:, 0].contiguous(), shear[:, 1].contiguous()
+            dscale = _expand(geom.rows("depth_scale", idx), count).to(dt)
+            scaled = (vals * _expand(geom.rows("mass", idx), count).to(dt)[:, None]).T.contiguous()
+            zrel = (geom.z[idx] - self.z0).to(dt)
+            radius2 = table.radius ** 2
+            for s in range(0, count, step):
+                e = min(s + step, count)
+                vi, pix, wgt, dx, dy, r2 = frame.stamps(q[s:e], tuple(t[s:e] for t in conic), (hx, hy),
+                                                        amp[s:e], window, geometry=True)
+                vi = vi + s
+
+                def at(t):
+                    return t.index_select(0, vi)
+                # every footprint line: the depth of its midpoint, the half-length of its chord
+                zmid = at(zrel) + at(shear_x) * dx + at(shear_y) * dy
+                ds = at(dscale)
+                half_chord = torch.sqrt((radius2 - r2).clamp_min(0)) / ds
+                first = torch.floor((zmid - half_chord) / self.delta).clamp_min(s0)
+                last = torch.floor((zmid + half_chord) / self.delta).clamp_max(s1 - 1)
+                crossed = int((last - first).max()) + 1 if len(vi) else 0
+                if crossed <= 0:
+                    continue
+                # the slab boundaries each line crosses, dense per line (the padding is masked)
+                jj = torch.arange(crossed + 1, device=frame.device, dtype=dt)
+                slab = first[:, None] + jj[None]                                         # (L, J+1)
+                zeta = (slab * self.delta - zmid[:, None]) * ds[:, None]
+                r = torch.sqrt(r2.clamp_min(0))[:, None].expand_as(zeta)
+                cum = table.cumulative(r, zeta)
+                frac = cum[:, 1:] - cum[:, :-1]                                          # (L, J)
+                slab = slab[:, :-1]
+                ok = slab <= last[:, None]
+                flat = torch.where(ok, pix[:, None] + (slab.to(torch.int64) - s0) * hw,
+                                   torch.full_like(pix, n * hw)[:, None]).reshape(-1)
+                w3 = wgt[:, None] * frac
+                for ch in range(chans):
+                    buf[ch].index_add_(0, flat, (w3 * at(scaled[ch])[:, None]).reshape(-1))
+                frame.pairs += flat.numel()
+        return buf[:, :-1].reshape(chans, n, r1 - r0, c1 - c0), window
+
+    def _cos(self, window):
+        r0, r1, c0, c1 = window
+        fwd = torch.tensor(self.frame.cam.forward, dtype=torch.float64, device=self.frame.device)
+        return (self.frame.rays[1][r0:r1, c0:c1] @ fwd).clamp_min(1e-12)   # camera depth per ray length
+
+    def path(self, s0: int, s1: int, window) -> torch.Tensor:
+        return (self.delta / self._cos(window))[None].expand(s1 - s0, -1, -1)
+
+    def crossings(self, s0: int, s1: int, window) -> torch.Tensor:
+        k = torch.arange(s0, s1, dtype=torch.float64, device=self.frame.device)
+        return (self.z0 + (k + 0.5) * self.delta)[:, None, None] / self._cos(window)[None]
+
+
+def _sheets_per_chunk(frame: _Frame, chans: int) -> int:
+    return max(1, int(frame.opts.chunk_entries) * 4 // max(chans * frame.h * frame.w, 1))
+
+
+def _make_sheets(frame: _Frame, vox: _Voxels, idx):
+    sheets = _AxisSheets(frame, vox, idx) if frame.opts.sheet_mode == "axis_aligned" \
+        else _ImageSheets(frame, vox, idx)
+    frame.n_sheets = sheets.count
+    return sheets
+
+
+# -- the frame --------------------------------------------------------------------------------------
+def _prefilter_dims(scene, opts: SplatOptions) -> tuple[int, ...]:
+    """Data dims the prefilter deconvolves: within the slices of axis-aligned sheets (what they
+    reconstruct is the 2-D footprint of a slice) for sheet-based value splatting, else all three."""
+    if opts.sheet_mode == "axis_aligned" and isinstance(scene.compositing, (Alpha, MIP)):
+        axis, _ = major_axis(scene.camera, scene.volume)
+        return tuple(d for d in range(3) if d != 2 - axis)
+    return (0, 1, 2)
+
+
+def render(scene, opts: SplatOptions, stats):
+    vol, cam, op, tf = scene.volume, scene.camera, scene.compositing, scene.transfer
+    dtype, device = vol.data.dtype, vol.data.device
+    pl = make_plan(scene)
+    table = _table(opts, stats)
+    stats.ran("footprint")
+    pre = isinstance(op, Alpha) and classification(scene, opts) == "pre"
+    kernel = (opts.kernel, opts.support, opts.sigma if opts.kernel == "gaussian" else None)
+    dims = _prefilter_dims(scene, opts)
+    if pre:
+        vox = _cached(vol, ("splat_voxels", "pre", tf.key, dtype), lambda: _pre_voxels(vol, tf, dtype), stats)
+    elif isinstance(op, Alpha):
+        key = ("splat_voxels", "post", tf.key, opts.prefilter and dims, kernel, dtype)
+        vox = _cached(vol, key, lambda: _post_voxels(vol, tf, opts.support, dtype,
+                                                     _coefficients(vol, opts, table, dims, stats)), stats)
+    else:
+        key = ("splat_voxels", "profile", float(opts.cull), opts.prefilter and dims, kernel, dtype)
+        vox = _cached(vol, key, lambda: _profile_voxels(vol, float(opts.cull), dtype,
+                                                        _coefficients(vol, opts, table, dims, stats)), stats)
+    if pl.gradient and vox.gradient is None and isinstance(op, Alpha):
+        # the voxels' gradients, kept with the cached voxel set (built once per volume and TF)
+        t0 = time.perf_counter()
+        grad = rec.grid_gradient(vol)
+        if not pre and opts.prefilter:   # splatted like the values: prefiltered to interpolate
+            grad = torch.stack([prefilter(g, table, dims) for g in grad], 0)
+        vox.gradient = grad.reshape(3, -1)[:, vox.flat].T.to(dtype).contiguous()
+        stats.precompute_seconds += time.perf_counter() - t0
+    if pl.gradient:
+        stats.ran("gradient")
+    if pl.shading:
+        stats.ran("shading")
+
+    geom = project_footprints(cam, vol.spacing, vox.world)
+    front = geom.z >= cam.near if cam.orthographic else geom.z > max(cam.near, 1e-9 * vol.radius)
+    idx = front.nonzero()[:, 0]
+    frame = _Frame(scene, opts, table, geom, dtype, device)
+
+    if isinstance(op, Alpha):
+        colour, alpha = (_alpha_pre if pre else _alpha_post)(frame, vox, idx)
+    elif isinstance(op, MIP):
+        value = _mip(frame, vox, idx)
+        colour, alpha = classify_profile(value.reshape(-1), frame.box_length().reshape(-1) > 0, tf)
+    else:
+        vals = (vox.value * vox.trapezoid)[:, None]
+        integral = _accumulate(frame, idx, vals)[0].reshape(-1)
+        if isinstance(op, XRay):
+            alpha = -torch.expm1(-op.scale * integral.clamp_min(0))
+            colour = alpha[:, None].expand(-1, 3)
+        else:
+            length = frame.box_length().reshape(-1).to(dtype)
+            hit = length > 0
+            value = integral / torch.where(hit, length, torch.ones_like(length))
+            colour, alpha = classify_profile(value, hit, tf)
+    colour = colour.reshape(-1, 3).to(dtype)
+    alpha = alpha.reshape(-1).to(dtype)
+    image = on_background(colour, alpha, scene.background)
+
+    stats.samples = int(idx.numel())
+    stats.counters.update({"voxels_splatted": int(idx.numel()), "sheets": int(frame.n_sheets),
+                           "footprint_entries": int(frame.entries), "slice_entries": int(frame.pairs),
+                           "convolved_sheets": int(frame.convolutions)})
+    return image.reshape(cam.height, cam.width, 3), alpha.reshape(cam.height, cam.width), None
+
+
+def _accumulate(frame: _Frame, idx, vals):
+    """Order-independent accumulation ``Σ vals·mass·footprint`` over voxels ``idx`` -> ``(C, H, W)``."""
+    out = torch.zeros(vals.shape[1], frame.h, frame.w, dtype=frame.dtype, device=frame.device)
+    if len(idx):
+        local = torch.zeros(len(idx), dtype=torch.int64, device=frame.device)
+        buf, (r0, r1, c0, c1) = _splat(frame, idx, local, 1, vals[idx], False)
+        out[:, r0:r1, c0:c1] += buf[:, 0]
+    return out
+
+
+def _alpha_pre(frame: _Frame, vox: _Voxels, idx):
+    """Pre-classified sheets: extinction and premultiplied colour add up within a sheet, sheets
+    composite front to back. Returns colour ``(H·W, 3)`` and opacity ``(H·W,)``."""
+    scene, dt, dev = frame.scene, frame.dtype, frame.device
+    rgb = vox.rgb
+    if scene.shading is not None:
+        if frame.cam.orthographic:
+            to_eye = -torch.tensor(frame.cam.forward, dtype=dt, device=dev)[None]
+        else:
+            d = torch.tensor(frame.cam.eye, dtype=torch.float64, device=dev) - vox.world
+            to_eye = (d / torch.linalg.vector_norm(d, dim=-1, keepdim=True).clamp_min(1e-300)).to(dt)
+        rgb = scene.shading.shade_cos(rgb, normal_dot_eye(vox.gradient, to_eye))
+    tau = -vox.log_t / scene.transfer.unit_distance(frame.vol) * vox.trapezoid   # extinction per world unit
+    vals = torch.cat([tau[:, None], tau[:, None] * rgb], 1)
+    colour = torch.zeros(3, frame.h, frame.w, dtype=dt, device=dev)
+    depth = torch.zeros(frame.h, frame.w, dtype=dt, device=dev)
+    for buf, (r0, r1, c0, c1), s0, s1 in _make_sheets(frame, vox, idx).chunks(vals, 4):
+        if r1 <= r0 or c1 <= c0:
+            continue
+        e = buf[0]                                                    # (n, h, w) sheet optical depths
+        cum = e.cumsum(0)
+        trans = torch.exp(-(depth[r0:r1, c0:c1][None] + cum - e))     # transmittance before each sheet
+        small = e < 1e-6
+        factor = torch.where(small, 1 - e / 2, -torch.expm1(-e) / torch.where(small, torch.ones_like(e), e))
+        colour[:, r0:r1, c0:c1] += torch.einsum("nhw,cnhw->chw", trans * factor, buf[1:4])
+        depth[r0:r1, c0:c1] += cum[-1]
+    return colour.permute(1, 2, 0).reshape(-1, 3), -torch.expm1(-depth).reshape(-1)
+
+
+def _alpha_post(frame: _Frame, vox: _Voxels, idx):
+    """Post-classified sheets: every sheet holds its reconstructed value (and gradient) ``∫f ds/ℓ``
+    at its centre crossing; along each ray the values are interpolated linearly between consecutive
+    sheets, classified at ``subsamples`` points per interval, shaded, opacity-corrected for the
+    length of the ray each point stands for (clipped to the box) and composited front to back."""
+    scene, dt, dev = frame.scene, frame.dtype, frame.device
+    pl = make_plan(scene)
+    vals = vox.value[:, None] if not pl.gradient else torch.cat([vox.value[:, None], vox.gradient], 1)
+    chans = vals.shape[1]
+    if len(idx) == 0:
+        return torch.zeros(frame.h * frame.w, 3, dtype=dt, device=dev), torch.zeros(frame.h * frame.w, dtype=dt,
+                                                                                     device=dev)
+    conic, (hx, hy), _ = frame.conic_for(idx, frame.use_convolution(True))
+    frame.window = _window(frame.geom.q[idx], hx, hy, frame.h, frame.w)   # one window: sheets chain up
+    r0, r1, c0, c1 = frame.window
+    t_near, t_far = (t[r0:r1, c0:c1].to(dt) for t in frame.rays[2:])
+    to_eye = -frame.rays[1][r0:r1, c0:c1].to(dt) if pl.shading else None
+    comp = _Compositor(frame, (r1 - r0, c1 - c0), to_eye)
+    m = int(frame.opts.subsamples)
+    prev = None                                                       # (value, grad, t) of the last sheet
+    sheets = _make_sheets(frame, vox, idx)
+    for buf, window, s0, s1 in sheets.chunks(vals, chans):
+        inv = (1.0 / sheets.path(s0, s1, window)).to(dt)
+        value = buf[0] * inv
+        grad = buf[1:4] * inv[None] if pl.gradient else None
+        t = sheets.crossings(s0, s1, window).to(dt)
+        if prev is None:                                              # the ray before the first sheet
+            comp.segment(value[:1], None if grad is None else grad[:, :1], t_near, t[0].clamp_min(t_near),
+                         t_near, t_far)
+        else:
+            value = torch.cat([prev[0], value], 0)
+            t = torch.cat([prev[2], t], 0)
+            grad = None if grad is None else torch.cat([prev[1], grad], 1)
+        if value.shape[0] > 1:
+            comp.intervals(value, grad, t, m, t_near, t_far)
+        prev = (value[-1:], None if grad is None else grad[:, -1:], t[-1:])
+    if prev is not None:                                              # the ray after the last sheet
+        comp.segment(prev[0], prev[1], prev[2][0].clamp_max(t_far), t_far, t_near, t_far)
+    colour = torch.zeros(3, frame.h, frame.w, dtype=dt, device=dev)
+    log_t = torch.zeros(frame.h, frame.w, dtype=dt, device=dev)
+    colour[:, r0:r1, c0:c1] = comp.colour
+    log_t[r0:r1, c0:c1] = comp.log_t
+    return colour.permute(1, 2, 0).reshape(-1, 3), -torch.expm1(log_t).reshape(-1)
+
+
+class _Compositor:
+    """Front-to-back emission–absorption over runs of classified samples on a window of pixels."""
+
+    def __init__(self, frame: _Frame, shape, to_eye):
+        self.frame, self.to_eye = frame, to_eye
+        self.tf, self.shading = frame.scene.transfer, frame.scene.shading
+        self.ratio = 1.0 / self.tf.unit_distance(frame.vol)
+        self.colour = torch.zeros(3, *shape, dtype=frame.dtype, device=frame.device)
+        self.log_t = torch.zeros(*shape, dtype=frame.dtype, device=frame.device)
+
+    def segment(self, value, grad, t0, t1, t_near, t_far):
+        """One constant sample ``value (1, h, w)`` over the ray parameters ``[t0, t1]``, clipped."""
+        length = (torch.minimum(t1, t_far) - torch.maximum(t0, t_near)).clamp_min(0)
+        self.run(value, grad, length[None])
+
+    def intervals(self, value, grad, t, m: int, t_near, t_far):
+        """Sheets ``value (S, h, w)`` at ray parameters ``t (S, h, w)``: ``m`` samples per interval
+        between consecutive sheets, values interpolated linearly, lengths clipped to the box."""
+        u = (torch.arange(m, dtype=value.dtype, device=value.device) + 0.5) / m          # (m,)
+        lo_u = u - 0.5 / m
+        a, b = value[:-1, None], value[1:, None]                                          # (S-1, 1, h, w)
+        ta, tb = t[:-1, None], t[1:, None]
+        v = torch.lerp(a, b, u[None, :, None, None]).flatten(0, 1)
+        t0 = ta + (tb - ta) * lo_u[None, :, None, None]
+        t1 = t0 + (tb - ta) / m
+        lo, hi = torch.minimum(t0, t1), torch.maximum(t0, t1)
+        length = (torch.minimum(hi, t_far) - torch.maximum(lo, t_near)).clamp_min(0).flatten(0, 1)
+        g = None
+        if grad is not None:
+            g = torch.lerp(grad[:, :-1, None], grad[:, 1:, None], u[None, None, :, None, None]).flatten(1, 2)
+        self.run(v, g, length)
+
+    def run(self, value, grad, length):
+        """Classify, shade and composite samples ``value (S, h, w)`` standing for ``length (S, h, w)``."""
+        s, h, w = value.shape
+        tf = self.tf
+        if isinstance(tf, TransferFunction1D):
+            table = tf.lookup(value.reshape(-1))
+            rgb, lt = table[:3], table[3]
+        else:
+            fields = {"gradient_magnitude": torch.linalg.vector_norm(grad, dim=0).reshape(-1)} \
+                if "gradient_magnitude" in tf.needs else {}
+            rgba = tf.classify(value.reshape(-1), **fields)
+            rgb, lt = rgba[:, :3].T, log_transmittance(rgba[:, 3])
+        if self.shading is not None and grad is not None:
+            gv = grad.permute(1, 2, 3, 0).reshape(s, h * w, 3)
+            cos = normal_dot_eye(gv, self.to_eye.reshape(1, h * w, 3)).reshape(-1)
+            rgb = self.shading.shade_cos(rgb.T, cos).T
+        lt = lt.reshape(s, h, w) * (length * self.ratio)              # ln(1 - α') of each sample
+        cum = lt.cumsum(0)
+        before = (self.log_t[None] + cum - lt).clamp_min(LOG_T_FLOOR)
+        weight = torch.exp(before) * -torch.expm1(lt)
+        self.colour += torch.einsum("shw,cshw->chw", weight, rgb.reshape(3, s, h, w))
+        self.log_t = (self.log_t + cum[-1]).clamp_min(LOG_T_FLOOR)
+
+
+def _mip(frame: _Frame, vox: _Voxels, idx):
+    """Running maximum over sheets of each sheet's reconstructed value ``∫f ds / ℓ``. Pixels no kept
+    voxel reaches hold 0 (what culled voxels are worth)."""
+    best = torch.zeros(frame.h, frame.w, dtype=frame.dtype, device=frame.device)
+    sheets = _make_sheets(frame, vox, idx)
+    for buf, window, s0, s1 in sheets.chunks(vox.value[:, None], 1):
+        r0, r1, c0, c1 = window
+        if r1 <= r0 or c1 <= c0:
+            continue
+        top = (buf[0] / sheets.path(s0, s1, window).to(frame.dtype)).amax(0)
+        best[r0:r1, c0:c1] = torch.maximum(best[r0:r1, c0:c1], top)
+    return best
+
+
+register(MethodSpec("splat", SplatOptions, render, supports, "object-order",
+                    "splatting: footprint tables, EWA elliptical footprints, sheet-buffer compositing"))
