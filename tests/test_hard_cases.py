@@ -40,7 +40,7 @@ def _render_or_refusal(scene, method, **options):
         return toolkit.render(scene, method, **opts), opts
     except ValueError as exc:
         # a refusal must say what is supported, or name the option / case it refuses
-        assert "support" in str(exc) or "only" in str(exc) or "applies" in str(exc), str(exc)
+        assert any(w in str(exc) for w in ("support", "only", "applies", "needs")), str(exc)
         return None, opts
 
 

@@ -7,7 +7,7 @@ import toolkit
 REAL = {"frog", "mni_brain"}
 
 
-@pytest.mark.parametrize("name", toolkit.scenes.names())
+@pytest.mark.parametrize("name", toolkit.scenes.names(hard=False))  # hard cases: test_hard_cases.py
 def test_every_scene_loads_and_renders(name):
     try:
         scene = toolkit.scenes.load(name, size=16 if name not in REAL else 32, width=16)
