@@ -17,6 +17,7 @@ from toolkit import footprint as fp
 from toolkit.camera import ray_box
 from toolkit.methods import splat
 from toolkit.metrics import mean_abs_diff, ssim
+from toolkit.plan import plan as make_plan
 from toolkit.scenes import gaussian_blob_field
 
 
@@ -460,6 +461,39 @@ def test_transfer_function_kinds():
         toolkit.render(labelled, "splat", classification="post")
 
 
+def test_transfer_function_zoo_renders_like_the_ray_caster():
+    # every TF kind the ray caster renders with alpha compositing: position, eye normals and the
+    # value through post-classification; curvature is classified at the voxels (pre)
+    from toolkit import transfer as T
+    scene = toolkit.scenes.load("sphere", size=24, width=48)
+    base = scene.transfer
+    zoo = {
+        "fuzzy": T.FuzzyTransferFunction([(0.5, 0.3, (1, 0.5, 0.2, 0.3)), (0.9, 0.2, (0.2, 0.5, 1.0, 0.2))]),
+        "roi": T.RegionOfInterest(base, box=((-1, -1, -1), (0.2, 1, 1)), outside=0.1, falloff=0.1),
+        "style": T.StyleTransferFunction(T.TransferFunction1D([(0, 0, 0, 0, 0), (1, 1, 1, 1, 0.2)]),
+                                         ranges=[(0.0, 0.5, "toon")], default="metal"),
+        "curvature": T.CurvatureTransferFunction(base),
+    }
+    for name, tf in zoo.items():
+        s2 = scene.replace(transfer=tf)
+        ref = toolkit.render(s2, "raycast", step=0.25)
+        res = toolkit.render(s2, "splat")
+        assert ssim(res.image, ref.image) > 0.95, name
+        assert set(make_plan(s2).stages) | {"footprint"} == set(res.stats.stages), name
+    with pytest.raises(ValueError, match="curvature"):
+        toolkit.render(scene.replace(transfer=zoo["curvature"]), "splat", classification="post")
+
+
+def test_sheets_follow_the_major_axis_in_index_space():
+    # 8x thicker z slices: a view 35° off z crosses x slices most often per unit length
+    vol = Volume(torch.zeros(3, 24, 24), spacing=(1.0, 1.0, 8.0))
+    cam = Camera.orbit(vol, 30.0, 20.0, width=16, height=16)
+    assert splat.major_axis(cam, vol) == (0, False)
+    iso = Volume(torch.zeros(24, 24, 24))
+    assert splat.major_axis(Camera.orbit(iso, 30.0, 20.0, width=16, height=16), iso) == (2, False)
+    assert splat.major_axis(Camera.orbit(iso, 60.0, 20.0, width=16, height=16), iso) == (0, False)
+
+
 # -- errors -----------------------------------------------------------------------------------------
 @pytest.mark.parametrize("compositing", ["first_hit", "minip"])
 def test_unsupported_operators_raise_naming_the_supported_ones(compositing):
@@ -494,10 +528,10 @@ def test_registered_as_object_order():
     assert spec.family == "object-order" and spec.options is splat.SplatOptions
 
 
-@pytest.mark.parametrize("kernel", fp.KERNELS)
-def test_every_kernel_renders_smooth_scenes(kernel):
+def test_every_kernel_renders_smooth_scenes():
     for fov, mode in ((None, "axis_aligned"), (None, "image_aligned"), (30.0, "axis_aligned")):
         scene = toolkit.scenes.load("gaussian_blob", size=24, width=48, fov=fov)
         ref = toolkit.render(scene, "raycast", step=0.25)
-        res = toolkit.render(scene, "splat", kernel=kernel, sheet_mode=mode)
-        assert ssim(res.image, ref.image) > 0.99, (fov, mode)
+        for kernel in fp.KERNELS:
+            res = toolkit.render(scene, "splat", kernel=kernel, sheet_mode=mode)
+            assert ssim(res.image, ref.image) > 0.99, (kernel, fov, mode)

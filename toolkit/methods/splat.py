@@ -71,7 +71,8 @@ SHEET_MODES = ("axis_aligned", "image_aligned")
 RASTERIZERS = ("auto", "stamp", "convolve")
 CLASSIFICATIONS = ("post", "pre")
 SUPPORTED_OPERATORS = ("alpha", "mip", "average", "xray")
-_SUPPORTED_TF_FIELDS = frozenset({"value", "gradient_magnitude", "labels"})
+_SUPPORTED_TF_FIELDS = frozenset({"value", "gradient_magnitude", "labels", "curvature", "normal_eye", "position"})
+_PRE_ONLY_FIELDS = frozenset({"labels", "curvature"})   # not interpolated: classified at the voxels
 SUPERSAMPLE = 2                 # canvas cells per pixel (per axis) of the shared-footprint convolution
 # per-axis variance (px²) the quadratic B-spline splat into those cells adds: 1/4 cell²
 SPLAT_VARIANCE = 0.25 / SUPERSAMPLE ** 2
@@ -90,8 +91,8 @@ class SplatOptions:
         depths); tables are built once per kernel and cached.
     classification: "post" (splat values and gradients, classify and shade along each ray from
         the sheets, like the ray caster's default), "pre" (classify and shade every voxel, splat
-        colour and extinction: classic splatting), or None: "post", except "pre" for label transfer
-        functions (labels cannot be interpolated). mip, average and xray always reduce values.
+        colour and extinction: classic splatting), or None: "post", except "pre" for transfer
+        functions over labels or curvature. mip, average and xray always reduce values.
     prefilter: where values are splatted (classification="post", mip, average, xray), splat
         coefficients prefiltered so that the kernel reconstruction interpolates the voxel values
         (exactly, in the DCT-I basis; cached per volume and kernel) instead of blurring them by the
@@ -175,10 +176,11 @@ class SplatOptions:
 
 
 def classification(scene, options: SplatOptions) -> str:
-    """The classification a scene gets: the option, or for None "post" ("pre" for label TFs)."""
+    """The classification a scene gets: the option, or for None "post" ("pre" for transfer
+    functions over labels or curvature, which are classified at the voxels)."""
     if options.classification is not None:
         return options.classification
-    return "pre" if "labels" in scene.transfer.needs else "post"
+    return "pre" if _PRE_ONLY_FIELDS & scene.transfer.needs else "post"
 
 
 def supports(scene, options: SplatOptions) -> None:
@@ -193,9 +195,10 @@ def supports(scene, options: SplatOptions) -> None:
     if extra:
         raise ValueError(f"splat classifies from {', '.join(sorted(_SUPPORTED_TF_FIELDS))}; "
                          f"this transfer function needs {', '.join(sorted(extra))}")
-    if isinstance(op, Alpha) and classification(scene, options) == "post" and "labels" in tf.needs:
-        raise ValueError("classification='post' reconstructs values and gradients; a label transfer "
-                         "function needs classification='pre' (labels cannot be interpolated)")
+    if isinstance(op, Alpha) and classification(scene, options) == "post" and _PRE_ONLY_FIELDS & tf.needs:
+        raise ValueError("classification='post' reconstructs values and gradients along the rays; a "
+                         f"transfer function over {', '.join(sorted(_PRE_ONLY_FIELDS & tf.needs))} needs "
+                         "classification='pre' (labels cannot be interpolated; curvature is taken at the voxels)")
     if options.rasterize == "convolve":
         if not scene.camera.orthographic:
             raise ValueError("rasterize='convolve' needs one shared footprint: an orthographic camera "
@@ -259,18 +262,40 @@ def _make_voxels(volume, keep: torch.Tensor, dtype, values: torch.Tensor | None 
     return _Voxels(flat, ijk, world, trap, value)
 
 
-def _tf_fields(volume, tf) -> dict:
+def _eye_normals(grad: torch.Tensor, camera) -> torch.Tensor:
+    """Unit normals ``(..., 3)`` in eye space (x right, y up, z toward the viewer) from gradients
+    ``(..., 3)``, turned to face the viewer; zero where the gradient vanishes."""
+    axes = torch.tensor([camera.right, camera.up, camera.forward], dtype=grad.dtype, device=grad.device)
+    e = grad @ axes.T
+    e = torch.cat([e[..., :2], -e[..., 2:]], -1)
+    n = e / torch.linalg.vector_norm(e, dim=-1, keepdim=True).clamp_min(1e-12)
+    return torch.where(n[..., 2:] < 0, -n, n)
+
+
+def _tf_fields(volume, tf, camera=None) -> dict:
+    """The TF inputs beyond the value at every voxel, each ``(D, H, W)`` (curvature: a pair,
+    position and eye normals ``(D, H, W, 3)``); eye normals need the ``camera``."""
     fields = {}
-    if "gradient_magnitude" in tf.needs:
-        fields["gradient_magnitude"] = torch.linalg.vector_norm(rec.grid_gradient(volume), dim=0)
+    if {"gradient_magnitude", "curvature", "normal_eye"} & tf.needs:
+        grad = rec.grid_gradient(volume)
+        if "gradient_magnitude" in tf.needs:
+            fields["gradient_magnitude"] = torch.linalg.vector_norm(grad, dim=0)
+        if "curvature" in tf.needs:
+            hess = rec.grid_hessian(volume)
+            fields["curvature"] = rec.curvatures_from_derivatives(grad.movedim(0, -1),
+                                                                  hess.movedim(0, -1).movedim(0, -1))
+        if "normal_eye" in tf.needs:
+            fields["normal_eye"] = _eye_normals(grad.movedim(0, -1), camera)
     if "labels" in tf.needs:
         fields["labels"] = volume.labels
+    if "position" in tf.needs:
+        fields["position"] = volume.grid_points(torch.float64).to(volume.data.dtype)
     return fields
 
 
-def _pre_voxels(volume, tf, dtype) -> _Voxels:
-    """Pre-classified voxels with non-zero opacity."""
-    rgba = tf.classify(volume.data.to(torch.float64), **_tf_fields(volume, tf))   # (D, H, W, 4)
+def _pre_voxels(volume, tf, dtype, camera=None) -> _Voxels:
+    """Pre-classified voxels with non-zero opacity (``camera`` for view-dependent TFs)."""
+    rgba = tf.classify(volume.data.to(torch.float64), **_tf_fields(volume, tf, camera))   # (D, H, W, 4)
     vox = _make_voxels(volume, rgba[..., 3] > 0, dtype)
     flat_rgba = rgba.reshape(-1, 4)[vox.flat]
     vox.rgb = flat_rgba[:, :3].to(dtype).contiguous()
@@ -660,11 +685,13 @@ def _splat_convolve(frame: _Frame, idx, local, n, vals):
 
 # -- sheets -----------------------------------------------------------------------------------------
 def major_axis(camera, volume) -> tuple[int, bool]:
-    """The world axis (0 = x, 1 = y, 2 = z) most parallel to the view, and whether the view runs
-    along it in the positive direction (perspective: the direction from the eye to the centre)."""
+    """The volume axis (0 = x, 1 = y, 2 = z) most parallel to the view in index space (the view
+    direction divided by the spacing: the slices a ray crosses most often; for isotropic spacing
+    Westover's world-space rule), and whether the view runs along it in the positive direction
+    (perspective: the direction from the eye to the volume's centre)."""
     view = torch.tensor(camera.forward, dtype=torch.float64) if camera.orthographic \
         else volume.center - torch.tensor(camera.eye, dtype=torch.float64)
-    axis = int(view.abs().argmax())
+    axis = int((view / torch.tensor(volume.spacing, dtype=torch.float64)).abs().argmax())
     return axis, float(view[axis]) > 0
 
 
@@ -850,7 +877,10 @@ class _ImageSheets:
 
 
 def _sheets_per_chunk(frame: _Frame, chans: int) -> int:
-    return max(1, int(frame.opts.chunk_entries) * 4 // max(chans * frame.h * frame.w, 1))
+    """Sheets buffered at once: about ``4·chunk_entries`` buffer cells (a half-pixel canvas has
+    ``SUPERSAMPLE²`` cells per pixel)."""
+    cells = chans * frame.h * frame.w * (SUPERSAMPLE ** 2 if frame.use_convolution(True) else 1)
+    return max(1, int(frame.opts.chunk_entries) * 4 // max(cells, 1))
 
 
 def _make_sheets(frame: _Frame, vox: _Voxels, idx):
@@ -879,7 +909,9 @@ def render(scene, opts: SplatOptions, stats):
     pre = isinstance(op, Alpha) and classification(scene, opts) == "pre"
     kernel = (opts.kernel, opts.support, opts.sigma if opts.kernel == "gaussian" else None)
     dims = _prefilter_dims(scene, opts)
-    if pre:
+    if pre and "normal_eye" in tf.needs:   # a view-dependent TF: classified in every frame
+        vox = _pre_voxels(vol, tf, dtype, cam)
+    elif pre:
         vox = _cached(vol, ("splat_voxels", "pre", tf.key, dtype), lambda: _pre_voxels(vol, tf, dtype), stats)
     elif isinstance(op, Alpha):
         key = ("splat_voxels", "post", tf.key, opts.prefilter and dims, kernel, dtype)
@@ -899,6 +931,8 @@ def render(scene, opts: SplatOptions, stats):
         stats.precompute_seconds += time.perf_counter() - t0
     if pl.gradient:
         stats.ran("gradient")
+    if pl.hessian:
+        stats.ran("hessian")
     if pl.shading:
         stats.ran("shading")
 
@@ -990,7 +1024,7 @@ def _alpha_post(frame: _Frame, vox: _Voxels, idx):
     r0, r1, c0, c1 = frame.window
     t_near, t_far = (t[r0:r1, c0:c1].to(dt) for t in frame.rays[2:])
     to_eye = -frame.rays[1][r0:r1, c0:c1].to(dt) if pl.shading else None
-    comp = _Compositor(frame, (r1 - r0, c1 - c0), to_eye)
+    comp = _Compositor(frame, frame.window, to_eye)
     m = int(frame.opts.subsamples)
     prev = None                                                       # (value, grad, t) of the last sheet
     sheets = _make_sheets(frame, vox, idx)
@@ -1021,17 +1055,19 @@ def _alpha_post(frame: _Frame, vox: _Voxels, idx):
 class _Compositor:
     """Front-to-back emission–absorption over runs of classified samples on a window of pixels."""
 
-    def __init__(self, frame: _Frame, shape, to_eye):
+    def __init__(self, frame: _Frame, window, to_eye):
+        r0, r1, c0, c1 = window
         self.frame, self.to_eye = frame, to_eye
         self.tf, self.shading = frame.scene.transfer, frame.scene.shading
         self.ratio = 1.0 / self.tf.unit_distance(frame.vol)
-        self.colour = torch.zeros(3, *shape, dtype=frame.dtype, device=frame.device)
-        self.log_t = torch.zeros(*shape, dtype=frame.dtype, device=frame.device)
+        self.origins, self.dirs = (t[r0:r1, c0:c1].to(frame.dtype) for t in frame.rays[:2])
+        self.colour = torch.zeros(3, r1 - r0, c1 - c0, dtype=frame.dtype, device=frame.device)
+        self.log_t = torch.zeros(r1 - r0, c1 - c0, dtype=frame.dtype, device=frame.device)
 
     def segment(self, value, grad, t0, t1, t_near, t_far):
         """One constant sample ``value (1, h, w)`` over the ray parameters ``[t0, t1]``, clipped."""
-        length = (torch.minimum(t1, t_far) - torch.maximum(t0, t_near)).clamp_min(0)
-        self.run(value, grad, length[None])
+        lo, hi = torch.maximum(t0, t_near), torch.minimum(t1, t_far)
+        self.run(value, grad, (hi - lo).clamp_min(0)[None], ((lo + hi) / 2)[None])
 
     def intervals(self, value, grad, t, m: int, t_near, t_far):
         """Sheets ``value (S, h, w)`` at ray parameters ``t (S, h, w)``: ``m`` samples per interval
@@ -1043,23 +1079,30 @@ class _Compositor:
         v = torch.lerp(a, b, u[None, :, None, None]).flatten(0, 1)
         t0 = ta + (tb - ta) * lo_u[None, :, None, None]
         t1 = t0 + (tb - ta) / m
-        lo, hi = torch.minimum(t0, t1), torch.maximum(t0, t1)
-        length = (torch.minimum(hi, t_far) - torch.maximum(lo, t_near)).clamp_min(0).flatten(0, 1)
+        lo = torch.maximum(torch.minimum(t0, t1), t_near)
+        hi = torch.minimum(torch.maximum(t0, t1), t_far)
+        length = (hi - lo).clamp_min(0).flatten(0, 1)
         g = None
         if grad is not None:
             g = torch.lerp(grad[:, :-1, None], grad[:, 1:, None], u[None, None, :, None, None]).flatten(1, 2)
-        self.run(v, g, length)
+        self.run(v, g, length, ((lo + hi) / 2).flatten(0, 1))
 
-    def run(self, value, grad, length):
-        """Classify, shade and composite samples ``value (S, h, w)`` standing for ``length (S, h, w)``."""
+    def run(self, value, grad, length, t):
+        """Classify, shade and composite samples ``value (S, h, w)`` at ray parameters ``t (S, h, w)``
+        standing for ``length (S, h, w)`` of ray; ``grad (3, S, h, w)`` or None."""
         s, h, w = value.shape
         tf = self.tf
         if isinstance(tf, TransferFunction1D):
             table = tf.lookup(value.reshape(-1))
             rgb, lt = table[:3], table[3]
         else:
-            fields = {"gradient_magnitude": torch.linalg.vector_norm(grad, dim=0).reshape(-1)} \
-                if "gradient_magnitude" in tf.needs else {}
+            fields = {}
+            if "gradient_magnitude" in tf.needs:
+                fields["gradient_magnitude"] = torch.linalg.vector_norm(grad, dim=0).reshape(-1)
+            if "normal_eye" in tf.needs:
+                fields["normal_eye"] = _eye_normals(grad.permute(1, 2, 3, 0).reshape(-1, 3), self.frame.cam)
+            if "position" in tf.needs:
+                fields["position"] = (self.origins[None] + t[..., None] * self.dirs[None]).reshape(-1, 3)
             rgba = tf.classify(value.reshape(-1), **fields)
             rgb, lt = rgba[:, :3].T, log_transmittance(rgba[:, 3])
         if self.shading is not None and grad is not None:
