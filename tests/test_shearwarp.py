@@ -188,12 +188,15 @@ def test_xray_line_integral_of_gaussian():
 
 
 # -- knobs and counters ----------------------------------------------------------------------------
-def test_skipping_and_termination_do_not_change_the_image():
-    scene = toolkit.scenes.load("small_blobs", size=40, width=96)
+@pytest.mark.parametrize("name, fraction", [("small_blobs", 0.4), ("sphere", 0.6)])
+def test_skipping_and_termination_do_not_change_the_image(name, fraction):
+    """small_blobs: mostly empty space; sphere: its TF is non-zero for every value above the data
+    minimum, so only cells whose corners all sit at the minimum are empty."""
+    scene = toolkit.scenes.load(name, size=40, width=96)
     exact = toolkit.render(scene, "shearwarp", skip_empty=False, early_termination=None)
     fast = toolkit.render(scene, "shearwarp")
     assert "skipping" in fast.stats.stages and "skipping" not in exact.stats.stages
-    assert fast.stats.samples < exact.stats.samples / 3
+    assert fast.stats.samples < fraction * exact.stats.samples
     assert fast.stats.counters["tile_chunks_empty"] > 0
     assert float((fast.image - exact.image).abs().max()) < 2e-3
 

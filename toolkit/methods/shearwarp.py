@@ -31,7 +31,7 @@ clipping). The intermediate grid is phased so that the central final pixel's ray
 ray: for axis-parallel views the warp is a pure translation by whole pixels and blurs nothing.
 
 Post-classification uses a lookup table over the volume's value range (``lut_bins`` bins, nearest
-bin): the resampled value indexes a table of opacity-weighted colour and transmittance that already
+bin; 4096 across the TF's domain by default): the resampled value indexes a table of opacity-weighted colour and transmittance that already
 includes the opacity correction of the frame, so classification costs one gather per sample.
 """
 from __future__ import annotations
@@ -56,7 +56,7 @@ _OPERATOR_TYPES = (Alpha, MIP, MinIP, Average, XRay)
 # sentinel of "no sample here": LUT index 0 is transparent, pre-classified RGBA 0 is transparent)
 _FAR = -16.0
 # samples resampled per batched grid_sample call (the working set; never changes the image)
-_GROUP_SAMPLES = 1 << 19
+_GROUP_SAMPLES = 1 << 21
 # transmittance below this is set to 0 (denormal arithmetic is ~100x slower on x86)
 _T_FLOOR = 1e-30
 _AXES = "xyz"
@@ -78,7 +78,9 @@ class ShearWarpOptions:
     chunk_slices: slices resampled by one batched ``grid_sample`` (memory and the granularity of
         skipping and termination; never the image).
     tile: side of the intermediate-image tiles, in pixels (granularity of skipping; not the image).
-    lut_bins: bins of the post-classification lookup table over the volume's value range.
+    lut_bins: bins of the post-classification lookup table (nearest bin) over the volume's value
+        range; None: 4096 bins across the TF's domain (4096 to 65536 in all). A small table stays
+        in cache: the lookup is a large part of the frame.
     slice_oversampling: samples per slice spacing along the rays. 1 is classic shear-warp (one
         bilinear sample per slice); m > 1 inserts m - 1 slices linearly interpolated between
         neighbours (trilinear reconstruction), for thin features; m times the work.
@@ -89,7 +91,7 @@ class ShearWarpOptions:
     skip_empty: bool = True
     chunk_slices: int = 16
     tile: int = 16
-    lut_bins: int = 65536
+    lut_bins: int | None = None
     slice_oversampling: int = 1
 
     def __post_init__(self):
@@ -105,6 +107,8 @@ class ShearWarpOptions:
             raise ValueError(f"skip_empty must be True or False, got {self.skip_empty!r}")
         for name, lo in (("chunk_slices", 1), ("tile", 2), ("lut_bins", 2), ("slice_oversampling", 1)):
             v = getattr(self, name)
+            if name == "lut_bins" and v is None:
+                continue
             if isinstance(v, bool) or not isinstance(v, int) or v < lo:
                 raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
 
@@ -364,6 +368,18 @@ def _to_slices(fields: torch.Tensor, c: int, a: int, b: int) -> torch.Tensor:
     return fields.permute(3 - c, 0, 3 - b, 3 - a).contiguous()
 
 
+def _lut_bins(scene, opts) -> int:
+    """Bins of the lookup table: ``opts.lut_bins``, or 4096 across the TF's domain."""
+    if opts.lut_bins is not None:
+        return opts.lut_bins
+    lo, hi = scene.volume.value_range
+    domain = getattr(scene.transfer, "domain", (lo, hi))
+    width = domain[1] - domain[0]
+    if not (hi > lo and width > 0):
+        return 4096
+    return int(min(max(math.ceil(4096 * (hi - lo) / width), 4096), 65536))
+
+
 def _lut_map(vol, bins: int) -> tuple[float, float]:
     """``(lo, scale)``: value v -> LUT coordinate ``(v - lo)·scale + 1.5``; truncation gives the
     nearest of ``bins`` bins over the data range, offset by 1 (index 0 is the transparent sentinel)."""
@@ -376,12 +392,12 @@ def _stack(scene, opts, fac, kind: str, shaded: bool, stats, dtype):
     :func:`_lut_map`), "value" (raw values), "rgba" (pre-classified)."""
     vol, tf = scene.volume, scene.transfer
     key = ("shearwarp", kind, fac.c, shaded, dtype,
-           opts.lut_bins if kind == "lut" else None, tf.key if kind == "rgba" else None)
+           _lut_bins(scene, opts) if kind == "lut" else None, tf.key if kind == "rgba" else None)
 
     def build():
         parts = []
         if kind == "lut":
-            lo, sc = _lut_map(vol, opts.lut_bins)
+            lo, sc = _lut_map(vol, _lut_bins(scene, opts))
             parts.append(vol.data.to(dtype).sub(lo).mul_(sc).add_(1.5)[None])
         elif kind == "value":
             parts.append(vol.data.to(dtype)[None])
@@ -411,14 +427,15 @@ def _lut_table(scene, opts, dtype) -> torch.Tensor:
     vol, tf = scene.volume, scene.transfer
 
     def build():
-        lo, sc = _lut_map(vol, opts.lut_bins)
-        j = torch.arange(opts.lut_bins, dtype=torch.float64)
+        lo, sc = _lut_map(vol, bins)
+        j = torch.arange(bins, dtype=torch.float64)
         values = lo + j / sc if sc > 0 else torch.full_like(j, lo)
         rgba = tf.classify(values)
         rows = torch.cat([rgba[:, :3], log_transmittance(rgba[:, 3:])], 1)
         return torch.cat([torch.zeros(1, 4, dtype=torch.float64), rows, rows[-1:]], 0)
 
-    return vol.cached(("shearwarp", "lut_table", tf.key, opts.lut_bins), build)
+    bins = _lut_bins(scene, opts)
+    return vol.cached(("shearwarp", "lut_table", tf.key, bins), build)
 
 
 def _frame_table(base: torch.Tensor, ratio: float, dtype) -> torch.Tensor:
@@ -448,7 +465,7 @@ def _occupancy(scene, opts, fac, stack, kind, chunks, stats):
     A chunk's table ORs the cells of all its sample planes."""
     vol, tf = scene.volume, scene.transfer
     m = fac.m
-    key = ("shearwarp", "occupancy", kind, fac.c, tuple(chunks), m, opts.lut_bins, tf.key, stack.dtype)
+    key = ("shearwarp", "occupancy", kind, fac.c, tuple(chunks), m, _lut_bins(scene, opts), tf.key, stack.dtype)
 
     def build():
         n_c, dev = stack.shape[0], stack.device
@@ -458,9 +475,9 @@ def _occupancy(scene, opts, fac, stack, kind, chunks, stats):
             prefix = torch.cat([torch.zeros(1, dtype=torch.int32), torch.cumsum(opaque, 0, dtype=torch.int32)]).to(dev)
             top = len(prefix) - 2
 
-            def occupied(lo, hi):   # any opaque LUT row in [row(lo) - 1, row(hi) + 1] (the
-                i0 = lo.to(torch.int64).sub_(1).clamp_(0, top)       # margin absorbs float32
-                i1 = hi.to(torch.int64).add_(1).clamp_(0, top)       # rounding of the lerps)
+            def occupied(lo, hi):           # any opaque LUT row in [row(lo), row(hi)]
+                i0 = lo.to(torch.int64).clamp_(0, top)
+                i1 = hi.to(torch.int64).clamp_(0, top)
                 return (prefix[i1 + 1] - prefix[i0]) > 0
         else:
             def occupied(lo, hi):
@@ -605,7 +622,9 @@ def _resample(stack, fac, tiles, j0: int, j1: int, act: torch.Tensor, dtype):
     iv = (tiles.ty[act] * t).to(torch.float64)[:, None] + ar
     gx, colin = _axis_coords(fac.au[js], fac.ab[js], iu, fac.n_a, c0, c1 - c0 + 1, dtype)
     gy, rowin = _axis_coords(fac.bv[js], fac.bb[js], iv, fac.n_b, r0, r1 - r0 + 1, dtype)
-    grid = torch.stack([gx[:, :, None, :].expand(K, T, t, t), gy[:, :, :, None].expand(K, T, t, t)], -1)
+    grid = torch.empty(K, T, t, t, 2, dtype=dtype, device=dev)
+    grid[..., 0].copy_(gx[:, :, None, :])                   # x varies along the tile's columns
+    grid[..., 1].copy_(gy[:, :, :, None])                   # y along its rows
     out = F.grid_sample(_slab(stack, fac, j0, j1, rect), grid.reshape(K, T * t, t, 2), mode="bilinear",
                         padding_mode="zeros", align_corners=True)
     return out.reshape(K, stack.shape[1], T, t, t), colin, rowin
@@ -757,12 +776,34 @@ def _render_alpha(scene, opts, pl, fac, tiles, chunks, counters, stats, dtype, d
 
 
 def _shade_premultiplied(shading, prem, tr, cos):
-    """Blinn-Phong on opacity-weighted colours: α'·(c·(ka + kd·cos) + ks·cos^n), α' = 1 - tr."""
-    lit = prem * cos.mul(shading.diffuse).add_(shading.ambient)[..., None]
-    if shading.specular > 0:
-        spec = cos.pow_(shading.shininess).mul_(torch.sub(shading.specular, tr, alpha=shading.specular))
-        lit += spec[..., None]
-    return lit
+    """Blinn-Phong on opacity-weighted colours: α'·(c·(ka + kd·cos) + ks·cos^n), α' = 1 - tr.
+
+    ``prem (..., 3)`` = α'·c, ``tr (...)``, ``cos (...)`` (overwritten)."""
+    lit_factor = cos.mul(shading.diffuse).add_(shading.ambient)
+    if shading.specular <= 0:
+        return prem * lit_factor[..., None]
+    spec = _pow_(cos, shading.shininess).mul_(torch.sub(shading.specular, tr, alpha=shading.specular))
+    return torch.addcmul(spec[..., None], prem, lit_factor[..., None])
+
+
+def _pow_(x: torch.Tensor, n: float) -> torch.Tensor:
+    """``x ** n`` in place; whole exponents by repeated squaring (several times faster than pow)."""
+    if float(n).is_integer() and 1 <= n <= 256:
+        n = int(n)
+        if n & (n - 1) == 0:                       # a power of two: square in place
+            while n > 1:
+                x.mul_(x)
+                n >>= 1
+            return x
+        result, base = None, x.clone()
+        while n:
+            if n & 1:
+                result = base.clone() if result is None else result.mul_(base)
+            n >>= 1
+            if n:
+                base.mul_(base)
+        return x.copy_(result)
+    return x.pow_(n)
 
 
 def _render_profile(scene, opts, fac, tiles, chunks, counters, stats, dtype, device):
@@ -797,7 +838,7 @@ def _render_profile(scene, opts, fac, tiles, chunks, counters, stats, dtype, dev
                 total[act] += torch.einsum("k,ktij->tij", w, v)
                 weight[act] += torch.einsum("k,kti,ktj->tij", w, rowin.to(dtype), colin.to(dtype))
     if extremum:
-        lo, sc = _lut_map(vol, opts.lut_bins)
+        lo, sc = _lut_map(vol, _lut_bins(scene, opts))
         hit = (best > 0) & torch.isfinite(best)
         value = lo + (best - 1.5) / sc if sc > 0 else torch.full_like(best, lo)
         value = torch.where(hit, value, torch.zeros_like(value))
