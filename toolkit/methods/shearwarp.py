@@ -340,9 +340,16 @@ def factorize(scene, opts: ShearWarpOptions) -> _Factor:
         ratio = step_world / unit
 
     # the warp: final pixel centres -> intermediate pixel coordinates, normalized
-    cols = torch.arange(w, dtype=torch.float64)[None, :].expand(h, w)
-    rows = torch.arange(h, dtype=torch.float64)[:, None].expand(h, w)
-    pa, pb, pok = base_of(*_pixel_rays(cam, cols, rows))
+    cols = torch.arange(w, dtype=torch.float64)
+    rows = torch.arange(h, dtype=torch.float64)
+    if eye is None:    # orthographic: the map is affine, from three pixels
+        pa, pb, _ = base_of(*_pixel_rays(cam, torch.tensor([0.0, 1.0, 0.0], dtype=torch.float64),
+                                         torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)))
+        pa = pa[0] + (pa[1] - pa[0]) * cols[None, :] + (pa[2] - pa[0]) * rows[:, None]
+        pb = pb[0] + (pb[1] - pb[0]) * cols[None, :] + (pb[2] - pb[0]) * rows[:, None]
+        pok = torch.ones(h, w, dtype=torch.bool)
+    else:              # perspective: projective, per pixel
+        pa, pb, pok = base_of(*_pixel_rays(cam, cols[None, :].expand(h, w), rows[:, None].expand(h, w)))
     gx = (pa - a0) / du * (2.0 / (wp - 1)) - 1.0
     gy = (pb - b0) / dv * (2.0 / (hp - 1)) - 1.0
     gx = torch.where(pok, gx, torch.full_like(gx, _FAR))
@@ -537,36 +544,39 @@ class _Tiles:
             ch, self.n, self.t, self.t)
 
 
-def _tile_ranges(fac: _Factor, tiles: _Tiles, j0: int, j1: int, ids=None):
-    """Slice-coordinate ranges ``(a_lo, a_hi, b_lo, b_hi)`` each ``(n,)`` that tiles ``ids`` (all by
-    default) cover on any plane ``j0 .. j1`` (the maps are affine in j: extremes at the ends)."""
+def _tile_ranges(fac: _Factor, tiles: _Tiles, j0, j1, ids=None):
+    """Slice-coordinate ranges ``(a_lo, a_hi, b_lo, b_hi)`` that tiles ``ids`` (all by default)
+    cover on any plane ``j0 .. j1`` (the maps are affine in j: the extremes lie on the end planes).
+    ``j0``, ``j1``: ints -> ranges ``(n,)``; ``(M,)`` tensors (M chunks) -> ``(M, n)``."""
     t = tiles.t
     tx, ty = (tiles.tx, tiles.ty) if ids is None else (tiles.tx[ids], tiles.ty[ids])
-    u0 = (tx * t).to(torch.float64)
-    v0 = (ty * t).to(torch.float64)
-    a_st = torch.stack([fac.au[j] * u + fac.ab[j] for j in (j0, j1) for u in (u0, u0 + t - 1)])
-    b_st = torch.stack([fac.bv[j] * v + fac.bb[j] for j in (j0, j1) for v in (v0, v0 + t - 1)])
-    return a_st.amin(0), a_st.amax(0), b_st.amin(0), b_st.amax(0)
+    u = torch.stack([tx * t, tx * t + (t - 1)]).to(torch.float64)          # (2, n) first/last column
+    v = torch.stack([ty * t, ty * t + (t - 1)]).to(torch.float64)
+    js = torch.stack([torch.as_tensor(j0), torch.as_tensor(j1)]).to(fac.au.device)  # (2,) or (2, M)
+    a = fac.au[js][..., None, None] * u + fac.ab[js][..., None, None]          # (2, [M,] 2, n)
+    b = fac.bv[js][..., None, None] * v + fac.bb[js][..., None, None]
+    dims = (0, -2)
+    return a.amin(dims), a.amax(dims), b.amin(dims), b.amax(dims)
 
 
 def _chunk_tiles(fac, tiles, chunks, sat):
     """Per chunk of planes, the tiles to resample ``(n_chunks, n)`` bool: those the chunk's planes
     project onto (footprint) and, with ``sat``, that see a non-transparent cell."""
-    out = []
     tol = 1e-9
-    for i, (j0, j1) in enumerate(chunks):
-        a_lo, a_hi, b_lo, b_hi = _tile_ranges(fac, tiles, j0, j1)
-        inside = (a_hi >= -tol) & (a_lo <= fac.n_a - 1 + tol) & (b_hi >= -tol) & (b_lo <= fac.n_b - 1 + tol)
-        if sat is not None:
-            i0 = a_lo.floor().clamp(0, fac.n_a - 2).long()
-            i1 = a_hi.floor().clamp(0, fac.n_a - 2).long()
-            k0 = b_lo.floor().clamp(0, fac.n_b - 2).long()
-            k1 = b_hi.floor().clamp(0, fac.n_b - 2).long()
-            s = sat[i]
-            count = s[k1 + 1, i1 + 1] - s[k0, i1 + 1] - s[k1 + 1, i0] + s[k0, i0]
-            inside = inside & (count > 0)
-        out.append(inside)
-    return torch.stack(out, 0)
+    dev = tiles.tx.device
+    j0 = torch.tensor([c[0] for c in chunks], device=dev)
+    j1 = torch.tensor([c[1] for c in chunks], device=dev)
+    a_lo, a_hi, b_lo, b_hi = _tile_ranges(fac, tiles, j0, j1)                 # (M, n) each
+    inside = (a_hi >= -tol) & (a_lo <= fac.n_a - 1 + tol) & (b_hi >= -tol) & (b_lo <= fac.n_b - 1 + tol)
+    if sat is not None:
+        i0 = a_lo.floor().clamp(0, fac.n_a - 2).long()
+        i1 = a_hi.floor().clamp(0, fac.n_a - 2).long()
+        k0 = b_lo.floor().clamp(0, fac.n_b - 2).long()
+        k1 = b_hi.floor().clamp(0, fac.n_b - 2).long()
+        m = torch.arange(len(chunks), device=sat.device)[:, None]
+        count = sat[m, k1 + 1, i1 + 1] - sat[m, k0, i1 + 1] - sat[m, k1 + 1, i0] + sat[m, k0, i0]
+        inside = inside & (count > 0)
+    return inside
 
 
 # -- resampling one chunk ------------------------------------------------------------------------------
