@@ -338,7 +338,7 @@ OPERATORS = {"alpha": Alpha, "mip": MIP, "minip": MinIP, "average": Average, "xr
              "first_hit": FirstHit}
 
 
-def as_compositing(op) -> Compositing:  # noqa: F811 (TwoLevel uses it before this point at call time)
+def as_compositing(op) -> Compositing:
     """A compositing object from a name in :data:`OPERATORS` or an operator instance."""
     if isinstance(op, Compositing):
         return op

@@ -565,7 +565,6 @@ class _Context:
         frac = torch.where(denom.abs() > 1e-12, (thr - v_lo) / torch.where(denom.abs() > 1e-12, denom, torch.ones_like(denom)),
                            torch.zeros_like(denom)).clamp(0, 1)
         t_hit = torch.where(entry, lo, lo + frac * (hi - lo))
-        self.scene.volume  # noqa: B018
         tf = self.scene.transfer
         base = tf.classify(torch.full_like(t_hit, float(op.threshold)))[..., :3]
         if self.pl.shading:
