@@ -165,6 +165,12 @@ def _sampler(scene, opts, pl, stats, dtype):
     return sampler, {n: i for i, n in enumerate(names)}, label_sampler
 
 
+def _norm3(v: torch.Tensor) -> torch.Tensor:
+    """Length of channel-first vectors ``(3, ...)`` -> ``(...)``; ``linalg.vector_norm`` over the
+    leading dimension is ~50x slower here (it made shading the slowest stage of the caster)."""
+    return torch.addcmul(torch.addcmul(v[0] * v[0], v[1], v[1]), v[2], v[2]).sqrt()
+
+
 def eye_normals(grad: torch.Tensor, camera) -> torch.Tensor:
     """Unit normals ``(..., 3)`` in eye space (x right, y up, z toward the viewer) from gradients
     ``(..., 3)``, turned to face the viewer; zero where the gradient vanishes."""
@@ -425,7 +431,7 @@ class _Context:
         tf = self.scene.transfer
         out = {}
         if "gradient_magnitude" in tf.needs:
-            out["gradient_magnitude"] = torch.linalg.vector_norm(f["gradient"], dim=0)
+            out["gradient_magnitude"] = _norm3(f["gradient"])
         if "labels" in tf.needs:
             out["labels"] = f["labels"]
         if "curvature" in tf.needs:
@@ -444,7 +450,7 @@ class _Context:
         if self.pl.shading:
             to_eye = -self.rays.direction[idx].to(self.dtype)  # (R, 3)
             grad = f["gradient"]
-            gm = torch.linalg.vector_norm(grad, dim=0)
+            gm = _norm3(grad)
             dot = (grad * to_eye.T[:, :, None]).sum(0).abs()
             cos = torch.where(gm > 1e-12, dot / gm.clamp_min(1e-12), torch.zeros_like(dot)).clamp(0, 1)
             rgb = self.scene.shading.shade_cos(rgb.movedim(0, -1), cos).movedim(-1, 0)
