@@ -50,7 +50,7 @@ def test_gaussian_blob_matches_raycast(azimuth, elevation, axis):
 
 # nested shells at 48^3 are thin (sigma ~ 0.6 voxel): one sample per slice under-samples them
 # along the ray, so these use two samples per slice spacing (trilinear in-between slices)
-SHELL_VIEWS = [(30, 20), (44, 0), (46, 0), (0, 0)]
+SHELL_VIEWS = [(30, 20), (40, 10), (50, 10), (44, 0), (46, 0), (0, 0)]
 
 
 @pytest.fixture(scope="module")
@@ -75,6 +75,17 @@ def test_slice_oversampling_improves_thin_shells(shells):
     one = ssim(toolkit.render(scene, "shearwarp").image, ref)
     two = ssim(toolkit.render(scene, "shearwarp", slice_oversampling=2).image, ref)
     assert two > one
+
+
+def test_oversampled_planes_cached_or_per_chunk_agree(shells, monkeypatch):
+    """The in-between planes come from the cache or are interpolated per chunk: same image."""
+    import toolkit.methods.shearwarp as sw
+    scene, _ = shells[30, 20]
+    cached = toolkit.render(scene.replace(shading=True), "shearwarp", slice_oversampling=3)
+    monkeypatch.setattr(sw, "_PLANES_MAX", 0)
+    fresh = toolkit.scenes.load("nested_shells", size=48, width=128, azimuth=30, elevation=20, shading=True)
+    per_chunk = toolkit.render(fresh, "shearwarp", slice_oversampling=3)
+    assert float((cached.image - per_chunk.image).abs().max()) < 1e-3
 
 
 def test_principal_axis_switch_is_continuous():
@@ -270,9 +281,17 @@ def test_camera_inside_the_volume_is_refused():
         toolkit.render(scene.replace(camera=cut), "shearwarp")
 
 
+def test_volume_behind_the_camera_draws_nothing():
+    scene = _blob()
+    away = toolkit.Camera.look_at((0.0, 0.0, 3.0), (0.0, 0.0, 6.0), width=32, height=32, view_height=2.0)
+    res = toolkit.render(scene.replace(camera=away, background=(0.2, 0.3, 0.4)), "shearwarp")
+    assert float(res.alpha.max()) == 0 and res.stats.samples == 0
+    assert torch.allclose(res.image, torch.tensor([0.2, 0.3, 0.4]).expand(32, 32, 3))
+
+
 def test_flat_volume_is_refused():
     scene = _blob()
     flat = toolkit.Volume(torch.rand(1, 8, 8))
     with pytest.raises(ValueError, match="at least 2 samples"):
-        toolkit.render(scene.replace(volume=flat, camera=toolkit.Camera.orbit(flat, 10, 10, width=16, height=16)),
-                       "shearwarp")
+        cam = toolkit.Camera.orbit(flat, 10, 10, width=16, height=16)
+        toolkit.render(scene.replace(volume=flat, camera=cam), "shearwarp")

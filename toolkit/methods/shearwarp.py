@@ -18,8 +18,14 @@ The viewing transform is factored into a *shear* of the volume's slices and a 2-
 
 Work is organised in tiles of the intermediate image: per chunk of slices only the tiles that the
 chunk's non-transparent cells project onto (empty-space skipping, the torch analogue of Lacroute's
-run-length encoding) and whose pixels are not yet opaque (early ray termination) are resampled.
-The resampling grid for a chunk lists just those tiles, so skipped work costs nothing.
+run-length encoding: a summed-area table of non-transparent cells per chunk, cached per TF) and
+whose pixels are not yet opaque (early ray termination) are resampled. The resampling grid for a
+chunk lists just those tiles, so skipped work costs nothing; the tiles are processed in groups of
+about ``_GROUP_SAMPLES`` samples, which bounds memory whatever the image size.
+
+Shading (``scene.shading``): the central-difference gradient (``reconstruction.grid_gradient``)
+is resampled with the slices and normalized per sample, as the ray caster does; the headlight is
+``-forward`` (orthographic) or the direction to the eye of each intermediate ray (perspective).
 
 Sampling along a ray is one sample per slice (``slice_oversampling`` m: m per slice spacing, the
 in-between planes interpolated linearly from their two slices): the world distance between samples
@@ -31,8 +37,9 @@ clipping). The intermediate grid is phased so that the central final pixel's ray
 ray: for axis-parallel views the warp is a pure translation by whole pixels and blurs nothing.
 
 Post-classification uses a lookup table over the volume's value range (``lut_bins`` bins, nearest
-bin; 4096 across the TF's domain by default): the resampled value indexes a table of opacity-weighted colour and transmittance that already
-includes the opacity correction of the frame, so classification costs one gather per sample.
+bin; 4096 across the TF's domain by default): the resampled value indexes a table of
+opacity-weighted colour and transmittance that already includes the frame's opacity correction,
+so classification costs one gather per sample.
 """
 from __future__ import annotations
 
@@ -57,6 +64,8 @@ _OPERATOR_TYPES = (Alpha, MIP, MinIP, Average, XRay)
 _FAR = -16.0
 # samples resampled per batched grid_sample call (the working set; never changes the image)
 _GROUP_SAMPLES = 1 << 21
+# cache the oversampled sample planes up to this many elements (1 GiB of float32)
+_PLANES_MAX = 1 << 28
 # transmittance below this is set to 0 (denormal arithmetic is ~100x slower on x86)
 _T_FLOOR = 1e-30
 _AXES = "xyz"
@@ -141,11 +150,15 @@ def _box_corners(vol) -> torch.Tensor:
 
 
 def _principal(cam, vol):
-    """Principal axis and the view direction in index space ``(3,)``; raises ValueError for views
-    the factorization cannot handle."""
+    """Principal axis, the view direction in index space ``(3,)`` and the eye in index space (None
+    for orthographic cameras); None when the whole volume lies behind the camera (nothing to
+    draw). Raises ValueError for views the factorization cannot handle."""
     s = torch.tensor(vol.spacing, dtype=torch.float64)
     o = torch.tensor(vol.origin, dtype=torch.float64)
     depth = cam.project(_box_corners(vol))[:, 2]
+    limit = cam.near if cam.orthographic else max(cam.near, 0.0)
+    if float(depth.max()) < limit:
+        return None
     if cam.orthographic:
         if float(depth.min()) < cam.near:
             raise ValueError("shearwarp needs the whole volume in front of the camera: the eye plane "
@@ -310,8 +323,8 @@ def factorize(scene, opts: ShearWarpOptions) -> _Factor:
     wi = int(math.floor((a_hi - a0) / du + 1e-9)) + 2
     hi = int(math.floor((b_hi - b0) / dv + 1e-9)) + 2
     if wi * hi > (1 << 26):
-        raise ValueError(f"shearwarp's intermediate image would be {hi}x{wi} pixels; lower "
-                         f"intermediate_scale (now {scale}) or frame the volume")
+        raise ValueError(f"shearwarp supports intermediate images up to 2^26 pixels; this view needs "
+                         f"{hi}x{wi}: lower intermediate_scale (now {scale}) or frame the volume")
     t = opts.tile
     wp, hp = -(-wi // t) * t, -(-hi // t) * t
 
@@ -395,8 +408,11 @@ def _lut_map(vol, bins: int) -> tuple[float, float]:
 
 
 def _stack(scene, opts, fac, kind: str, shaded: bool, stats, dtype):
-    """The slice stack for this frame's principal axis. ``kind``: "lut" (LUT coordinates, see
-    :func:`_lut_map`), "value" (raw values), "rgba" (pre-classified)."""
+    """The slice stack ``(n_c, C, n_b, n_a)`` for this frame's principal axis, and the sample
+    planes ``(n_pos, C, n_b, n_a)``: the stack itself, or with the in-between planes of slice
+    oversampling (None where those would exceed ``_PLANES_MAX`` elements: then they are
+    interpolated per chunk). ``kind``: "lut" (LUT coordinates, see :func:`_lut_map`), "value"
+    (raw values), "rgba" (pre-classified). Both are cached on the volume."""
     vol, tf = scene.volume, scene.transfer
     key = ("shearwarp", kind, fac.c, shaded, dtype,
            _lut_bins(scene, opts) if kind == "lut" else None, tf.key if kind == "rgba" else None)
@@ -414,7 +430,21 @@ def _stack(scene, opts, fac, kind: str, shaded: bool, stats, dtype):
             parts.append(rec.grid_gradient(vol).to(dtype))
         return _to_slices(torch.cat(parts, 0), fac.c, fac.a, fac.b)
 
-    return _timed_cached(vol, key, build, stats)
+    stack = _timed_cached(vol, key, build, stats)
+    m = fac.m
+    if m == 1:
+        return stack, stack
+    if stack.numel() * m > _PLANES_MAX:
+        return stack, None
+
+    def planes():
+        out = torch.empty((fac.n_pos,) + tuple(stack.shape[1:]), dtype=stack.dtype, device=stack.device)
+        out[::m] = stack
+        for r in range(1, m):
+            torch.lerp(stack[:-1], stack[1:], r / m, out=out[r::m])
+        return out
+
+    return stack, _timed_cached(vol, key + ("planes", m), planes, stats)
 
 
 def _classify_grid(vol, tf, dtype) -> torch.Tensor:
@@ -472,14 +502,16 @@ def _occupancy(scene, opts, fac, stack, kind, chunks, stats):
     A chunk's table ORs the cells of all its sample planes."""
     vol, tf = scene.volume, scene.transfer
     m = fac.m
-    key = ("shearwarp", "occupancy", kind, fac.c, tuple(chunks), m, _lut_bins(scene, opts), tf.key, stack.dtype)
+    key = ("shearwarp", "occupancy", kind, fac.c, tuple(chunks), m, _lut_bins(scene, opts), tf.key,
+           stack.dtype)
 
     def build():
         n_c, dev = stack.shape[0], stack.device
         if kind == "lut":
             base = _lut_table(scene, opts, torch.float64)
             opaque = (base[:, 3] < 0).to(torch.int32)
-            prefix = torch.cat([torch.zeros(1, dtype=torch.int32), torch.cumsum(opaque, 0, dtype=torch.int32)]).to(dev)
+            prefix = torch.cat([torch.zeros(1, dtype=torch.int32),
+                                torch.cumsum(opaque, 0, dtype=torch.int32)]).to(dev)
             top = len(prefix) - 2
 
             def occupied(lo, hi):           # any opaque LUT row in [row(lo), row(hi)]
@@ -581,11 +613,9 @@ def _chunk_tiles(fac, tiles, chunks, sat):
 
 # -- resampling one chunk ------------------------------------------------------------------------------
 def _slab(stack, fac, j0: int, j1: int, rect):
-    """The chunk's sample planes ``(K, C, rows, cols)``: the volume's slices (m = 1) or slices
-    interpolated linearly between neighbours, restricted to ``rect = (r0, r1, c0, c1)``."""
+    """Sample planes ``j0 .. j1`` ``(K, C, rows, cols)`` interpolated linearly between their
+    neighbouring slices, restricted to ``rect = (r0, r1, c0, c1)`` (when they are not cached)."""
     m = fac.m
-    if m == 1:
-        return stack[j0:j1 + 1]
     r0, r1, c0, c1 = rect
     z = torch.arange(j0, j1 + 1, dtype=torch.float64) / m
     k = z.floor().clamp(max=fac.n_c - 2)
@@ -609,15 +639,16 @@ def _axis_coords(scale_j, shift_j, pix, n: int, offset: int, size: int, dtype):
     return g.to(dtype), inside
 
 
-def _resample(stack, fac, tiles, j0: int, j1: int, act: torch.Tensor, dtype):
+def _resample(stack, planes, fac, tiles, j0: int, j1: int, act: torch.Tensor, dtype):
     """Resample planes ``j0 .. j1`` at the active tiles ``act (T,)``: ``(K, C, T, t, t)`` plus the
-    in-slice masks of columns and rows, ``(K, T, t)`` each."""
+    in-slice masks of columns and rows, ``(K, T, t)`` each. ``planes``: the cached sample planes,
+    or None to interpolate them from ``stack`` here."""
     t = tiles.t
     K = j1 - j0 + 1
     T = len(act)
     dev = act.device
     js = torch.arange(j0, j1 + 1, device=dev)
-    if fac.m == 1:
+    if planes is not None:
         rect = (0, fac.n_b - 1, 0, fac.n_a - 1)
     else:  # interpolate only the part of the slices that the active tiles read
         a_lo, a_hi, b_lo, b_hi = _tile_ranges(fac, tiles, j0, j1, act)
@@ -635,7 +666,8 @@ def _resample(stack, fac, tiles, j0: int, j1: int, act: torch.Tensor, dtype):
     grid = torch.empty(K, T, t, t, 2, dtype=dtype, device=dev)
     grid[..., 0].copy_(gx[:, :, None, :])                   # x varies along the tile's columns
     grid[..., 1].copy_(gy[:, :, :, None])                   # y along its rows
-    out = F.grid_sample(_slab(stack, fac, j0, j1, rect), grid.reshape(K, T * t, t, 2), mode="bilinear",
+    slab = planes[j0:j1 + 1] if planes is not None else _slab(stack, fac, j0, j1, rect)
+    out = F.grid_sample(slab, grid.reshape(K, T * t, t, 2), mode="bilinear",
                         padding_mode="zeros", align_corners=True)
     return out.reshape(K, stack.shape[1], T, t, t), colin, rowin
 
@@ -664,10 +696,25 @@ def _end_weights(fac, j0: int, j1: int) -> list[float]:
 
 # -- the frame -------------------------------------------------------------------------------------
 def render(scene, opts: ShearWarpOptions, stats):
+    """One frame: ``image (H, W, 3)``, ``alpha (H, W)``, no depth.
+
+    ``stats.samples``: resampled slice samples (grid_sample outputs, tile padding included).
+    ``stats.counters``: ``principal_axis`` ("x", "y", "z"), ``slices`` (along it),
+    ``sample_planes`` (with oversampling), ``intermediate_height`` / ``_width``, ``tiles``, and per
+    (chunk of planes, tile) pair: ``tile_chunks_sampled``, ``tile_chunks_empty`` (nothing
+    non-transparent, or outside the chunk's footprint: not resampled) and
+    ``tile_chunks_terminated`` (all pixels opaque: early ray termination).
+    """
     vol, op = scene.volume, scene.compositing
     dtype = vol.data.dtype
     device = vol.data.device
     pl = make_plan(scene)
+    if _principal(scene.camera, vol) is None:        # the volume lies behind the camera
+        h, w = scene.camera.height, scene.camera.width
+        alpha = torch.zeros(h, w, dtype=dtype, device=device)
+        stats.counters.update({"slices": 0, "sample_planes": 0})
+        image = on_background(torch.zeros(h, w, 3, dtype=dtype, device=device), alpha, scene.background)
+        return image, alpha, None
     fac = factorize(scene, opts)
     if pl.gradient:
         stats.ran("gradient")
@@ -709,7 +756,7 @@ def _render_alpha(scene, opts, pl, fac, tiles, chunks, counters, stats, dtype, d
     post = opts.classification == "post"
     shaded = pl.shading
     kind = "lut" if post else "rgba"
-    stack = _stack(scene, opts, fac, kind, shaded, stats, dtype)
+    stack, planes = _stack(scene, opts, fac, kind, shaded, stats, dtype)
     sat = _occupancy(scene, opts, fac, stack, kind, chunks, stats) if opts.skip_empty else None
     if sat is not None:
         stats.ran("skipping")
@@ -749,7 +796,7 @@ def _render_alpha(scene, opts, pl, fac, tiles, chunks, counters, stats, dtype, d
         if not fast:
             w_end = torch.tensor(ends, dtype=dtype, device=device)[:, None, None, None]
         for act in _groups(act_all, len(ends), t):
-            out, _, _ = _resample(stack, fac, tiles, j0, j1, act, dtype)     # (K, C, T, t, t)
+            out, _, _ = _resample(stack, planes, fac, tiles, j0, j1, act, dtype)   # (K, C, T, t, t)
             samples += out.shape[0] * out.shape[2] * t * t
             if fast:
                 idx = out[:, 0].to(torch.int64)
@@ -821,7 +868,7 @@ def _render_profile(scene, opts, fac, tiles, chunks, counters, stats, dtype, dev
     op, vol, tf = scene.compositing, scene.volume, scene.transfer
     extremum = isinstance(op, (MIP, MinIP))
     # extrema read LUT coordinates (>= 1.5 inside the slice, 0 outside); sums read raw values
-    stack = _stack(scene, opts, fac, "lut" if extremum else "value", False, stats, dtype)
+    stack, planes = _stack(scene, opts, fac, "lut" if extremum else "value", False, stats, dtype)
     todo = _chunk_tiles(fac, tiles, chunks, None).to(device)
     n, t = tiles.n, tiles.t
     if extremum:
@@ -837,7 +884,7 @@ def _render_profile(scene, opts, fac, tiles, chunks, counters, stats, dtype, dev
         counters["tile_chunks_sampled"] += len(act_all)
         w = torch.tensor(_end_weights(fac, j0, j1), dtype=dtype, device=device)
         for act in _groups(act_all, j1 - j0 + 1, t):
-            out, colin, rowin = _resample(stack, fac, tiles, j0, j1, act, dtype)
+            out, colin, rowin = _resample(stack, planes, fac, tiles, j0, j1, act, dtype)
             v = out[:, 0]                                                     # (K, T, t, t)
             samples += v.numel()
             if isinstance(op, MIP):
