@@ -74,6 +74,17 @@ class RenderStats:
         if stage not in self.stages:
             self.stages.append(stage)
 
+    def cached(self, volume, key, build):
+        """``volume.cached(key, build)``, adding a first-time build to ``precompute_seconds`` (the
+        frame time then excludes view-independent work)."""
+        import time
+        fresh = not volume.is_cached(key)
+        t0 = time.perf_counter()
+        value = volume.cached(key, build)
+        if fresh:
+            self.precompute_seconds += time.perf_counter() - t0
+        return value
+
 
 @dataclass
 class RenderResult:

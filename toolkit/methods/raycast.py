@@ -110,16 +110,6 @@ def supports(scene, options: RaycastOptions) -> None:
 
 
 # -- view-independent precomputation, cached on the volume -------------------------------------------
-def _timed_cached(volume, key, build, stats):
-    """``volume.cached`` that adds a first-time build to ``stats.precompute_seconds``."""
-    fresh = not volume.is_cached(key)
-    t0 = time.perf_counter()
-    value = volume.cached(key, build)
-    if fresh:
-        stats.precompute_seconds += time.perf_counter() - t0
-    return value
-
-
 def _sampler(scene, opts, pl, stats, dtype):
     """The GridSampler over the channels this scene samples, and the channel names."""
     vol, tf = scene.volume, scene.transfer
@@ -128,8 +118,8 @@ def _sampler(scene, opts, pl, stats, dtype):
     data = vol.data.to(dtype)
     per_sample = scene.compositing.kind == "per_sample"
     if per_sample and opts.classification in ("pre", "pre_weighted"):
-        rgba = _timed_cached(vol, ("classified", tf.key, dtype),
-                             lambda: _classify_grid(vol, tf, dtype), stats)
+        rgba = stats.cached(vol, ("classified", tf.key, dtype),
+                             lambda: _classify_grid(vol, tf, dtype))
         if opts.classification == "pre_weighted":
             names += ["rw", "gw", "bw", "a"]
             parts.append(torch.cat([rgba[:3] * rgba[3:], rgba[3:]], 0))
@@ -144,11 +134,11 @@ def _sampler(scene, opts, pl, stats, dtype):
     needs_grad = pl.gradient and not (per_sample and opts.classification in ("pre", "pre_weighted")
                                       and not pl.shading)
     if needs_grad and opts.gradient == "central":
-        grad = _timed_cached(vol, ("gradient", "central", vol.data.dtype), lambda: rec.grid_gradient(vol), stats)
+        grad = stats.cached(vol, ("gradient", "central", vol.data.dtype), lambda: rec.grid_gradient(vol))
         names += ["gx", "gy", "gz"]
         parts.append(grad.to(dtype))
     if pl.hessian:
-        hess = _timed_cached(vol, ("hessian", "central", vol.data.dtype), lambda: rec.grid_hessian(vol), stats)
+        hess = stats.cached(vol, ("hessian", "central", vol.data.dtype), lambda: rec.grid_hessian(vol))
         names += ["hxx", "hxy", "hxz", "hyy", "hyz", "hzz"]
         parts.append(torch.stack([hess[0, 0], hess[0, 1], hess[0, 2], hess[1, 1], hess[1, 2], hess[2, 2]]).to(dtype))
         stats.ran("hessian")
@@ -157,11 +147,11 @@ def _sampler(scene, opts, pl, stats, dtype):
     pre = opts.classification in ("pre", "pre_weighted")
     key = ("sampler", tuple(names), opts.filter, opts.classification if pre else "post", tf.key if pre else None,
            dtype)
-    sampler = _timed_cached(vol, key, lambda: rec.make_sampler(torch.cat(parts, 0), opts.filter), stats)
+    sampler = stats.cached(vol, key, lambda: rec.make_sampler(torch.cat(parts, 0), opts.filter))
     label_sampler = None
     if ("labels" in tf.needs and opts.classification == "post" and per_sample) or scene.compositing.name == "two_level":
-        label_sampler = _timed_cached(vol, ("sampler", "labels", dtype), lambda: rec.GridSampler(
-            vol.labels.to(dtype)[None], filter="nearest"), stats)
+        label_sampler = stats.cached(vol, ("sampler", "labels", dtype), lambda: rec.GridSampler(
+            vol.labels.to(dtype)[None], filter="nearest"))
     return sampler, {n: i for i, n in enumerate(names)}, label_sampler
 
 
@@ -256,7 +246,7 @@ def _preintegration(scene, step, stats, dtype):
     tf = scene.transfer
     unit = tf.unit_distance(scene.volume)
     key = ("preintegration", tf.key, step, unit, dtype)
-    return _timed_cached(scene.volume, key, lambda: preintegration_table(tf, step, unit).to(dtype), stats)
+    return stats.cached(scene.volume, key, lambda: preintegration_table(tf, step, unit).to(dtype))
 
 
 def make_skipper(scene, opts, rays, stats):

@@ -373,16 +373,6 @@ def factorize(scene, opts: ShearWarpOptions) -> _Factor:
 
 
 # -- view-independent stacks, cached on the volume ---------------------------------------------------
-def _timed_cached(volume, key, build, stats):
-    """``volume.cached`` that adds a first-time build to ``stats.precompute_seconds``."""
-    fresh = not volume.is_cached(key)
-    t0 = time.perf_counter()
-    value = volume.cached(key, build)
-    if fresh:
-        stats.precompute_seconds += time.perf_counter() - t0
-    return value
-
-
 def _to_slices(fields: torch.Tensor, c: int, a: int, b: int) -> torch.Tensor:
     """``(C, D, H, W)`` fields -> slice stack ``(n_c, C, n_b, n_a)`` (index axis i is data dim 2 - i)."""
     return fields.permute(3 - c, 0, 3 - b, 3 - a).contiguous()
@@ -430,7 +420,7 @@ def _stack(scene, opts, fac, kind: str, shaded: bool, stats, dtype):
             parts.append(rec.grid_gradient(vol).to(dtype))
         return _to_slices(torch.cat(parts, 0), fac.c, fac.a, fac.b)
 
-    stack = _timed_cached(vol, key, build, stats)
+    stack = stats.cached(vol, key, build)
     m = fac.m
     if m == 1:
         return stack, stack
@@ -444,7 +434,7 @@ def _stack(scene, opts, fac, kind: str, shaded: bool, stats, dtype):
             torch.lerp(stack[:-1], stack[1:], r / m, out=out[r::m])
         return out
 
-    return stack, _timed_cached(vol, key + ("planes", m), planes, stats)
+    return stack, stats.cached(vol, key + ("planes", m), planes)
 
 
 def _classify_grid(vol, tf, dtype) -> torch.Tensor:
@@ -550,7 +540,7 @@ def _occupancy(scene, opts, fac, stack, kind, chunks, stats):
             sums.append(sat)
         return torch.stack(sums, 0)
 
-    return _timed_cached(vol, key, build, stats)
+    return stats.cached(vol, key, build)
 
 
 class _Tiles:
