@@ -76,7 +76,7 @@ def sample_index(data: torch.Tensor, index: torch.Tensor, *, filter: str = "tril
             q = [p[:, a].round().clamp(0, sizes[a] - 1).long() for a in range(3)]
             out[:, start:start + chunk] = flat_data[:, (q[2] * h + q[1]) * w + q[0]]
             continue
-        taps, taps_idx, weights = [], [], []
+        taps_idx, weights = [], []
         for a in range(3):
             base = p[:, a].floor()
             # keep the last sample exact: at x = n-1 use the cell [n-2, n-1] with t = 1

@@ -44,7 +44,6 @@ so classification costs one gather per sample.
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass
 
 import torch
