@@ -142,6 +142,10 @@ class GridSampler:
         out = F.grid_sample(self.stack[None], g, mode=mode, padding_mode="border", align_corners=True)
         return out[0, :, :, :, 0]
 
+    def sample_planes(self, planes: torch.Tensor) -> torch.Tensor:
+        """Coordinates as planes ``(3, R, S)`` -> ``(C, R, S)`` (the layout the ray caster uses)."""
+        return self(planes.movedim(0, -1))
+
 
 class SlabSampler:
     """Trilinear sampling as one bilinear 2-D ``grid_sample`` over slice pairs (the fast path).
@@ -177,18 +181,25 @@ class SlabSampler:
 
     def __call__(self, grid: torch.Tensor) -> torch.Tensor:
         """``(R, S, 3)`` coordinates in this sampler's convention -> ``(C, R, S)``. ``grid`` is used
-        as scratch space (its y channel is overwritten)."""
-        r, s, _ = grid.shape
-        z = grid[..., 2]
+        as scratch space (its y and z channels are overwritten)."""
+        return self.sample_planes(grid.movedim(-1, 0))
+
+    def sample_planes(self, planes: torch.Tensor) -> torch.Tensor:
+        """Coordinates as planes ``(3, R, S)`` (x, y, z; the layout the ray caster builds them in,
+        with contiguous rows) -> ``(C, R, S)``. ``planes`` is scratch space (y and z are overwritten)."""
+        _, r, s = planes.shape
+        x, y, z = planes[0], planes[1], planes[2]
         i0 = z.floor().clamp_(0, max(self.d - 2, 0))
-        fz = z - i0
-        grid[..., 1].addcmul_(i0, self._slice_rows)  # row of slice i0 in the tall image
-        batch = 2 if (r % 2 == 0 and r > 1) else 1
-        out = F.grid_sample(self.image[:batch], grid[..., :2].reshape(batch, r // batch, s, 2), mode="bilinear",
+        fz = z.sub_(i0)
+        y.addcmul_(i0, self._slice_rows)  # row of slice i0 in the tall image
+        # a batch of two only helps when intra-op threads split it; with one thread it is a copy
+        batch = 2 if (r % 2 == 0 and r > 1 and torch.get_num_threads() > 1) else 1
+        grid = planes[:2].movedim(0, -1)  # a strided view: grid_sample reads it as fast as a copy
+        out = F.grid_sample(self.image[:batch], grid.reshape(batch, r // batch, s, 2), mode="bilinear",
                             padding_mode="border", align_corners=True)
         c = self.channels
         out = torch.lerp(out[:, :c], out[:, c:], fz.reshape(batch, 1, r // batch, s))  # (batch, C, r/b, s)
-        return out.transpose(0, 1).reshape(c, r, s)
+        return out[0] if batch == 1 else out.transpose(0, 1).reshape(c, r, s)
 
 
 def make_sampler(stack: torch.Tensor, filter: str):

@@ -45,6 +45,9 @@ class RaycastOptions:
     block: cells per block of the octree's finest level (the distance field always works on cells).
     chunk_rays, chunk_samples: working-set size (speed only, never the image); with skipping a
         run holds at most 8 samples, so rays get back to leaping soon after they leave matter.
+    workers: chunks rendered concurrently, each on one thread (None: ``torch.get_num_threads()``).
+        Whole chunks in parallel scale better than splitting each small tensor op over the
+        threads; every chunk is computed the same way whatever the count, so the image is too.
     """
     step: float = 0.5
     filter: str = "trilinear"
@@ -54,8 +57,9 @@ class RaycastOptions:
     early_termination: float | None = None
     skipping: str | None = None
     block: int = 2
-    chunk_rays: int = 16384
+    chunk_rays: int = 4096
     chunk_samples: int = 32
+    workers: int | None = None
 
     def __post_init__(self):
         check_step(self.step)
@@ -71,6 +75,8 @@ class RaycastOptions:
             raise ValueError(f"early_termination must lie in (0, 1] or be None, got {self.early_termination}")
         if self.skipping not in SKIPPING:
             raise ValueError(f"skipping must be one of None, 'octree', 'distance'; got {self.skipping!r}")
+        if self.workers is not None and int(self.workers) < 1:
+            raise ValueError(f"workers must be a positive integer or None, got {self.workers}")
         for name in ("chunk_rays", "chunk_samples", "block"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be a positive integer")
@@ -207,7 +213,7 @@ def render_rays(scene, opts: RaycastOptions, stats, rays: RaySet):
     colour = torch.zeros(n_pix, 3, dtype=dtype, device=device)
     alpha = torch.zeros(n_pix, dtype=dtype, device=device)
     depth = torch.full((n_pix,), math.inf, dtype=dtype, device=device) if isinstance(op, FirstHit) else None
-    counters = {"rays": len(rays), "rays_terminated_early": 0, "sample_runs": 0}
+    counters = {"rays": len(rays), "rays_terminated_early": 0}
     samples = 0
 
     # per-ray affine map t -> normalized grid coordinates: grid(t) = a + t·b
@@ -223,21 +229,68 @@ def render_rays(scene, opts: RaycastOptions, stats, rays: RaySet):
         ctx.skipper = make_skipper(scene, opts, rays, stats)
     if opts.classification == "preintegrated":
         ctx.preint = _preintegration(scene, rays.step, stats, dtype)
-    for start in range(0, len(rays), opts.chunk_rays):
-        idx = torch.arange(start, min(start + opts.chunk_rays, len(rays)), device=device)
-        c, a_, d_, n, terminated = ctx.chunk(idx)
+    elif isinstance(tf, TransferFunction1D) and op.kind == "per_sample":
+        ctx.value_table = stats.cached(vol, ("value_table", tf.key, unit, dtype, str(device)),
+                                       lambda: ValueTable(tf, 1.0 / unit, dtype, device))
+    chunks = [torch.arange(start, min(start + opts.chunk_rays, len(rays)), device=device)
+              for start in range(0, len(rays), opts.chunk_rays)]
+    for idx, (c, a_, d_, n, terminated, work) in zip(chunks, _map_chunks(ctx.chunk, chunks, opts.workers)):
         colour[rays.pixel[idx]] = c
         alpha[rays.pixel[idx]] = a_
         if depth is not None:
             depth[rays.pixel[idx]] = d_
         samples += n
         counters["rays_terminated_early"] += terminated
-    counters["sample_runs"] = ctx.runs
-    counters.update(ctx.counters)
+        for k, v in work.items():
+            counters[k] = counters.get(k, 0) + v
     stats.samples = int(samples)
     stats.counters.update(counters)
     image = on_background(colour, alpha, scene.background).reshape(cam.height, cam.width, 3)
     return image, alpha.reshape(cam.height, cam.width), None if depth is None else depth.reshape(cam.height, cam.width)
+
+
+class ValueTable:
+    """Post-classification table of a 1-D TF: RGB and ``log_scale·ln(1 - α)`` at ``bins`` values
+    evenly over the TF's domain, read by nearest bin.
+
+    A gather from a fine table costs half of a bilinear ``grid_sample`` from a coarse one here; at
+    65536 bins the nearest bin is off by at most 1/131072 of the domain (values outside it clamp to
+    its ends, as the TF does)."""
+
+    def __init__(self, tf: TransferFunction1D, log_scale: float, dtype, device, bins: int = 65536):
+        lo, hi = tf.domain
+        hi = hi if hi > lo else lo + 1.0
+        xs = torch.linspace(lo, hi, bins, dtype=torch.float64, device=device)
+        rgba = tf.classify(xs)
+        self.table = torch.cat([rgba[:, :3].T, log_scale * log_transmittance(rgba[:, 3])[None]], 0) \
+            .to(dtype).contiguous()                                   # (4, bins)
+        self.bins = bins
+        k = (bins - 1) / (hi - lo)
+        self._k = torch.tensor(k, dtype=dtype, device=device)
+        self._c = torch.tensor(0.5 - lo * k, dtype=dtype, device=device)  # +0.5: truncation rounds
+
+    def lookup(self, value: torch.Tensor) -> torch.Tensor:
+        """Values ``(...)`` -> ``(4, ...)``: r, g, b, ``log_scale·ln(1 - α)``."""
+        i = torch.addcmul(self._c, value, self._k).clamp_(0, self.bins - 1).to(torch.int32)
+        return self.table.index_select(1, i.reshape(-1)).reshape(4, *value.shape)
+
+
+def _map_chunks(render_chunk, chunks: list, workers: int | None):
+    """``render_chunk`` over ``chunks``, in order; with several workers, chunks run concurrently on
+    a thread pool with torch's intra-op threads set to one (restored after), so each worker thread
+    keeps one core busy with whole chunks instead of all threads sharing every small op."""
+    workers = torch.get_num_threads() if workers is None else int(workers)
+    workers = min(workers, len(chunks))
+    if workers <= 1:
+        return [render_chunk(c) for c in chunks]
+    from concurrent.futures import ThreadPoolExecutor
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        with ThreadPoolExecutor(workers) as pool:
+            return list(pool.map(render_chunk, chunks))
+    finally:
+        torch.set_num_threads(threads)
 
 
 def _preintegration(scene, step, stats, dtype):
@@ -276,12 +329,11 @@ class _Context:
         self.rays, self.a_all, self.b_all = rays, a_all, b_all
         self.ratio = 1.0 / unit  # length (world) -> opacity unit distances
         self.dtype = dtype
-        self.runs = 0
         self.preint = None       # pre-integration table when classification="preintegrated"
+        self.value_table = None  # post-classification table of a 1-D TF (set by render_rays)
         self.a_dt, self.b_dt = a_all.to(dtype), b_all.to(dtype)
         self.box = (rays.t_near.to(dtype), rays.t_far.to(dtype))
         self.skipper = None      # set by skipping modes: .leap(rays, cursor, counters) -> cursor
-        self.counters = {}
         # per-ray lattice set-up in float64, kept in the working dtype: sample s of a ray sits at
         # a_first + s·b_step (its first sample is clamped to the entry point, its last to the exit)
         step = rays.step
@@ -301,19 +353,25 @@ class _Context:
 
     def run(self, idx, first: torch.Tensor, end: torch.Tensor, n: int, need_t: bool):
         """Samples ``first .. first+n-1`` (per ray, ``(R,)`` int) of rays ``idx (R,)``, those at or
-        past ``end (R,)`` (exclusive) masked out: coordinates ``(R, n, 3)``, world lengths ``(R, n)``
-        (0 where masked) and, if ``need_t``, positions ``t (R, n)``."""
+        past ``end (R,)`` (exclusive) masked out: coordinates as planes ``(3, R, n)``, world lengths
+        ``(R, n)`` (0 where masked) and, if ``need_t``, positions ``t (R, n)``."""
         dev = idx.device
         take = torch.index_select  # much cheaper than advanced indexing for these gathers
         cols = torch.arange(n, device=dev)
-        sidx = (first[:, None] + cols[None, :]).to(self.dtype)
-        g = torch.addcmul(take(self.a_first, 0, idx)[:, None, :], sidx[:, :, None],
-                          take(self.b_step, 0, idx)[:, None, :])
+        b = take(self.b_step, 0, idx)                                          # (R, 3)
+        a = torch.addcmul(take(self.a_first, 0, idx), first[:, None].to(self.dtype), b)  # sample `first`
+        # sample j of the run at a + j·b, for all rays and axes at once as one small matmul: a
+        # broadcast addcmul into (R, n, 3) is ~8x slower here
+        ramp = torch.stack([torch.ones(n, dtype=self.dtype, device=dev), cols.to(self.dtype)])  # (2, n)
+        g = torch.stack([a.T, b.T], -1) @ ramp                                 # (3, R, n)
         rem = end - first
-        length = torch.where(cols[None, :] < rem[:, None], torch.tensor(self.rays.step, dtype=self.dtype, device=dev),
-                             torch.zeros((), dtype=self.dtype, device=dev))
+        length = torch.full((len(idx), n), self.rays.step, dtype=self.dtype, device=dev)
+        short = (rem < n).nonzero()[:, 0]  # rays whose lattice ends within this run
+        if len(short):  # (a bool times a scalar: torch.where is ~5x slower here)
+            length[short] = (cols[None, :] < take(rem, 0, short)[:, None]).to(self.dtype).mul_(self.rays.step)
         t = t_prev = None
         if need_t:
+            sidx = (first[:, None] + cols[None, :]).to(self.dtype)
             t = torch.addcmul(self.t_first[idx][:, None], sidx, torch.tensor(self.rays.step, dtype=self.dtype))
             # the lattice sample before each one (where a first-hit bracket starts)
             t_prev = torch.maximum(t - self.rays.step, self.t_near[idx][:, None])
@@ -321,7 +379,7 @@ class _Context:
         starts = (first == 0).nonzero()[:, 0]
         if len(starts):
             ray = take(idx, 0, starts)
-            g[starts, 0] = take(self.g_near, 0, ray)
+            g[:, starts, 0] = take(self.g_near, 0, ray).T
             length[starts, 0] = take(self.len_first, 0, ray)
             if t is not None:
                 t[starts, 0] = take(self.t_near, 0, ray)
@@ -330,21 +388,22 @@ class _Context:
         if len(ends):
             li = take(last, 0, ends)
             ray = take(idx, 0, ends)
-            g[ends, li] = take(self.g_far, 0, ray)
+            g[:, ends, li] = take(self.g_far, 0, ray).T
             length[ends, li] = take(self.len_last, 0, ray)
             if t is not None:
                 t[ends, li] = take(self.t_far, 0, ray)
         return g, length, (t, t_prev)
 
     def cell_ends(self, idx, first):
-        """Coordinates ``(R, n+1, 3)`` of the cell boundaries ``t_k - Δ/2`` of samples ``first ..
+        """Coordinates as planes ``(3, R, n+1)`` of the cell boundaries ``t_k - Δ/2`` of samples ``first ..
         first+n`` on rays ``idx``, clamped into the ray's segment."""
         n = self.opts.chunk_samples if self.skipper is None else min(self.opts.chunk_samples, 8)
         take = torch.index_select
         sidx = (first[:, None] + torch.arange(n + 1, device=idx.device)[None, :]).to(self.dtype) - 0.5
         t = torch.addcmul(take(self.t_first, 0, idx)[:, None], sidx, torch.tensor(self.rays.step, dtype=self.dtype))
         t = torch.minimum(torch.maximum(t, take(self.box[0], 0, idx)[:, None]), take(self.box[1], 0, idx)[:, None])
-        return torch.addcmul(take(self.a_dt, 0, idx)[:, None, :], t[:, :, None], take(self.b_dt, 0, idx)[:, None, :])
+        return torch.addcmul(take(self.a_dt, 0, idx)[:, None, :], t[:, :, None],
+                             take(self.b_dt, 0, idx)[:, None, :]).movedim(-1, 0)
 
     def grid(self, idx, t):
         """Normalized coordinates ``(R, S, 3)`` of positions ``t (R, S)`` on rays ``idx``."""
@@ -354,16 +413,16 @@ class _Context:
 
     def fields(self, idx, t):
         """Sample every planned field at ``t (R, S)`` on rays ``idx`` -> dict of ``(R, S)`` / ``(3, R, S)``."""
-        return self.fields_at(idx, self.grid(idx, t))
+        return self.fields_at(idx, self.grid(idx, t).movedim(-1, 0))
 
     def fields_at(self, idx, g):
-        """Sample every planned field at sampler coordinates ``g (R, S, 3)`` (consumed: the sampler
-        uses it as scratch space)."""
+        """Sample every planned field at sampler coordinates given as planes ``g (3, R, S)``
+        (consumed: the sampler uses it as scratch space)."""
         need_index = self.label_sampler is not None or ("gx" not in self.ch and self.pl.gradient
                                                         and self.opts.gradient == "filter") \
             or "position" in self.scene.transfer.needs
-        index = self.sampler.to_index(g) if need_index else None
-        out = self.sampler(g)
+        index = self.sampler.to_index(g.movedim(0, -1)) if need_index else None
+        out = self.sampler.sample_planes(g)
         ch = self.ch
         f = {name: out[i] for name, i in ch.items()}
         if "gx" in ch:
@@ -407,8 +466,7 @@ class _Context:
             rgb = torch.where(a > 1e-12, rgb, torch.zeros_like(rgb)).clamp(0, 1)
             sigma = log_transmittance(a)
         elif isinstance(tf, TransferFunction1D):
-            r, s_ = f["value"].shape
-            table = tf.lookup(f["value"].reshape(-1), log_scale=self.ratio).reshape(4, r, s_)
+            table = self.value_table.lookup(f["value"])
             return self._shade(table[:3], f, idx), table[3] * length  # ln(1 - α') per world length
         else:
             value = f.get("value", torch.zeros_like(length))
@@ -447,7 +505,8 @@ class _Context:
         return rgb
 
     def chunk(self, idx):
-        """Render rays ``idx (R,)``: colour ``(R, 3)``, alpha ``(R,)``, depth, samples, #terminated.
+        """Render rays ``idx (R,)``: colour ``(R, 3)``, alpha ``(R,)``, depth, samples, #terminated,
+        and a dict of work counters.
 
         Each live ray keeps a cursor on its lattice; a run of ``chunk_samples`` samples is taken
         from every live ray's cursor at once. Skipping moves cursors over empty space first; rays
@@ -467,6 +526,7 @@ class _Context:
         cursor = count.clone() if b2f else torch.zeros_like(count)  # B2F: exclusive end of what is left
         surface = isinstance(op, FirstHit)
         samples = terminated = 0
+        work = {"sample_runs": 0}  # this chunk's work counters (chunks may run on several threads)
         finished = []
         take = torch.index_select
 
@@ -479,14 +539,14 @@ class _Context:
 
         while len(pos):
             if self.skipper is not None:
-                cursor = self.skipper.leap(live, cursor, self.counters)
+                cursor = self.skipper.leap(live, cursor, work)
             keep = cursor > 0 if b2f else cursor < live_count
             if not bool(keep.all()):
                 compact(keep)
                 if len(pos) == 0:
                     break
-            if b2f:
-                first, end = (cursor - S).clamp_min(0), cursor
+            if b2f:  # runs start at multiples of S, as front to back: the same samples, bit for bit
+                first, end = torch.div(cursor - 1, S, rounding_mode="floor") * S, cursor
             else:
                 first, end = cursor, live_count
             g, length, t = self.run(live, first, end, S, need_t=surface)
@@ -495,7 +555,7 @@ class _Context:
                 g = self.cell_ends(live, first)
                 samples += int((end - first).clamp(0, S).sum()) + len(live)
             f = self.fields_at(live, g)
-            self.runs += 1
+            work["sample_runs"] += 1
             if op.kind == "per_sample":
                 rgb, log_t = self.classify(f, live, length)
                 if b2f:
@@ -523,7 +583,7 @@ class _Context:
                 c, a_ = op.finish(st, self.scene.transfer)
             out_c[where] = c.to(self.dtype)
             out_a[where] = a_.to(self.dtype)
-        return out_c, out_a, out_d, samples, terminated
+        return out_c, out_a, out_d, samples, terminated, work
 
     # -- first hit --------------------------------------------------------------------------------
     def _finish_first_hit(self, state, idx, iterations: int = 12):
