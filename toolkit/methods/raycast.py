@@ -139,7 +139,7 @@ def _sampler(scene, opts, pl, stats, dtype):
             parts.append(data[None])
     needs_grad = pl.gradient and not (per_sample and opts.classification in ("pre", "pre_weighted")
                                       and not pl.shading)
-    if needs_grad and opts.gradient == "central":
+    if needs_grad and opts.gradient == "central" and not shades_visible_only(scene, opts, pl):
         grad = stats.cached(vol, ("gradient", "central", vol.data.dtype), lambda: rec.grid_gradient(vol))
         names += ["gx", "gy", "gz"]
         parts.append(grad.to(dtype))
@@ -159,6 +159,24 @@ def _sampler(scene, opts, pl, stats, dtype):
         label_sampler = stats.cached(vol, ("sampler", "labels", dtype), lambda: rec.GridSampler(
             vol.labels.to(dtype)[None], filter="nearest"))
     return sampler, {n: i for i, n in enumerate(names)}, label_sampler
+
+
+def shades_visible_only(scene, opts, pl) -> bool:
+    """Whether gradients are sampled only where a sample is visible (classified opacity > 0).
+
+    With a post-classified 1-D TF the opacity needs no gradient, so the caster classifies first
+    and samples gradients for shading only at the visible samples (a sample with α = 0 adds
+    nothing, whatever its colour): on typical scenes most samples are transparent."""
+    return (pl.shading and scene.compositing.kind == "per_sample" and opts.classification == "post"
+            and isinstance(scene.transfer, TransferFunction1D))
+
+
+def _gradient_sampler(scene, opts, stats, dtype):
+    """The sampler of the grid's central-difference gradients alone ``(3, D, H, W)``."""
+    vol = scene.volume
+    grad = stats.cached(vol, ("gradient", "central", vol.data.dtype), lambda: rec.grid_gradient(vol))
+    return stats.cached(vol, ("sampler", ("gx", "gy", "gz"), opts.filter, "post", None, dtype),
+                        lambda: rec.make_sampler(grad.to(dtype), opts.filter))
 
 
 def _norm3(v: torch.Tensor) -> torch.Tensor:
@@ -225,6 +243,10 @@ def render_rays(scene, opts: RaycastOptions, stats, rays: RaySet):
     unit = tf.unit_distance(vol)
 
     ctx = _Context(scene, opts, pl, sampler, ch, label_sampler, rays, a_all, b_all, unit, dtype)
+    if shades_visible_only(scene, opts, pl):
+        ctx.visible_only = True
+        if opts.gradient == "central":
+            ctx.gradient_sampler = _gradient_sampler(scene, opts, stats, dtype)
     if opts.skipping is not None:
         ctx.skipper = make_skipper(scene, opts, rays, stats)
     if opts.classification == "preintegrated":
@@ -331,6 +353,8 @@ class _Context:
         self.dtype = dtype
         self.preint = None       # pre-integration table when classification="preintegrated"
         self.value_table = None  # post-classification table of a 1-D TF (set by render_rays)
+        self.visible_only = False    # gradients sampled at visible samples only (see shades_visible_only)
+        self.gradient_sampler = None  # their sampler (central differences)
         self.a_dt, self.b_dt = a_all.to(dtype), b_all.to(dtype)
         self.box = (rays.t_near.to(dtype), rays.t_far.to(dtype))
         self.skipper = None      # set by skipping modes: .leap(rays, cursor, counters) -> cursor
@@ -419,13 +443,17 @@ class _Context:
         """Sample every planned field at sampler coordinates given as planes ``g (3, R, S)``
         (consumed: the sampler uses it as scratch space)."""
         need_index = self.label_sampler is not None or ("gx" not in self.ch and self.pl.gradient
-                                                        and self.opts.gradient == "filter") \
+                                                        and self.opts.gradient == "filter"
+                                                        and not self.visible_only) \
             or "position" in self.scene.transfer.needs
         index = self.sampler.to_index(g.movedim(0, -1)) if need_index else None
+        coords = g.clone() if self.visible_only else None  # the sampler overwrites g
         out = self.sampler.sample_planes(g)
         ch = self.ch
         f = {name: out[i] for name, i in ch.items()}
-        if "gx" in ch:
+        if coords is not None:
+            f["coords"] = coords
+        elif "gx" in ch:
             f["gradient"] = out[ch["gx"]:ch["gx"] + 3]
         elif self.pl.gradient and self.opts.gradient == "filter":
             f["gradient"] = self._filter_gradient(index)
@@ -467,7 +495,10 @@ class _Context:
             sigma = log_transmittance(a)
         elif isinstance(tf, TransferFunction1D):
             table = self.value_table.lookup(f["value"])
-            return self._shade(table[:3], f, idx), table[3] * length  # ln(1 - α') per world length
+            log_t = table[3] * length  # ln(1 - α') per world length
+            if self.visible_only:
+                return self._shade_visible(table[:3], log_t, f["coords"], idx), log_t
+            return self._shade(table[:3], f, idx), log_t
         else:
             value = f.get("value", torch.zeros_like(length))
             rgba = tf.classify(value, **self.extra_fields(f, idx))
@@ -492,6 +523,28 @@ class _Context:
             vol = self.scene.volume
             out["position"] = vol.index_to_world(f["index"])
         return out
+
+    def _shade_visible(self, rgb, log_t, coords, idx):
+        """Shade ``rgb (3, R, S)`` (in place) at the samples with ``log_t (R, S) < 0`` only, their
+        gradients sampled at ``coords (3, R, S)`` there; the others have α' = 0 and add nothing."""
+        s_ = log_t.shape[1]
+        visible = (log_t.reshape(-1) < 0).nonzero()[:, 0]
+        if len(visible) == 0:
+            return rgb
+        pts = coords.reshape(3, -1).index_select(1, visible)[:, None, :]          # (3, 1, M)
+        if self.gradient_sampler is not None:
+            grad = self.gradient_sampler.sample_planes(pts)[:, 0]                  # (3, M)
+        else:
+            grad = self._filter_gradient(self.sampler.to_index(pts.movedim(0, -1)))[:, 0]
+        ray = torch.div(visible, s_, rounding_mode="floor")
+        to_eye = -self.rays.direction.index_select(0, idx.index_select(0, ray)).to(self.dtype)  # (M, 3)
+        flat = rgb.reshape(3, -1)
+        sub = flat.index_select(1, visible)
+        gm = _norm3(grad)
+        dot = (grad * to_eye.T).sum(0).abs()
+        cos = (dot / gm.clamp_min(1e-12)).mul_(gm > 1e-12).clamp_(0, 1)
+        flat[:, visible] = self.scene.shading.shade_cos(sub.T, cos).T
+        return rgb
 
     def _shade(self, rgb, f, idx):
         """Blinn-Phong headlight shading of ``rgb (3, R, S)`` with the sampled gradient."""
