@@ -241,3 +241,29 @@ def test_preintegration_table_diagonal_is_exact():
     d = torch.arange(16)
     assert torch.allclose(table[0, :3, d, d].T, exact[:, :3], atol=1e-12)
     assert torch.allclose(table[0, 3, d, d], torch.log1p(-exact[:, 3]) * 2 / 0.5, atol=1e-12)
+
+
+def test_worker_threads_and_chunking_do_not_change_the_image():
+    scene = toolkit.scenes.load("marschner_lobb", size=24, width=40).replace(shading=toolkit.BlinnPhong())
+    one = toolkit.render(scene, "raycast", workers=1, chunk_rays=16384)
+    two = toolkit.render(scene, "raycast", workers=2, chunk_rays=256)
+    assert torch.equal(one.image, two.image)
+    assert one.stats.samples == two.stats.samples
+    assert two.stats.counters["sample_runs"] >= one.stats.counters["sample_runs"]
+    with pytest.raises(ValueError, match="workers"):
+        toolkit.render(scene, "raycast", workers=0)
+
+
+def test_value_table_is_within_half_a_bin_of_the_transfer_function():
+    from toolkit.methods.raycast import ValueTable
+    from toolkit.transfer import log_transmittance
+    tf = toolkit.TransferFunction1D.from_colormap("viridis", [(0.0, 0.0), (0.3, 0.9), (1.0, 0.2)], range=(0, 1))
+    table = ValueTable(tf, 1.0, torch.float64, None)
+    v = torch.cat([torch.rand(5000, dtype=torch.float64), torch.tensor([-3.0, 0.0, 1.0, 7.0], dtype=torch.float64)])
+    got = table.lookup(v)
+    exact = tf.classify(v.clamp(0, 1))
+    # the steepest TF segment changes by 3 per unit value: half a bin is 0.5 / 65535 of the domain
+    bound = 3.0 * 0.5 / (table.bins - 1) + 1e-12
+    assert (got[:3].T - exact[:, :3]).abs().max() <= bound
+    assert (got[3] - log_transmittance(exact[:, 3])).abs().max() <= 2 * bound / (1 - 0.9)
+    assert torch.equal(got[:, -2:], table.lookup(torch.tensor([1.0, 7.0], dtype=torch.float64)))

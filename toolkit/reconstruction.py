@@ -103,7 +103,7 @@ def sample_index(data: torch.Tensor, index: torch.Tensor, *, filter: str = "tril
 class GridSampler:
     """Samples a ``(C, D, H, W)`` stack at index coordinates with 3-D ``grid_sample``.
 
-    The stack is repeated into a batch of two (``grid_sample`` parallelizes over the batch only), so
+    The stack is viewed as a batch of two (``grid_sample`` parallelizes over the batch only), so
     one call keeps two cores busy; build it once per volume (it is cached by the callers).
     """
 
@@ -114,7 +114,7 @@ class GridSampler:
         self.channels, d, h, w = stack.shape
         self.filter = filter
         self.stack = stack
-        self.batched = stack[None].expand(2, *stack.shape).contiguous()
+        self.batched = stack[None].expand(2, *stack.shape)  # a view: grid_sample reads strides
         # index -> normalized [-1, 1] (align_corners=True); a 1-sample axis maps everything to 0
         self.scale = torch.tensor([2.0 / (n - 1) if n > 1 else 0.0 for n in (w, h, d)],
                                   dtype=stack.dtype, device=stack.device)
@@ -167,7 +167,7 @@ class SlabSampler:
         self.d, self.h, self.w = d, h, w
         nxt = torch.cat([stack[:, 1:], stack[:, -1:]], 1) if d > 1 else stack
         pair = torch.cat([stack, nxt], 0).reshape(1, 2 * self.channels, d * h, w)
-        self.image = pair.expand(2, -1, -1, -1).contiguous()
+        self.image = pair.expand(2, -1, -1, -1)  # a view: grid_sample reads the batch's stride 0
         self.row_scale = 2.0 / (d * h - 1) if d * h > 1 else 0.0
         # coordinates: x normalized, y pre-scaled to the tall image's normalized rows of slice 0,
         # z in index units (its integer part selects the slice pair)
