@@ -2,7 +2,8 @@
 
 A skipper moves each live ray's cursor (its next lattice sample) past empty space before a run of
 samples is taken. Leaps land on lattice points, so every sample that is taken is one brute force
-takes too (same position, same weight); only samples of empty space — zero opacity — are left out.
+takes too (same position up to float32 rounding of its coordinates, same weight); only samples of
+empty space — zero opacity — are left out.
 
 - :class:`OctreeSkipper` (slide 40): find the coarsest empty block of the occupancy pyramid that
   holds the ray's current point and jump to its exit.
@@ -19,6 +20,10 @@ from .. import acceleration
 
 
 class _Skipper:
+    """Common set-up: rays in index space (float64), a flat lookup of level-0 blocks."""
+
+    run_samples = 8  # samples per run between leaps (longer runs: fewer leaps, more empty samples)
+
     def __init__(self, scene, rays, halo: int, block: int, max_leaps: int = 8):
         vol = scene.volume
         self.rays = rays
@@ -30,90 +35,108 @@ class _Skipper:
         self.d = rays.direction.to(torch.float64) / sp
         self.dims = torch.tensor(vol.dims, dtype=torch.float64)   # W, H, D
         self.step = rays.step
+        self.k_first = rays.k_first
+        self.t_near, self.t_far = rays.t_near.to(torch.float64), rays.t_far.to(torch.float64)
         self.occ = acceleration.occupancy(vol, scene.transfer, scene.compositing, block, halo)
+        nz, ny, nx = self.occ[0].shape
+        self.n_blocks = torch.tensor([nx, ny, nz])
+        self.strides = torch.tensor([1, nx, nx * ny])
 
     def position(self, ray, cursor):
         """The cursor sample's ``t`` and a probe point just past it: the block the ray moves into
         there is the one whose emptiness decides the leap (the sample itself lies in its closure)."""
-        t = ((self.rays.k_first[ray] + cursor).to(torch.float64) * self.step).clamp(
-            self.rays.t_near[ray].to(torch.float64), self.rays.t_far[ray].to(torch.float64))
+        take = torch.index_select
+        t = ((take(self.k_first, 0, ray) + cursor).to(torch.float64) * self.step)
+        t = torch.minimum(torch.maximum(t, take(self.t_near, 0, ray)), take(self.t_far, 0, ray))
         probe = t + 1e-6 * self.step
-        return t, self.o[ray] + probe[:, None] * self.d[ray]
+        return t, torch.addcmul(take(self.o, 0, ray), probe[:, None], take(self.d, 0, ray))
 
     def leap(self, ray: torch.Tensor, cursor: torch.Tensor, counters: dict) -> torch.Tensor:
         """New cursors ``(R,)`` for rays ``ray (R,)`` at ``cursor (R,)``; counts the work saved."""
-        count = self.rays.count[ray]
-        active = cursor < count
+        take = torch.index_select
+        count = take(self.rays.count, 0, ray)
+        cursor = cursor.clone()
+        idx = (cursor < count).nonzero()[:, 0]      # rays that may leap
+        skipped = leaps = 0
         for _ in range(self.max_leaps):
-            idx = active.nonzero()[:, 0]
             if len(idx) == 0:
                 break
-            t, p = self.position(ray[idx], cursor[idx])
-            t_exit = self.exit(ray[idx], t, p)
+            r, c = take(ray, 0, idx), take(cursor, 0, idx)
+            t, p = self.position(r, c)
+            t_exit = self.exit(r, t, p)
             if t_exit is None:
                 break
             # every lattice sample up to the exit lies in the closed empty block: skip them all
-            k_new = torch.floor(t_exit / self.step - 1e-9).to(torch.int64) + 1 - self.rays.k_first[ray[idx]]
-            k_new = torch.where(t_exit > t, k_new, cursor[idx])
-            k_new = torch.minimum(k_new, count[idx])
-            moved = k_new > cursor[idx]
-            if not bool(moved.any()):
-                break
-            gain = (k_new - cursor[idx]).clamp_min(0)
-            counters["samples_skipped"] = counters.get("samples_skipped", 0) + int(gain.sum())
-            counters["leaps"] = counters.get("leaps", 0) + int(moved.sum())
-            cursor = cursor.clone()
-            cursor[idx] = torch.maximum(cursor[idx], k_new)
-            active = torch.zeros_like(active)
-            active[idx[moved]] = True
-            active &= cursor < count
+            k_new = torch.floor(t_exit / self.step - 1e-9).to(torch.int64) + 1 - take(self.k_first, 0, r)
+            k_new = torch.minimum(k_new, take(count, 0, idx))
+            moved = (t_exit > t) & (k_new > c)
+            idx, k_new, c = idx[moved], k_new[moved], c[moved]
+            skipped += int((k_new - c).sum())
+            leaps += len(idx)
+            cursor[idx] = k_new
+            idx = idx[k_new < take(count, 0, idx)]
+        counters["samples_skipped"] = counters.get("samples_skipped", 0) + skipped
+        counters["leaps"] = counters.get("leaps", 0) + leaps
         return cursor
 
-    def block_of(self, p, level):
-        """Block indices ``(R, 3)`` (x, y, z) of index-space points at pyramid ``level``."""
-        size = self.block * (2 ** level)
-        occ = self.occ[level]
-        n = torch.tensor([occ.shape[2], occ.shape[1], occ.shape[0]])
-        b = torch.floor(p / size).to(torch.int64)
-        return torch.minimum(b.clamp_min(0), n - 1)
+    def flat_block(self, p):
+        """Flat level-0 block index ``(R,)`` of index-space points ``p (R, 3)``."""
+        b = torch.floor(p / self.block).to(torch.int64)
+        return (torch.minimum(b.clamp_min(0), self.n_blocks - 1) * self.strides).sum(1)
 
 
 class OctreeSkipper(_Skipper):
+    """Per level-0 block, the coarsest pyramid level whose block around it is empty (-1: the
+    block is occupied), so a leap costs one lookup instead of a walk down the levels."""
+
+    def __init__(self, scene, rays, halo: int, block: int, max_leaps: int = 8):
+        super().__init__(scene, rays, halo, block, max_leaps)
+        self.coarsest = scene.volume.cached(("coarsest_empty_level", block, halo, scene.transfer.key,
+                                             scene.compositing.key),
+                                            lambda: coarsest_empty_level(self.occ)).reshape(-1)
+
     def exit(self, ray, t, p):
         """Exit ``t`` of the coarsest empty block holding each point (``t`` itself where none is empty)."""
-        best_size = torch.zeros(len(t), dtype=torch.float64)
-        best_block = torch.zeros(len(t), 3, dtype=torch.int64)
-        found = torch.zeros(len(t), dtype=torch.bool)
-        for level in range(len(self.occ) - 1, -1, -1):
-            b = self.block_of(p, level)
-            occ = self.occ[level]
-            empty = ~occ[b[:, 2], b[:, 1], b[:, 0]] & ~found
-            best_size = torch.where(empty, torch.tensor(float(self.block * 2 ** level), dtype=torch.float64), best_size)
-            best_block = torch.where(empty[:, None], b, best_block)
-            found |= empty
-        if not bool(found.any()):
+        level = self.coarsest.take(self.flat_block(p))
+        empty = level >= 0
+        if not bool(empty.any()):
             return None
-        lo = best_block.to(torch.float64) * best_size[:, None]
-        hi = torch.minimum(lo + best_size[:, None], self.dims - 1)
-        d = self.d[ray]
+        size = (self.block * torch.pow(2.0, level.clamp_min(0).to(torch.float64)))[:, None]  # (R, 1)
+        lo = torch.floor(p / size) * size
+        hi = torch.minimum(lo + size, self.dims - 1)
+        d = torch.index_select(self.d, 0, ray)
         far = torch.where(d > 0, hi, lo)
-        safe = torch.where(d == 0, torch.ones_like(d), d)
-        dt = torch.where(d == 0, torch.full_like(d, math.inf), (far - p) / safe).amin(1).clamp_min(0)
-        return torch.where(found, t + dt, t)
+        dt = ((far - p) / d).nan_to_num_(nan=math.inf, posinf=math.inf, neginf=math.inf)  # d = 0: never
+        dt = torch.where(d == 0, math.inf, dt).amin(1).clamp_min(0)
+        return torch.where(empty, t + dt, t)
+
+
+def coarsest_empty_level(occ: list) -> torch.Tensor:
+    """``(nz, ny, nx)`` int8 over level-0 blocks: the highest level ``L`` whose block containing it
+    is empty (``occ[L]`` False), or -1 where the level-0 block itself is occupied."""
+    shape = occ[0].shape
+    out = torch.full(shape, -1, dtype=torch.int8)
+    for level, o in enumerate(occ):
+        f = 2 ** level
+        up = (~o).repeat_interleave(f, 0).repeat_interleave(f, 1).repeat_interleave(f, 2)
+        up = up[:shape[0], :shape[1], :shape[2]]
+        out = torch.where(up, torch.tensor(level, dtype=torch.int8), out)  # coarser levels win
+    return out
 
 
 class DistanceSkipper(_Skipper):
     """Leaps by a distance field over cells (block size 1: the tightest bound; the EDT is built
     once per volume, TF and operator)."""
 
+    run_samples = 16  # a leap is one lookup: cheaper, so runs may be longer
+
     def __init__(self, scene, rays, halo: int, block: int, max_leaps: int = 32):
         super().__init__(scene, rays, halo, 1, max_leaps)
-        self.dist = acceleration.distance_field(scene.volume, scene.transfer, scene.compositing, 1, halo)
+        self.dist = acceleration.distance_field(scene.volume, scene.transfer, scene.compositing, 1, halo).reshape(-1)
 
     def exit(self, ray, t, p):
         """``t`` plus the distance field's safe leap at each point (world units; directions are unit)."""
-        b = self.block_of(p, 0)
-        leap = self.dist[b[:, 2], b[:, 1], b[:, 0]]
+        leap = self.dist.take(self.flat_block(p))
         if not bool((leap > 0).any()):
             return None
-        return t + torch.minimum(leap, torch.full_like(leap, 1e30))
+        return t + leap.clamp_max(1e30)

@@ -44,7 +44,8 @@ class RaycastOptions:
         "distance" (leap by the distance field); alpha and first_hit only. Same image, fewer samples.
     block: cells per block of the octree's finest level (the distance field always works on cells).
     chunk_rays, chunk_samples: working-set size (speed only, never the image); with skipping a
-        run holds at most 8 samples, so rays get back to leaping soon after they leave matter.
+        run holds at most the skipper's ``run_samples`` (octree 8, distance 16), so rays get back
+        to leaping soon after they leave matter.
     workers: chunks rendered concurrently, each on one thread (None: ``torch.get_num_threads()``).
         Whole chunks in parallel scale better than splitting each small tensor op over the
         threads; every chunk is computed the same way whatever the count, so the image is too.
@@ -421,7 +422,7 @@ class _Context:
     def cell_ends(self, idx, first):
         """Coordinates as planes ``(3, R, n+1)`` of the cell boundaries ``t_k - Δ/2`` of samples ``first ..
         first+n`` on rays ``idx``, clamped into the ray's segment."""
-        n = self.opts.chunk_samples if self.skipper is None else min(self.opts.chunk_samples, 8)
+        n = self.opts.chunk_samples if self.skipper is None else min(self.opts.chunk_samples, self.skipper.run_samples)
         take = torch.index_select
         sidx = (first[:, None] + torch.arange(n + 1, device=idx.device)[None, :]).to(self.dtype) - 0.5
         t = torch.addcmul(take(self.t_first, 0, idx)[:, None], sidx, torch.tensor(self.rays.step, dtype=self.dtype))
@@ -574,7 +575,7 @@ class _Context:
         pos = torch.arange(len(idx), device=dev)  # positions of the live rays within this chunk
         live = idx
         live_count = count
-        S = opts.chunk_samples if self.skipper is None else min(opts.chunk_samples, 8)
+        S = opts.chunk_samples if self.skipper is None else min(opts.chunk_samples, self.skipper.run_samples)
         b2f = opts.order == "back_to_front"
         cursor = count.clone() if b2f else torch.zeros_like(count)  # B2F: exclusive end of what is left
         surface = isinstance(op, FirstHit)
