@@ -4,7 +4,8 @@ import torch
 import toolkit
 
 
-REAL = {"frog", "mni_brain"}
+# scenes built from files (no analytic field): pyvista's frog and nilearn's MNI152 template
+REAL = {"frog", "frog_two_level", "frog_styles", "mni_brain", "mni_brain_fuzzy"}
 
 
 @pytest.mark.parametrize("name", toolkit.scenes.names(hard=False))  # hard cases: test_hard_cases.py
@@ -37,3 +38,17 @@ def test_frog_has_labels_on_the_grid():
     assert vol.labels is not None and vol.labels.shape == vol.data.shape
     assert max(vol.shape) <= 64 and vol.spacing[2] == 1.5 * vol.spacing[0]  # anisotropic like the file
     assert "labels" in scene.transfer.needs
+
+
+def test_every_scene_is_real_or_analytic():
+    assert REAL <= set(toolkit.scenes.names(hard=False))
+
+
+def test_the_benchmark_keeps_its_explicit_scene_list():
+    """Zoo scenes are for pictures and tests; the suite's scenes stay the ones it names."""
+    from toolkit import bench
+
+    assert set(bench.default_scenes()) <= set(bench.BASE_SCENES) | set(bench.REAL_SCENES) | set(
+        toolkit.scenes.names(hard=True)) | {"small_blobs"}
+    assert not {"torus_curvature", "marschner_lobb_curvature", "frog_two_level", "frog_styles",
+                "mni_brain_fuzzy"} & set(bench.default_scenes())

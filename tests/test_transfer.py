@@ -57,3 +57,26 @@ def test_label_tf():
     rgba = tf.classify(None, labels=torch.tensor([0, 1, 2, 3, 7]))
     assert rgba[:, 3].tolist() == [0, 0.5, 0, 1, 0]
     assert tf.needs == {"labels"}
+
+
+def test_transfer_functions_follow_the_inputs_device_and_dtype():
+    """No CPU tensors are built behind the caller's back: on the meta device (shapes and devices
+    only) every evaluation stays there, in the input's dtype."""
+    tf = toolkit.TransferFunction1D([(0.0, 0, 0, 0, 0), (1.0, 1, 0.5, 0, 1)])
+    single = toolkit.TransferFunction1D([(0.5, 1, 1, 1, 0.5)])
+    v = torch.empty(7, device="meta")
+    p = torch.empty(7, 3, device="meta")
+    outs = {"classify": tf.classify(v), "one point": single.classify(v), "lookup": tf.lookup(v),
+            "max opacity": tf.max_opacity_in_range(v, v), "correct": correct_opacity(v, torch.tensor(0.5)),
+            "box": toolkit.RegionOfInterest(tf, box=((0, 0, 0), (1, 1, 1)), falloff=0.1).weight(p),
+            "sphere": toolkit.RegionOfInterest(tf, sphere=((0, 0, 0), 1.0)).classify(v, position=p),
+            "fuzzy": toolkit.FuzzyTransferFunction([(0.5, 0.2, (1, 1, 1, 1))]).classify(v)}
+    for name, out in outs.items():
+        assert out.device.type == "meta" and out.dtype == torch.float32, name
+    labels = toolkit.RegionOfInterest(tf, labels={1}).weight(labels=torch.empty(7, dtype=torch.long, device="meta"))
+    assert labels.device.type == "meta"
+    pos = torch.tensor([[0.5, 0.5, 0.5], [3.0, 0.5, 0.5]], dtype=torch.float32)
+    w = toolkit.RegionOfInterest(tf, box=((0, 0, 0), (1, 1, 1)), outside=0.25).weight(pos)
+    assert w.dtype == torch.float32 and w.tolist() == [1.0, 0.25]
+    from_tensor = toolkit.TransferFunction1D(torch.tensor([[0.0, 0, 0, 0, 0], [1.0, 1, 0.5, 0, 1]]))
+    assert from_tensor.key == tf.key and from_tensor.points.dtype == torch.float64

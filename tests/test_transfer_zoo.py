@@ -1,4 +1,6 @@
 """Transfer functions over every input the lecture names: curvature, materials, position, style."""
+import math
+
 import pytest
 import torch
 
@@ -91,3 +93,141 @@ def test_every_tf_kind_renders_like_the_reference_and_plans_its_stages(kind):
     assert res.alpha.max() > 0.1
     assert ("hessian" in res.stats.stages) == (kind == "curvature")
     assert ("gradient" in res.stats.stages) == (kind in ("curvature", "style", "levoy"))
+
+
+# -- the zoo's scenes ---------------------------------------------------------------------------------
+# the stages each zoo scene must run, and no others: the Hessian only for the curvature TFs, normals
+# (gradients) for the style TF and for shading; labels only where a TF or the operator reads them
+ZOO_STAGES = {"torus_curvature": {"gradient", "hessian", "shading"},
+              "marschner_lobb_curvature": {"gradient", "hessian", "shading"},
+              "frog_two_level": {"gradient", "shading"}, "frog_styles": {"gradient"},
+              "mni_brain_fuzzy": {"gradient", "shading"}}
+ZOO_SCENES = list(ZOO_STAGES)
+CURVATURE_SCENES = {"torus_curvature", "marschner_lobb_curvature"}
+LABEL_SCENES = {"frog_two_level", "frog_styles"}
+
+
+def _load(name, **kw):
+    """A zoo scene at a tiny size; skipped where its data (pyvista's frog, nilearn's MNI152) is missing."""
+    try:
+        return toolkit.scenes.load(name, **kw)
+    except ValueError as exc:
+        pytest.skip(str(exc))
+
+
+@pytest.mark.parametrize("name", ZOO_SCENES)
+def test_zoo_scene_renders_and_plans_only_its_stages(name):
+    scene = _load(name, size=16 if name in CURVATURE_SCENES else 32, width=20)
+    res = toolkit.render(scene, "raycast", step=1.0)
+    assert torch.isfinite(res.image).all() and res.alpha.max() > 0.05
+    assert set(res.stats.stages) == ZOO_STAGES[name]
+    assert toolkit.plan.plan(scene).labels == (name in LABEL_SCENES)
+    assert ("labels" in toolkit.plan.plan(scene).fields) == (name in LABEL_SCENES)
+    if scene.shading is not None:  # without shading no gradient is needed, unless the TF reads normals
+        bare = toolkit.render(scene.replace(shading=None), "raycast", step=1.0)
+        assert set(bare.stats.stages) == ZOO_STAGES[name] - {"shading"} - (
+            set() if "normal_eye" in scene.transfer.needs or name in CURVATURE_SCENES else {"gradient"})
+
+
+@pytest.mark.parametrize("name", ["torus_curvature", "marschner_lobb_curvature", "frog_styles", "mni_brain_fuzzy"])
+def test_zoo_scene_matches_the_reference(name):
+    scene = _load(name, size=16 if name in CURVATURE_SCENES else 24, width=16)
+    res = toolkit.render(scene, "raycast")
+    ref = toolkit.render(scene, "reference", step=0.5, use_field=False)  # same lattice, float64, exact TF
+    assert max_abs_diff(res.image, ref.image) < 2e-4  # seen: below 2e-5
+    assert res.alpha.max() > 0.5
+    assert set(res.stats.stages) == set(ref.stats.stages) == ZOO_STAGES[name]
+
+
+def test_torus_curvatures_are_the_closed_form():
+    """On the torus (tube radius r around a ring of radius R) κ1 = 1/r and κ2 = cos θ/(R + r cos θ):
+    elliptic outside the ring (κ2 > 0), hyperbolic inside (κ2 < 0)."""
+    from toolkit.scenes import TORUS_RADIUS as big_r, TORUS_SIGMA, torus_axes, torus_field
+
+    r = TORUS_SIGMA * math.sqrt(-2 * math.log(0.5))  # the 0.5 level set's tube radius
+    g = torch.Generator().manual_seed(0)
+    phi, theta = (torch.rand(2, 200, generator=g, dtype=torch.float64) * 2 * math.pi).unbind(0)
+    u, axis, w = (torch.tensor(v, dtype=torch.float64) for v in torus_axes())
+    ring = (big_r + r * torch.cos(theta))[:, None]
+    pts = ring * (torch.cos(phi)[:, None] * u + torch.sin(phi)[:, None] * w) + (r * torch.sin(theta))[:, None] * axis
+    assert torch.allclose(torus_field(pts), torch.full((200,), 0.5, dtype=torch.float64), atol=1e-12)
+    vol = toolkit.scenes.load("torus_curvature", size=32).volume
+    k1, k2 = principal_curvatures(vol, pts)  # cubic B-spline
+    assert float((k1.double() * r - 1).abs().max()) < 0.05
+    exact_k2 = torch.cos(theta) / (big_r + r * torch.cos(theta))
+    assert float((k2.double() - exact_k2).abs().max()) * r < 0.05
+    clear = exact_k2.abs() > 0.5
+    assert torch.equal((k2 > 0)[clear], (exact_k2 > 0)[clear])  # the saddles are where they should be
+
+
+def _two_level_oracle(scene, step: float = 0.5):
+    """Two-level compositing written out per ray in float64 (an independent twin of raycast's):
+    the ray's samples (the shared lattice, trilinear values, nearest labels) are split into runs of
+    one label; each run is reduced by its label's operator (alpha: front-to-back with opacity
+    correction; mip: the TF at the run's maximum; average: the TF at its length-weighted mean),
+    and the runs' (C, A) are composited front to back over the background. Unshaded scenes only.
+    Returns ``(H, W, 3)``."""
+    from itertools import groupby
+
+    from toolkit.methods._rays import cast_rays, lattice_samples
+    from toolkit.reconstruction import sample_index
+    from toolkit.transfer import correct_opacity
+
+    vol, cam, op, tf = scene.volume, scene.camera, scene.compositing, scene.transfer
+    assert scene.shading is None
+    rays = cast_rays(cam, vol, step * vol.min_spacing)
+    unit = tf.unit_distance(vol)
+    data, labels = vol.data.double(), vol.labels.double()
+    origin, spacing = (torch.tensor(x, dtype=torch.float64) for x in (vol.origin, vol.spacing))
+    image = torch.tensor(scene.background, dtype=torch.float64).repeat(cam.height * cam.width, 1)
+    for i in range(len(rays)):
+        k = rays.k_first[i] + torch.arange(int(rays.count[i]))
+        t, length = lattice_samples(k[None], rays.t_near[i:i + 1], rays.t_far[i:i + 1], rays.step)
+        keep = length[0] > 0
+        t, length = t[0, keep], length[0, keep]
+        index = (rays.origin[i] + t[:, None] * rays.direction[i] - origin) / spacing
+        value = sample_index(data, index)
+        label = sample_index(labels, index, filter="nearest").round().long().tolist()
+        colour, alpha = torch.zeros(3, dtype=torch.float64), 0.0
+        for lab, run in groupby(range(len(label)), key=lambda j: label[j]):
+            region = op.operator_of(lab)
+            if region is None:
+                continue
+            run = list(run)
+            v, ln = value[run], length[run]
+            if region.name == "alpha":
+                rgba = tf.classify(v)
+                a = correct_opacity(rgba[:, 3], ln / unit)
+                c_seg, a_seg = torch.zeros(3, dtype=torch.float64), 0.0
+                for j in range(len(run)):
+                    c_seg += (1 - a_seg) * a[j] * rgba[j, :3]
+                    a_seg += (1 - a_seg) * float(a[j])
+            else:
+                reduced = v.max() if region.name == "mip" else (v * ln).sum() / ln.sum()
+                rgba = tf.classify(reduced[None])[0]
+                c_seg, a_seg = rgba[:3] * rgba[3], float(rgba[3])
+            colour += (1 - alpha) * c_seg
+            alpha += (1 - alpha) * a_seg
+        image[rays.pixel[i]] = colour + (1 - alpha) * image[rays.pixel[i]]
+    return image.reshape(cam.height, cam.width, 3)
+
+
+def test_frog_two_level_matches_a_per_ray_twin():
+    scene = _load("frog_two_level", size=32, width=24, shading=None)
+    assert {op.name for op in scene.compositing.per_label.values()} == {"mip", "alpha", "average"}
+    res = toolkit.render(scene, "raycast")
+    oracle = _two_level_oracle(scene)
+    assert max_abs_diff(res.image, oracle) < 5e-4  # seen: 5e-5 (float32 against float64)
+    assert int((res.alpha > 0.05).sum()) > 20
+
+
+def test_frog_two_level_all_alpha_is_alpha_with_the_background_left_out():
+    """Every region alpha (background left out) = plain alpha with a label ROI, as the reference renders it."""
+    scene = _load("frog_two_level", size=32, width=16)
+    tissues = set(scene.compositing.per_label)
+    two = scene.replace(compositing=toolkit.TwoLevel({t: "alpha" for t in tissues}, default=None))
+    roi = scene.replace(compositing="alpha", transfer=toolkit.RegionOfInterest(scene.transfer, labels=tissues))
+    a = toolkit.render(two, "raycast")
+    ref = toolkit.render(roi, "reference", step=0.5)
+    assert max_abs_diff(a.image, ref.image) < 2e-4  # seen: 1e-5
+    assert a.alpha.max() > 0.5

@@ -29,7 +29,7 @@ def correct_opacity(alpha: torch.Tensor, ratio) -> torch.Tensor:
 
     Computed as ``-expm1(ratio * log1p(-alpha))``; ``alpha`` and ``ratio`` broadcast.
     """
-    return -torch.expm1(torch.as_tensor(ratio, dtype=alpha.dtype) * log_transmittance(alpha))
+    return -torch.expm1(torch.as_tensor(ratio, dtype=alpha.dtype, device=alpha.device) * log_transmittance(alpha))
 
 
 class TransferFunction:
@@ -74,8 +74,9 @@ class TransferFunction1D(TransferFunction):
 
     Args:
         points: ``[(value, r, g, b, a), ...]`` with strictly increasing values and colour/opacity in
-            [0, 1]. Values below the first point take the first point's RGBA, above the last the
-            last's (clamped, as VTK does).
+            [0, 1] (or an ``(n, 5)`` tensor, kept on its device). Values below the first point take
+            the first point's RGBA, above the last the last's (clamped, as VTK does). Evaluations
+            follow their input's device and dtype whatever the points' device.
         opacity_unit_distance: world distance the opacities are given for (None: smallest spacing).
     """
 
@@ -83,8 +84,11 @@ class TransferFunction1D(TransferFunction):
     lut_size = 4096
 
     def __init__(self, points: Sequence[Sequence[float]], *, opacity_unit_distance: float | None = None):
-        pts = torch.as_tensor([list(map(float, p)) for p in points], dtype=torch.float64) \
-            if len(points) else torch.zeros(0, 5, dtype=torch.float64)
+        if isinstance(points, torch.Tensor):  # a tensor of points stays on its device (in float64)
+            pts = points.detach().to(torch.float64)
+        else:
+            pts = torch.as_tensor([list(map(float, p)) for p in points], dtype=torch.float64) \
+                if len(points) else torch.zeros(0, 5, dtype=torch.float64)
         if pts.dim() != 2 or pts.shape[1] != 5:
             raise ValueError("points must be a list of (value, r, g, b, a) tuples")
         if pts.shape[0] < 1:
@@ -146,7 +150,8 @@ class TransferFunction1D(TransferFunction):
             lo, hi = self.domain
             if hi <= lo:
                 hi = lo + 1.0
-            xs = torch.linspace(lo, hi, self.lut_size, dtype=torch.float64)
+            # built in float64 on the target device (classify moves the nodes there)
+            xs = torch.linspace(lo, hi, self.lut_size, dtype=torch.float64, device=device)
             rgba = self.classify(xs)
             table = torch.cat([rgba[:, :3], log_scale * log_transmittance(rgba[:, 3:])], 1)
             table = table.T.reshape(1, 4, 1, -1).expand(1, 4, 2, -1)
@@ -167,7 +172,7 @@ class TransferFunction1D(TransferFunction):
         return out.reshape(4, -1)
 
     def max_opacity_in_range(self, lo: torch.Tensor, hi: torch.Tensor) -> torch.Tensor:
-        pts = self.points.to(lo.dtype)
+        pts = self.points.to(dtype=lo.dtype, device=lo.device)  # the nodes follow the query's device
         a = pts[:, 4]
         inside = (pts[None, :, 0] >= lo[:, None]) & (pts[None, :, 0] <= hi[:, None])
         at_nodes = torch.where(inside, a[None, :], torch.zeros_like(a)[None, :]).amax(1)
@@ -182,9 +187,9 @@ def _interp(x: torch.Tensor, xs: torch.Tensor, ys: torch.Tensor) -> torch.Tensor
     """Piecewise-linear interpolation, clamped at the ends. ``x (...)``, ``xs (n,)``, ``ys (n, C)``
     -> ``(..., C)``."""
     if xs.numel() == 1:
-        return ys[0].expand(*x.shape, ys.shape[1]).to(x.dtype).clone()
-    xs = xs.to(x.dtype)
-    ys = ys.to(x.dtype)
+        return ys[0].to(dtype=x.dtype, device=x.device).expand(*x.shape, ys.shape[1]).clone()
+    xs = xs.to(dtype=x.dtype, device=x.device)
+    ys = ys.to(dtype=x.dtype, device=x.device)
     i = torch.searchsorted(xs.contiguous(), x.contiguous(), right=True).clamp(1, xs.numel() - 1)
     x0, x1 = xs[i - 1], xs[i]
     t = ((x - x0) / (x1 - x0)).clamp(0.0, 1.0)[..., None]
@@ -297,7 +302,7 @@ class LabelTransferFunction(TransferFunction):
 
 
 def preintegration_table(tf: TransferFunction1D, length: float, unit: float, *, size: int = 256,
-                         substeps: int = 64) -> torch.Tensor:
+                         substeps: int = 64, device=None) -> torch.Tensor:
     """Pre-integrated classification (Engel, Kraus & Ertl 2001) of ``tf`` for segments of ``length``.
 
     Entry ``[b, f]`` is the segment whose value runs linearly from ``front = x_f`` to
@@ -308,14 +313,14 @@ def preintegration_table(tf: TransferFunction1D, length: float, unit: float, *, 
 
     Returns ``(1, 4, size, size)`` float64 laid out for 2-D ``grid_sample`` (x = front, y = back):
     the segment's mean colour ``C/α`` (RGB, the TF colour where α = 0) and ``ln(1 - α)/length``
-    (so a partial segment of length L gets ``exp(L·that)`` transmittance).
+    (so a partial segment of length L gets ``exp(L·that)`` transmittance), on ``device``.
     """
     lo, hi = tf.domain
     if hi <= lo:
         hi = lo + 1.0
-    xs = torch.linspace(lo, hi, size, dtype=torch.float64)
+    xs = torch.linspace(lo, hi, size, dtype=torch.float64, device=device)
     front, back = xs[None, :], xs[:, None]                          # [b, f]
-    u = (torch.arange(substeps, dtype=torch.float64) + 0.5) / substeps
+    u = (torch.arange(substeps, dtype=torch.float64, device=device) + 0.5) / substeps
     s = front[..., None] + (back - front)[..., None] * u            # (size, size, substeps)
     rgba = tf.classify(s)
     log_t = log_transmittance(rgba[..., 3]) * (length / substeps / unit)   # each substep, ≤ 0
@@ -324,7 +329,7 @@ def preintegration_table(tf: TransferFunction1D, length: float, unit: float, *, 
     colour = (weight[..., None] * rgba[..., :3]).sum(-2)
     total = log_t.sum(-1)
     alpha = -torch.expm1(total)
-    diag = torch.arange(size)
+    diag = torch.arange(size, device=device)
     exact = tf.classify(xs)
     colour[diag, diag] = exact[:, :3] * alpha[diag, diag, None]  # the diagonal in closed form
     mean = torch.where(alpha[..., None] > 1e-300, colour / alpha.clamp_min(1e-300)[..., None], rgba[..., 0, :3])
@@ -449,23 +454,30 @@ class RegionOfInterest(TransferFunction):
         return ("roi", self.transfer.key, self.box, self.sphere, self.labels, self.outside, self.falloff)
 
     def weight(self, position=None, labels=None) -> torch.Tensor:
-        """1 inside the region, ``outside`` beyond it (with a linear ``falloff``)."""
+        """1 inside the region, ``outside`` beyond it (with a linear ``falloff``).
+
+        ``labels (...)`` (for a label region) or world ``position (..., 3)`` -> weights ``(...)`` on
+        the input's device, in its floating dtype (float64 for integer labels)."""
         if self.labels is not None:
+            if labels is None:
+                raise ValueError("this RegionOfInterest selects labels: it needs labels=")
+            dtype = labels.dtype if labels.is_floating_point() else torch.float64
             lab = labels.round().long() if labels.is_floating_point() else labels
             inside = torch.zeros_like(lab, dtype=torch.bool)
             for x in self.labels:
                 inside |= lab == x
-            w = inside.to(torch.float64)
+            w = inside.to(dtype)
         else:
-            p = position.to(torch.float64)
+            if position is None:
+                raise ValueError("this RegionOfInterest is a box or sphere in world space: it needs position=")
+            p = position if position.is_floating_point() else position.to(torch.float64)
+            # the region's constants follow the points' device and dtype (no CPU tensors mixed in)
+            const = lambda v: torch.tensor(v, dtype=p.dtype, device=p.device)  # noqa: E731
             if self.box is not None:
-                lo = torch.tensor(self.box[0], dtype=p.dtype)
-                hi = torch.tensor(self.box[1], dtype=p.dtype)
-                dist = torch.maximum(lo - p, p - hi).clamp_min(0)
+                dist = torch.maximum(const(self.box[0]) - p, p - const(self.box[1])).clamp_min(0)
                 dist = torch.linalg.vector_norm(dist, dim=-1)
             else:
-                c = torch.tensor(self.sphere[0], dtype=p.dtype)
-                dist = (torch.linalg.vector_norm(p - c, dim=-1) - self.sphere[1]).clamp_min(0)
+                dist = (torch.linalg.vector_norm(p - const(self.sphere[0]), dim=-1) - self.sphere[1]).clamp_min(0)
             w = (1 - dist / self.falloff).clamp(0, 1) if self.falloff > 0 else (dist <= 0).to(p.dtype)
         return self.outside + (1 - self.outside) * w
 
@@ -549,6 +561,7 @@ class StyleTransferFunction(TransferFunction):
         """Colours ``(..., 3)`` of a lit-sphere image at eye-space normals ``(..., 3)`` (x right, y up)."""
         g = normal_eye[..., :2].to(torch.float32).reshape(1, 1, -1, 2).clone()
         g[..., 1] = -g[..., 1]  # image rows run downward
+        img = img.to(device=normal_eye.device)  # the style image follows the normals' device
         out = F.grid_sample(img.permute(2, 0, 1)[None], g, mode="bilinear", padding_mode="border",
                             align_corners=True)
         return out[0, :, 0].T.reshape(*normal_eye.shape[:-1], 3)
