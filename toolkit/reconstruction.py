@@ -189,7 +189,9 @@ class SlabSampler:
         with contiguous rows) -> ``(C, R, S)``. ``planes`` is scratch space (y and z are overwritten)."""
         _, r, s = planes.shape
         x, y, z = planes[0], planes[1], planes[2]
-        i0 = z.floor().clamp_(0, max(self.d - 2, 0))
+        # truncation is floor for z >= 0 and maps rounding noise below 0 to slice 0; the last pair
+        # (slice D-1 with itself) serves z at or a rounding error past the far face: no clamp needed
+        i0 = z.trunc()
         fz = z.sub_(i0)
         y.addcmul_(i0, self._slice_rows)  # row of slice i0 in the tall image
         # a batch of two only helps when intra-op threads split it; with one thread it is a copy

@@ -45,7 +45,7 @@ class RaycastOptions:
     block: cells per block of the octree's finest level (the distance field always works on cells).
     chunk_rays, chunk_samples: working-set size (speed only, never the image); with skipping a
         run holds at most the skipper's ``run_samples`` (octree 8, distance 16), so rays get back
-        to leaping soon after they leave matter.
+        to leaping soon after they leave matter, and with early termination at most 16.
     workers: chunks rendered concurrently, each on one thread (None: ``torch.get_num_threads()``).
         Whole chunks in parallel scale better than splitting each small tensor op over the
         threads; every chunk is computed the same way whatever the count, so the image is too.
@@ -58,8 +58,8 @@ class RaycastOptions:
     early_termination: float | None = None
     skipping: str | None = None
     block: int = 2
-    chunk_rays: int = 4096
-    chunk_samples: int = 32
+    chunk_rays: int = 8192
+    chunk_samples: int = 48
     workers: int | None = None
 
     def __post_init__(self):
@@ -376,6 +376,16 @@ class _Context:
         self.len_first, self.len_last = len_first.to(dtype), len_last.to(dtype)
         self.t_near, self.t_far = t_in.to(dtype), t_out.to(dtype)
 
+    def run_length(self) -> int:
+        """Samples per run: ``chunk_samples``, fewer with skipping (rays get back to leaping) or
+        early termination (rays stop soon after they saturate): both act between runs."""
+        n = self.opts.chunk_samples
+        if self.skipper is not None:
+            n = min(n, self.skipper.run_samples)
+        if self.opts.early_termination is not None:
+            n = min(n, 16)
+        return n
+
     def run(self, idx, first: torch.Tensor, end: torch.Tensor, n: int, need_t: bool):
         """Samples ``first .. first+n-1`` (per ray, ``(R,)`` int) of rays ``idx (R,)``, those at or
         past ``end (R,)`` (exclusive) masked out: coordinates as planes ``(3, R, n)``, world lengths
@@ -422,7 +432,7 @@ class _Context:
     def cell_ends(self, idx, first):
         """Coordinates as planes ``(3, R, n+1)`` of the cell boundaries ``t_k - Δ/2`` of samples ``first ..
         first+n`` on rays ``idx``, clamped into the ray's segment."""
-        n = self.opts.chunk_samples if self.skipper is None else min(self.opts.chunk_samples, self.skipper.run_samples)
+        n = self.run_length()
         take = torch.index_select
         sidx = (first[:, None] + torch.arange(n + 1, device=idx.device)[None, :]).to(self.dtype) - 0.5
         t = torch.addcmul(take(self.t_first, 0, idx)[:, None], sidx, torch.tensor(self.rays.step, dtype=self.dtype))
@@ -575,7 +585,7 @@ class _Context:
         pos = torch.arange(len(idx), device=dev)  # positions of the live rays within this chunk
         live = idx
         live_count = count
-        S = opts.chunk_samples if self.skipper is None else min(opts.chunk_samples, self.skipper.run_samples)
+        S = self.run_length()
         b2f = opts.order == "back_to_front"
         cursor = count.clone() if b2f else torch.zeros_like(count)  # B2F: exclusive end of what is left
         surface = isinstance(op, FirstHit)
