@@ -1,8 +1,11 @@
-"""Splatting (method="splat"): footprint tables, EWA footprint geometry, sheet compositing.
+"""Splatting (method="splat"): footprint tables, EWA footprint geometry, the box, sheet compositing.
 
-Oracles: the footprint table's integral, a brute-force line integral of one voxel's kernel along
-every pixel ray (the slow twin of the footprint path), the Gaussian blob's closed-form X-ray, the
-Beer–Lambert law in a homogeneous cube, and the ray caster. Volumes ≤ 48³, images ≤ 128².
+Oracles: the footprint table's integral, a brute-force line integral of one voxel's kernel (and its
+mirror images beyond the faces) along every pixel ray, cut to the box — the slow twin of the
+footprint path —, the Gaussian blob's closed-form X-ray, the Beer–Lambert law in a homogeneous cube,
+and the float64 ``reference`` method (its analytic field for the smooth scenes; the grid's own
+trilinear field, ``use_field=False``, where the question is how the splat treats the same samples).
+Volumes ≤ 64³, images ≤ 128². SSIM bounds are the measured values less a margin (noted inline).
 """
 from __future__ import annotations
 
@@ -12,7 +15,7 @@ import pytest
 import torch
 
 import toolkit
-from toolkit import Camera, LabelTransferFunction, Scene, TransferFunction1D, TransferFunction2D, Volume
+from toolkit import Camera, Scene, TransferFunction1D, Volume
 from toolkit import footprint as fp
 from toolkit.camera import ray_box
 from toolkit.methods import splat
@@ -22,13 +25,14 @@ from toolkit.scenes import gaussian_blob_field
 
 
 # -- helpers ----------------------------------------------------------------------------------------
-def single_voxel(*, spacing=(1.0, 1.0, 1.0), n=9, at=None, value=0.05, camera=None, **orbit):
+def single_voxel(*, spacing=(1.0, 1.0, 1.0), n=9, at=None, value=0.05, camera=None, origin=(0.0, 0.0, 0.0),
+                 **orbit):
     """An X-ray scene of one non-zero voxel ``data[i, j, k]`` (the centre of an ``n³`` grid unless
     ``at``), seen by ``camera`` or an orbit camera (``orbit`` options), and the voxel's position."""
     data = torch.zeros(n, n, n, dtype=torch.float64)
     i, j, k = at if at is not None else (n // 2,) * 3
     data[i, j, k] = value
-    vol = Volume(data, spacing=spacing)
+    vol = Volume(data, spacing=spacing, origin=origin)
     cam_opts = dict(azimuth=30.0, elevation=20.0, width=48, height=48)
     cam_opts.update(orbit)
     cam = camera if camera is not None else Camera.orbit(vol, **cam_opts)
@@ -44,22 +48,34 @@ def line_integral_image(scene, **options) -> torch.Tensor:
     return -torch.log1p(-res.alpha.to(torch.float64).clamp(max=1 - 1e-7))
 
 
-def brute_force_line_integral(scene, world, kernel="gaussian", radius=2.0, sigma=0.6, samples=801):
+def brute_force_line_integral(scene, world, kernel="gaussian", radius=2.0, sigma=0.6, samples=801,
+                              images=False):
     """Slow twin: the line integral of one voxel's kernel ``value·k(|S⁻¹(x - x_v)|)`` along every
-    pixel ray, by dense sampling (no projection, no affine approximation, no table)."""
+    pixel ray, by dense sampling, counting only the part inside the volume's box (no projection, no
+    affine approximation, no table). ``images``: add the kernels of the voxel's mirror images
+    across the faces (the boundary condition the splat's ghost voxels carry)."""
     vol, cam = scene.volume, scene.camera
     table = fp.build_table(kernel, radius, sigma, 64)
     profile = fp.kernel_profile(kernel, radius, sigma)
     origins, dirs = cam.rays(dtype=torch.float64)
     sp = torch.tensor(vol.spacing, dtype=torch.float64)
+    lo, hi = vol.bounds
+    centres = [world]
+    if images:   # every combination of reflections across the faces within the kernel's reach
+        per_axis = [[world[a]] + [m for m in (2 * lo[a] - world[a], 2 * hi[a] - world[a])
+                                  if 0 < abs(float(m - world[a])) < 2 * radius * float(sp[a])] for a in range(3)]
+        centres = list(torch.cartesian_prod(*[torch.stack(p) for p in per_axis]).reshape(-1, 3))
     reach = radius * float(sp.max())
-    tc = ((world - origins) * dirs).sum(-1)                                   # closest approach
-    t = tc[..., None] + torch.linspace(-reach, reach, samples, dtype=torch.float64)
-    pts = origins[..., None, :] + t[..., None] * dirs[..., None, :]
-    rho = torch.linalg.vector_norm((pts - world) / sp, dim=-1)
-    vals = profile(rho) / table.kernel_integral
-    value = float(vol.data.max())
-    return value * torch.trapezoid(vals, t, dim=-1)
+    total = torch.zeros(origins.shape[:-1], dtype=torch.float64)
+    for centre in centres:
+        tc = ((centre - origins) * dirs).sum(-1)                              # closest approach
+        t = tc[..., None] + torch.linspace(-reach, reach, samples, dtype=torch.float64)
+        pts = origins[..., None, :] + t[..., None] * dirs[..., None, :]
+        rho = torch.linalg.vector_norm((pts - centre) / sp, dim=-1)
+        inside = ((pts >= lo - 1e-9) & (pts <= hi + 1e-9)).all(-1) & (t >= cam.near)
+        vals = torch.where(inside, profile(rho), torch.zeros_like(rho)) / table.kernel_integral
+        total += torch.trapezoid(vals, t, dim=-1)
+    return float(vol.data.max()) * total
 
 
 def moments(img: torch.Tensor):
@@ -81,14 +97,29 @@ def axes(cov: torch.Tensor):
     return evals.flip(0).sqrt(), evecs[:, 1]
 
 
+def supersampled_reference(scene, factor=6, **options):
+    """The grid's reference image rendered at ``factor``× the resolution and box-filtered: every
+    pixel the average over its area (what the EWA low-pass stands for)."""
+    cam = scene.camera
+    big = Camera.look_at(cam.eye, tuple(e + f for e, f in zip(cam.eye, cam.forward)), cam.up,
+                         width=cam.width * factor, height=cam.height * factor, fov=cam.fov,
+                         view_height=cam.view_height)
+    img = toolkit.render(scene.replace(camera=big), "reference", use_field=False, **options).image
+    return torch.nn.functional.avg_pool2d(img.permute(2, 0, 1)[None], factor)[0].permute(1, 2, 0)
+
+
+# smooth scenes at 128² against the analytic reference: the volume sizes keep the shells resolved
+SMOOTH = {"gaussian_blob": 48, "nested_shells": 64}
+
+
 @pytest.fixture(scope="module")
 def refs():
-    """Ray-cast references at 128² (step 0.25), shared by the SSIM tests."""
+    """Reference images (analytic field, step 0.5) at 128², shared by the SSIM tests."""
     out = {}
-    for name in ("gaussian_blob", "nested_shells"):
+    for name, size in SMOOTH.items():
         for fov in (None, 30.0):
-            scene = toolkit.scenes.load(name, size=48, width=128, fov=fov)
-            out[name, fov] = (scene, toolkit.render(scene, "raycast", step=0.25).image)
+            scene = toolkit.scenes.load(name, size=size, width=128, fov=fov)
+            out[name, fov] = (scene, toolkit.render(scene, "reference", step=0.5).image)
     return out
 
 
@@ -183,7 +214,7 @@ def test_footprint_matches_brute_force_line_integrals(case):
     elif case == "anisotropic":
         scene, world = single_voxel(spacing=(1.0, 0.5, 2.0), azimuth=35.0, elevation=25.0, width=40, height=40)
     else:
-        scene, world = single_voxel(fov=50.0, at=(1, 7, 2), width=40, height=40)
+        scene, world = single_voxel(n=11, fov=50.0, at=(3, 8, 3), width=40, height=40)
     splatted = line_integral_image(scene, rasterize="stamp", antialiasing=False, table_resolution=256)
     exact = brute_force_line_integral(scene, world)
     peak = float(exact.max())
@@ -192,6 +223,25 @@ def test_footprint_matches_brute_force_line_integrals(case):
     c2, m2 = moments(exact)
     assert torch.allclose(c1, c2, atol=0.05)
     assert torch.allclose(m1, m2, rtol=0.02, atol=0.02 * float(m2.diagonal().max()))
+
+
+@pytest.mark.parametrize("fov", [None, 50.0])
+@pytest.mark.parametrize("at", [(1, 7, 2), (0, 4, 8), (4, 4, 0)])
+def test_kernels_at_the_box_are_cut_to_it_and_completed_by_mirror_images(fov, at):
+    # a voxel on or next to faces, edges, a corner: its kernel reaches out of the box. The splat
+    # keeps only the part inside and adds its ghosts (mirror images across the faces), as the
+    # brute-force integral of the mirrored kernels over each ray's segment in the box does.
+    scene, world = single_voxel(fov=fov, at=at, width=40, height=40)
+    splatted = line_integral_image(scene, rasterize="stamp", antialiasing=False, table_resolution=256)
+    exact = brute_force_line_integral(scene, world, images=True)
+    peak = float(exact.max())
+    # (measured: ≤ 0.3 % of the peak orthographic, ≤ 1.8 % perspective: EWA's affine depth at the cut)
+    assert float((splatted - exact).abs().max()) < (0.01 if fov is None else 0.03) * peak
+    assert float(splatted.sum()) == pytest.approx(float(exact.sum()), rel=0.01 if fov is None else 0.03)
+    # nothing reaches the pixels whose rays miss the box
+    origins, dirs = scene.camera.rays(dtype=torch.float64)
+    t0, t1 = ray_box(origins, dirs, *scene.volume.bounds)
+    assert float(splatted[~(t1 > t0)].abs().max()) == 0.0
 
 
 def test_circular_footprint_is_the_same_for_every_orthographic_view():
@@ -230,9 +280,11 @@ def test_anisotropic_spacing_gives_an_elliptical_footprint():
 
 
 def test_perspective_gives_elliptical_footprints_stretched_radially():
-    # the voxel at world (8, 8, 4) seen from (4, 4, 12) looking at the grid's centre: 35° off axis
+    # the voxel at world (8, 8, 4) seen from (4, 4, 12) looking at (4, 4, 4): 35° off axis (the grid
+    # reaches past the voxel, so its kernel lies inside the box)
     camera = Camera.look_at((4.0, 4.0, 12.0), (4.0, 4.0, 4.0), width=96, height=96, fov=75.0)
-    scene, world = single_voxel(at=(4, 8, 8), camera=camera)
+    scene, world = single_voxel(n=13, at=(6, 10, 10), origin=(-2.0, -2.0, -2.0), camera=camera)
+    assert torch.equal(world, torch.tensor([8.0, 8.0, 4.0], dtype=torch.float64))
     cam = scene.camera
     cam_pt = world - torch.tensor(cam.eye, dtype=torch.float64)
     cos = float(cam_pt @ torch.tensor(cam.forward, dtype=torch.float64)) / float(torch.linalg.vector_norm(cam_pt))
@@ -250,14 +302,30 @@ def test_perspective_gives_elliptical_footprints_stretched_radially():
     assert float(ev[1] / ev[0]) == pytest.approx(1 / cos ** 2, rel=1e-6)
 
 
+def test_in_slice_footprints_are_the_slice_plane_seen_obliquely():
+    # sheets of values hold each slice's 2-D reconstruction where the rays cross it: a voxel's
+    # in-slice disc seen θ off the slice normal is an ellipse foreshortened by cos θ, whatever
+    # the kernel's 3-D footprint (a circle) does
+    for az in (0.0, 20.0, 40.0):
+        scene, world = single_voxel(azimuth=az, elevation=0.0, width=40, height=40)
+        cam = scene.camera
+        f = cam.height / (2 * cam.half_height)
+        geom = splat.project_slice_footprints(cam, scene.volume.spacing, world[None], axis=2)  # z slices
+        ev = torch.linalg.eigvalsh(geom.cov[0])
+        c = math.cos(math.radians(az))
+        assert torch.allclose(ev, torch.tensor(sorted([f ** 2 * c ** 2, f ** 2]), dtype=torch.float64), rtol=1e-9)
+        assert float(geom.mass[0]) == pytest.approx(f ** 2 * c, rel=1e-9)   # its area: unit integral
+
+
 # -- closed forms -----------------------------------------------------------------------------------
 @pytest.mark.parametrize("fov", [None, 35.0])
 def test_xray_of_a_gaussian_blob_matches_the_closed_form(fov):
     """Line integral σ√(2π)·exp(-b²/(2σ²)) at distance b from the centre (σ = 0.25, world units).
 
-    The EWA low-pass widens the projected blob by the pixel variance v (carried to world units at
-    the blob's depth): σ_e² = σ² + v/f², amplitude σ√(2π)·σ²/σ_e² (mass kept). Tolerances: 0.2 % of
-    the peak with the low-pass accounted for, 0.5 % against the plain closed form without it.
+    The footprints here exceed a pixel, so the EWA low-pass leaves them as they are; the
+    orthographic convolution path's half-pixel B-spline widens the projected blob by 1/16 px²
+    and, without the prefilter, the kernel by its own variance v (both carried to world units):
+    σ_e² = σ² + v, amplitude σ√(2π)·σ²/σ_e² (mass kept). Tolerance 0.2 % of the peak.
     """
     sigma = 0.25
     peak = sigma * math.sqrt(2 * math.pi)
@@ -270,6 +338,7 @@ def test_xray_of_a_gaussian_blob_matches_the_closed_form(fov):
     b2 = (closest ** 2).sum(-1)
     world_per_pixel = 2 * cam.half_height / cam.height * (1.0 if fov is None else
                                                           float(torch.linalg.vector_norm(torch.tensor(cam.eye))))
+    canvas = splat.SPLAT_VARIANCE * world_per_pixel ** 2 if fov is None else 0.0
 
     def closed_form(extra_variance):
         s2 = sigma ** 2 + extra_variance
@@ -279,13 +348,14 @@ def test_xray_of_a_gaussian_blob_matches_the_closed_form(fov):
         res = toolkit.render(scene, "splat", **options)
         return -torch.log1p(-res.alpha.to(torch.float64))
 
-    low_pass = 0.25 * world_per_pixel ** 2                                   # pixel_variance = 1/4 px²
-    assert float((integral() - closed_form(low_pass)).abs().max()) < 0.002 * peak
-    assert float((integral(antialiasing=False) - closed_form(0.0)).abs().max()) < 0.005 * peak
+    assert float((integral() - closed_form(canvas)).abs().max()) < 0.002 * peak
+    # footprints above a pixel: the low-pass leaves them alone (stamps: only their normalization
+    # to a unit sum over the pixels differs)
+    assert float((integral() - integral(antialiasing=False)).abs().max()) < 5e-4 * peak
     # without prefiltering, the kernel also blurs the blob, by its own variance (voxel units²)
     kernel = fp.footprint_table("gaussian", 2.0, 0.6, 64)[0].variance * (2.0 / 47) ** 2
     blurred = integral(prefilter=False)
-    assert float((blurred - closed_form(low_pass + kernel)).abs().max()) < 0.002 * peak
+    assert float((blurred - closed_form(canvas + kernel)).abs().max()) < 0.002 * peak
     assert float(blurred.max()) < 0.995 * float(integral().max())
 
 
@@ -317,20 +387,20 @@ def _cube_scene(az, el, fov=None, a=0.05):
 @pytest.fixture(scope="module")
 def cube_refs():
     views = [(30.0, 20.0, None), (45.0, 35.0, 30.0)]
-    return [(scene, toolkit.render(scene, "raycast", step=0.25).alpha.double())
+    return [(scene, toolkit.render(scene, "reference", step=0.25, use_field=False).alpha.double())
             for scene in (_cube_scene(az, el, fov) for az, el, fov in views)]
 
 
 @pytest.mark.parametrize("classification", ["pre", "post"])
 @pytest.mark.parametrize("sheet_mode", ["axis_aligned", "image_aligned"])
-def test_homogeneous_region_obeys_beer_lambert_like_the_ray_caster(cube_refs, classification, sheet_mode):
+def test_homogeneous_region_obeys_beer_lambert_like_the_reference(cube_refs, classification, sheet_mode):
     a = 0.05
     # face on: 16 voxels of opacity a per voxel spacing -> 1 - (1 - a)^16 through the middle
     scene = _cube_scene(0.0, 0.0, a=a)
     res = toolkit.render(scene, "splat", classification=classification, sheet_mode=sheet_mode)
     middle = res.alpha[20:28, 20:28].double()
     assert torch.allclose(middle, torch.full_like(middle, 1 - (1 - a) ** 16), atol=4e-3)
-    # any view: the ray caster's optical depth where rays cross the cube's interior
+    # any view: the reference's optical depth where rays cross the cube's interior
     for scene, ref in cube_refs:
         res = toolkit.render(scene, "splat", classification=classification, sheet_mode=sheet_mode).alpha.double()
         # rays through the cube's faces at least 3 voxels from its edges (at edges the kernel's
@@ -340,37 +410,198 @@ def test_homogeneous_region_obeys_beer_lambert_like_the_ray_caster(cube_refs, cl
         assert float((res - ref)[inner].abs().max()) < 0.01
 
 
-# -- against the ray caster -------------------------------------------------------------------------
-@pytest.mark.parametrize("name", ["gaussian_blob", "nested_shells"])
+# -- against the reference --------------------------------------------------------------------------
+@pytest.mark.parametrize("name", list(SMOOTH))
 @pytest.mark.parametrize("fov", [None, 30.0])
-def test_splat_agrees_with_raycast(refs, name, fov):
+def test_splat_agrees_with_the_reference(refs, name, fov):
+    # measured SSIM: gaussian_blob 1.000 (both cameras), nested_shells 0.974 / 0.973 (orthographic /
+    # perspective): thin shells sampled once per slice along the rays
     scene, ref = refs[name, fov]
     res = toolkit.render(scene, "splat")
     assert ssim(res.image, ref) >= 0.95
     assert res.stats.counters["voxels_splatted"] > 0
 
 
-def test_image_aligned_and_pre_classified_splats_agree_with_raycast(refs):
+def test_image_aligned_and_pre_classified_splats_agree_with_the_reference(refs):
+    # measured: image-aligned nested_shells 0.995, pre-classified gaussian_blob 0.9994 / 0.9995
     scene, ref = refs["nested_shells", None]
-    assert ssim(toolkit.render(scene, "splat", sheet_mode="image_aligned").image, ref) >= 0.97
+    assert ssim(toolkit.render(scene, "splat", sheet_mode="image_aligned").image, ref) >= 0.98
     for fov in (None, 30.0):
         scene, ref = refs["gaussian_blob", fov]
         assert ssim(toolkit.render(scene, "splat", classification="pre").image, ref) >= 0.99
     # perspective image-aligned slabs go through per-voxel footprint slices (slow): a smaller frame
-    scene = toolkit.scenes.load("nested_shells", size=32, width=64, fov=30.0)
-    ref = toolkit.render(scene, "raycast", step=0.25).image
+    scene = toolkit.scenes.load("nested_shells", size=48, width=64, fov=30.0)
+    ref = toolkit.render(scene, "reference", step=0.5).image
     assert ssim(toolkit.render(scene, "splat", sheet_mode="image_aligned").image, ref) >= 0.95
 
 
 @pytest.mark.parametrize("compositing", ["mip", "average", "xray"])
-def test_profile_operators_agree_with_raycast(compositing):
+def test_profile_operators_agree_with_the_reference(compositing):
+    # against the grid's reference (48³ does not resolve the shells for a MIP: the analytic one
+    # gives the splat 0.951 and the ray caster 0.947). Measured: 1.000 everywhere but the
+    # nested_shells MIP (0.971) and X-ray (0.999)
     for name in ("gaussian_blob", "nested_shells"):
         scene = toolkit.scenes.load(name, size=48, width=96, compositing=compositing)
-        ref = toolkit.render(scene, "raycast", step=0.25)
+        ref = toolkit.render(scene, "reference", step=0.5, use_field=False)
         res = toolkit.render(scene, "splat")
-        assert ssim(res.image, ref.image) >= 0.95, name
+        assert ssim(res.image, ref.image) >= (0.95 if compositing == "mip" else 0.99), name
 
 
+def test_every_kernel_renders_smooth_scenes():
+    for fov, mode in ((None, "axis_aligned"), (None, "image_aligned"), (30.0, "axis_aligned")):
+        scene = toolkit.scenes.load("gaussian_blob", size=24, width=48, fov=fov)
+        ref = toolkit.render(scene, "reference", step=0.5)
+        for kernel in fp.KERNELS:
+            res = toolkit.render(scene, "splat", kernel=kernel, sheet_mode=mode)
+            assert ssim(res.image, ref.image) > 0.99, (kernel, fov, mode)
+
+
+# -- the box and the eye ----------------------------------------------------------------------------
+def _hard(name, compositing, width=24):
+    return toolkit.scenes.load(name, width=width, compositing=compositing)
+
+
+def _grid_reference(scene, step=0.5):
+    return toolkit.render(scene, "reference", step=step, use_field=False).image
+
+
+def test_rays_that_miss_the_box_see_nothing():
+    # a 256-voxel slab of ones seen face on: kernels at the side faces reach past them, and an
+    # X-ray of a long ray saturates with any spill (it was 0.995 there, the reference 0)
+    for name in ("hard_transparent", "hard_underflow"):
+        scene = _hard(name, "xray")
+        res = toolkit.render(scene, "splat")
+        assert float((res.image - _grid_reference(scene)).abs().max()) < 1e-4
+        origins, dirs = scene.camera.rays(dtype=torch.float64)
+        t0, t1 = ray_box(origins, dirs, *scene.volume.bounds)
+        assert float(res.alpha[~(t1 > t0)].max()) == 0.0
+
+
+def test_a_one_slice_volume_has_no_thickness():
+    # the box of a 1×N×N volume is a square: no ray has length inside it (as in the reference)
+    for compositing in ("alpha", "mip", "average", "xray"):
+        scene = _hard("hard_one_slice", compositing)
+        res = toolkit.render(scene, "splat")
+        assert float((res.image - _grid_reference(scene)).abs().max()) == 0.0
+        assert float(res.alpha.max()) == 0.0
+
+
+def test_faces_keep_the_data_with_ghost_voxels():
+    # a ramp in x seen face on: the MIP of every column is the ramp's value at that x, up to the
+    # faces (without mirrored ghosts the reconstruction fell towards half the face value)
+    n = 16
+    ramp = torch.linspace(0.0, 1.0, n)
+    vol = Volume(ramp.expand(n, n, n).contiguous())
+    tf = TransferFunction1D([(0.0, 0.0, 0.0, 0.0, 0.0), (1.0, 1.0, 1.0, 1.0, 1.0)])
+    cam = Camera.look_at((7.5, 7.5, -10.0), (7.5, 7.5, 0.0), width=16, height=16, view_height=16.0)
+    # (the image's x runs towards -x: column 0 is the face x = 15, of value 1)
+    for compositing, mode in (("mip", "axis_aligned"), ("mip", "image_aligned"), ("average", "axis_aligned")):
+        scene = Scene(volume=vol, transfer=tf, camera=cam, compositing=compositing)
+        ref = _grid_reference(scene)
+        exact = toolkit.render(scene, "splat", sheet_mode=mode, rasterize="stamp")
+        assert float((exact.image - ref).abs().max()) < 1e-3, (compositing, mode)   # (measured ≤ 1.7e-4)
+        # the convolution path's half-pixel canvas blurs by 1/16 px² (measured ≤ 0.022, at an edge)
+        res = toolkit.render(scene, "splat", sheet_mode=mode)
+        assert float((res.image - ref).abs().max()) < 0.03, (compositing, mode)
+        assert float(res.alpha[8, 0]) == pytest.approx(1.0, abs=0.02)
+    flat = toolkit.render(scene, "splat", rasterize="stamp", prefilter=False)      # no prefilter: the
+    assert float(flat.alpha[8, 0]) < 0.99                                          # kernel blurs the face
+
+
+def test_camera_inside_the_volume_gets_exact_footprints():
+    # voxels at or behind the eye plane have no affine projection: the ones whose kernels come
+    # within EXACT_DEPTH kernel depths of the eye get exact per-ray footprints, cut at the eye
+    # for accumulating operators (mean error was 0.27 with huge, clipped EWA stamps)
+    for compositing, tol in (("alpha", 0.03), ("mip", 0.08), ("xray", 0.01)):
+        scene = _hard("hard_camera_inside", compositing)
+        res = toolkit.render(scene, "splat")
+        diff = (res.image - _grid_reference(scene)).abs()
+        assert float(diff.max()) < tol and float(diff.mean()) < 0.006, compositing   # (measured: 0.017/0.0024,
+        assert res.stats.counters["exact_voxels"] > 0                              # 0.051/0.0048, 0.0073/0.0032)
+    # the same for image-aligned slabs
+    scene = _hard("hard_camera_inside", "alpha")
+    res = toolkit.render(scene, "splat", sheet_mode="image_aligned")
+    assert float((res.image - _grid_reference(scene)).abs().mean()) < 0.006
+
+
+def test_kernels_are_cut_at_the_near_plane():
+    scene = _hard("hard_near_plane", "xray")
+    res = toolkit.render(scene, "splat")
+    assert res.stats.counters["clipped_voxels"] > 0
+    assert float((res.image - _grid_reference(scene)).abs().max()) < 0.02      # (measured 0.0076)
+    scene = _hard("hard_near_plane", "mip")
+    assert float((toolkit.render(scene, "splat").image - _grid_reference(scene)).abs().max()) < 0.06  # (0.030)
+
+
+# -- antialiasing -----------------------------------------------------------------------------------
+def test_low_pass_reduces_error_against_a_supersampled_reference():
+    # Marschner–Lobb 41³ into 16²: about 0.23 px per voxel, ripples below the pixel. The low-pass
+    # averages footprints over the pixel as supersampling does; point-sampled footprints (stamps
+    # without it) alias. Measured mean errors against the 6× supersampled reference:
+    #            stamp aa / no aa    auto aa / no aa     point-sampled reference
+    #   xray     0.0045 / 0.0068     0.0053 / 0.0049     0.0058
+    #   alpha    0.0200 / 0.0239     0.0203 / 0.0203     0.0225
+    # (the convolution path's canvas low-passes by its B-spline anyway; its remaining difference
+    # is the stamps of the kernels cut at the box, normalized over the pixels or not)
+    for compositing in ("xray", "alpha"):
+        scene = toolkit.scenes.load("marschner_lobb", size=41, width=16, shading=None, compositing=compositing)
+        ref = supersampled_reference(scene, step=0.5)
+        err = {(ras, aa): mean_abs_diff(toolkit.render(scene, "splat", rasterize=ras, antialiasing=aa).image, ref)
+               for ras in ("stamp", "auto") for aa in (True, False)}
+        point = mean_abs_diff(toolkit.render(scene, "reference", step=0.5, use_field=False).image, ref)
+        assert err["stamp", True] < 0.9 * err["stamp", False], (compositing, err)
+        assert err["auto", True] <= 1.15 * err["auto", False], (compositing, err)
+        assert err["stamp", True] < point and err["auto", True] < point, (compositing, err, point)
+
+
+def test_low_pass_helps_subpixel_splats_and_leaves_magnified_ones_alone():
+    # hard_splat_tiny: 48³ into 16² (voxels a fifth of a pixel). Measured mean error against the
+    # supersampled reference: xray, stamp 0.00079 -> 0.00015 with the low-pass; default (auto)
+    # 0.00038 either way
+    scene = _hard("hard_splat_tiny", "xray", width=16)
+    ref = supersampled_reference(scene, step=0.5)
+    stamp = [mean_abs_diff(toolkit.render(scene, "splat", rasterize="stamp", antialiasing=aa).image, ref)
+             for aa in (True, False)]
+    assert stamp[0] < 0.5 * stamp[1]
+    auto = [mean_abs_diff(toolkit.render(scene, "splat", antialiasing=aa).image, ref) for aa in (True, False)]
+    assert auto[0] <= 1.01 * auto[1]
+    # footprints above a pixel are not blurred: the image does not change (the stamps' discrete
+    # normalization aside; measured max 0.0011, mean 2e-5)
+    scene = toolkit.scenes.load("nested_shells", size=24, width=96)
+    assert torch.equal(toolkit.render(scene, "splat").image, toolkit.render(scene, "splat", antialiasing=False).image)
+    diff = (toolkit.render(scene, "splat", rasterize="stamp").image
+            - toolkit.render(scene, "splat", rasterize="stamp", antialiasing=False).image).abs()
+    assert float(diff.max()) < 0.005 and float(diff.mean()) < 1e-4
+
+
+def test_antialiasing_keeps_subpixel_footprints_from_aliasing():
+    # stripes of period 4 voxels, seen face on at 0.3 px per voxel: 1.2 px per period, beyond the
+    # pixel Nyquist limit. Point-sampled footprints alias into a beat; the low-pass (the pixel's
+    # box variance) damps it as area sampling would (a box pixel keeps sinc(1/1.2) ≈ 19 % of it)
+    n = 48
+    k = torch.arange(n, dtype=torch.float32)
+    vol = Volume((1 + 0.8 * torch.cos(2 * math.pi * k / 4)).expand(n, n, n).contiguous())
+    tf = TransferFunction1D([(0.0, 0, 0, 0, 0), (2.0, 1, 1, 1, 1)])
+    cam = Camera.orbit(vol, 0.0, 0.0, width=24, height=24)
+    scale = 0.002
+    scene = Scene(volume=vol, transfer=tf, camera=cam, compositing=toolkit.XRay(scale=scale))
+    mean_grey = 1 - math.exp(-scale * (n - 1))                 # the stripes' mean line integral
+    middle = (slice(8, 16), slice(8, 16))
+    aa = toolkit.render(scene, "splat", rasterize="stamp").alpha[middle].double()
+    raw = toolkit.render(scene, "splat", rasterize="stamp", antialiasing=False).alpha[middle].double()
+    assert float(raw.std()) > 0.01                              # aliasing: a beat of ~6 px
+    assert float(aa.std()) < 0.4 * float(raw.std())             # (measured ratio 0.20)
+    assert float(aa.mean()) == pytest.approx(mean_grey, abs=2e-3)
+    # one voxel whose footprint is a fifth of a pixel keeps its whole mass only with the low-pass
+    scene, _ = single_voxel(n=33, width=12, height=12)
+    f = scene.camera.height / (2 * scene.camera.half_height)
+    assert f * 1.0 < 0.25
+    assert float(line_integral_image(scene, rasterize="stamp").sum()) / f ** 2 == pytest.approx(0.05, rel=1e-5)
+    lost = float(line_integral_image(scene, rasterize="stamp", antialiasing=False).sum()) / f ** 2
+    assert abs(lost / 0.05 - 1) > 0.1
+
+
+# -- rasterization and sheets -----------------------------------------------------------------------
 def test_convolution_matches_per_voxel_stamps():
     # the shared-footprint fast path and the per-voxel slow path render the same frame
     for compositing in ("alpha", "xray"):
@@ -391,36 +622,26 @@ def test_image_aligned_sheets_do_not_pop_at_the_45_degree_switch():
             a, b = (toolkit.render(toolkit.scenes.load("nested_shells", size=40, width=64, azimuth=az), "splat",
                                    sheet_mode=mode, classification=classification).image for az in (44.0, 46.0))
             change[mode] = mean_abs_diff(a, b)
-        # (measured: post 0.0006 vs 0.0061, pre 0.0009 vs 0.0015)
+        # (measured: post 0.0016 vs 0.0053, pre 0.0014 vs 0.0021)
         assert 1.2 * change["image_aligned"] < change["axis_aligned"], (classification, change)
 
 
-# -- antialiasing -----------------------------------------------------------------------------------
-def test_antialiasing_keeps_subpixel_footprints_from_aliasing():
-    # stripes of period 4 voxels, seen face on at 0.3 px per voxel: 1.2 px per period, beyond the
-    # pixel Nyquist limit. Point-sampled footprints alias into a beat; the EWA low-pass removes it.
-    n = 48
-    k = torch.arange(n, dtype=torch.float32)
-    vol = Volume((1 + 0.8 * torch.cos(2 * math.pi * k / 4)).expand(n, n, n).contiguous())
-    tf = TransferFunction1D([(0.0, 0, 0, 0, 0), (2.0, 1, 1, 1, 1)])
-    cam = Camera.orbit(vol, 0.0, 0.0, width=24, height=24)
-    scale = 0.002
-    scene = Scene(volume=vol, transfer=tf, camera=cam, compositing=toolkit.XRay(scale=scale))
-    mean_grey = 1 - math.exp(-scale * (n - 1))                 # the stripes' mean line integral
-    middle = (slice(8, 16), slice(8, 16))
-    for rasterize in ("convolve", "stamp"):
-        aa = toolkit.render(scene, "splat", rasterize=rasterize).alpha[middle].double()
-        raw = toolkit.render(scene, "splat", rasterize=rasterize, antialiasing=False).alpha[middle].double()
-        assert float(raw.std()) > 0.01                          # aliasing: a beat of ~6 px
-        assert float(aa.std()) < 0.1 * float(raw.std())
-        assert float(aa.mean()) == pytest.approx(mean_grey, abs=2e-3)
-    # one voxel whose footprint is a fifth of a pixel keeps its whole mass only with the low-pass
-    scene, _ = single_voxel(n=33, width=12, height=12)
-    f = scene.camera.height / (2 * scene.camera.half_height)
-    assert f * 1.0 < 0.25
-    assert float(line_integral_image(scene, rasterize="stamp").sum()) / f ** 2 == pytest.approx(0.05, rel=1e-5)
-    lost = float(line_integral_image(scene, rasterize="stamp", antialiasing=False).sum()) / f ** 2
-    assert abs(lost / 0.05 - 1) > 0.1
+def test_sheets_follow_the_major_axis_in_index_space():
+    # 8x thicker z slices: a view 35° off z crosses x slices most often per unit length
+    vol = Volume(torch.zeros(3, 24, 24), spacing=(1.0, 1.0, 8.0))
+    cam = Camera.orbit(vol, 30.0, 20.0, width=16, height=16)
+    assert splat.major_axis(cam, vol) == (0, False)
+    iso = Volume(torch.zeros(24, 24, 24))
+    assert splat.major_axis(Camera.orbit(iso, 30.0, 20.0, width=16, height=16), iso) == (2, False)
+    assert splat.major_axis(Camera.orbit(iso, 60.0, 20.0, width=16, height=16), iso) == (0, False)
+
+
+def test_mirror_index_is_the_prefilters_boundary_condition():
+    src, sign = splat.mirror_index(4, 3)
+    assert src.tolist() == [3, 2, 1, 0, 1, 2, 3, 2, 1, 0]
+    assert sign.tolist() == [-1, -1, -1, 1, 1, 1, 1, -1, -1, -1]   # ∂/∂x flips across a face
+    assert splat.mirror_index(1, 2)[0].tolist() == [0] * 5
+    assert splat.mirror_index(2, 2)[0].tolist() == [0, 1, 0, 1, 0, 1]
 
 
 # -- what is splatted and what ran ------------------------------------------------------------------
@@ -430,6 +651,7 @@ def test_zero_opacity_voxels_are_never_splatted_and_stages_are_reported():
     visible = int((alpha > 0).sum())
     pre = toolkit.render(scene, "splat", classification="pre")
     assert pre.stats.counters["voxels_splatted"] == visible < scene.volume.data.numel()
+    assert pre.stats.counters["ghost_voxels"] == 0                # the shells do not touch the faces
     post = toolkit.render(scene, "splat")
     # post-classification also splats the transparent neighbours that shape visible values, but
     # never a voxel whose whole kernel neighbourhood is transparent
@@ -441,57 +663,63 @@ def test_zero_opacity_voxels_are_never_splatted_and_stages_are_reported():
     for classification in ("pre", "post"):
         res = toolkit.render(shaded, "splat", classification=classification)
         assert set(res.stats.stages) == {"footprint", "gradient", "shading"}
+        assert res.stats.counters["ghost_voxels"] > 0             # Marschner–Lobb fills its faces
     mip = toolkit.render(scene.replace(compositing="mip"), "splat")
     assert mip.stats.stages == ["footprint"]
 
 
-def test_transfer_function_kinds():
-    scene = toolkit.scenes.load("sphere", size=24, width=48)
-    tf2 = TransferFunction2D([(0.5, 1.0, 0.5, 0.2, 0.8)], width=0.1)
-    for classification in ("pre", "post"):
-        res = toolkit.render(scene.replace(transfer=tf2), "splat", classification=classification)
-        assert "gradient" in res.stats.stages and float(res.alpha.max()) > 0.1
-    labels = (scene.volume.data > 0.5).long()
-    vol = Volume(scene.volume.data, scene.volume.spacing, scene.volume.origin, labels=labels)
-    labelled = scene.replace(volume=vol, transfer=LabelTransferFunction({1: (1.0, 0.0, 0.0, 0.3)}))
-    res = toolkit.render(labelled, "splat")                                  # labels: pre-classified
-    ref = toolkit.render(labelled, "raycast", step=0.25)
-    assert ssim(res.image, ref.image) > 0.95
-    with pytest.raises(ValueError, match="classification='pre'"):
-        toolkit.render(labelled, "splat", classification="post")
-
-
-def test_transfer_function_zoo_renders_like_the_ray_caster():
-    # every TF kind the ray caster renders with alpha compositing: position, eye normals and the
-    # value through post-classification; curvature is classified at the voxels (pre)
+def _tf_scene(kind):
+    """Marschner–Lobb 24³ at 32² (no shading) with one transfer function of each kind (the scenes
+    of tests/test_transfer_zoo.py)."""
     from toolkit import transfer as T
-    scene = toolkit.scenes.load("sphere", size=24, width=48)
-    base = scene.transfer
-    zoo = {
-        "fuzzy": T.FuzzyTransferFunction([(0.5, 0.3, (1, 0.5, 0.2, 0.3)), (0.9, 0.2, (0.2, 0.5, 1.0, 0.2))]),
-        "roi": T.RegionOfInterest(base, box=((-1, -1, -1), (0.2, 1, 1)), outside=0.1, falloff=0.1),
-        "style": T.StyleTransferFunction(T.TransferFunction1D([(0, 0, 0, 0, 0), (1, 1, 1, 1, 0.2)]),
-                                         ranges=[(0.0, 0.5, "toon")], default="metal"),
-        "curvature": T.CurvatureTransferFunction(base),
-    }
-    for name, tf in zoo.items():
-        s2 = scene.replace(transfer=tf)
-        ref = toolkit.render(s2, "raycast", step=0.25)
-        res = toolkit.render(s2, "splat")
-        assert ssim(res.image, ref.image) > 0.95, name
-        assert set(make_plan(s2).stages) | {"footprint"} == set(res.stats.stages), name
-    with pytest.raises(ValueError, match="curvature"):
-        toolkit.render(scene.replace(transfer=zoo["curvature"]), "splat", classification="post")
+    scene = toolkit.scenes.load("marschner_lobb", size=24, width=32, shading=None)
+    base, vol = scene.transfer, scene.volume
+    if kind == "label":
+        labels = (vol.data > 0.5).long() + 1
+        vol = Volume(vol.data, spacing=vol.spacing, origin=vol.origin, labels=labels)
+    tf = {"1d": lambda: base,
+          "levoy": lambda: T.TransferFunction2D([(0.5, 0.9, 0.7, 0.3, 0.8)], width=0.05),
+          "label": lambda: T.LabelTransferFunction({1: (0.2, 0.3, 0.9, 0.05), 2: (0.9, 0.6, 0.2, 0.4)}),
+          "curvature": lambda: T.CurvatureTransferFunction(base, scale=5.0),
+          "fuzzy": lambda: T.FuzzyTransferFunction([(0.5, 0.1, (0.9, 0.7, 0.3, 0.6))]),
+          "roi": lambda: T.RegionOfInterest(base, sphere=((0, 0, 0), 0.6), outside=0.1, falloff=0.1),
+          "style": lambda: T.StyleTransferFunction(base, ranges=[(0.0, 0.5, "toon"), (0.5, 1.0, "metal")]),
+          }[kind]()
+    return scene.replace(volume=vol, transfer=tf)
 
 
-def test_sheets_follow_the_major_axis_in_index_space():
-    # 8x thicker z slices: a view 35° off z crosses x slices most often per unit length
-    vol = Volume(torch.zeros(3, 24, 24), spacing=(1.0, 1.0, 8.0))
-    cam = Camera.orbit(vol, 30.0, 20.0, width=16, height=16)
-    assert splat.major_axis(cam, vol) == (0, False)
-    iso = Volume(torch.zeros(24, 24, 24))
-    assert splat.major_axis(Camera.orbit(iso, 30.0, 20.0, width=16, height=16), iso) == (2, False)
-    assert splat.major_axis(Camera.orbit(iso, 60.0, 20.0, width=16, height=16), iso) == (0, False)
+# SSIM against the grid's reference, measured (default options) less a margin of about 0.02.
+# Marschner–Lobb is the reconstruction test volume: the kernel and the slice-by-slice sampling of
+# the rays differ from trilinear sampling at half-voxel steps (image-aligned slabs, which sample
+# twice as densely, measure 0.988 for the 1-D TF). Levoy's narrow gradient-scaled band and the
+# labels' hard edges differ most.
+TF_KINDS = {"1d": 0.955, "levoy": 0.84, "label": 0.955, "curvature": 0.91, "fuzzy": 0.96, "roi": 0.97,
+            "style": 0.93}   # measured 0.975, 0.865, 0.978, 0.933, 0.984, 0.991, 0.954
+
+
+@pytest.mark.parametrize("kind", list(TF_KINDS))
+def test_every_transfer_function_kind_renders_like_the_reference(kind):
+    scene = _tf_scene(kind)
+    ref = toolkit.render(scene, "reference", step=0.5, use_field=False)
+    res = toolkit.render(scene, "splat")
+    assert ssim(res.image, ref.image) >= TF_KINDS[kind]
+    assert float(res.alpha.max()) > 0.1
+    assert set(res.stats.stages) == set(make_plan(scene).stages) | {"footprint"}
+    assert ("hessian" in res.stats.stages) == (kind == "curvature")
+    assert ("gradient" in res.stats.stages) == (kind in ("curvature", "style", "levoy"))
+
+
+def test_labels_are_classified_at_the_voxels():
+    scene = _tf_scene("label")
+    assert splat.classification(scene, splat.SplatOptions()) == "pre"
+    with pytest.raises(ValueError, match="classification='pre'"):
+        toolkit.render(scene, "splat", classification="post")
+    # curvature can go either way: post splats κ1, κ2 taken at the voxels (measured 0.933 vs 0.809 pre)
+    scene = _tf_scene("curvature")
+    ref = toolkit.render(scene, "reference", step=0.5, use_field=False).image
+    post = ssim(toolkit.render(scene, "splat").image, ref)
+    pre = ssim(toolkit.render(scene, "splat", classification="pre").image, ref)
+    assert post > pre > 0.78
 
 
 # -- errors -----------------------------------------------------------------------------------------
@@ -526,12 +754,3 @@ def test_registered_as_object_order():
     assert "splat" in toolkit.methods()
     spec = toolkit.methods.get("splat")
     assert spec.family == "object-order" and spec.options is splat.SplatOptions
-
-
-def test_every_kernel_renders_smooth_scenes():
-    for fov, mode in ((None, "axis_aligned"), (None, "image_aligned"), (30.0, "axis_aligned")):
-        scene = toolkit.scenes.load("gaussian_blob", size=24, width=48, fov=fov)
-        ref = toolkit.render(scene, "raycast", step=0.25)
-        for kernel in fp.KERNELS:
-            res = toolkit.render(scene, "splat", kernel=kernel, sheet_mode=mode)
-            assert ssim(res.image, ref.image) > 0.99, (kernel, fov, mode)
