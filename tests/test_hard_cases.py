@@ -25,6 +25,18 @@ WIDTH = {"hard_camera_inside": 16, "hard_tiny_step": 6, "hard_splat_tiny": 16, "
 TOLERANCE = {"raycast": 2e-4, "parc": 2e-4}
 # cases whose content is a knife edge for float32 rounding: values jump by 1e4 per voxel
 LOOSE = {"hard_out_of_range": 5e-2}
+# splatting reconstructs with its own kernel (a truncated Gaussian, prefiltered), not trilinear, so
+# its bound is per case: about twice the worst seen over alpha, mip, average and xray. Switching
+# the reference's own filter to a cubic one moves it by as much on the worst cases (2x2x2: 0.35
+# on mip, anisotropic: 0.15 on alpha), so these are reconstruction differences, not errors.
+SPLAT = {"hard_saturated": 2e-3, "hard_transparent": 1e-3, "hard_underflow": 1e-3, "hard_tiny_step": 0.015,
+         "hard_huge_step": 0.02, "hard_axis_rays": 0.06, "hard_camera_on_face": 0.04, "hard_camera_inside": 0.08,
+         "hard_looking_away": 1e-6, "hard_near_plane": 0.07, "hard_constant_shaded": 2e-3, "hard_one_slice": 1e-6,
+         "hard_2x2x2": 0.45, "hard_anisotropic": 0.08, "hard_out_of_range": 0.05, "hard_plateau": 5e-3,
+         "hard_splat_tiny": 0.04, "hard_splat_huge": 0.10}
+# huge steps: splatting has no step, so it is compared with the reference at step 0.5 (the
+# reference at its own step 8 is the coarse one there)
+SPLAT_REFERENCE_STEP = 0.5
 METHODS = [m for m in toolkit.methods() if m != "reference"]
 
 
@@ -62,13 +74,14 @@ def test_matrix(method, case, compositing):
         ref = toolkit.render(scene, "reference", step=used.get("step", 0.5), use_field=False)
         tol = LOOSE.get(case, TOLERANCE[method])
         assert float((img - ref.image).abs().max()) <= tol
+    elif method == "splat":
+        ref = toolkit.render(scene, "reference", step=SPLAT_REFERENCE_STEP, use_field=False)
+        assert float((img - ref.image).abs().max()) <= SPLAT[case]
 
 
 @pytest.mark.parametrize("case", ["hard_axis_rays", "hard_camera_inside", "hard_anisotropic", "hard_saturated"])
 @pytest.mark.parametrize("method", METHODS)
 def test_thread_count_does_not_change_the_image(method, case):
-    if method == "splat" and case == "hard_camera_inside":
-        pytest.skip("covered by the matrix; splatting voxels at the eye is slow (huge footprints)")
     scene = _case(case, "alpha")
     torch.set_num_threads(1)
     one, _ = _render_or_refusal(scene, method)
