@@ -277,7 +277,9 @@ L.note(f"major axis at {a0:g}°: {major_axis(near_switch[a0].camera, pop.volume)
 #
 # When voxels project smaller than a pixel, footprints sampled at the pixel centres alias
 # (`antialiasing=False`, footprints evaluated at the pixel centres with `rasterize="stamp"`); EWA
-# splatting convolves each footprint with a pixel-sized Gaussian first (`antialiasing=True`). A
+# splatting convolves each footprint with a pixel-sized Gaussian first (`antialiasing=True`; the
+# toolkit widens only footprints smaller than a pixel, to a pixel's variance, so magnified views
+# keep their sharpness). A
 # zone plate (rings whose frequency grows outward) seen face on shows it best; the truth is the ray
 # caster at 4× the resolution averaged down to the pixels. (A ray caster with one ray per pixel
 # aliases too.)
