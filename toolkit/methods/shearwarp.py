@@ -6,40 +6,59 @@ The viewing transform is factored into a *shear* of the volume's slices and a 2-
    (``argmax |forward / spacing|``), so consecutive slices perpendicular to it are crossed at most
    one voxel apart sideways. The slices' own axes ``a`` (columns) and ``b`` (rows) span the
    *intermediate image*, which lies on the front slice (the base plane).
-2. Shear: every intermediate pixel is one viewing ray; it meets slice ``k`` at
-   ``(a, b) = (au[k]·iu + ab[k], bv[k]·iv + bb[k])`` — a per-slice translation (orthographic) or a
-   translation and scale (perspective). All slices of a chunk are resampled by ONE batched bilinear
+2. Shear: every intermediate pixel is one viewing ray; it meets sample plane ``j`` at
+   ``(a, b) = (au[j]·iu + ab[j], bv[j]·iv + bb[j])`` — a per-plane translation (orthographic) or a
+   translation and scale (perspective). All planes of a chunk are resampled by ONE batched bilinear
    2-D ``grid_sample`` (input ``(K, C, n_b, n_a)``, grid ``(K, rows, cols, 2)``): the vectorized,
    threaded fast path in torch.
-3. Classification and compositing in the intermediate image, slice by slice front to back
+3. Classification and compositing in the intermediate image, plane by plane front to back
    (alpha), or as order-independent reductions (mip, minip, average, xray).
-4. Warp: one bilinear ``grid_sample`` maps the intermediate image (premultiplied colour and
-   opacity) to the final image; affine for orthographic cameras, projective for perspective ones.
+4. Warp: one ``grid_sample`` (bicubic by default) maps the intermediate image (premultiplied
+   colour and opacity) to the final image; affine for orthographic cameras, projective for
+   perspective ones.
 
-Work is organised in tiles of the intermediate image: per chunk of slices only the tiles that the
+Sampling along the rays. Sample planes sit ``dz`` slices apart (``dz = 1/m`` with ``m`` planes per
+slice, the in-between planes interpolated linearly from their two slices — trilinear
+reconstruction; or ``dz > 1`` for steps longer than a slice), chosen from ``step`` so that the
+distance between samples along the central ray is at most ``step`` (in units of the smallest
+spacing, as in the ray caster). Each ray is clipped to the volume's box exactly: in plane units
+its segment is ``[s_in, s_out]``. It samples the planes whose interval ``[j - 1/2, j + 1/2]``
+(halved at the end slices: the trapezoid rule) lies inside the segment — the same planes for all
+rays of a column of the intermediate image along one slice axis and of a row along the other, so
+the test is free — and the two leftover pieces at its ends, each shorter than a plane step, are
+one sample each, weighted by its length and taken where the ray enters (leaves) the box: a point
+on a face, reconstructed exactly there (bilinearly on the face's own grid), as the ray caster
+clamps its end samples into the segment. These end samples are the rays' first and last, so they
+are classified for the whole image at once and composited before and after the planes. The
+weights add up to the exact segment length (a homogeneous medium obeys Beer-Lambert for every
+ray), and a ray that clips an edge or corner of the box between two planes still gets its
+samples.
+
+Silhouettes. The warp interpolates between intermediate rays; where its stencil reaches a ray that
+misses the box, interpolation would blend the volume with the background. Those final pixels
+(a band along the box's outline) are rendered as exact rays through the same sample planes
+instead, and pixels whose own ray misses the box stay empty: the outline is as sharp as a ray
+caster's.
+
+Work is organised in tiles of the intermediate image: per chunk of planes only the tiles that the
 chunk's non-transparent cells project onto (empty-space skipping, the torch analogue of Lacroute's
 run-length encoding: a summed-area table of non-transparent cells per chunk, cached per TF) and
-whose pixels are not yet opaque (early ray termination) are resampled. The resampling grid for a
-chunk lists just those tiles, so skipped work costs nothing; the tiles are processed in groups of
-about ``_GROUP_SAMPLES`` samples, which bounds memory whatever the image size.
+whose pixels are not yet opaque (early ray termination) are resampled. The tiles are processed in
+groups of about ``_GROUP_SAMPLES`` samples, which bounds memory whatever the image size.
+
+Classification. Post-classification with a value-only TF (1-D, fuzzy) uses a lookup table over the
+volume's value range (``lut_bins`` bins, nearest bin) of opacity-weighted colour and transmittance
+that already includes the frame's opacity correction: one gather per sample. Any other TF (2-D
+Levoy, label, curvature, region of interest, style) is evaluated per sample from the resampled
+fields it needs (value, central-difference gradient, Hessian, nearest labels, position, eye-space
+normal), as the ray caster does. Pre-classification resamples RGBA classified on the grid.
 
 Shading (``scene.shading``): the central-difference gradient (``reconstruction.grid_gradient``)
 is resampled with the slices and normalized per sample, as the ray caster does; the headlight is
-``-forward`` (orthographic) or the direction to the eye of each intermediate ray (perspective).
+``-forward`` (orthographic) or the direction to the eye of each ray (perspective).
 
-Sampling along a ray is one sample per slice (``slice_oversampling`` m: m per slice spacing, the
-in-between planes interpolated linearly from their two slices): the world distance between samples
-is ``spacing_c / (m·|cos θ|)`` (θ between the ray and the principal axis); opacities are corrected
-for it. The first and last plane stand for half a step (the trapezoid rule: a ray through both end
-faces integrates exactly its length); a ray that enters through a side face gets its first sample
-at the first plane inside the box (up to one step of difference from a ray caster's exact
-clipping). The intermediate grid is phased so that the central final pixel's ray is an intermediate
-ray: for axis-parallel views the warp is a pure translation by whole pixels and blurs nothing.
-
-Post-classification uses a lookup table over the volume's value range (``lut_bins`` bins, nearest
-bin; 4096 across the TF's domain by default): the resampled value indexes a table of
-opacity-weighted colour and transmittance that already includes the frame's opacity correction,
-so classification costs one gather per sample.
+``stats.extras`` (for ``RenderResult.extras``): the intermediate image and the factorization (see
+:func:`render`).
 """
 from __future__ import annotations
 
@@ -56,6 +75,7 @@ from ..transfer import TransferFunction1D, log_transmittance
 from . import MethodSpec, register
 
 CLASSIFICATIONS = ("post", "pre")
+WARPS = ("bilinear", "bicubic")
 SUPPORTED_OPERATORS = ("alpha", "mip", "minip", "average", "xray")
 _OPERATOR_TYPES = (Alpha, MIP, MinIP, Average, XRay)
 # a normalized grid coordinate far outside [-1, 1]: with zero padding every tap reads 0 (the
@@ -67,6 +87,10 @@ _GROUP_SAMPLES = 1 << 21
 _PLANES_MAX = 1 << 28
 # transmittance below this is set to 0 (denormal arithmetic is ~100x slower on x86)
 _T_FLOOR = 1e-30
+# a ray parallel to a slice axis lies inside the slab when within this of its faces (index units)
+_TOL = 1e-6
+# intermediate pixels kept around the volume's footprint: the bicubic warp's stencil reaches 2
+_MARGIN = 2
 _AXES = "xyz"
 
 
@@ -74,38 +98,61 @@ _AXES = "xyz"
 class ShearWarpOptions:
     """Knobs of the shear-warp renderer.
 
+    step: the largest distance between samples along the rays, in units of the smallest spacing
+        (as the ray caster's ``step``). The sample planes are ``dz`` slices apart: ``m =
+        ceil(d / step)`` planes per slice when a slice is ``d`` apart along the central ray
+        (``d = spacing_c / (|cos θ|·min_spacing)``, θ between the ray and the principal axis), or
+        several slices apart when ``step > d``. The default 0.7 gives 2 planes per slice for views
+        up to 44° off the principal axis (samples 0.5-0.7 apart) and 3 beyond (0.47-0.58), the
+        ballpark of the ray caster's 0.5: thin features (nested shells at 48³) and narrow TF peaks
+        (Marschner–Lobb) reach SSIM >= 0.97 against the reference, where one sample per slice
+        (1.0-1.73 apart) gives 0.93-0.97. The in-between planes are cached per volume, so each
+        costs what a slice does. A 256³ → 512² frame (30°/20°, 2 shared cores) takes 0.75-1.7x
+        the time of VTK's fixed-point caster at sample distance 0.5 (Gaussian blob 0.75x,
+        Marschner–Lobb 1.15x unshaded and 1.3x shaded, nested shells 1.7x); with
+        ``slice_oversampling=1`` 0.55-1.2x. Lower ``step`` for accuracy (0.5: m = 2..4).
+    slice_oversampling: planes per slice spacing, overriding ``step``: 1 is classic shear-warp
+        (one bilinear sample per slice); m > 1 inserts m - 1 planes linearly interpolated between
+        neighbouring slices (trilinear reconstruction); m times the work.
     intermediate_scale: intermediate-image pixels per final pixel along each image axis (the
         intermediate pixel's projection is ``1 / intermediate_scale`` final pixels). 1.0 keeps the
-        final image as sharp as a ray caster's up to the bilinear warp; 2.0 is sharper and ~4x the
-        work; below 1 is faster and blurrier.
-    classification: "post" (resample the value, classify through the TF's lookup table; needs a
-        1-D TF) or "pre" (classify the grid once, resample RGBA; any TF, alpha compositing only).
+        final image as sharp as a ray caster's up to the warp's interpolation; 2.0 is sharper and
+        ~4x the work; below 1 is faster and blurrier.
+    warp: interpolation of the warp, "bicubic" (default: sharper; views whose warp rotates the
+        intermediate image lose less detail) or "bilinear" (classic).
+    classification: "post" (resample the fields, classify per sample; any TF) or "pre" (classify
+        the grid once, resample RGBA; alpha compositing, TFs of view-independent fields).
     early_termination: stop compositing a tile of the intermediate image once all its pixels reach
-        this opacity (lecture slide 39), or None to composite every slice.
-    skip_empty: resample only tiles onto which non-transparent cells of the chunk project (alpha).
-    chunk_slices: slices resampled by one batched ``grid_sample`` (memory and the granularity of
+        this opacity (lecture slide 39), or None to composite every plane.
+    skip_empty: resample only tiles onto which non-transparent cells of the chunk project (alpha,
+        with a value-only TF or pre-classification).
+    chunk_slices: planes resampled by one batched ``grid_sample`` (memory and the granularity of
         skipping and termination; never the image).
     tile: side of the intermediate-image tiles, in pixels (granularity of skipping; not the image).
-    lut_bins: bins of the post-classification lookup table (nearest bin) over the volume's value
-        range; None: 4096 bins across the TF's domain (4096 to 65536 in all). A small table stays
-        in cache: the lookup is a large part of the frame.
-    slice_oversampling: samples per slice spacing along the rays. 1 is classic shear-warp (one
-        bilinear sample per slice); m > 1 inserts m - 1 slices linearly interpolated between
-        neighbours (trilinear reconstruction), for thin features; m times the work.
+    lut_bins: bins of the post-classification lookup table (nearest bin; value-only TFs) over the
+        volume's value range; None: 4096 bins across the TF's domain (4096 to 65536 in all). A
+        small table stays in cache: the lookup is a large part of the frame.
     """
+    step: float = 0.7
+    slice_oversampling: int | None = None
     intermediate_scale: float = 1.0
+    warp: str = "bicubic"
     classification: str = "post"
     early_termination: float | None = 0.999
     skip_empty: bool = True
     chunk_slices: int = 16
     tile: int = 16
     lut_bins: int | None = None
-    slice_oversampling: int = 1
 
     def __post_init__(self):
+        st = float(self.step)
+        if not (math.isfinite(st) and st > 0):
+            raise ValueError(f"step must be a positive number of voxels, got {self.step}")
         s = float(self.intermediate_scale)
         if not (math.isfinite(s) and 0.05 <= s <= 8):
             raise ValueError(f"intermediate_scale must lie in [0.05, 8], got {self.intermediate_scale}")
+        if self.warp not in WARPS:
+            raise ValueError(f"warp must be one of {', '.join(WARPS)}; got {self.warp!r}")
         if self.classification not in CLASSIFICATIONS:
             raise ValueError(f"classification must be one of {', '.join(CLASSIFICATIONS)}; "
                              f"got {self.classification!r}")
@@ -115,7 +162,7 @@ class ShearWarpOptions:
             raise ValueError(f"skip_empty must be True or False, got {self.skip_empty!r}")
         for name, lo in (("chunk_slices", 1), ("tile", 2), ("lut_bins", 2), ("slice_oversampling", 1)):
             v = getattr(self, name)
-            if name == "lut_bins" and v is None:
+            if name in ("lut_bins", "slice_oversampling") and v is None:
                 continue
             if isinstance(v, bool) or not isinstance(v, int) or v < lo:
                 raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
@@ -127,9 +174,9 @@ def supports(scene, options: ShearWarpOptions) -> None:
     if type(op) not in _OPERATOR_TYPES:
         raise ValueError(f"shearwarp supports compositing {', '.join(SUPPORTED_OPERATORS)}; got {op.name!r}")
     if isinstance(op, Alpha):
-        if options.classification == "post" and not isinstance(tf, TransferFunction1D):
-            raise ValueError(f"shearwarp classification='post' needs a 1-D value transfer function "
-                             f"(TransferFunction1D); got {type(tf).__name__}: use classification='pre'")
+        if options.classification == "pre" and "normal_eye" in tf.needs:
+            raise ValueError(f"classification='pre' supports TFs of view-independent fields; "
+                             f"{type(tf).__name__} needs eye-space normals: use classification='post'")
     else:
         if options.classification != "post":
             raise ValueError(f"classification={options.classification!r} applies to alpha compositing; "
@@ -184,16 +231,19 @@ def _principal(cam, vol):
 class _Factor:
     """Geometry of one frame's factorization (all index-space, float64).
 
-    Sample planes sit at ``z_j = j / m`` along the principal axis ``c`` (``m`` = slice
-    oversampling, ``j = 0 .. n_pos - 1``; integer ``z`` are the volume's slices; ``front`` is the
-    slice nearest the eye, the base plane). Plane ``j`` is sampled at column ``a = au[j]·iu + ab[j]``
-    and row ``b = bv[j]·iv + bb[j]`` for intermediate pixel ``(iv, iu)``, all ``(n_pos,)``.
-    The intermediate image is ``hi × wi`` pixels, padded to ``hp × wp`` (whole tiles).
-    ``step_world``: the world distance between sample planes along each intermediate ray, and
-    ``ratio`` the same in opacity unit distances: floats (orthographic) or ``(hp, wp)``
-    (perspective); ``to_eye`` ``(3,)`` or ``(3, hp, wp)``: the unit direction to the eye (the
-    headlight). ``warp`` ``(1, H, W, 2)``: the final pixel centres in the padded intermediate image,
-    in ``grid_sample``'s normalized coordinates (align_corners=True).
+    Sample planes sit at slice coordinate ``z_j = j·dz`` along the principal axis ``c`` (``j = 0 ..
+    n_pos - 1``; the first and last plane are the volume's end slices; ``m`` planes per slice when
+    ``dz = 1/m``, else None; ``front`` is the slice nearest the eye, the base plane). Plane ``j`` is
+    sampled at column ``a = au[j]·iu + ab[j]`` and row ``b = bv[j]·iv + bb[j]`` for intermediate
+    pixel ``(iv, iu)``, all ``(n_pos,)``; both are affine in ``j`` along a ray. The intermediate
+    image is ``hi × wi`` pixels, padded to ``hp × wp`` (whole tiles); pixel ``(iv, iu)`` is the ray
+    through base-plane point ``(a0 + iu·du, b0 + iv·dv)``.
+    ``step_world``: the world distance between planes along the rays (float, orthographic; per
+    ray for perspective, see :func:`_ray_steps`). ``pix_u``, ``pix_v`` ``(H, W)``: the final
+    pixel centres in intermediate pixel coordinates, ``pix_ok`` whether the pixel's ray meets the
+    base plane going forward; ``warp`` ``(1, H, W, 2)`` the same, normalized for ``grid_sample``
+    (align_corners=True); ``warp_matrix`` ``(3, 3)``: ``(iu, iv, 1) ~ M·(col, row, 1)`` (affine or
+    projective).
     """
     c: int
     a: int
@@ -201,21 +251,35 @@ class _Factor:
     n_c: int
     n_a: int
     n_b: int
-    m: int
+    dz: float
+    m: int | None
     n_pos: int
     front: int
     au: torch.Tensor
     ab: torch.Tensor
     bv: torch.Tensor
     bb: torch.Tensor
+    a0: float
+    du: float
+    b0: float
+    dv: float
     hi: int
     wi: int
     hp: int
     wp: int
-    ratio: object
+    unit: float
     step_world: object
-    to_eye: torch.Tensor
+    eye: torch.Tensor | None
+    spacing: torch.Tensor
+    pix_u: torch.Tensor
+    pix_v: torch.Tensor
+    pix_ok: torch.Tensor
     warp: torch.Tensor
+    warp_matrix: torch.Tensor
+
+    @property
+    def last(self) -> int:
+        return self.n_pos - 1
 
 
 def _slice_axes(c: int) -> tuple[int, int]:
@@ -240,8 +304,39 @@ def _pixel_rays(cam, cols: torch.Tensor, rows: torch.Tensor):
     return eye.expand_as(d), d / torch.linalg.vector_norm(d, dim=-1, keepdim=True)
 
 
+def _plane_spacing(scene, opts, c: int, d: torch.Tensor) -> tuple[float, int | None, int]:
+    """``(dz, m, n_pos)``: slices between sample planes, planes per slice (None unless ``dz = 1/m``)
+    and the number of planes, from ``opts.step`` and the view direction ``d`` (index space)."""
+    vol = scene.volume
+    n_c = vol.dims[c]
+    if opts.slice_oversampling is not None:
+        m = opts.slice_oversampling
+        return 1.0 / m, m, (n_c - 1) * m + 1
+    s = torch.tensor(vol.spacing, dtype=torch.float64)
+    # world length of the central ray between two slices, in units of the smallest spacing
+    per_slice = float(torch.linalg.vector_norm(d * s) / abs(float(d[c]))) / vol.min_spacing
+    ratio = per_slice / float(opts.step)
+    if ratio > 1 + 1e-9:
+        m = math.ceil(ratio - 1e-9)
+        return 1.0 / m, m, (n_c - 1) * m + 1
+    intervals = max(1, math.ceil((n_c - 1) * ratio - 1e-9))   # fewer planes than slices
+    if intervals >= n_c - 1:
+        return 1.0, 1, n_c
+    return (n_c - 1) / intervals, None, intervals + 1
+
+
+def _homography(src: torch.Tensor, dst: torch.Tensor) -> torch.Tensor:
+    """The 3x3 projective map taking 4 points ``src (4, 2)`` to ``dst (4, 2)`` (float64)."""
+    rows, rhs = [], []
+    for (x, y), (u, v) in zip(src.tolist(), dst.tolist()):
+        rows.append([x, y, 1, 0, 0, 0, -u * x, -u * y]); rhs.append(u)
+        rows.append([0, 0, 0, x, y, 1, -v * x, -v * y]); rhs.append(v)
+    h = torch.linalg.solve(torch.tensor(rows, dtype=torch.float64), torch.tensor(rhs, dtype=torch.float64))
+    return torch.cat([h, torch.ones(1, dtype=torch.float64)]).reshape(3, 3)
+
+
 def factorize(scene, opts: ShearWarpOptions) -> _Factor:
-    """The shear (per-slice maps), the intermediate image's extent and resolution, and the warp."""
+    """The shear (per-plane maps), the intermediate image's extent and resolution, and the warp."""
     cam, vol = scene.camera, scene.volume
     c, d, eye = _principal(cam, vol)
     a, b = _slice_axes(c)
@@ -249,9 +344,9 @@ def factorize(scene, opts: ShearWarpOptions) -> _Factor:
     n_c, n_a, n_b = dims[c], dims[a], dims[b]
     s = torch.tensor(vol.spacing, dtype=torch.float64)
     o = torch.tensor(vol.origin, dtype=torch.float64)
-    m = opts.slice_oversampling
-    n_pos = (n_c - 1) * m + 1
-    k = torch.arange(n_pos, dtype=torch.float64) / m      # plane positions along c
+    dz, m, n_pos = _plane_spacing(scene, opts, c, d)
+    j = torch.arange(n_pos, dtype=torch.float64)
+    k = (j / m if m is not None else j * dz).clamp_(max=n_c - 1)   # slice coordinate of each plane
     if eye is None:
         front = 0 if float(d[c]) > 0 else n_c - 1
         # base point (A, B) on the front slice -> slice k: (A + (k - front)·sh_a, B + (k - front)·sh_b)
@@ -311,64 +406,219 @@ def factorize(scene, opts: ShearWarpOptions) -> _Factor:
     du = 1.0 / (scale * max(float(torch.linalg.vector_norm(ja, dim=-1).max()), 1e-12))
     dv = 1.0 / (scale * max(float(torch.linalg.vector_norm(jb, dim=-1).max()), 1e-12))
     # phase: the central final pixel's ray hits an intermediate pixel centre, so views whose warp
-    # is a translation (axis-parallel views) resample nothing in the warp
+    # is a translation (axis-parallel views) resample nothing in the warp; a margin of whole
+    # pixels keeps the warp's stencil inside the image
     mid_a, mid_b, mid_ok = base_of(*_pixel_rays(cam, torch.tensor(float(w // 2), dtype=torch.float64),
                                                 torch.tensor(float(h // 2), dtype=torch.float64)))
     if bool(mid_ok):
-        a0 = float(mid_a) - math.ceil((float(mid_a) - a_lo) / du - 1e-9) * du
-        b0 = float(mid_b) - math.ceil((float(mid_b) - b_lo) / dv - 1e-9) * dv
+        a0 = float(mid_a) - (math.ceil((float(mid_a) - a_lo) / du - 1e-9) + _MARGIN) * du
+        b0 = float(mid_b) - (math.ceil((float(mid_b) - b_lo) / dv - 1e-9) + _MARGIN) * dv
     else:
-        a0, b0 = a_lo, b_lo
-    wi = int(math.floor((a_hi - a0) / du + 1e-9)) + 2
-    hi = int(math.floor((b_hi - b0) / dv + 1e-9)) + 2
+        a0, b0 = a_lo - _MARGIN * du, b_lo - _MARGIN * dv
+    wi = int(math.ceil((a_hi - a0) / du - 1e-9)) + 1 + _MARGIN
+    hi = int(math.ceil((b_hi - b0) / dv - 1e-9)) + 1 + _MARGIN
     if wi * hi > (1 << 26):
         raise ValueError(f"shearwarp supports intermediate images up to 2^26 pixels; this view needs "
                          f"{hi}x{wi}: lower intermediate_scale (now {scale}) or frame the volume")
     t = opts.tile
     wp, hp = -(-wi // t) * t, -(-hi // t) * t
 
-    # per-slice maps from intermediate pixels to slice coordinates
+    # per-plane maps from intermediate pixels to slice coordinates
     au, ab = p * du, p * a0 + qa
     bv, bb = p * dv, p * b0 + qb
-
-    # per-intermediate-pixel ray geometry: step between slices, ratio, headlight
     unit = scene.transfer.unit_distance(vol)
-    if eye is None:
-        dw = d * s                                   # world step per unit index along the ray
-        step_world = float(torch.linalg.vector_norm(dw) / abs(float(d[c]))) / m
-        to_eye = -torch.tensor(cam.forward, dtype=torch.float64)
-        ratio = step_world / unit
-    else:
-        iu = torch.arange(wp, dtype=torch.float64)
-        iv = torch.arange(hp, dtype=torch.float64)
-        dirn = torch.zeros(hp, wp, 3, dtype=torch.float64)
-        dirn[..., a] = (a0 + iu * du)[None, :] - eye[a]
-        dirn[..., b] = (b0 + iv * dv)[:, None] - eye[b]
-        dirn[..., c] = front - eye[c]
-        dw = dirn * s
-        norm = torch.linalg.vector_norm(dw, dim=-1)
-        step_world = norm / abs(float(front - eye[c])) / m
-        to_eye = (-dw / norm[..., None]).permute(2, 0, 1).contiguous()
-        ratio = step_world / unit
+    step_world = None
+    if eye is None:   # world distance between planes along every ray
+        step_world = float(torch.linalg.vector_norm(d * s) / abs(float(d[c]))) * dz
 
-    # the warp: final pixel centres -> intermediate pixel coordinates, normalized
+    # the warp: final pixel centres -> intermediate pixel coordinates
     cols = torch.arange(w, dtype=torch.float64)
     rows = torch.arange(h, dtype=torch.float64)
     if eye is None:    # orthographic: the map is affine, from three pixels
         pa, pb, _ = base_of(*_pixel_rays(cam, torch.tensor([0.0, 1.0, 0.0], dtype=torch.float64),
                                          torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)))
-        pa = pa[0] + (pa[1] - pa[0]) * cols[None, :] + (pa[2] - pa[0]) * rows[:, None]
-        pb = pb[0] + (pb[1] - pb[0]) * cols[None, :] + (pb[2] - pb[0]) * rows[:, None]
+        iu3, iv3 = (pa - a0) / du, (pb - b0) / dv
+        matrix = torch.tensor([[iu3[1] - iu3[0], iu3[2] - iu3[0], iu3[0]],
+                               [iv3[1] - iv3[0], iv3[2] - iv3[0], iv3[0]], [0.0, 0.0, 1.0]], dtype=torch.float64)
+        pix_u = iu3[0] + (iu3[1] - iu3[0]) * cols[None, :] + (iu3[2] - iu3[0]) * rows[:, None]
+        pix_v = iv3[0] + (iv3[1] - iv3[0]) * cols[None, :] + (iv3[2] - iv3[0]) * rows[:, None]
         pok = torch.ones(h, w, dtype=torch.bool)
     else:              # perspective: projective, per pixel
         pa, pb, pok = base_of(*_pixel_rays(cam, cols[None, :].expand(h, w), rows[:, None].expand(h, w)))
-    gx = (pa - a0) / du * (2.0 / (wp - 1)) - 1.0
-    gy = (pb - b0) / dv * (2.0 / (hp - 1)) - 1.0
-    gx = torch.where(pok, gx, torch.full_like(gx, _FAR))
-    gy = torch.where(pok, gy, torch.full_like(gy, _FAR))
+        pix_u, pix_v = (pa - a0) / du, (pb - b0) / dv
+        corners = torch.tensor([[0.0, 0.0], [w - 1.0, 0.0], [0.0, h - 1.0], [w - 1.0, h - 1.0]], dtype=torch.float64)
+        ca_, cb_, _ = base_of(*_pixel_rays(cam, corners[:, 0], corners[:, 1]))
+        matrix = _homography(corners, torch.stack([(ca_ - a0) / du, (cb_ - b0) / dv], -1))
+    gx = torch.where(pok, pix_u * (2.0 / (wp - 1)) - 1.0, torch.full_like(pix_u, _FAR))
+    gy = torch.where(pok, pix_v * (2.0 / (hp - 1)) - 1.0, torch.full_like(pix_v, _FAR))
     warp = torch.stack([gx, gy], -1)[None]
-    return _Factor(c, a, b, n_c, n_a, n_b, m, n_pos, front, au, ab, bv, bb, hi, wi, hp, wp, ratio, step_world,
-                   to_eye, warp)
+    return _Factor(c, a, b, n_c, n_a, n_b, dz, m, n_pos, front, au, ab, bv, bb, a0, du, b0, dv, hi, wi, hp, wp,
+                   unit, step_world, eye, s, pix_u, pix_v, pok, warp, matrix)
+
+
+def _ray_steps(fac: _Factor, iu: torch.Tensor, iv: torch.Tensor):
+    """World distance between planes and the unit direction to the eye of the rays at intermediate
+    coordinates ``iu``, ``iv`` (broadcasting to a shape ``S``): ``(float, (3,))`` orthographic,
+    ``((S), (3, *S))`` perspective (float64)."""
+    if fac.eye is None:
+        return None
+    eye = fac.eye
+    da = fac.a0 + iu * fac.du - eye[fac.a]
+    db = fac.b0 + iv * fac.dv - eye[fac.b]
+    da, db = torch.broadcast_tensors(da, db)
+    dirn = torch.zeros(3, *da.shape, dtype=torch.float64, device=da.device)
+    dirn[fac.a], dirn[fac.b] = da, db
+    dirn[fac.c] = float(fac.front - eye[fac.c])
+    dw = dirn * fac.spacing.reshape(3, *([1] * da.dim()))
+    norm = torch.sqrt((dw * dw).sum(0))
+    return norm / abs(float(fac.front - eye[fac.c])) * fac.dz, -dw / norm
+
+
+# -- rays: their segments in the box and their end samples ----------------------------------------
+def _axis_range(fac: _Factor, axis: str, pix: torch.Tensor):
+    """Where rays at intermediate coordinate ``pix`` (columns for ``axis`` "a", rows for "b"; any
+    shape) lie inside the slices along that axis, all shaped like ``pix``: the plane-unit range
+    ``(lo, hi)`` (float64), the first and last plane ``(first, last)`` (int64) whose interval
+    ``[j - 1/2, j + 1/2] ∩ [0, L]`` lies within it, and the ray's slice coordinate at plane 0
+    and per plane (``pos(j) = p0 + slope·j``)."""
+    sc, sh, n = (fac.au, fac.ab, fac.n_a) if axis == "a" else (fac.bv, fac.bb, fac.n_b)
+    last = fac.last
+    p0 = sc[0] * pix + sh[0]
+    slope = (sc[last] * pix + sh[last] - p0) / last
+    flat = slope.abs() < 1e-12
+    safe = torch.where(flat, torch.ones_like(slope), slope)
+    t1, t2 = (0 - p0) / safe, (n - 1 - p0) / safe
+    inside = (p0 >= -_TOL) & (p0 <= n - 1 + _TOL)
+    big = torch.full_like(p0, float(last + 2))
+    lo = torch.where(flat, torch.where(inside, -big, big), torch.minimum(t1, t2)).clamp_(-1.0, last + 1.0)
+    hi = torch.where(flat, torch.where(inside, big, -big), torch.maximum(t1, t2)).clamp_(-1.0, last + 1.0)
+    # the end planes' intervals are halves ([0, 1/2] and [L - 1/2, L])
+    first = torch.where(lo <= 0, 0.0, torch.ceil(lo + 0.5)).to(torch.int64)
+    final = torch.where(hi >= last, float(last), torch.floor(hi - 0.5)).to(torch.int64)
+    return lo, hi, first, final, p0, slope
+
+
+@dataclass
+class _End:
+    """The first (or last) samples of a batch's rays, for the rays that have one: ``ray (N,)`` flat
+    index into the batch layout ``(B, h, w)``, weight ``w (N,)`` in plane steps, the fields
+    ``vals (C, N)``, nearest ``labels (N,)`` and index coordinates ``index (N, 3)`` (x, y, z) (None
+    unless the TF reads them) at the point where the ray enters (leaves) the box, on a face."""
+    ray: torch.Tensor
+    w: torch.Tensor
+    vals: torch.Tensor
+    labels: torch.Tensor | None
+    index: torch.Tensor | None
+
+
+@dataclass
+class _Rays:
+    """A batch of rays, shape ``S = (B, h, w)``: intermediate coordinates ``iu``, ``iv`` (broadcasting
+    to ``S``: ``(T, 1, t)`` / ``(T, t, 1)`` for T tiles, ``(R, 1, 1)`` for R single rays), the planes
+    each samples along the slice axes ``first_a``, ``last_a`` (shaped like ``iu``) and ``first_b``,
+    ``last_b`` (like ``iv``), and (perspective) ``step_world (S)`` and ``to_eye (3, *S)``; for the
+    whole batch also its segment ``[s_in, s_out]`` in plane units, the planes it samples ``first``
+    .. ``last`` (``(S)`` each) and its two :class:`_End` samples at ``s_in`` and ``s_out`` (None in
+    the parts that :meth:`take` returns)."""
+    iu: torch.Tensor
+    iv: torch.Tensor
+    first_a: torch.Tensor
+    last_a: torch.Tensor
+    first_b: torch.Tensor
+    last_b: torch.Tensor
+    step_world: torch.Tensor | None
+    to_eye: torch.Tensor | None
+    s_in: torch.Tensor | None = None
+    s_out: torch.Tensor | None = None
+    first: torch.Tensor | None = None
+    last: torch.Tensor | None = None
+    ends: tuple | None = None
+
+    def take(self, idx) -> "_Rays":
+        """The geometry of batch entries ``idx (N,)`` (tiles, or single rays)."""
+        return _Rays(self.iu[idx], self.iv[idx], self.first_a[idx], self.last_a[idx], self.first_b[idx],
+                     self.last_b[idx], None if self.step_world is None else self.step_world[idx],
+                     None if self.to_eye is None else self.to_eye[:, idx])
+
+
+def _plane_weight(j: int, last: int) -> float:
+    """The weight (plane steps) of plane ``j`` where it is sampled: its interval ``[j - 1/2,
+    j + 1/2] ∩ [0, L]``, 1/2 for the end planes (the trapezoid rule), else 1."""
+    return 0.5 if j in (0, last) else 1.0
+
+
+def _picker(flat: torch.Tensor, shape):
+    """A function taking the entries ``flat (N,)`` (flat indices into ``shape = (B, h, w)``) of a
+    tensor broadcastable to ``shape`` (per ray, per column ``(B, 1, w)`` or per row ``(B, h, 1)``),
+    without expanding it: one 1-D gather each."""
+    B, h, w = shape
+    b, y, x = flat // (h * w), (flat // w) % h, flat % w
+    index = {(B, h, w): flat, (B, 1, w): b * w + x, (B, h, 1): b * h + y}
+
+    def pick(t: torch.Tensor) -> torch.Tensor:
+        return t.reshape(-1)[index[tuple(t.shape)]]
+    return pick
+
+
+def _make_rays(fac: _Factor, src, iu: torch.Tensor, iv: torch.Tensor, dtype, device) -> _Rays:
+    """Rays at intermediate coordinates ``iu``, ``iv`` (float64, broadcasting to ``S``) with their
+    segments and end samples.
+
+    A ray samples the planes whose interval lies inside its segment ``[s_in, s_out]`` (the same
+    planes for the rays of a column along ``a`` and of a row along ``b``: a separable test). The
+    rest of the segment, a piece shorter than a plane step at each end, is one sample with that
+    piece's length as weight, taken where the ray enters (leaves) the box: a point on a face,
+    reconstructed bilinearly on the face's own grid. A ray that samples no plane (it clips an
+    edge or corner between two planes) has its length split between those two samples. The
+    weights add up to ``s_out - s_in`` exactly."""
+    lo_a, hi_a, first_a, last_a, pa0, sa = _axis_range(fac, "a", iu)
+    lo_b, hi_b, first_b, last_b, pb0, sb = _axis_range(fac, "b", iv)
+    last = fac.last
+    s_in = torch.maximum(lo_a, lo_b).clamp_(min=0.0)
+    s_out = torch.minimum(hi_a, hi_b).clamp_(max=float(last))
+    shape = s_in.shape
+    length = (s_out - s_in).clamp_(min=0.0)
+    j0 = torch.maximum(first_a, first_b)
+    j1 = torch.minimum(last_a, last_b)
+    some = j0 <= j1
+    w_in = torch.where(some, (j0 - 0.5).clamp(min=0.0) - s_in, 0.5 * length).clamp_(min=0.0)
+    w_out = torch.where(some, s_out - (j1 + 0.5).clamp(max=float(last)), 0.5 * length).clamp_(min=0.0)
+    ends = []
+    for entering, s, w_ in ((True, s_in, w_in), (False, s_out, w_out)):
+        idx = (w_ > 0).reshape(-1).nonzero()[:, 0]
+        pick = _picker(idx, shape)
+        z, slope_a, slope_b = pick(s), pick(sa), pick(sb)
+        pa = (pick(pa0) + slope_a * z).clamp_(0, fac.n_a - 1)
+        pb = (pick(pb0) + slope_b * z).clamp_(0, fac.n_b - 1)
+        # the face the point lies on: the bound of the segment (an end slice, or a side face)
+        la, lb = (pick(lo_a), pick(lo_b)) if entering else (pick(hi_a), pick(hi_b))
+        on_c = (z <= 0) if entering else (z >= last)
+        on_a = ~on_c & ((la >= lb) if entering else (la <= lb))
+        on_b = ~on_c & ~on_a
+        pa = torch.where(on_a, torch.where((slope_a > 0) == entering, 0.0, fac.n_a - 1.0), pa)
+        pb = torch.where(on_b, torch.where((slope_b > 0) == entering, 0.0, fac.n_b - 1.0), pb)
+        zs = (z * fac.dz).clamp_(0, fac.n_c - 1)                      # slice coordinate
+        # the point on its face's own grid, placed in the atlas of faces (see _face_atlas)
+        face = torch.where(on_c, 4 + int(not entering), torch.where(on_a, (pa > 0).long(), 2 + (pb > 0).long()))
+        x = torch.where(on_a, pb, pa)
+        y = torch.where(on_c, pb, zs)
+        atlas, ox, aw, ah = src.faces
+        g = torch.stack([(x + ox.to(device)[face]) * (2.0 / (aw - 1)) - 1, y * (2.0 / (ah - 1)) - 1], -1)
+        g = g.to(dtype).reshape(1, 1, -1, 2)
+        vals = F.grid_sample(atlas, g, mode="bilinear", padding_mode="border", align_corners=True)[0, :, 0]
+        labels = None
+        if src.labels is not None:
+            labels = F.grid_sample(src.label_faces[0], g, mode="nearest", padding_mode="border",
+                                   align_corners=True)[0, 0, 0]
+        index = None
+        if "position" in src.tf_needs:
+            index = torch.zeros(len(idx), 3, dtype=dtype, device=device)
+            index[:, fac.a], index[:, fac.b], index[:, fac.c] = pa.to(dtype), pb.to(dtype), zs.to(dtype)
+        ends.append(_End(idx, pick(w_).to(dtype), vals, labels, index))
+    steps = _ray_steps(fac, iu, iv)
+    step_world, to_eye = (None, None) if steps is None else (steps[0].expand(shape).to(dtype),
+                                                              steps[1].expand(3, *shape).to(dtype))
+    return _Rays(iu, iv, first_a, last_a, first_b, last_b, step_world, to_eye, s_in, s_out, j0, j1, tuple(ends))
 
 
 # -- view-independent stacks, cached on the volume ---------------------------------------------------
@@ -396,14 +646,57 @@ def _lut_map(vol, bins: int) -> tuple[float, float]:
     return lo, ((bins - 1) / (hi - lo) if hi > lo else 0.0)
 
 
-def _stack(scene, opts, fac, kind: str, shaded: bool, stats, dtype):
-    """The slice stack ``(n_c, C, n_b, n_a)`` for this frame's principal axis, and the sample
-    planes ``(n_pos, C, n_b, n_a)``: the stack itself, or with the in-between planes of slice
-    oversampling (None where those would exceed ``_PLANES_MAX`` elements: then they are
-    interpolated per chunk). ``kind``: "lut" (LUT coordinates, see :func:`_lut_map`), "value"
-    (raw values), "rgba" (pre-classified). Both are cached on the volume."""
+@dataclass
+class _Source:
+    """What the planes are resampled from. ``kind``: "lut" (LUT coordinates, see :func:`_lut_map`),
+    "value" (raw values), "rgba" (pre-classified) or "fields" (raw value, then the gradient and
+    Hessian channels the TF or shading needs); ``ch``: channel of "gradient" (3) and "hessian" (6:
+    xx, xy, xz, yy, yz, zz) where present. ``stack (n_c, C, n_b, n_a)``; ``planes (n_pos, C, n_b,
+    n_a)`` (the stack, the stack with in-between planes, or None: interpolated per chunk);
+    ``faces``: the stack on the box's six faces, as an atlas (see :func:`_face_atlas`);
+    ``labels (n_c, 1, n_b, n_a)`` and their ``label_faces`` atlas when the TF reads labels."""
+    kind: str
+    channels: int
+    ch: dict
+    stack: torch.Tensor
+    planes: torch.Tensor | None
+    faces: tuple
+    labels: torch.Tensor | None
+    label_faces: tuple | None
+    tf_needs: frozenset
+
+
+def _face_atlas(stack: torch.Tensor):
+    """The box's six faces of a slice stack ``(n_c, C, n_b, n_a)`` side by side in one 2-D image, so
+    that one ``grid_sample`` reconstructs points on any face: ``(atlas (1, C, H, W), ox (6,), W, H)``.
+    Face ``f`` starts at column ``ox[f]`` (a 1-pixel gap between faces keeps bilinear taps apart):
+    0, 1 the faces a = 0, n_a - 1 (rows: slice, columns: b), 2, 3 the faces b = 0, n_b - 1 (slice,
+    a), 4, 5 the end slices (b, a)."""
+    faces = [stack[:, :, :, 0].permute(1, 0, 2), stack[:, :, :, -1].permute(1, 0, 2),
+             stack[:, :, 0, :].permute(1, 0, 2), stack[:, :, -1, :].permute(1, 0, 2), stack[0], stack[-1]]
+    h = max(f.shape[1] for f in faces)
+    widths = [f.shape[2] for f in faces]
+    ox = torch.tensor([sum(widths[:i]) + i for i in range(6)], dtype=torch.float64)
+    atlas = torch.zeros(1, stack.shape[1], h, sum(widths) + 5, dtype=stack.dtype, device=stack.device)
+    for f, x0 in zip(faces, ox.tolist()):
+        atlas[0, :, :f.shape[1], int(x0):int(x0) + f.shape[2]] = f
+    return atlas, ox, atlas.shape[-1], h
+
+
+def _source(scene, opts, pl, fac, kind: str, stats, dtype) -> _Source:
     vol, tf = scene.volume, scene.transfer
-    key = ("shearwarp", kind, fac.c, shaded, dtype,
+    shaded = pl.shading and kind in ("lut", "rgba")
+    with_grad = shaded or (kind == "fields" and pl.gradient)
+    with_hess = kind == "fields" and pl.hessian
+    ch = {}
+    n = 4 if kind == "rgba" else 1
+    if with_grad:
+        ch["gradient"] = n
+        n += 3
+    if with_hess:
+        ch["hessian"] = n
+        n += 6
+    key = ("shearwarp", kind, fac.c, with_grad, with_hess, dtype,
            _lut_bins(scene, opts) if kind == "lut" else None, tf.key if kind == "rgba" else None)
 
     def build():
@@ -411,20 +704,39 @@ def _stack(scene, opts, fac, kind: str, shaded: bool, stats, dtype):
         if kind == "lut":
             lo, sc = _lut_map(vol, _lut_bins(scene, opts))
             parts.append(vol.data.to(dtype).sub(lo).mul_(sc).add_(1.5)[None])
-        elif kind == "value":
+        elif kind in ("value", "fields"):
             parts.append(vol.data.to(dtype)[None])
         else:
             parts.append(_classify_grid(vol, tf, dtype))
-        if shaded:
-            parts.append(rec.grid_gradient(vol).to(dtype))
-        return _to_slices(torch.cat(parts, 0), fac.c, fac.a, fac.b)
+        if with_grad:
+            parts.append(stats.cached(vol, ("gradient", "central", vol.data.dtype),
+                                      lambda: rec.grid_gradient(vol)).to(dtype))
+        if with_hess:
+            hs = stats.cached(vol, ("hessian", "central", vol.data.dtype), lambda: rec.grid_hessian(vol))
+            parts.append(torch.stack([hs[0, 0], hs[0, 1], hs[0, 2], hs[1, 1], hs[1, 2], hs[2, 2]]).to(dtype))
+        stack = _to_slices(torch.cat(parts, 0), fac.c, fac.a, fac.b)
+        return stack, _face_atlas(stack)
 
-    stack = stats.cached(vol, key, build)
+    stack, faces = stats.cached(vol, key, build)
+    planes = _planes(stack, fac, stats, vol, key)
+    labels = label_faces = None
+    if "labels" in tf.needs and kind == "fields":
+        def build_labels():
+            lab = _to_slices(vol.labels.to(dtype)[None], fac.c, fac.a, fac.b)
+            return lab, _face_atlas(lab)
+        labels, label_faces = stats.cached(vol, ("shearwarp", "labels", fac.c, dtype), build_labels)
+    return _Source(kind, n, ch, stack, planes, faces, labels, label_faces, tf.needs)
+
+
+def _planes(stack, fac, stats, vol, key):
+    """The sample planes ``(n_pos, C, n_b, n_a)``: the stack (one plane per slice), the cached stack
+    with ``m - 1`` interpolated planes between slices, or None (interpolated per chunk: planes
+    between slices, or more than ``_PLANES_MAX`` elements)."""
     m = fac.m
     if m == 1:
-        return stack, stack
-    if stack.numel() * m > _PLANES_MAX:
-        return stack, None
+        return stack
+    if m is None or stack.numel() * m > _PLANES_MAX:
+        return None
 
     def planes():
         out = torch.empty((fac.n_pos,) + tuple(stack.shape[1:]), dtype=stack.dtype, device=stack.device)
@@ -433,18 +745,28 @@ def _stack(scene, opts, fac, kind: str, shaded: bool, stats, dtype):
             torch.lerp(stack[:-1], stack[1:], r / m, out=out[r::m])
         return out
 
-    return stack, stats.cached(vol, key + ("planes", m), planes)
+    return stats.cached(vol, key + ("planes", m), planes)
 
 
 def _classify_grid(vol, tf, dtype) -> torch.Tensor:
-    """Pre-classification: RGBA at every grid point, ``(4, D, H, W)``."""
+    """Pre-classification: RGBA at every grid point, ``(4, D, H, W)``, from the view-independent
+    fields the TF needs (gradient magnitude, labels, curvature, position)."""
     fields = {}
-    if "gradient_magnitude" in tf.needs:
-        fields["gradient_magnitude"] = torch.linalg.vector_norm(rec.grid_gradient(vol), dim=0)
-    if "labels" in tf.needs:
+    needs = tf.needs
+    if needs & {"gradient_magnitude", "curvature"}:
+        grad = rec.grid_gradient(vol).to(torch.float64)
+        if "gradient_magnitude" in needs:
+            fields["gradient_magnitude"] = torch.sqrt((grad * grad).sum(0))
+        if "curvature" in needs:
+            hess = rec.grid_hessian(vol).to(torch.float64)
+            fields["curvature"] = rec.curvatures_from_derivatives(grad.movedim(0, -1),
+                                                                  hess.movedim(0, -1).movedim(0, -1))
+    if "labels" in needs:
         fields["labels"] = vol.labels
+    if "position" in needs:
+        fields["position"] = vol.grid_points(torch.float64)
     rgba = tf.classify(vol.data.to(torch.float64), **fields)
-    return rgba.movedim(-1, 0).to(dtype)
+    return rgba.movedim(-1, 0).to(dtype).contiguous()
 
 
 def _lut_table(scene, opts, dtype) -> torch.Tensor:
@@ -472,26 +794,16 @@ def _frame_table(base: torch.Tensor, ratio: float, dtype) -> torch.Tensor:
     return torch.cat([base[:, :3] * alpha[:, None], trans[:, None]], 1).to(dtype).contiguous()
 
 
-def _gather4(table: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
-    """Rows of a ``(L, 4)`` table at ``idx (...)`` -> ``(..., 4)``. For float32, the 4 channels are
-    gathered as one complex128 element (one 16-byte load per sample: ~3x faster than indexing)."""
-    if table.dtype == torch.float32:
-        flat = table.view(torch.complex128).reshape(-1)
-        return torch.view_as_real(flat.take(idx)).view(torch.float32)
-    return table[idx]
-
-
 # -- empty-space skipping ------------------------------------------------------------------------------
-def _occupancy(scene, opts, fac, stack, kind, chunks, stats):
+def _occupancy(scene, opts, fac, src, chunks, stats):
     """Summed-area tables ``(n_chunks, n_b, n_a)`` int32 of the chunks' non-transparent cells.
 
     A cell (the square between four neighbouring samples of a slice; between two slices, the cube
     of eight) is non-transparent when the TF is non-zero anywhere in its value range (post, via the
     LUT) or any corner's α > 0 (pre); bilinear and trilinear interpolation never leave that range.
-    A chunk's table ORs the cells of all its sample planes."""
-    vol, tf = scene.volume, scene.transfer
-    m = fac.m
-    key = ("shearwarp", "occupancy", kind, fac.c, tuple(chunks), m, _lut_bins(scene, opts), tf.key,
+    A chunk's table ORs the cells of every slice and slice pair that its planes can read."""
+    vol, tf, kind, stack = scene.volume, scene.transfer, src.kind, src.stack
+    key = ("shearwarp", "occupancy", kind, fac.c, tuple(chunks), fac.n_pos, _lut_bins(scene, opts), tf.key,
            stack.dtype)
 
     def build():
@@ -510,7 +822,7 @@ def _occupancy(scene, opts, fac, stack, kind, chunks, stats):
         else:
             def occupied(lo, hi):
                 return hi > 0
-        # per slice: cell ranges (2-D), and between slices (3-D) when planes lie in between
+        # per slice: cell ranges (2-D), and between neighbouring slices (3-D)
         occ2, occ3 = [], []
         prev = None
         for k0 in range(0, n_c, 32):
@@ -518,22 +830,20 @@ def _occupancy(scene, opts, fac, stack, kind, chunks, stats):
             hi = F.max_pool2d(v, 2, stride=1)[:, 0]
             lo = -F.max_pool2d(-v, 2, stride=1)[:, 0] if kind == "lut" else hi
             occ2.append(occupied(lo, hi))
-            if m > 1:
-                if prev is not None:
-                    lo = torch.cat([prev[0], lo]); hi = torch.cat([prev[1], hi])
-                occ3.append(occupied(torch.minimum(lo[:-1], lo[1:]), torch.maximum(hi[:-1], hi[1:])))
-                prev = (lo[-1:], hi[-1:])
+            if prev is not None:
+                lo = torch.cat([prev[0], lo])
+                hi = torch.cat([prev[1], hi])
+            occ3.append(occupied(torch.minimum(lo[:-1], lo[1:]), torch.maximum(hi[:-1], hi[1:])))
+            prev = (lo[-1:], hi[-1:])
         occ2 = torch.cat(occ2)
-        occ3 = torch.cat(occ3) if m > 1 else None
+        occ3 = torch.cat(occ3)
         sums = []
         for j0, j1 in chunks:
-            ks = [j // m for j in range(j0, j1 + 1) if j % m == 0]
-            ks3 = sorted({j // m for j in range(j0, j1 + 1) if j % m != 0})
-            occ = torch.zeros(occ2.shape[1:], dtype=torch.bool, device=dev)
-            if ks:
-                occ |= occ2[ks[0]:ks[-1] + 1].any(0)
-            if ks3:
-                occ |= occ3[ks3[0]:ks3[-1] + 1].any(0)
+            k0 = int(math.floor(j0 * fac.dz + 1e-9))
+            k1 = min(int(math.ceil(j1 * fac.dz - 1e-9)), n_c - 1)
+            occ = occ2[k0:k1 + 1].any(0)
+            if k1 > k0:
+                occ |= occ3[k0:k1].any(0)
             sat = torch.zeros(occ.shape[0] + 1, occ.shape[1] + 1, dtype=torch.int32, device=dev)
             sat[1:, 1:] = occ.to(torch.int32).cumsum(0).cumsum(1)
             sums.append(sat)
@@ -564,6 +874,13 @@ class _Tiles:
         return x.reshape(ch, self.nty, self.t, self.ntx, self.t).permute(0, 1, 3, 2, 4).reshape(
             ch, self.n, self.t, self.t)
 
+    def coords(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Intermediate pixel coordinates of every tile's columns ``(n, 1, t)`` and rows ``(n, t, 1)``."""
+        ar = torch.arange(self.t, dtype=torch.float64, device=self.tx.device)
+        iu = (self.tx * self.t).to(torch.float64)[:, None] + ar
+        iv = (self.ty * self.t).to(torch.float64)[:, None] + ar
+        return iu[:, None, :], iv[:, :, None]
+
 
 def _tile_ranges(fac: _Factor, tiles: _Tiles, j0, j1, ids=None):
     """Slice-coordinate ranges ``(a_lo, a_hi, b_lo, b_hi)`` that tiles ``ids`` (all by default)
@@ -582,7 +899,7 @@ def _tile_ranges(fac: _Factor, tiles: _Tiles, j0, j1, ids=None):
 
 def _chunk_tiles(fac, tiles, chunks, sat):
     """Per chunk of planes, the tiles to resample ``(n_chunks, n)`` bool: those the chunk's planes
-    project onto (footprint) and, with ``sat``, that see a non-transparent cell."""
+    project onto and, with ``sat``, that see a non-transparent cell."""
     tol = 1e-9
     dev = tiles.tx.device
     j0 = torch.tensor([c[0] for c in chunks], device=dev)
@@ -604,9 +921,9 @@ def _chunk_tiles(fac, tiles, chunks, sat):
 def _slab(stack, fac, j0: int, j1: int, rect):
     """Sample planes ``j0 .. j1`` ``(K, C, rows, cols)`` interpolated linearly between their
     neighbouring slices, restricted to ``rect = (r0, r1, c0, c1)`` (when they are not cached)."""
-    m = fac.m
     r0, r1, c0, c1 = rect
-    z = torch.arange(j0, j1 + 1, dtype=torch.float64) / m
+    j = torch.arange(j0, j1 + 1, dtype=torch.float64)
+    z = (j / fac.m if fac.m is not None else j * fac.dz).clamp(max=fac.n_c - 1)
     k = z.floor().clamp(max=fac.n_c - 2)
     f = (z - k).to(stack.dtype).to(stack.device)
     k = k.long().to(stack.device)
@@ -615,56 +932,192 @@ def _slab(stack, fac, j0: int, j1: int, rect):
     return lo.lerp_(sub.index_select(0, k + 1), f[:, None, None, None])
 
 
-def _axis_coords(scale_j, shift_j, pix, n: int, offset: int, size: int, dtype):
-    """Normalized coordinates ``(K, T, t)`` of slice positions ``scale_j·pix + shift_j`` in a
-    sub-range ``offset .. offset+size-1`` of a slice axis of ``n`` samples, and whether they lie
-    inside the slice; positions outside get the far sentinel (zero padding reads 0 there)."""
-    pos = scale_j[:, None, None] * pix[None] + shift_j[:, None, None]
-    tol = 1e-6
-    inside = (pos >= -tol) & (pos <= n - 1 + tol)
-    pos = pos.clamp(0, n - 1) - offset
-    g = pos * (2.0 / (size - 1)) - 1.0 if size > 1 else torch.zeros_like(pos)
-    g = torch.where(inside, g, torch.full_like(g, _FAR))
-    return g.to(dtype), inside
+@dataclass
+class _Samples:
+    """One chunk's samples: ``out (K, C, *S)``, nearest ``labels (K, *S)`` and index coordinates
+    ``index (K, *S, 3)`` (None unless the TF needs them), and for per-sample classification the
+    samples that lie on the rays' segments ``valid (K, *S)`` (elsewhere the LUT and pre-classified
+    paths read their transparent sentinel; a general TF may map value 0 to colour)."""
+    out: torch.Tensor
+    labels: torch.Tensor | None
+    index: torch.Tensor | None
+    valid: torch.Tensor | None = None
 
 
-def _resample(stack, planes, fac, tiles, j0: int, j1: int, act: torch.Tensor, dtype):
-    """Resample planes ``j0 .. j1`` at the active tiles ``act (T,)``: ``(K, C, T, t, t)`` plus the
-    in-slice masks of columns and rows, ``(K, T, t)`` each. ``planes``: the cached sample planes,
-    or None to interpolate them from ``stack`` here."""
-    t = tiles.t
+def _resample(src: _Source, fac: _Factor, rays: _Rays, j0: int, j1: int, dtype) -> _Samples:
+    """Resample planes ``j0 .. j1`` along ``rays``. A plane is sampled where its interval lies
+    inside the ray's range in the slice along both slice axes (tested per column and per row, so
+    the test costs nothing per sample), at the ray's position (clamped into the slice against
+    rounding); elsewhere the far sentinel reads 0."""
     K = j1 - j0 + 1
-    T = len(act)
-    dev = act.device
+    dev = rays.iu.device
     js = torch.arange(j0, j1 + 1, device=dev)
-    if planes is not None:
+    jf = js.to(torch.float64).reshape(K, 1, 1, 1)
+    ji = js.reshape(K, 1, 1, 1)
+    view = (K, 1, 1, 1)
+    pa = fac.au[js].reshape(view) * rays.iu[None] + fac.ab[js].reshape(view)     # (K, B, 1|h, w)
+    pb = fac.bv[js].reshape(view) * rays.iv[None] + fac.bb[js].reshape(view)
+    va = (ji >= rays.first_a[None]) & (ji <= rays.last_a[None])
+    vb = (ji >= rays.first_b[None]) & (ji <= rays.last_b[None])
+    pa = pa.clamp_(0, fac.n_a - 1)
+    pb = pb.clamp_(0, fac.n_b - 1)
+    if src.planes is not None:
         rect = (0, fac.n_b - 1, 0, fac.n_a - 1)
-    else:  # interpolate only the part of the slices that the active tiles read
-        a_lo, a_hi, b_lo, b_hi = _tile_ranges(fac, tiles, j0, j1, act)
-        r0 = min(max(int(math.floor(float(b_lo.min()))), 0), fac.n_b - 2)
-        c0 = min(max(int(math.floor(float(a_lo.min()))), 0), fac.n_a - 2)
-        r1 = min(max(int(math.ceil(float(b_hi.max()))), r0 + 1), fac.n_b - 1)
-        c1 = min(max(int(math.ceil(float(a_hi.max()))), c0 + 1), fac.n_a - 1)
+    else:  # interpolate only the part of the slices that these rays read
+        sa, sb = pa[va], pb[vb]
+        c0 = min(int(math.floor(float(sa.min()))), fac.n_a - 2) if sa.numel() else 0
+        c1 = max(int(math.ceil(float(sa.max()))), c0 + 1) if sa.numel() else 1
+        r0 = min(int(math.floor(float(sb.min()))), fac.n_b - 2) if sb.numel() else 0
+        r1 = max(int(math.ceil(float(sb.max()))), r0 + 1) if sb.numel() else 1
         rect = (r0, r1, c0, c1)
     r0, r1, c0, c1 = rect
-    ar = torch.arange(t, dtype=torch.float64, device=dev)
-    iu = (tiles.tx[act] * t).to(torch.float64)[:, None] + ar      # (T, t)
-    iv = (tiles.ty[act] * t).to(torch.float64)[:, None] + ar
-    gx, colin = _axis_coords(fac.au[js], fac.ab[js], iu, fac.n_a, c0, c1 - c0 + 1, dtype)
-    gy, rowin = _axis_coords(fac.bv[js], fac.bb[js], iv, fac.n_b, r0, r1 - r0 + 1, dtype)
-    grid = torch.empty(K, T, t, t, 2, dtype=dtype, device=dev)
-    grid[..., 0].copy_(gx[:, :, None, :])                   # x varies along the tile's columns
-    grid[..., 1].copy_(gy[:, :, :, None])                   # y along its rows
-    slab = planes[j0:j1 + 1] if planes is not None else _slab(stack, fac, j0, j1, rect)
-    out = F.grid_sample(slab, grid.reshape(K, T * t, t, 2), mode="bilinear",
-                        padding_mode="zeros", align_corners=True)
-    return out.reshape(K, stack.shape[1], T, t, t), colin, rowin
+    # normalized for grid_sample over the rect; the far sentinel off the rays' segments
+    ga = pa.sub_(c0).mul_(2.0 / (c1 - c0)).sub_(1.0).to(dtype).masked_fill_(~va, _FAR)
+    gb = pb.sub_(r0).mul_(2.0 / (r1 - r0)).sub_(1.0).to(dtype).masked_fill_(~vb, _FAR)
+    B, h, w = ga.shape[1], max(ga.shape[2], gb.shape[2]), max(ga.shape[3], gb.shape[3])
+    shape = (K, B, h, w)
+    grid = torch.empty(*shape, 2, dtype=dtype, device=dev)
+    grid[..., 0].copy_(ga.expand(shape))
+    grid[..., 1].copy_(gb.expand(shape))
+    # single rays go in one row: grid_sample vectorizes along the output's rows
+    g2 = grid.reshape(K, 1, B, 2) if h == w == 1 else grid.reshape(K, B * h, w, 2)
+    slab = src.planes[j0:j1 + 1] if src.planes is not None else _slab(src.stack, fac, j0, j1, rect)
+    out = F.grid_sample(slab, g2, mode="bilinear", padding_mode="zeros", align_corners=True)
+    out = out.reshape(K, src.channels, B, h, w)
+    labels = index = None
+    if src.labels is not None:
+        z = (js.to(torch.float64) * fac.dz).clamp(max=fac.n_c - 1)
+        ks = torch.round(z).long()                 # nearest slice (as the reference's nearest filter)
+        lab = src.labels.index_select(0, ks)[:, :, r0:r1 + 1, c0:c1 + 1]
+        labels = F.grid_sample(lab, g2, mode="nearest", padding_mode="border",
+                               align_corners=True).reshape(K, B, h, w)
+    if "position" in src.tf_needs:   # back from the normalized coordinates
+        index = torch.zeros(*shape, 3, dtype=dtype, device=dev)
+        index[..., fac.a] = ((ga + 1) * ((c1 - c0) / 2) + c0).expand(shape)
+        index[..., fac.b] = ((gb + 1) * ((r1 - r0) / 2) + r0).expand(shape)
+        index[..., fac.c] = (jf * fac.dz).clamp(max=fac.n_c - 1).to(dtype).expand(shape)
+    valid = (va & vb).expand(shape) if src.kind == "fields" else None
+    return _Samples(out, labels, index, valid)
+
+
+# -- classification ---------------------------------------------------------------------------------
+class _Classifier:
+    """Per-sample premultiplied colour, channels first ``(3, ...)``, and transmittance ``(...)`` of
+    one frame: ``full`` for a chunk of planes (the planes' default weights), ``weighted`` for the
+    rays' end samples (``w`` plane steps each). Channels-first keeps the compositing loop's inner
+    dimension contiguous (4x faster than RGBA rows, whose size-4 inner dimension does not vectorize)."""
+
+    def __init__(self, scene, opts, pl, fac, src, dtype, device):
+        self.scene, self.tf, self.src, self.fac = scene, scene.transfer, src, fac
+        self.shading = scene.shading if pl.shading else None
+        self.dtype = dtype
+        self.ortho = fac.eye is None
+        self.fast = None
+        if src.kind == "lut":
+            lut = _lut_table(scene, opts, torch.float64)
+            self.base = lut.T.to(device=device, dtype=dtype).contiguous()            # (4, L)
+            if self.ortho:    # the frame's step folded in: α'·rgb and 1 - α' per LUT row
+                ratio = fac.step_world / fac.unit
+                self.fast = _frame_table(lut, ratio, dtype).T.contiguous().to(device)
+                self.half = _frame_table(lut, 0.5 * ratio, dtype).T.contiguous().to(device)
+        if self.ortho:
+            self.to_eye = -torch.tensor(scene.camera.forward, dtype=dtype, device=device)
+
+    def _ratio(self, step_world):
+        return self.fac.step_world / self.fac.unit if step_world is None else step_world / self.fac.unit
+
+    def _rgb_log_t(self, x: torch.Tensor, labels, index):
+        """Fields ``x (C, ...)`` -> RGB ``(3, ...)`` and ``ln(1 - α)`` per opacity unit distance ``(...)``."""
+        kind = self.src.kind
+        if kind == "lut":
+            rows = _rows(self.base, x[0])
+            return rows[:3], rows[3]
+        if kind == "rgba":
+            return x[:3], log_transmittance(x[3])
+        rgba = self.tf.classify(x[0], **self._extra_fields(x, labels, index)).to(self.dtype)
+        return rgba.movedim(-1, 0)[:3], log_transmittance(rgba[..., 3])
+
+    def _extra_fields(self, x, labels, index) -> dict:
+        """The TF inputs beyond the value, from the resampled channels (as the ray caster's)."""
+        needs, ch = self.tf.needs, self.src.ch
+        out = {}
+        grad = x[ch["gradient"]:ch["gradient"] + 3] if "gradient" in ch else None
+        if "gradient_magnitude" in needs:
+            out["gradient_magnitude"] = torch.sqrt((grad * grad).sum(0))
+        if "labels" in needs:
+            out["labels"] = labels
+        if "curvature" in needs:
+            hx = x[ch["hessian"]:ch["hessian"] + 6]
+            h = torch.stack([hx[0], hx[1], hx[2], hx[1], hx[3], hx[4], hx[2], hx[4], hx[5]], -1)
+            out["curvature"] = rec.curvatures_from_derivatives(grad.movedim(0, -1), h.reshape(*hx.shape[1:], 3, 3))
+        if "normal_eye" in needs:
+            from .raycast import eye_normals
+            out["normal_eye"] = eye_normals(grad.movedim(0, -1), self.scene.camera)
+        if "position" in needs:
+            out["position"] = self.scene.volume.index_to_world(index)
+        return out
+
+    def _cos(self, x, to_eye):
+        g = self.src.ch["gradient"]
+        return _cos_headlight(x[g:g + 3], self.to_eye if to_eye is None else to_eye)
+
+    def full(self, smp: _Samples, rays: _Rays, j0: int):
+        """Premultiplied colour ``(3, K, *S)`` and transmittance ``(K, *S)`` of a chunk's samples
+        (planes ``j0 ..``), with the planes' default weights (:func:`_plane_weight`)."""
+        x = smp.out.movedim(1, 0)                                                 # (C, K, *S)
+        K = x.shape[1]
+        to_eye = None if rays.to_eye is None else rays.to_eye[:, None]
+        ends = [p for p in range(K) if _plane_weight(j0 + p, self.fac.last) != 1.0]
+        if self.fast is not None:   # orthographic LUT: one gather per sample
+            g = _rows(self.fast, x[0])
+            for p in ends:
+                g[:, p] = _rows(self.half, x[0, p])
+            prem, tr = g[:3], g[3]
+            if self.shading is not None:
+                prem = _shade_premultiplied(self.shading, prem, tr, self._cos(x, to_eye))
+            return prem, tr
+        rgb, log_t = self._rgb_log_t(x, smp.labels, smp.index)
+        ratio = self._ratio(rays.step_world)
+        log_t = log_t * (ratio if self.ortho else ratio[None])
+        for p in ends:
+            log_t[p] *= 0.5
+        prem, tr = self._finish(rgb, log_t, x, to_eye)
+        if smp.valid is not None:       # off the rays' segments: transparent
+            prem = prem.masked_fill_(~smp.valid[None], 0.0)
+            tr = tr.masked_fill_(~smp.valid, 1.0)
+        return prem, tr
+
+    def weighted(self, vals, labels, index, w, step_world, to_eye):
+        """End samples: fields ``vals (C, N)``, weights ``w (N)`` in plane steps -> ``(3, N)``, ``(N,)``."""
+        rgb, log_t = self._rgb_log_t(vals, labels, index)
+        return self._finish(rgb, log_t * (w * self._ratio(step_world)), vals, to_eye)
+
+    def _finish(self, rgb, log_t, x, to_eye):
+        if self.shading is not None:
+            rgb = _shade(self.shading, rgb, self._cos(x, to_eye))
+        return rgb * (-torch.expm1(log_t))[None], torch.exp(log_t)
+
+
+def _rows(table: torch.Tensor, coord: torch.Tensor) -> torch.Tensor:
+    """Columns of a ``(4, L)`` table at the LUT coordinates ``coord (...)`` (truncated: the nearest
+    bin, see :func:`_lut_map`) -> ``(4, ...)``; int32 indices and ``index_select`` are the fastest
+    gather here."""
+    return table.index_select(1, coord.reshape(-1).to(torch.int32)).reshape(4, *coord.shape)
+
+
+def _shade(shading, rgb, cos):
+    """Blinn-Phong of channels-first colours ``rgb (3, ...)`` by ``cos = |n·l| (...)``:
+    ``c·(ka + kd·cos) + ks·cos^n`` (as :meth:`BlinnPhong.shade_cos`)."""
+    lit = rgb * (cos * shading.diffuse + shading.ambient)[None]
+    if shading.specular > 0:
+        lit = lit + (shading.specular * cos.pow(shading.shininess))[None]
+    return lit
 
 
 def _cos_headlight(grad: torch.Tensor, to_eye) -> torch.Tensor:
-    """``|n·l|`` for gradients ``(K, 3, ...)`` and the headlight ``to_eye`` ``(3,)`` or
-    ``(3, ...)``; 0 where the gradient vanishes (as :func:`toolkit.shading.normal_dot_eye`)."""
-    g0, g1, g2 = grad[:, 0], grad[:, 1], grad[:, 2]
+    """``|n·l|`` for gradients ``(3, ...)`` and the headlight ``to_eye`` ``(3,)`` or ``(3, ...)``;
+    0 where the gradient vanishes (as :func:`toolkit.shading.normal_dot_eye`)."""
+    g0, g1, g2 = grad[0], grad[1], grad[2]
     if to_eye.dim() == 1:
         lx, ly, lz = (float(v) for v in to_eye)
         dot = g0 * lx
@@ -678,158 +1131,15 @@ def _cos_headlight(grad: torch.Tensor, to_eye) -> torch.Tensor:
     return dot.abs_().mul_(norm2.clamp_min_(1e-24).rsqrt_()).clamp_(max=1.0)
 
 
-def _end_weights(fac, j0: int, j1: int) -> list[float]:
-    """Trapezoid weights of planes ``j0 .. j1``: the first and last plane stand for half a step."""
-    return [0.5 if j in (0, fac.n_pos - 1) else 1.0 for j in range(j0, j1 + 1)]
-
-
-# -- the frame -------------------------------------------------------------------------------------
-def render(scene, opts: ShearWarpOptions, stats):
-    """One frame: ``image (H, W, 3)``, ``alpha (H, W)``, no depth.
-
-    ``stats.samples``: resampled slice samples (grid_sample outputs, tile padding included).
-    ``stats.counters``: ``principal_axis`` ("x", "y", "z"), ``slices`` (along it),
-    ``sample_planes`` (with oversampling), ``intermediate_height`` / ``_width``, ``tiles``, and per
-    (chunk of planes, tile) pair: ``tile_chunks_sampled``, ``tile_chunks_empty`` (nothing
-    non-transparent, or outside the chunk's footprint: not resampled) and
-    ``tile_chunks_terminated`` (all pixels opaque: early ray termination).
-    """
-    vol, op = scene.volume, scene.compositing
-    dtype = vol.data.dtype
-    device = vol.data.device
-    pl = make_plan(scene)
-    if _principal(scene.camera, vol) is None:        # the volume lies behind the camera
-        h, w = scene.camera.height, scene.camera.width
-        alpha = torch.zeros(h, w, dtype=dtype, device=device)
-        stats.counters.update({"slices": 0, "sample_planes": 0})
-        image = on_background(torch.zeros(h, w, 3, dtype=dtype, device=device), alpha, scene.background)
-        return image, alpha, None
-    fac = factorize(scene, opts)
-    if pl.gradient:
-        stats.ran("gradient")
-    if pl.shading:
-        stats.ran("shading")
-    tiles = _Tiles(fac, opts.tile, device)
-    fac.au, fac.ab, fac.bv, fac.bb = (x.to(device) for x in (fac.au, fac.ab, fac.bv, fac.bb))
-    # sample planes in chunks of ascending position, visited front to back
-    K = opts.chunk_slices
-    chunks = [(j0, min(j0 + K, fac.n_pos) - 1) for j0 in range(0, fac.n_pos, K)]
-    counters = {"principal_axis": _AXES[fac.c], "slices": fac.n_c, "sample_planes": fac.n_pos,
-                "intermediate_height": fac.hi, "intermediate_width": fac.wi, "tiles": tiles.n,
-                "tile_chunks_sampled": 0, "tile_chunks_empty": 0, "tile_chunks_terminated": 0}
-    if isinstance(op, Alpha):
-        colour, alpha, samples = _render_alpha(scene, opts, pl, fac, tiles, chunks, counters, stats,
-                                               dtype, device)
-    else:
-        colour, alpha, samples = _render_profile(scene, opts, fac, tiles, chunks, counters, stats,
-                                                 dtype, device)
-    stats.samples = int(samples)
-    stats.counters.update(counters)
-    # the warp: premultiplied colour and opacity, one bilinear grid_sample
-    inter = torch.cat([tiles.to_image(colour), tiles.to_image(alpha[None])], 0)[None]
-    final = F.grid_sample(inter, fac.warp.to(device=device, dtype=dtype), mode="bilinear",
-                          padding_mode="zeros", align_corners=True)[0]
-    a_img = final[3].clamp(0, 1)
-    image = on_background(final[:3].permute(1, 2, 0), a_img, scene.background)
-    return image, a_img, None
-
-
-def _groups(act: torch.Tensor, planes: int, tile: int):
-    """Split the active tiles of a chunk into groups of about ``_GROUP_SAMPLES`` samples, which
-    bounds the working set (and keeps it in cache) whatever the image size."""
-    size = max(1, _GROUP_SAMPLES // (planes * tile * tile))
-    return [act[i:i + size] for i in range(0, len(act), size)]
-
-
-def _render_alpha(scene, opts, pl, fac, tiles, chunks, counters, stats, dtype, device):
-    post = opts.classification == "post"
-    shaded = pl.shading
-    kind = "lut" if post else "rgba"
-    stack, planes = _stack(scene, opts, fac, kind, shaded, stats, dtype)
-    sat = _occupancy(scene, opts, fac, stack, kind, chunks, stats) if opts.skip_empty else None
-    if sat is not None:
-        stats.ran("skipping")
-    todo = _chunk_tiles(fac, tiles, chunks, sat).to(device)
-    n, t = tiles.n, tiles.t
-    trans = torch.ones(n, t, t, dtype=dtype, device=device)
-    colour = torch.zeros(n, t, t, 3, dtype=dtype, device=device)
-    thr = opts.early_termination
-    t_alive = None if thr is None or thr >= 1 else 1.0 - float(thr)
-    ortho = not torch.is_tensor(fac.ratio)
-    if ortho:
-        to_eye = fac.to_eye
-    else:
-        ratio_t = tiles.from_image(fac.ratio[None].to(device=device, dtype=dtype))[0]
-        eye_t = tiles.from_image(fac.to_eye.to(device=device, dtype=dtype))
-    lut = _lut_table(scene, opts, torch.float64) if post else None
-    fast = post and ortho   # the frame's step is folded into the table
-    if fast:
-        full = _frame_table(lut, fac.ratio, dtype).to(device)
-        half = _frame_table(lut, fac.ratio * 0.5, dtype).to(device)
-    elif post:
-        base = lut.to(device=device, dtype=dtype)
-    shading = scene.shading
-    order = range(len(chunks)) if fac.front == 0 else range(len(chunks) - 1, -1, -1)
-    samples = 0
-    for i in order:
-        j0, j1 = chunks[i]
-        active = todo[i]
-        counters["tile_chunks_empty"] += int(n - int(active.sum()))
-        if t_alive is not None:
-            alive = trans.reshape(n, -1).amax(1) > t_alive
-            counters["tile_chunks_terminated"] += int((active & ~alive).sum())
-            active = active & alive
-        act_all = active.nonzero()[:, 0]
-        counters["tile_chunks_sampled"] += len(act_all)
-        ends = _end_weights(fac, j0, j1)
-        if not fast:
-            w_end = torch.tensor(ends, dtype=dtype, device=device)[:, None, None, None]
-        for act in _groups(act_all, len(ends), t):
-            out, _, _ = _resample(stack, planes, fac, tiles, j0, j1, act, dtype)   # (K, C, T, t, t)
-            samples += out.shape[0] * out.shape[2] * t * t
-            if fast:
-                idx = out[:, 0].to(torch.int64)
-                g = _gather4(full, idx)                                       # (K, T, t, t, 4)
-                for p, w in enumerate(ends):
-                    if w != 1.0:
-                        g[p] = _gather4(half, idx[p])
-                prem, tr = g[..., :3], g[..., 3]
-                if shaded:
-                    prem = _shade_premultiplied(shading, prem, tr, _cos_headlight(out[:, 1:4], to_eye))
-            else:
-                if post:
-                    v = _gather4(base, out[:, 0].to(torch.int64))
-                    rgb, log_t = v[..., :3], v[..., 3]
-                else:
-                    rgb, log_t = out[:, :3].movedim(1, -1), log_transmittance(out[:, 3])
-                log_t = log_t * (w_end * fac.ratio if ortho else w_end * ratio_t[act][None])
-                tr = torch.exp(log_t)
-                if shaded:
-                    cos = _cos_headlight(out[:, -3:], to_eye.to(device=device, dtype=dtype) if ortho
-                                         else eye_t[:, act])
-                    rgb = shading.shade_cos(rgb, cos)
-                prem = rgb * (-torch.expm1(log_t))[..., None]
-            # front to back through the chunk: C += T·α'c, T *= 1 - α'
-            tr_act = trans[act]
-            c_act = colour[act]
-            for p in (range(len(ends)) if fac.front == 0 else range(len(ends) - 1, -1, -1)):
-                c_act.addcmul_(tr_act[..., None], prem[p])
-                tr_act.mul_(tr[p])
-            tr_act.masked_fill_(tr_act < _T_FLOOR, 0.0)
-            trans[act] = tr_act
-            colour[act] = c_act
-    return colour.permute(3, 0, 1, 2), 1.0 - trans, samples
-
-
 def _shade_premultiplied(shading, prem, tr, cos):
     """Blinn-Phong on opacity-weighted colours: α'·(c·(ka + kd·cos) + ks·cos^n), α' = 1 - tr.
 
-    ``prem (..., 3)`` = α'·c, ``tr (...)``, ``cos (...)`` (overwritten)."""
+    ``prem (3, ...)`` = α'·c, ``tr (...)``, ``cos (...)`` (overwritten)."""
     lit_factor = cos.mul(shading.diffuse).add_(shading.ambient)
     if shading.specular <= 0:
-        return prem * lit_factor[..., None]
+        return prem * lit_factor[None]
     spec = _pow_(cos, shading.shininess).mul_(torch.sub(shading.specular, tr, alpha=shading.specular))
-    return torch.addcmul(spec[..., None], prem, lit_factor[..., None])
+    return torch.addcmul(spec[None], prem, lit_factor[None])
 
 
 def _pow_(x: torch.Tensor, n: float) -> torch.Tensor:
@@ -852,56 +1162,369 @@ def _pow_(x: torch.Tensor, n: float) -> torch.Tensor:
     return x.pow_(n)
 
 
-def _render_profile(scene, opts, fac, tiles, chunks, counters, stats, dtype, device):
-    """mip / minip / average / xray: order-independent reductions over the planes."""
-    op, vol, tf = scene.compositing, scene.volume, scene.transfer
+# -- the frame -------------------------------------------------------------------------------------
+def render(scene, opts: ShearWarpOptions, stats):
+    """One frame: ``image (H, W, 3)``, ``alpha (H, W)``, no depth.
+
+    ``stats.samples``: resampled plane samples (grid_sample outputs, tile padding included) and
+    face samples. ``stats.counters``: ``principal_axis`` ("x", "y", "z"), ``slices`` (along it),
+    ``sample_planes``, ``plane_spacing`` (slices between planes), ``sample_distance`` (along the
+    central ray, smallest-spacing units), ``intermediate_height`` / ``_width``, ``tiles``,
+    ``edge_rays`` (silhouette pixels cast as exact rays), ``face_samples`` (end samples between
+    planes), and per (chunk of planes, tile) pair: ``tile_chunks_sampled``, ``tile_chunks_empty``
+    (nothing non-transparent, or outside the chunk's footprint: not resampled) and
+    ``tile_chunks_terminated`` (all pixels opaque: early ray termination).
+
+    ``stats.extras`` (the method interface returns only images; ``render`` may move it into
+    ``RenderResult.extras``): ``intermediate_image (hi, wi, 3)`` premultiplied colour and
+    ``intermediate_alpha (hi, wi)``, and the factorization: ``principal_axis``, ``front_slice``,
+    ``sample_planes``, ``plane_spacing``, ``shear`` (slice-coordinate shift per slice along the
+    intermediate image's columns and rows; orthographic) or ``slice_scale (n_pos,)`` (perspective),
+    ``slice_maps (n_pos, 4)`` (au, ab, bv, bb: plane j samples column ``au·iu + ab``, row
+    ``bv·iv + bb``), ``base_plane`` (a0, du, b0, dv: pixel (iv, iu) is the ray through slice
+    coordinates (a0 + iu·du, b0 + iv·dv) on the front slice) and ``warp_matrix (3, 3)`` (final
+    pixel (col, row, 1) -> intermediate pixel (iu, iv, 1), up to scale).
+    """
+    vol, op = scene.volume, scene.compositing
+    dtype = vol.data.dtype
+    device = vol.data.device
+    pl = make_plan(scene)
+    if _principal(scene.camera, vol) is None:        # the volume lies behind the camera
+        h, w = scene.camera.height, scene.camera.width
+        alpha = torch.zeros(h, w, dtype=dtype, device=device)
+        stats.counters.update({"slices": 0, "sample_planes": 0})
+        image = on_background(torch.zeros(h, w, 3, dtype=dtype, device=device), alpha, scene.background)
+        return image, alpha, None
+    fac = factorize(scene, opts)
+    for stage, on in (("gradient", pl.gradient), ("hessian", pl.hessian), ("shading", pl.shading)):
+        if on:
+            stats.ran(stage)
+    alpha_op = isinstance(op, Alpha)
+    if alpha_op:
+        kind = "rgba" if opts.classification == "pre" else ("lut" if scene.transfer.is_1d else "fields")
+    else:
+        kind = "lut" if isinstance(op, (MIP, MinIP)) else "value"
+    src = _source(scene, opts, pl, fac, kind, stats, dtype)
+    tiles = _Tiles(fac, opts.tile, device)
+    fac.au, fac.ab, fac.bv, fac.bb, fac.pix_u, fac.pix_v, fac.pix_ok, fac.spacing = (
+        x.to(device) for x in (fac.au, fac.ab, fac.bv, fac.bb, fac.pix_u, fac.pix_v, fac.pix_ok, fac.spacing))
+    if fac.eye is not None:
+        fac.eye = fac.eye.to(device)
+    iu, iv = tiles.coords()
+    rays = _make_rays(fac, src, iu, iv, dtype, device)
+    covered = tiles.to_image((rays.s_out > rays.s_in)[None].to(dtype))[0]        # (hp, wp)
+    hit, edge, edges = _silhouette(fac, opts, src, covered, dtype, device)
+    K = opts.chunk_slices
+    chunks = [(j0, min(j0 + K, fac.n_pos) - 1) for j0 in range(0, fac.n_pos, K)]
+    d_centre = _principal(scene.camera, vol)[1]
+    counters = {"principal_axis": _AXES[fac.c], "slices": fac.n_c, "sample_planes": fac.n_pos,
+                "plane_spacing": fac.dz,
+                "sample_distance": float(torch.linalg.vector_norm(d_centre * fac.spacing) / abs(float(d_centre[fac.c])))
+                * fac.dz / vol.min_spacing,
+                "intermediate_height": fac.hi, "intermediate_width": fac.wi, "tiles": tiles.n,
+                "edge_rays": 0 if edges is None else int(edges.s_in.shape[0]),
+                "face_samples": sum(len(e.ray) for e in rays.ends) +
+                (0 if edges is None else sum(len(e.ray) for e in edges.ends)),
+                "tile_chunks_sampled": 0, "tile_chunks_empty": 0, "tile_chunks_terminated": 0}
+    run = _render_alpha if alpha_op else _render_profile
+    colour, alpha, e_colour, e_alpha, samples = run(scene, opts, pl, fac, src, tiles, rays, edges, chunks,
+                                                    counters, stats, dtype, device)
+    stats.samples = int(samples)
+    stats.counters.update(counters)
+    # the warp: premultiplied colour and opacity, one grid_sample
+    inter = torch.cat([tiles.to_image(colour), tiles.to_image(alpha[None])], 0)
+    final = F.grid_sample(inter[None], fac.warp.to(device=device, dtype=dtype), mode=opts.warp,
+                          padding_mode="zeros", align_corners=True)[0]
+    c_img, a_img = final[:3].clamp_(min=0), final[3].clamp_(0, 1)
+    if edges is not None:     # silhouette pixels: their exact rays
+        c_img[:, edge] = e_colour
+        a_img[edge] = e_alpha
+    a_img = torch.where(hit, a_img, torch.zeros_like(a_img))
+    c_img = torch.where(hit, c_img, torch.zeros_like(c_img))
+    image = on_background(c_img.permute(1, 2, 0), a_img, scene.background)
+    stats.extras = _extras(fac, inter)
+    return image, a_img, None
+
+
+def _shifted(x: torch.Tensor, op, axis: int) -> torch.Tensor:
+    """``op`` (min or max) of ``x (H, W)`` and its neighbours along ``axis``, outside counting 0."""
+    pad = [0, 0, 0, 0]
+    pad[2 * (1 - axis)] = pad[2 * (1 - axis) + 1] = 1
+    p = F.pad(x, pad)
+    n = x.shape[axis]
+    return op(op(p.narrow(axis, 0, n), p.narrow(axis, 1, n)), p.narrow(axis, 2, n))
+
+
+def _silhouette(fac, opts, src, covered, dtype, device):
+    """Which final pixels' rays meet the box (``hit (H, W)``), which of them the warp would blend with
+    uncovered intermediate pixels (``edge (H, W)``: a tap of its stencil with a non-zero weight, 2x2
+    bilinear or 4x4 bicubic, is a ray that misses the box) and those edge pixels as exact rays
+    (``(R, 1, 1)``, or None).
+
+    ``covered (hp, wp)``: 1 where an intermediate ray meets the box. The rays that meet a convex
+    box form a convex set, so a pixel inside a covered stencil hits; only pixels in the band where
+    covered and uncovered stencils meet are tested exactly."""
+    cubic = opts.warp == "bicubic"
+    cov = covered
+    every, some = cov, cov
+    if cubic:   # one more tap on each side
+        every = _shifted(_shifted(cov, torch.minimum, 0), torch.minimum, 1)
+        some = _shifted(_shifted(cov, torch.maximum, 0), torch.maximum, 1)
+    warp = fac.warp.to(device=device, dtype=dtype)
+    both = F.grid_sample(torch.stack([every, some])[None], warp, mode="bilinear", padding_mode="zeros",
+                         align_corners=True)[0]
+    inside = fac.pix_ok & (both[0] >= 1 - 1e-6)
+    band = fac.pix_ok & ~inside & (both[1] > 0)
+    hit = inside.clone()
+    edge = torch.zeros_like(inside)
+    cand = band.nonzero(as_tuple=True)
+    if len(cand[0]) == 0:
+        return hit, edge, None
+    u, v = fac.pix_u[cand], fac.pix_v[cand]
+    lo_a, hi_a = _axis_range(fac, "a", u)[:2]
+    lo_b, hi_b = _axis_range(fac, "b", v)[:2]
+    meets = torch.minimum(hi_a, hi_b).clamp_(max=float(fac.last)) > torch.maximum(lo_a, lo_b).clamp_(min=0.0)
+    # the stencil's taps with non-zero weight: 1 along an axis where the coordinate is whole,
+    # else 2 (bilinear) or 4 (bicubic); any uncovered one makes the pixel an edge pixel
+    offsets = torch.arange(-1, 3, device=device) if cubic else torch.arange(0, 2, device=device)
+    hp, wp = cov.shape
+    blended = torch.zeros_like(meets)
+    whole_u, whole_v = (u - u.round()).abs() < 1e-6, (v - v.round()).abs() < 1e-6
+    u0, v0 = torch.where(whole_u, u.round(), u.floor()), torch.where(whole_v, v.round(), v.floor())
+    for dv in offsets.tolist():
+        for du in offsets.tolist():
+            if (dv, du) != (0, 0):
+                used = (~whole_u | (du == 0)) & (~whole_v | (dv == 0))
+            else:
+                used = torch.ones_like(meets)
+            uu, vv = (u0 + du).long(), (v0 + dv).long()
+            ok = (uu >= 0) & (uu < wp) & (vv >= 0) & (vv < hp)
+            tap = cov[vv.clamp(0, hp - 1), uu.clamp(0, wp - 1)] > 0
+            blended |= used & ~(ok & tap)
+    hit[cand] = meets
+    edge[cand] = meets & blended
+    if not bool(edge.any()):
+        return hit, edge, None
+    iu = fac.pix_u[edge].reshape(-1, 1, 1)
+    iv = fac.pix_v[edge].reshape(-1, 1, 1)
+    return hit, edge, _make_rays(fac, src, iu, iv, dtype, device)
+
+
+def _extras(fac: _Factor, inter: torch.Tensor) -> dict:
+    """The intermediate image and the factorization (see :func:`render`)."""
+    ortho = fac.eye is None
+    last = fac.last
+    shear = None
+    if ortho:   # slice-coordinate shift per slice (the maps are translations)
+        shear = (float(fac.ab[last] - fac.ab[0]) / (fac.n_c - 1), float(fac.bb[last] - fac.bb[0]) / (fac.n_c - 1))
+    return {"intermediate_image": inter[:3, :fac.hi, :fac.wi].permute(1, 2, 0).contiguous(),
+            "intermediate_alpha": inter[3, :fac.hi, :fac.wi].contiguous(),
+            "principal_axis": _AXES[fac.c], "front_slice": fac.front, "sample_planes": fac.n_pos,
+            "plane_spacing": fac.dz, "shear": shear,
+            "slice_scale": None if ortho else (fac.au / fac.du).cpu(),
+            "slice_maps": torch.stack([fac.au, fac.ab, fac.bv, fac.bb], -1).cpu(),
+            "base_plane": {"a0": fac.a0, "du": fac.du, "b0": fac.b0, "dv": fac.dv},
+            "warp_matrix": fac.warp_matrix.clone()}
+
+
+def _groups(act: torch.Tensor, planes: int, tile: int):
+    """Split the active tiles of a chunk into groups of about ``_GROUP_SAMPLES`` samples, which
+    bounds the working set (and keeps it in cache) whatever the image size."""
+    size = max(1, _GROUP_SAMPLES // (planes * tile * tile))
+    return [act[i:i + size] for i in range(0, len(act), size)]
+
+
+def _edge_windows(fac, opts, count: int) -> list[tuple[int, int]]:
+    """Windows of planes for the ``count`` edge rays: 4 chunks wide (a few calls per frame)."""
+    if count == 0:
+        return []
+    k = 4 * opts.chunk_slices
+    return [(j0, min(j0 + k, fac.n_pos) - 1) for j0 in range(0, fac.n_pos, k)]
+
+
+def _edge_batch(edges: _Rays, j0: int, j1: int, alive=None):
+    """Indices ``(N,)`` of the single rays whose samples reach planes ``j0 .. j1``."""
+    sel = (edges.first[:, 0, 0] <= j1) & (edges.last[:, 0, 0] >= j0)
+    if alive is not None:
+        sel &= alive
+    return sel.nonzero()[:, 0]
+
+
+def _render_alpha(scene, opts, pl, fac, src, tiles, rays, edges, chunks, counters, stats, dtype, device):
+    """Front-to-back alpha compositing: premultiplied colour ``(3, n, t, t)`` and opacity
+    ``(n, t, t)`` of the intermediate image, the same ``(3, R)``, ``(R,)`` of the edge rays, and the
+    number of samples."""
+    cls = _Classifier(scene, opts, pl, fac, src, dtype, device)
+    sat = None
+    if opts.skip_empty and src.kind in ("lut", "rgba"):
+        sat = _occupancy(scene, opts, fac, src, chunks, stats)
+        stats.ran("skipping")
+    todo = _chunk_tiles(fac, tiles, chunks, sat).to(device)
+    n, t = tiles.n, tiles.t
+    trans = torch.ones(n, t, t, dtype=dtype, device=device)
+    colour = torch.zeros(3, n, t, t, dtype=dtype, device=device)          # channels first
+    R = 0 if edges is None else edges.s_in.shape[0]
+    e_trans = torch.ones(R, 1, 1, dtype=dtype, device=device)
+    e_colour = torch.zeros(3, R, 1, 1, dtype=dtype, device=device)
+    thr = opts.early_termination
+    t_alive = None if thr is None or thr >= 1 else 1.0 - float(thr)
+    order = range(len(chunks)) if fac.front == 0 else range(len(chunks) - 1, -1, -1)
+    near, far = (0, 1) if fac.front == 0 else (1, 0)        # the ends' order along the view
+    samples = _composite_ends(cls, rays, rays.ends[near], trans, colour, True)
+    if R:
+        samples += _composite_ends(cls, edges, edges.ends[near], e_trans, e_colour, True)
+    for i in order:
+        j0, j1 = chunks[i]
+        active = todo[i]
+        counters["tile_chunks_empty"] += int(n - int(active.sum()))
+        if t_alive is not None:
+            alive = trans.reshape(n, -1).amax(1) > t_alive
+            counters["tile_chunks_terminated"] += int((active & ~alive).sum())
+            active = active & alive
+        act_all = active.nonzero()[:, 0]
+        counters["tile_chunks_sampled"] += len(act_all)
+        for act in _groups(act_all, j1 - j0 + 1, t):
+            tr_a, c_a = trans[act], colour[:, act]
+            samples += _composite_chunk(src, cls, fac, rays, act, j0, j1, tr_a, c_a, dtype)
+            trans[act], colour[:, act] = tr_a, c_a
+    # the silhouette's exact rays: few, with short segments; wider windows of planes save calls
+    windows = _edge_windows(fac, opts, R)
+    for j0, j1 in (windows if fac.front == 0 else windows[::-1]):
+        idx = _edge_batch(edges, j0, j1, None if t_alive is None else e_trans[:, 0, 0] > t_alive)
+        if len(idx):
+            tr_e, c_e = e_trans[idx], e_colour[:, idx]
+            samples += _composite_chunk(src, cls, fac, edges, idx, j0, j1, tr_e, c_e, dtype)
+            e_trans[idx], e_colour[:, idx] = tr_e, c_e
+    samples += _composite_ends(cls, rays, rays.ends[far], trans, colour, False)
+    if R:
+        samples += _composite_ends(cls, edges, edges.ends[far], e_trans, e_colour, False)
+    return colour, 1.0 - trans, e_colour.reshape(3, R), 1.0 - e_trans.reshape(R), samples
+
+
+def _composite_chunk(src, cls, fac, rays: _Rays, group, j0, j1, trans, colour, dtype) -> int:
+    """Composite planes ``j0 .. j1`` of the batch entries ``group (G,)`` of ``rays`` front to back into
+    ``trans (G, h, w)`` and ``colour (3, G, h, w)`` (in place): ``C += T·α'c, T *= 1 - α'``.
+    Returns the samples taken."""
+    part = rays.take(group)
+    smp = _resample(src, fac, part, j0, j1, dtype)
+    prem, tr = cls.full(smp, part, j0)                              # (3, K, G, h, w), (K, G, h, w)
+    K = j1 - j0 + 1
+    for p in (range(K) if fac.front == 0 else range(K - 1, -1, -1)):
+        colour.addcmul_(trans[None], prem[:, p])
+        trans.mul_(tr[p])
+    trans.masked_fill_(trans < _T_FLOOR, 0.0)
+    return smp.out.shape[0] * smp.out[0, 0].numel()
+
+
+def _composite_ends(cls, rays: _Rays, end: _End, trans, colour, first: bool) -> int:
+    """Composite the rays' first (``first``: into empty ``trans``, ``colour``) or last samples, all
+    at once; ``trans (*S)`` and ``colour (3, *S)`` are updated in place. Returns the samples."""
+    if len(end.ray) == 0:
+        return 0
+    flat = end.ray
+    step = None if rays.step_world is None else rays.step_world.reshape(-1)[flat]
+    to_eye = None if rays.to_eye is None else rays.to_eye.reshape(3, -1)[:, flat]
+    prem, tr = cls.weighted(end.vals, end.labels, end.index, end.w, step, to_eye)
+    t_flat, c_flat = trans.view(-1), colour.view(3, -1)
+    if first:
+        t_flat[flat] = tr.to(trans.dtype)
+        c_flat[:, flat] = prem.to(colour.dtype)
+    else:
+        c_flat[:, flat] += t_flat[flat][None] * prem.to(colour.dtype)
+        t_flat[flat] *= tr.to(trans.dtype)
+    return len(flat)
+
+
+def _render_profile(scene, opts, pl, fac, src, tiles, rays, edges, chunks, counters, stats, dtype, device):
+    """mip / minip / average / xray: order-independent reductions over the planes; returns what
+    :func:`_render_alpha` does."""
+    op, tf = scene.compositing, scene.transfer
     extremum = isinstance(op, (MIP, MinIP))
-    # extrema read LUT coordinates (>= 1.5 inside the slice, 0 outside); sums read raw values
-    stack, planes = _stack(scene, opts, fac, "lut" if extremum else "value", False, stats, dtype)
     todo = _chunk_tiles(fac, tiles, chunks, None).to(device)
     n, t = tiles.n, tiles.t
-    if extremum:
-        best = torch.full((n, t, t), 0.0 if isinstance(op, MIP) else math.inf, dtype=dtype, device=device)
-    else:
-        total = torch.zeros(n, t, t, dtype=dtype, device=device)
-        weight = torch.zeros(n, t, t, dtype=dtype, device=device)
+    R = 0 if edges is None else edges.s_in.shape[0]
+    empty = 0.0 if isinstance(op, MIP) else (math.inf if extremum else 0.0)
+    acc = torch.full((n, t, t), empty, dtype=dtype, device=device)     # max / min / sum per ray
+    e_acc = torch.full((R, 1, 1), empty, dtype=dtype, device=device)
     samples = 0
+    for batch, a_ in ((rays, acc), (edges, e_acc)):
+        for end in () if batch is None else batch.ends:     # the rays' first and last samples
+            samples += _reduce_ends(end, op, a_)
     for i, (j0, j1) in enumerate(chunks):
         active = todo[i]
         counters["tile_chunks_empty"] += int(n - int(active.sum()))
         act_all = active.nonzero()[:, 0]
         counters["tile_chunks_sampled"] += len(act_all)
-        w = torch.tensor(_end_weights(fac, j0, j1), dtype=dtype, device=device)
         for act in _groups(act_all, j1 - j0 + 1, t):
-            out, colin, rowin = _resample(stack, planes, fac, tiles, j0, j1, act, dtype)
-            v = out[:, 0]                                                     # (K, T, t, t)
-            samples += v.numel()
-            if isinstance(op, MIP):
-                best[act] = torch.maximum(best[act], v.amax(0))
-            elif isinstance(op, MinIP):
-                best[act] = torch.minimum(best[act], v.masked_fill(v == 0, math.inf).amin(0))
-            else:
-                total[act] += torch.einsum("k,ktij->tij", w, v)
-                weight[act] += torch.einsum("k,kti,ktj->tij", w, rowin.to(dtype), colin.to(dtype))
-    if extremum:
-        lo, sc = _lut_map(vol, _lut_bins(scene, opts))
-        hit = (best > 0) & torch.isfinite(best)
-        value = lo + (best - 1.5) / sc if sc > 0 else torch.full_like(best, lo)
-        value = torch.where(hit, value, torch.zeros_like(value))
-    else:
-        hit = weight > 0
-        if isinstance(op, Average):
-            value = total / torch.where(hit, weight, torch.ones_like(weight))
+            a_ = acc[act]
+            samples += _reduce_chunk(src, fac, rays, act, j0, j1, op, a_, dtype)
+            acc[act] = a_
+    for j0, j1 in _edge_windows(fac, opts, R):
+        idx = _edge_batch(edges, j0, j1)
+        if len(idx):
+            a_ = e_acc[idx]
+            samples += _reduce_chunk(src, fac, edges, idx, j0, j1, op, a_, dtype)
+            e_acc[idx] = a_
+
+    def finish(acc, rays):
+        length = rays.s_out - rays.s_in                              # plane steps inside the box
+        if extremum:
+            lo, sc = _lut_map(scene.volume, _lut_bins(scene, opts))
+            hit = (acc > 0) & torch.isfinite(acc)
+            value = lo + (acc - 1.5) / sc if sc > 0 else torch.full_like(acc, lo)
+            value = torch.where(hit, value, torch.zeros_like(value))
         else:
-            step = fac.step_world if not torch.is_tensor(fac.step_world) else \
-                tiles.from_image(fac.step_world[None].to(device=device, dtype=dtype))[0]
-            value = total * step
-    if isinstance(op, XRay):
-        c, a_ = op.finish({"integral": value.reshape(-1)})
+            hit = length > 0
+            if isinstance(op, Average):
+                value = acc / torch.where(hit, length, torch.ones_like(length)).to(dtype)
+            else:
+                step = fac.step_world if rays.step_world is None else rays.step_world
+                value = acc * step
+        if isinstance(op, XRay):
+            c, a_ = op.finish({"integral": value.reshape(-1)})
+        else:
+            c, a_ = classify_profile(value.reshape(-1), hit.reshape(-1), tf)
+        return c.to(dtype).T, a_.to(dtype)
+
+    c, a_ = finish(acc, rays)
+    colour, alpha = c.reshape(3, n, t, t), a_.reshape(n, t, t)
+    if R:
+        e_c, e_a = finish(e_acc, edges)
     else:
-        c, a_ = classify_profile(value.reshape(-1), hit.reshape(-1), tf)
-    colour = c.to(dtype).T.reshape(3, n, t, t)
-    return colour, a_.to(dtype).reshape(n, t, t), samples
+        e_c, e_a = torch.zeros(3, 0, dtype=dtype, device=device), torch.zeros(0, dtype=dtype, device=device)
+    return colour, alpha, e_c, e_a, samples
+
+
+def _reduce_chunk(src, fac, rays: _Rays, group, j0, j1, op, acc, dtype) -> int:
+    """Reduce planes ``j0 .. j1`` of the batch entries ``group`` of ``rays`` into ``acc (G, h, w)``
+    (in place): max / min of the LUT coordinate (0: no sample) or the sum of values weighted by
+    their plane steps."""
+    smp = _resample(src, fac, rays.take(group), j0, j1, dtype)
+    v = smp.out[:, 0]                                                  # (K, G, h, w)
+    if isinstance(op, MIP):
+        acc.copy_(torch.maximum(acc, v.amax(0)))
+    elif isinstance(op, MinIP):
+        acc.copy_(torch.minimum(acc, v.masked_fill(v == 0, math.inf).amin(0)))
+    else:
+        for p in range(v.shape[0]):
+            if _plane_weight(j0 + p, fac.last) != 1.0:
+                v[p] *= 0.5
+        acc.add_(v.sum(0))
+    return v.numel()
+
+
+def _reduce_ends(end: _End, op, acc) -> int:
+    """Fold the rays' first or last samples into ``acc (*S)``: their values, or weight · value."""
+    if len(end.ray) == 0:
+        return 0
+    a_flat, v = acc.view(-1), end.vals[0].to(acc.dtype)
+    if isinstance(op, MIP):
+        a_flat[end.ray] = torch.maximum(a_flat[end.ray], v)
+    elif isinstance(op, MinIP):
+        a_flat[end.ray] = torch.minimum(a_flat[end.ray], v)
+    else:
+        a_flat[end.ray] += end.w.to(acc.dtype) * v
+    return len(end.ray)
 
 
 register(MethodSpec("shearwarp", ShearWarpOptions, render, supports, "hybrid",
