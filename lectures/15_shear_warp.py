@@ -23,8 +23,8 @@
 # the final image.
 #
 # `toolkit.methods.shearwarp.factorize` exposes the factorization (principal axis, the per-slice
-# shear, the intermediate image's size, the warp grid). The toolkit does **not** expose the
-# intermediate image itself (nothing in `res.extras`), so this lecture shows the factorization's
+# shear, the intermediate image's size, the warp grid); a shear-warp render also leaves the
+# intermediate image and the warp matrix in `res.extras`. This lecture shows the factorization's
 # geometry and the final images at several angles.
 #
 # Run: `python lectures/15_shear_warp.py --out out/lectures/15_shear_warp [--quick]`

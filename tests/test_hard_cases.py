@@ -34,6 +34,14 @@ SPLAT = {"hard_saturated": 2e-3, "hard_transparent": 1e-3, "hard_underflow": 1e-
          "hard_looking_away": 1e-6, "hard_near_plane": 0.07, "hard_constant_shaded": 2e-3, "hard_one_slice": 1e-6,
          "hard_2x2x2": 0.45, "hard_anisotropic": 0.08, "hard_out_of_range": 0.05, "hard_plateau": 5e-3,
          "hard_splat_tiny": 0.04, "hard_splat_huge": 0.10}
+# shear-warp samples planes through the slices and warps an intermediate image, so it also
+# gets a bound per case: about 1.2-2x the worst seen. The large ones are lattice differences that
+# vanish as both steps shrink (2x2x2: <= 0.015 at step 0.02), the huge step's different sample
+# positions, and the warp interpolating values that jump by 1e4 per voxel (out of range).
+SHEARWARP = {"hard_saturated": 1e-2, "hard_transparent": 1e-3, "hard_underflow": 1e-3, "hard_tiny_step": 1e-3,
+             "hard_huge_step": 0.35, "hard_axis_rays": 1e-3, "hard_camera_on_face": 1e-3, "hard_looking_away": 1e-3,
+             "hard_constant_shaded": 3e-2, "hard_2x2x2": 0.2, "hard_anisotropic": 3e-2, "hard_out_of_range": 0.4,
+             "hard_plateau": 3e-2, "hard_splat_tiny": 5e-2, "hard_splat_huge": 2e-2}
 # huge steps: splatting has no step, so it is compared with the reference at step 0.5 (the
 # reference at its own step 8 is the coarse one there)
 SPLAT_REFERENCE_STEP = 0.5
@@ -74,6 +82,9 @@ def test_matrix(method, case, compositing):
         ref = toolkit.render(scene, "reference", step=used.get("step", 0.5), use_field=False)
         tol = LOOSE.get(case, TOLERANCE[method])
         assert float((img - ref.image).abs().max()) <= tol
+    elif method == "shearwarp":
+        ref = toolkit.render(scene, "reference", step=used.get("step", 0.5), use_field=False)
+        assert float((img - ref.image).abs().max()) <= SHEARWARP[case]
     elif method == "splat":
         ref = toolkit.render(scene, "reference", step=SPLAT_REFERENCE_STEP, use_field=False)
         assert float((img - ref.image).abs().max()) <= SPLAT[case]

@@ -320,7 +320,7 @@ def test_xray_line_integral_of_gaussian():
 def test_extras_hold_the_intermediate_image_and_the_factorization():
     scene = _blob()
     res = toolkit.render(scene, "shearwarp", warp="bilinear")
-    ex = res.stats.extras
+    ex = res.extras
     c = res.stats.counters
     assert ex["principal_axis"] == c["principal_axis"] == "z"
     assert ex["intermediate_image"].shape == (c["intermediate_height"], c["intermediate_width"], 3)
@@ -346,7 +346,7 @@ def test_extras_hold_the_intermediate_image_and_the_factorization():
 
 def test_extras_of_a_perspective_view():
     res = toolkit.render(_blob(fov=40), "shearwarp")
-    ex = res.stats.extras
+    ex = res.extras
     assert ex["shear"] is None and ex["slice_scale"].shape == (res.stats.counters["sample_planes"],)
     assert float(ex["slice_scale"].min()) > 0 and ex["warp_matrix"].shape == (3, 3)
 

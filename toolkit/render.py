@@ -39,5 +39,6 @@ def render(scene: Scene, method: str = "raycast", **options) -> RenderResult:
     stats.seconds = max(total - stats.precompute_seconds, 0.0)
     image = image.to(torch.float32).clamp(0, 1).contiguous()
     alpha = alpha.to(torch.float32).clamp(0, 1).contiguous()
+    extras, stats.extras = stats.extras, {}
     return RenderResult(image=image, alpha=alpha, stats=stats,
-                        depth=None if depth is None else depth.to(torch.float32))
+                        depth=None if depth is None else depth.to(torch.float32), extras=extras)

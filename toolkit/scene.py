@@ -69,6 +69,8 @@ class RenderStats:
     stages: list = field(default_factory=list)
     counters: dict = field(default_factory=dict)
     threads: int = 0
+    # by-products a method leaves for ``RenderResult.extras`` (``render`` moves them there)
+    extras: dict = field(default_factory=dict, repr=False)
 
     def ran(self, stage: str) -> None:
         if stage not in self.stages:

@@ -57,7 +57,7 @@ Shading (``scene.shading``): the central-difference gradient (``reconstruction.g
 is resampled with the slices and normalized per sample, as the ray caster does; the headlight is
 ``-forward`` (orthographic) or the direction to the eye of each ray (perspective).
 
-``stats.extras`` (for ``RenderResult.extras``): the intermediate image and the factorization (see
+``RenderResult.extras``: the intermediate image and the factorization (see
 :func:`render`).
 """
 from __future__ import annotations
@@ -1175,7 +1175,7 @@ def render(scene, opts: ShearWarpOptions, stats):
     (nothing non-transparent, or outside the chunk's footprint: not resampled) and
     ``tile_chunks_terminated`` (all pixels opaque: early ray termination).
 
-    ``stats.extras`` (the method interface returns only images; ``render`` may move it into
+    ``stats.extras`` (the method interface returns only images; ``render`` moves it into
     ``RenderResult.extras``): ``intermediate_image (hi, wi, 3)`` premultiplied colour and
     ``intermediate_alpha (hi, wi)``, and the factorization: ``principal_axis``, ``front_slice``,
     ``sample_planes``, ``plane_spacing``, ``shear`` (slice-coordinate shift per slice along the
