@@ -134,7 +134,7 @@ def _write_compare(out_dir: Path, scene, rows, images, ref) -> None:
 
     by_name = {r["method"]: r for r in rows}
     n = len(images)
-    fig, axes = plt.subplots(2, n, figsize=(2.6 * n, 5.6), squeeze=False)
+    fig, axes = plt.subplots(2, n, figsize=(2.6 * n, 5.9), squeeze=False)
     for i, (name, img) in enumerate(images):
         r = by_name[name]
         axes[0, i].imshow(img.clamp(0, 1).numpy())
@@ -147,7 +147,7 @@ def _write_compare(out_dir: Path, scene, rows, images, ref) -> None:
             ax.axis("off")
     fig.suptitle(f"{scene.name}: {tuple(scene.volume.shape)} -> {scene.camera.width}x{scene.camera.height}, "
                  f"{scene.compositing.name}{', shaded' if scene.shading else ''}", fontsize=10)
-    fig.tight_layout()
+    fig.tight_layout(h_pad=1.5)  # room for the error maps' titles
     fig.savefig(out_dir / "compare.png", dpi=90)
     plt.close(fig)
     info = machine_info()
