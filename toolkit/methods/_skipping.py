@@ -22,7 +22,7 @@ from .. import acceleration
 class _Skipper:
     """Common set-up: rays in index space (float64), a flat lookup of level-0 blocks."""
 
-    run_samples = 8  # samples per run between leaps (longer runs: fewer leaps, more empty samples)
+    min_run = 8  # the fewest samples per run between leaps (longer runs: fewer leaps, more empty samples)
 
     def __init__(self, scene, rays, halo: int, block: int, max_leaps: int = 8):
         vol = scene.volume
@@ -38,6 +38,10 @@ class _Skipper:
         self.k_first = rays.k_first
         self.t_near, self.t_far = rays.t_near.to(torch.float64), rays.t_far.to(torch.float64)
         self.occ = acceleration.occupancy(vol, scene.transfer, scene.compositing, block, halo)
+        # a run after a leap may overshoot into empty space by up to its length: a length in
+        # proportion to the volume keeps that a fixed share of a ray while leaps get rarer
+        # (256³ → 512²: runs of 42 make octree skipping 3x faster than runs of 8)
+        self.run_samples = max(self.min_run, max(vol.dims) // 6)
         nz, ny, nx = self.occ[0].shape
         self.n_blocks = torch.tensor([nx, ny, nz])
         self.strides = torch.tensor([1, nx, nx * ny])
@@ -128,7 +132,7 @@ class DistanceSkipper(_Skipper):
     """Leaps by a distance field over cells (block size 1: the tightest bound; the EDT is built
     once per volume, TF and operator)."""
 
-    run_samples = 16  # a leap is one lookup: cheaper, so runs may be longer
+    min_run = 16  # a leap is one lookup: cheaper, so runs may be longer
 
     def __init__(self, scene, rays, halo: int, block: int, max_leaps: int = 32):
         super().__init__(scene, rays, halo, 1, max_leaps)

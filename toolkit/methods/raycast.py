@@ -44,8 +44,9 @@ class RaycastOptions:
         "distance" (leap by the distance field); alpha and first_hit only. Same image, fewer samples.
     block: cells per block of the octree's finest level (the distance field always works on cells).
     chunk_rays, chunk_samples: working-set size (speed only, never the image); with skipping a
-        run holds at most the skipper's ``run_samples`` (octree 8, distance 16), so rays get back
-        to leaping soon after they leave matter, and with early termination at most 16.
+        run holds at most the skipper's ``run_samples`` (a sixth of the largest dimension, at least
+        8 for the octree and 16 for the distance field), so rays get back to leaping soon after they
+        leave matter, and with early termination at most 16.
     workers: chunks rendered concurrently, each on one thread (None: ``torch.get_num_threads()``).
         Whole chunks in parallel scale better than splitting each small tensor op over the
         threads; every chunk is computed the same way whatever the count, so the image is too.
