@@ -187,6 +187,15 @@ def _norm3(v: torch.Tensor) -> torch.Tensor:
     return torch.addcmul(torch.addcmul(v[0] * v[0], v[1], v[1]), v[2], v[2]).sqrt()
 
 
+def _cos_to_eye(grad: torch.Tensor, to_eye: torch.Tensor) -> torch.Tensor:
+    """Headlight ``|n·v|`` ``(...)`` from channel-first gradients ``(3, ...)`` and unit directions to
+    the eye ``(3, ...)`` (broadcast); 0 where the gradient vanishes. ``shading.normal_dot_eye`` for
+    the caster's layout (channel first, no ``vector_norm`` or ``where``: both are slow here)."""
+    gm = _norm3(grad)
+    dot = (grad * to_eye).sum(0).abs()
+    return (dot / gm.clamp_min(1e-12)).mul_(gm > 1e-12).clamp_(0, 1)
+
+
 def eye_normals(grad: torch.Tensor, camera) -> torch.Tensor:
     """Unit normals ``(..., 3)`` in eye space (x right, y up, z toward the viewer) from gradients
     ``(..., 3)``, turned to face the viewer; zero where the gradient vanishes."""
@@ -552,20 +561,14 @@ class _Context:
         to_eye = -self.rays.direction.index_select(0, idx.index_select(0, ray)).to(self.dtype)  # (M, 3)
         flat = rgb.reshape(3, -1)
         sub = flat.index_select(1, visible)
-        gm = _norm3(grad)
-        dot = (grad * to_eye.T).sum(0).abs()
-        cos = (dot / gm.clamp_min(1e-12)).mul_(gm > 1e-12).clamp_(0, 1)
-        flat[:, visible] = self.scene.shading.shade_cos(sub.T, cos).T
+        flat[:, visible] = self.scene.shading.shade_cos(sub.T, _cos_to_eye(grad, to_eye.T)).T
         return rgb
 
     def _shade(self, rgb, f, idx):
         """Blinn-Phong headlight shading of ``rgb (3, R, S)`` with the sampled gradient."""
         if self.pl.shading:
             to_eye = -self.rays.direction[idx].to(self.dtype)  # (R, 3)
-            grad = f["gradient"]
-            gm = _norm3(grad)
-            dot = (grad * to_eye.T[:, :, None]).sum(0).abs()
-            cos = torch.where(gm > 1e-12, dot / gm.clamp_min(1e-12), torch.zeros_like(dot)).clamp(0, 1)
+            cos = _cos_to_eye(f["gradient"], to_eye.T[:, :, None])
             rgb = self.scene.shading.shade_cos(rgb.movedim(0, -1), cos).movedim(-1, 0)
         return rgb
 
