@@ -1,25 +1,42 @@
-"""Rendering methods, one module each, registered by name.
+"""Rendering methods, one module (or package) each, registered by name.
 
 ``toolkit.methods()`` lists the registered names (this package module is callable for that); each
 method module defines an options dataclass (its accuracy/speed knobs), a ``supports(scene, options)``
 check raising ``ValueError``, and a render function, and registers them with :func:`register`.
+The registry finds the method modules itself: every module or sub-package of ``toolkit.methods``
+whose name does not start with ``_`` is imported once, so adding a method means adding a file.
 """
 from __future__ import annotations
 
+import importlib
+import pkgutil
 import sys
 import types
-from dataclasses import dataclass
-from typing import Callable
+from dataclasses import dataclass, field
+from typing import Callable, Mapping
 
 
 @dataclass(frozen=True)
 class MethodSpec:
+    """A registered method: its knobs, its render and support check, and its benchmark sweeps.
+
+    The sweeps are what ``dvr bench`` tries for this method: ``sweeps`` maps a knob of ``options``
+    to the values tried one at a time besides the default, ``combos`` lists knob combinations a
+    one-knob sweep misses (those tend to lie on the speed/quality Pareto front); ``quick_sweeps`` /
+    ``quick_combos`` are the smaller sets of ``dvr bench --quick``. Empty: the method is rendered
+    with its defaults only.
+    """
+
     name: str
     options: type                      # dataclass of keyword-only knobs
     render: Callable                   # (scene, options, stats) -> (image, alpha, depth | None)
     supports: Callable                 # (scene, options) -> None, raises ValueError
     family: str                        # "image-order", "object-order", "hybrid", "oracle"
     summary: str = ""
+    sweeps: Mapping[str, tuple] = field(default_factory=dict)
+    combos: tuple[dict, ...] = ()
+    quick_sweeps: Mapping[str, tuple] = field(default_factory=dict)
+    quick_combos: tuple[dict, ...] = ()
 
 
 _REGISTRY: dict[str, MethodSpec] = {}
@@ -43,13 +60,14 @@ def names() -> list[str]:
 
 
 def _load_all() -> None:
-    import importlib
-    for mod in ("raycast", "reference", "splat", "shearwarp", "parc"):
-        try:
-            importlib.import_module(f"{__name__}.{mod}")
-        except ModuleNotFoundError as exc:  # a method module not written yet
-            if exc.name != f"{__name__}.{mod}":
-                raise
+    """Import every public module / sub-package of this package; each registers its method.
+
+    Modules starting with ``_`` are helpers shared by the methods, not methods. The registry keeps
+    the order of registration (a method importing another registers that one first).
+    """
+    for info in pkgutil.iter_modules(__path__):
+        if not info.name.startswith("_"):
+            importlib.import_module(f"{__name__}.{info.name}")
 
 
 class _CallableModule(types.ModuleType):

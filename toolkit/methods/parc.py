@@ -114,4 +114,10 @@ def render(scene, opts: ParcOptions, stats):
 
 
 register(MethodSpec("parc", ParcOptions, render, supports, "hybrid",
-                    "PARC: projected non-empty blocks bound the rays in near/far depth buffers"))
+                    "PARC: projected non-empty blocks bound the rays in near/far depth buffers",
+    sweeps={"step": (1.0, 0.25, 0.125), "filter": ("nearest", "cubic_bspline"),
+            "classification": ("post", "pre", "pre_weighted"), "early_termination": (0.99,),
+            "skipping": ("octree", "distance"), "block": (2, 8)},
+    combos=({"step": 0.25, "early_termination": 0.99, "skipping": "distance"},),
+    quick_sweeps={"step": (1.0, 0.25), "skipping": ("distance",)},
+))

@@ -704,4 +704,16 @@ class _Context:
 
 
 register(MethodSpec("raycast", RaycastOptions, render, supports, "image-order",
-                    "ray casting: chunks of rays, grid_sample reconstruction, post/pre classification"))
+                    "ray casting: chunks of rays, grid_sample reconstruction, post/pre classification",
+    sweeps={"step": (1.0, 0.25, 0.125), "filter": ("nearest", "cubic_bspline", "catmull_rom"),
+            "gradient": ("filter",), "classification": ("post", "pre", "pre_weighted"),
+            "order": ("back_to_front",), "early_termination": (0.9, 0.99, 0.999),
+            "skipping": ("octree", "distance"), "block": (4, 8)},
+    combos=({"step": 1.0, "early_termination": 0.99, "skipping": "octree"},
+            {"step": 0.25, "early_termination": 0.99, "skipping": "octree"},
+            {"step": 0.25, "filter": "cubic_bspline"}),
+    quick_sweeps={"step": (1.0, 0.25), "filter": ("nearest", "cubic_bspline"),
+                  "classification": ("post", "pre"), "early_termination": (0.99,),
+                  "skipping": ("octree",)},
+    quick_combos=({"step": 1.0, "early_termination": 0.99, "skipping": "octree"},),
+))

@@ -1494,4 +1494,12 @@ def _profile_at_ends(value, t, t_near, t_far):
 
 
 register(MethodSpec("splat", SplatOptions, render, supports, "object-order",
-                    "splatting: footprint tables, EWA elliptical footprints, sheet-buffer compositing"))
+                    "splatting: footprint tables, EWA elliptical footprints, sheet-buffer compositing",
+    sweeps={"kernel": ("bspline", "tent"), "radius": (1.0, 1.5, 3.0),
+            "table_resolution": (8, 16, 256), "classification": ("post", "pre"),
+            "sheet_mode": ("image_aligned",), "sheet_thickness": (0.5, 2.0),
+            "antialiasing": (False,)},
+    combos=({"kernel": "bspline", "radius": 3.0},),
+    quick_sweeps={"kernel": ("tent",), "radius": (1.5,), "table_resolution": (16,),
+                  "classification": ("post", "pre"), "sheet_mode": ("image_aligned",)},
+))
