@@ -1,0 +1,58 @@
+"""Reconstruction of a continuous field from grid samples: filters, gradients, Hessian, curvature.
+
+Filters (:data:`FILTERS`): ``"nearest"``, ``"trilinear"``, ``"catmull_rom"``, ``"cubic_bspline"``
+(the B-spline straight over the samples: smooth, approximating, blurs), and the prefiltered cubic
+B-splines ``"cubic_bspline_interp"`` (interpolating: exact recursive prefilter) and
+``"cubic_bspline_quasi"`` (quasi-interpolating, approximation order 4: 3-tap prefilter
+``[-1/6, 4/3, -1/6]``); see :mod:`.prefilter` for both and their references.
+
+Modules:
+- :mod:`.kernels`: names, 1-D tap weights (and derivatives), boundary rules.
+- :mod:`.prefilter`: :func:`prefilter`, :func:`bspline_coefficients` (cached on the volume),
+  :func:`source_for`.
+- :mod:`.sampling`: :func:`sample_index` (the exact gather), :class:`GridSampler`,
+  :class:`SlabSampler`, :func:`make_sampler`.
+- :mod:`.fast`: :class:`BSplineSampler`, the B-splines as 8 trilinear fetches (values, gradients,
+  Hessians), the fast twin of :func:`sample_index`.
+- :mod:`.derivatives`: grid gradients / Hessians, and :func:`sample`, :func:`gradient`,
+  :func:`hessian`, :func:`principal_curvatures` at world points.
+
+Index coordinates are ``(..., 3)`` in (x, y, z) = (k, j, i) order; coordinates outside the grid are
+clamped to it, so a ray that enters exactly on a face sees the face.
+
+Where the samples come from (the prefiltered filters sample coefficients, never the raw data):
+
+- Volume-level calls (:func:`sample`, :func:`gradient`, :func:`hessian`, :func:`principal_curvatures`)
+  fetch the right source themselves.
+- Stack-level calls (:func:`sample_index`, :func:`make_sampler`, :class:`GridSampler`,
+  :class:`BSplineSampler`) sample the tensor they are given. A method stacks
+  ``source_for(volume, filter)`` — ``volume.data`` for the filters over samples, the cached
+  coefficients ``bspline_coefficients(volume, kind)`` for the prefiltered ones — and passes
+  ``coefficients=is_prefiltered(filter)``. A prefiltered name without ``coefficients=True`` raises
+  ``ValueError``, so raw data cannot be sampled under it by mistake. Other fields stacked beside it
+  (central-difference gradients) need the same prefilter: :func:`central_gradient_source`.
+- Filter-derivative gradients and Hessians over the same stack: ``BSplineSampler.gradient`` /
+  ``.value_and_gradient`` / ``.hessian`` (index units: divide by the spacing), or
+  ``sample_index(..., derivative=...)`` exactly.
+
+Example::
+
+    src = rec.source_for(vol, "cubic_bspline_interp")            # (D, H, W) coefficients, cached
+    sampler = rec.make_sampler(src, "cubic_bspline_interp", coefficients=True)
+    values, grad = sampler.value_and_gradient(index * sampler.scale - sampler.shift)
+"""
+from __future__ import annotations
+
+from .derivatives import (central_differences, central_gradient_source, curvatures_from_derivatives,
+                          gradient, grid_gradient, grid_hessian, hessian, principal_curvatures, sample)
+from .fast import BSplineSampler
+from .kernels import (BSPLINE_FAMILY, CUBIC, FILTERS, GRADIENTS, PREFILTERED, boundary_of, check_filter,
+                      is_prefiltered)
+from .prefilter import bspline_coefficients, prefilter, source_for
+from .sampling import GridSampler, SlabSampler, make_sampler, sample_index
+
+__all__ = ["FILTERS", "GRADIENTS", "PREFILTERED", "BSPLINE_FAMILY", "CUBIC", "check_filter", "is_prefiltered",
+           "boundary_of", "prefilter", "bspline_coefficients", "source_for", "sample_index", "GridSampler",
+           "SlabSampler", "BSplineSampler", "make_sampler", "central_differences", "grid_gradient",
+           "grid_hessian", "central_gradient_source", "sample", "gradient", "hessian",
+           "curvatures_from_derivatives", "principal_curvatures"]

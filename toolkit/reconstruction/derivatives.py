@@ -1,0 +1,153 @@
+"""Gradients, Hessians and curvature: on the grid (central differences) and of the filters.
+
+The volume-level functions (:func:`sample`, :func:`gradient`, :func:`hessian`,
+:func:`principal_curvatures`) take world points and fetch what each filter samples themselves (the
+raw data, or the cached B-spline coefficients of the prefiltered filters), and evaluate exactly
+with :func:`~.sampling.sample_index`.
+"""
+from __future__ import annotations
+
+import torch
+
+from .kernels import CUBIC, GRADIENTS, PREFILTERED, check_filter
+from .prefilter import prefilter, source_for
+from .sampling import sample_index
+
+
+def central_differences(data: torch.Tensor, spacing) -> torch.Tensor:
+    """Central-difference gradient at every sample: ``(D, H, W)`` -> ``(3, D, H, W)`` (d/dx, d/dy,
+    d/dz in world units); one-sided at the borders; a 1-sample axis has zero derivative."""
+    grads = []
+    for axis, s in zip((2, 1, 0), spacing):
+        n = data.shape[axis]
+        if n == 1:
+            grads.append(torch.zeros_like(data))
+            continue
+        g = torch.gradient(data, spacing=float(s), dim=axis, edge_order=1)[0]
+        grads.append(g)
+    return torch.stack(grads, 0)
+
+
+def grid_gradient(volume) -> torch.Tensor:
+    """The volume's cached central-difference gradient ``(3, D, H, W)``."""
+    return volume.cached(("gradient", "central", volume.data.dtype),
+                         lambda: central_differences(volume.data, volume.spacing))
+
+
+def grid_hessian(volume) -> torch.Tensor:
+    """Cached Hessian ``(3, 3, D, H, W)``: central differences of the central-difference gradient,
+    symmetrized."""
+    def build():
+        g = grid_gradient(volume)
+        rows = torch.stack([central_differences(g[a], volume.spacing) for a in range(3)], 0)
+        return (rows + rows.transpose(0, 1)) / 2
+    return volume.cached(("hessian", "central", volume.data.dtype), build)
+
+
+def _spacing(volume, dtype, device) -> torch.Tensor:
+    return torch.tensor(volume.spacing, dtype=dtype, device=device)
+
+
+def sample(volume, points: torch.Tensor, *, filter: str = "trilinear") -> torch.Tensor:
+    """Reconstructed values at world points ``(..., 3)`` -> ``(...)`` (the volume's dtype)."""
+    check_filter(filter)
+    idx = volume.world_to_index(points).to(volume.data.dtype)
+    return sample_index(source_for(volume, filter), idx, filter=filter, coefficients=filter in PREFILTERED)
+
+
+def central_gradient_source(volume, filter: str) -> torch.Tensor:
+    """The ``(3, D, H, W)`` stack that ``gradient(..., estimator="central")`` samples with ``filter``:
+    the cached central-difference gradient, or for the prefiltered filters its cached coefficients
+    (the same prefilter applied to each component), key ``("bspline_coefficients", kind,
+    "central_gradient")``."""
+    check_filter(filter)
+    if filter not in PREFILTERED:
+        return grid_gradient(volume)
+    kind = PREFILTERED[filter]
+    return volume.cached(("bspline_coefficients", kind, "central_gradient"),
+                         lambda: prefilter(grid_gradient(volume), kind))
+
+
+def gradient(volume, points: torch.Tensor, *, filter: str = "trilinear",
+             estimator: str = "central") -> torch.Tensor:
+    """Gradient at world points ``(..., 3)`` -> ``(..., 3)`` in world units.
+
+    ``estimator="central"`` reconstructs the grid's central differences with ``filter``;
+    ``"filter"`` differentiates the reconstruction filter itself (exact derivative of the field the
+    filter reconstructs; nearest gives zero); for the prefiltered B-splines: the B-spline's
+    derivative weights over the same coefficients.
+    """
+    check_filter(filter)
+    if estimator not in GRADIENTS:
+        raise ValueError(f"gradient must be one of {', '.join(GRADIENTS)}; got {estimator!r}")
+    idx = volume.world_to_index(points).to(volume.data.dtype)
+    coeffs = filter in PREFILTERED
+    if estimator == "central":
+        g = sample_index(central_gradient_source(volume, filter), idx, filter=filter, coefficients=coeffs)
+        return g.movedim(0, -1)
+    s = _spacing(volume, volume.data.dtype, volume.data.device)
+    src = source_for(volume, filter)
+    parts = [sample_index(src, idx, filter=filter, derivative=tuple(int(a == b) for b in range(3)),
+                          coefficients=coeffs) for a in range(3)]
+    return torch.stack(parts, -1) / s
+
+
+def hessian(volume, points: torch.Tensor, *, filter: str = "cubic_bspline") -> torch.Tensor:
+    """Hessian at world points ``(..., 3)`` -> ``(..., 3, 3)`` in world units.
+
+    Cubic filters (the prefiltered B-splines over their coefficients) differentiate the kernel twice
+    (smooth, exact for the reconstructed field); trilinear and nearest interpolate the grid's
+    central-difference Hessian instead (their own second derivative is zero almost everywhere).
+    """
+    check_filter(filter)
+    idx = volume.world_to_index(points).to(volume.data.dtype)
+    if filter in ("trilinear", "nearest"):
+        h = grid_hessian(volume)
+        vals = sample_index(h.reshape(9, *h.shape[2:]), idx, filter=filter)
+        return vals.movedim(0, -1).reshape(*idx.shape[:-1], 3, 3)
+    s = _spacing(volume, volume.data.dtype, volume.data.device)
+    src = source_for(volume, filter)
+    out = torch.empty(*idx.shape[:-1], 3, 3, dtype=volume.data.dtype, device=volume.data.device)
+    for a in range(3):
+        for b in range(a, 3):
+            order = [0, 0, 0]
+            order[a] += 1
+            order[b] += 1
+            v = sample_index(src, idx, filter=filter, derivative=tuple(order),
+                             coefficients=filter in PREFILTERED) / (s[a] * s[b])
+            out[..., a, b] = v
+            out[..., b, a] = v
+    return out
+
+
+def curvatures_from_derivatives(grad: torch.Tensor, hess: torch.Tensor,
+                                eps: float = 1e-12) -> tuple[torch.Tensor, torch.Tensor]:
+    """Principal curvatures from gradient ``(..., 3)`` and Hessian ``(..., 3, 3)`` (Kindlmann 2003).
+
+    ``n = -∇f/|∇f|``, ``P = I - n nᵀ``, ``G = -P H P / |∇f|``; the two tangent eigenvalues follow
+    from ``T = trace(G)`` and ``F = |G|_F``: ``κ = (T ± sqrt(2F² - T²)) / 2``. Where the value
+    decreases outward a sphere of radius r gets κ1 = κ2 = +1/r. Zero gradient gives zero curvature.
+    """
+    gm = torch.linalg.vector_norm(grad, dim=-1)
+    safe = torch.where(gm > eps, gm, torch.ones_like(gm))
+    n = -grad / safe[..., None]
+    eye = torch.eye(3, dtype=grad.dtype, device=grad.device)
+    p = eye - n[..., :, None] * n[..., None, :]
+    g = -(p @ hess @ p) / safe[..., None, None]
+    t = g.diagonal(dim1=-2, dim2=-1).sum(-1)
+    f2 = (g * g).sum((-2, -1))
+    root = (2 * f2 - t * t).clamp_min(0).sqrt()
+    k1, k2 = (t + root) / 2, (t - root) / 2
+    zero = gm <= eps
+    return torch.where(zero, torch.zeros_like(k1), k1), torch.where(zero, torch.zeros_like(k2), k2)
+
+
+def principal_curvatures(volume, points: torch.Tensor, filter: str = "cubic_bspline",
+                         ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Principal curvatures ``(k1, k2)``, each ``(...)``, of the iso-surface through world points
+    ``(..., 3)``; κ1 ≥ κ2. Mean curvature is ``(k1 + k2) / 2``, Gaussian ``k1 * k2``."""
+    points = torch.as_tensor(points, dtype=volume.data.dtype)
+    est = "filter" if filter in CUBIC else "central"
+    g = gradient(volume, points, filter=filter, estimator=est)
+    h = hessian(volume, points, filter=filter)
+    return curvatures_from_derivatives(g, h)

@@ -1,0 +1,167 @@
+"""Tricubic B-spline evaluation as 8 trilinear fetches (Sigg & Hadwiger, GPU Gems 2, ch. 20).
+
+Along one axis at fractional offset ``t`` the cubic B-spline weights ``w0..w3`` of the taps
+``b-1 .. b+2`` are all positive, so each pair collapses into one linear interpolation:
+``w0 c[b-1] + w1 c[b] = g0 · lerp(c, b - 1 + w1/g0)`` with ``g0 = w0 + w1`` (and ``g1 = w2 + w3``
+at ``b + 1 + w3/g1``). The tensor product of the two per-axis fetches gives 8 trilinear fetches
+instead of 64 taps, which ``F.grid_sample`` does in one call. The first-derivative weights keep a
+sign per pair (``w0', w1' <= 0 <= w2', w3'``, ``g0' = -g1'``), so the same pairing holds. The
+second-derivative weights ``(1-t, 3t-2, 1-3t, t)`` change sign inside a pair; they are the tent
+over second differences, ``w'' · c = lerp(c, b-1+t) - 2 lerp(c, b+t) + lerp(c, b+1+t)``: three
+fetches along that axis (12 for a pure second derivative, 8 for a mixed one).
+
+The stack is padded once by one sample per side (mirrored for the prefiltered filters, repeated
+for the plain B-spline over raw data: the boundaries of :func:`~.sampling.sample_index`), and
+coordinates are clamped to the grid, so the fetches never leave the padded volume and the result
+equals the 64-tap gather (its exact twin) up to float rounding.
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+from .kernels import BSPLINE_FAMILY, bspline_weights, boundary_of, check_source, mirror_index
+
+# per-axis fetch plans for derivative orders 0, 1, 2: (positions, weights) in padded index units
+_SECOND_OFFSETS = (0.0, 1.0, 2.0)
+_SECOND_WEIGHTS = (1.0, -2.0, 1.0)
+
+
+def pad_stack(stack: torch.Tensor, boundary: str) -> torch.Tensor:
+    """``(C, D, H, W)`` -> ``(C, D+2, H+2, W+2)``: one sample more per side, mirrored
+    (``c[-1] = c[1]``) or repeated (``c[-1] = c[0]``)."""
+    out = stack
+    for axis in (1, 2, 3):
+        n = stack.shape[axis]
+        i = torch.arange(-1, n + 1, device=stack.device)
+        i = mirror_index(i, n) if boundary == "mirror" else i.clamp(0, n - 1)
+        out = out.index_select(axis, i)
+    return out.contiguous()
+
+
+def _axis_plan(x: torch.Tensor, n: int, order: int):
+    """Fetch positions and weights ``(k, N)`` along one axis for index coordinates ``x (N,)``.
+
+    Positions are in the padded volume's index units (original index + 1)."""
+    x = x.clamp(0, n - 1)
+    base = x.floor().clamp(0, max(n - 2, 0))
+    t = x - base
+    if order == 2:
+        pos = torch.stack([base + t + o for o in _SECOND_OFFSETS], 0)
+        wgt = torch.stack([torch.full_like(t, v) for v in _SECOND_WEIGHTS], 0)
+        return pos, wgt
+    w = bspline_weights(t, order)
+    g0 = w[:, 0] + w[:, 1]
+    g1 = w[:, 2] + w[:, 3]
+    # g0, g1 never vanish for orders 0 and 1 (|g| >= 1/6 resp. 1/2): the ratios are in [0, 1]
+    pos = torch.stack([base + w[:, 1] / g0, base + 2 + w[:, 3] / g1], 0)
+    return pos, torch.stack([g0, g1], 0)
+
+
+class BSplineSampler:
+    """The cubic B-spline of a ``(C, D, H, W)`` stack, by 8 trilinear fetches per value.
+
+    Same coordinate conventions as :class:`~.sampling.GridSampler` (``grid_sample``'s normalized
+    coordinates for ``align_corners=True`` over the unpadded stack: :attr:`scale`, :attr:`shift`,
+    :meth:`to_index`), so a caller swaps one for the other.
+
+    Args:
+        stack: ``(C, D, H, W)`` or ``(D, H, W)``: raw data for ``"cubic_bspline"``, the coefficients
+            of :func:`~.prefilter.source_for` for the prefiltered filters.
+        filter: one of ``"cubic_bspline"``, ``"cubic_bspline_interp"``, ``"cubic_bspline_quasi"``.
+        coefficients: the stack holds prefiltered coefficients (required for the prefiltered names).
+    """
+
+    def __init__(self, stack: torch.Tensor, *, filter: str = "cubic_bspline", coefficients: bool = False):
+        check_source(filter, coefficients)
+        if filter not in BSPLINE_FAMILY:
+            raise ValueError(f"BSplineSampler filter must be one of {', '.join(BSPLINE_FAMILY)}; got {filter!r}")
+        if stack.dim() == 3:
+            stack = stack[None]
+        self.channels, d, h, w = stack.shape
+        self.filter = filter
+        self.sizes = (w, h, d)
+        self.stack = stack
+        self.padded = pad_stack(stack, boundary_of(filter))[None]  # (1, C, D+2, H+2, W+2)
+        self.scale = torch.tensor([2.0 / (n - 1) if n > 1 else 0.0 for n in self.sizes],
+                                  dtype=stack.dtype, device=stack.device)
+        self.shift = (self.scale > 0).to(stack.dtype)
+        # padded index -> normalized coordinates of the padded volume (align_corners=True)
+        self._pad_scale = torch.tensor([2.0 / (n + 1) for n in self.sizes], dtype=stack.dtype, device=stack.device)
+
+    def to_index(self, grid: torch.Tensor) -> torch.Tensor:
+        """This sampler's coordinates ``(..., 3)`` back to index coordinates."""
+        safe = torch.where(self.scale > 0, self.scale, torch.ones_like(self.scale))
+        return (grid + self.shift) / safe
+
+    # -- the core: any set of derivatives in one grid_sample call --------------------------------
+    def derivatives_index(self, index: torch.Tensor, orders) -> torch.Tensor:
+        """Derivatives at index coordinates ``index (..., 3)`` (x, y, z) -> ``(len(orders), C, ...)``.
+
+        ``orders``: a sequence of ``(ox, oy, oz)`` derivative orders (each 0..2, in index units);
+        ``(0, 0, 0)`` is the value. All fetches go through one ``grid_sample`` call."""
+        shape = index.shape[:-1]
+        p = index.reshape(-1, 3).to(self.stack.dtype)
+        n_pts = p.shape[0]
+        plans = {}
+        grids, wts, counts = [], [], []
+        for o in orders:
+            if len(o) != 3 or any(int(v) not in (0, 1, 2) for v in o):
+                raise ValueError(f"derivative orders must be triples of 0, 1 or 2; got {o!r}")
+            axes = []
+            for a in range(3):
+                key = (a, int(o[a]))
+                if key not in plans:
+                    plans[key] = _axis_plan(p[:, a], self.sizes[a], int(o[a]))
+                axes.append(plans[key])
+            (px, wx), (py, wy), (pz, wz) = axes
+            kx, ky, kz = px.shape[0], py.shape[0], pz.shape[0]
+            # fetch-major layout (kz, ky, kx, N): consecutive points stay neighbours in memory
+            g = torch.stack(torch.broadcast_tensors(px[None, None], py[None, :, None], pz[:, None, None]), -1)
+            grids.append(g.reshape(-1, 3))
+            wts.append((wz[:, None, None] * wy[None, :, None] * wx[None, None]).reshape(-1, n_pts))
+            counts.append(kx * ky * kz)
+        grid = torch.cat(grids, 0) * self._pad_scale - 1  # (M, 3)
+        vals = self._fetch(grid)                           # (C, M)
+        out, start = [], 0
+        for k, w in zip(counts, wts):
+            v = vals[:, start * n_pts:(start + k) * n_pts].reshape(self.channels, k, n_pts)
+            out.append((v * w[None]).sum(1))
+            start += k
+        return torch.stack(out, 0).reshape(len(orders), self.channels, *shape)
+
+    def _fetch(self, grid: torch.Tensor) -> torch.Tensor:
+        """Trilinear fetches of the padded stack at normalized points ``(M, 3)`` -> ``(C, M)``.
+
+        A batch of two keeps both cores busy (``grid_sample`` threads over the batch only)."""
+        m = grid.shape[0]
+        batch = 2 if (m % 2 == 0 and m > 1 and torch.get_num_threads() > 1) else 1
+        src = self.padded.expand(batch, *self.padded.shape[1:])
+        out = F.grid_sample(src, grid.reshape(batch, m // batch, 1, 1, 3), mode="bilinear",
+                            padding_mode="border", align_corners=True)      # (batch, C, m/b, 1, 1)
+        return out.reshape(batch, self.channels, m // batch).transpose(0, 1).reshape(self.channels, m)
+
+    # -- the sampler interface -------------------------------------------------------------------
+    def __call__(self, grid: torch.Tensor) -> torch.Tensor:
+        """Normalized coordinates ``(R, S, 3)`` -> values ``(C, R, S)``."""
+        return self.derivatives_index(self.to_index(grid), [(0, 0, 0)])[0]
+
+    def sample_planes(self, planes: torch.Tensor) -> torch.Tensor:
+        """Coordinates as planes ``(3, R, S)`` -> ``(C, R, S)``."""
+        return self(planes.movedim(0, -1))
+
+    def value_and_gradient(self, grid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Normalized coordinates ``(..., 3)`` -> values ``(C, ...)`` and the gradient ``(3, C, ...)``
+        (d/dx, d/dy, d/dz in index units: divide by the spacing for world units); 32 fetches."""
+        out = self.derivatives_index(self.to_index(grid), [(0, 0, 0), (1, 0, 0), (0, 1, 0), (0, 0, 1)])
+        return out[0], out[1:]
+
+    def gradient(self, grid: torch.Tensor) -> torch.Tensor:
+        """Normalized coordinates ``(..., 3)`` -> gradient ``(3, C, ...)`` in index units; 24 fetches."""
+        return self.derivatives_index(self.to_index(grid), [(1, 0, 0), (0, 1, 0), (0, 0, 1)])
+
+    def hessian(self, grid: torch.Tensor) -> torch.Tensor:
+        """Normalized coordinates ``(..., 3)`` -> the six Hessian entries ``(6, C, ...)`` in index
+        units, ordered xx, xy, xz, yy, yz, zz; 60 fetches."""
+        orders = [(2, 0, 0), (1, 1, 0), (1, 0, 1), (0, 2, 0), (0, 1, 1), (0, 0, 2)]
+        return self.derivatives_index(self.to_index(grid), orders)

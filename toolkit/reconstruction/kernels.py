@@ -1,0 +1,91 @@
+"""The filters' names and their 1-D kernel weights (value, first and second derivative).
+
+Boundaries: taps outside the grid read the edge sample (``clamp``) for the filters over raw data,
+and the mirrored sample (``mirror``: ``c[-1] = c[1]``, ``c[n] = c[n-2]``) for the prefiltered
+B-splines, whose coefficients were computed for a mirror-extended signal.
+"""
+from __future__ import annotations
+
+import torch
+
+FILTERS = ("nearest", "trilinear", "cubic_bspline", "catmull_rom", "cubic_bspline_interp", "cubic_bspline_quasi")
+# the prefiltered filters: name -> coefficient kind (see :mod:`.prefilter`); they evaluate the cubic
+# B-spline over coefficients, never over the raw samples
+PREFILTERED = {"cubic_bspline_interp": "interp", "cubic_bspline_quasi": "quasi"}
+# the filters whose value is a cubic B-spline of a stack (raw data or coefficients)
+BSPLINE_FAMILY = ("cubic_bspline",) + tuple(PREFILTERED)
+CUBIC = ("catmull_rom",) + BSPLINE_FAMILY
+GRADIENTS = ("central", "filter")
+
+
+def check_filter(name: str) -> str:
+    if name not in FILTERS:
+        raise ValueError(f"filter must be one of {', '.join(FILTERS)}; got {name!r}")
+    return name
+
+
+def is_prefiltered(name: str) -> bool:
+    """Whether ``filter`` samples prefiltered B-spline coefficients (not the raw data)."""
+    return check_filter(name) in PREFILTERED
+
+
+def boundary_of(name: str) -> str:
+    """How taps beyond the grid are read for ``filter``: ``"mirror"`` or ``"clamp"``."""
+    return "mirror" if check_filter(name) in PREFILTERED else "clamp"
+
+
+def check_source(name: str, coefficients: bool) -> str:
+    """Refuse raw data with a prefiltered filter (the usual mistake: it would render the blurred,
+    non-interpolating B-spline under the interpolating filter's name)."""
+    check_filter(name)
+    if name in PREFILTERED and not coefficients:
+        raise ValueError(f"filter {name!r} samples B-spline coefficients, not the raw data: stack "
+                         f"toolkit.reconstruction.source_for(volume, {name!r}) and pass coefficients=True")
+    return name
+
+
+def bspline_weights(t: torch.Tensor, order: int) -> torch.Tensor:
+    """Cubic B-spline tap weights at fractional offsets ``t (N,)`` -> ``(N, 4)`` for the taps at
+    ``floor - 1 .. floor + 2``; ``order`` 0, 1 or 2 is the derivative."""
+    t2 = t * t
+    if order == 0:
+        s = 1 - t
+        w = (s * s * s / 6, (3 * t2 * t - 6 * t2 + 4) / 6, (-3 * t2 * t + 3 * t2 + 3 * t + 1) / 6, t2 * t / 6)
+    elif order == 1:
+        s = 1 - t
+        w = (-s * s / 2, 1.5 * t2 - 2 * t, -1.5 * t2 + t + 0.5, t2 / 2)
+    elif order == 2:
+        w = (1 - t, 3 * t - 2, 1 - 3 * t, t)
+    else:
+        raise ValueError(f"derivative order must be 0, 1 or 2; got {order}")
+    return torch.stack(w, dim=-1)
+
+
+def weights(t: torch.Tensor, kind: str, order: int) -> torch.Tensor:
+    """Weights of the taps for fractional offsets ``t (N,)`` -> ``(N, taps)``, the ``order``-th
+    derivative of the kernel (0, 1 or 2). Cubic taps sit at floor-1 .. floor+2, linear at floor,
+    floor+1."""
+    if kind in BSPLINE_FAMILY:
+        return bspline_weights(t, order)
+    t2, t3 = t * t, t * t * t
+    one = torch.ones_like(t)
+    zero = torch.zeros_like(t)
+    if kind == "trilinear":
+        w = [(1 - t, t), (-one, one), (zero, zero)][order]
+    elif kind == "catmull_rom":
+        w = [((-t3 + 2 * t2 - t) / 2, (3 * t3 - 5 * t2 + 2) / 2, (-3 * t3 + 4 * t2 + t) / 2, (t3 - t2) / 2),
+             ((-3 * t2 + 4 * t - 1) / 2, (9 * t2 - 10 * t) / 2, (-9 * t2 + 8 * t + 1) / 2, (3 * t2 - 2 * t) / 2),
+             (2 - 3 * t, 9 * t - 5, 4 - 9 * t, 3 * t - 1)][order]
+    else:
+        raise ValueError(kind)
+    return torch.stack(w, dim=-1)
+
+
+def mirror_index(i: torch.Tensor, n: int) -> torch.Tensor:
+    """Integer indices ``i`` folded into ``0 .. n-1`` by mirroring about the end samples (whole-sample
+    symmetry, period ``2n - 2``: ``-1 -> 1``, ``n -> n - 2``), as ``scipy.ndimage``'s ``"mirror"``."""
+    if n == 1:
+        return torch.zeros_like(i)
+    period = 2 * n - 2
+    m = torch.remainder(i, period)
+    return torch.where(m >= n, period - m, m)

@@ -1,0 +1,135 @@
+"""Prefilters that turn samples into cubic B-spline coefficients, and their cache on the volume.
+
+The cubic B-spline ``β3`` sampled at the integers is ``[1/6, 2/3, 1/6]``: reconstructing
+``Σ_k c_k β3(x - k)`` straight from the samples (``c = f``, the plain ``"cubic_bspline"`` filter)
+blurs. Two prefilters fix that:
+
+- ``"interp"`` (the ``"cubic_bspline_interp"`` filter): the exact inverse of ``[1/6, 2/3, 1/6]``,
+  so the spline interpolates the samples. Along each axis it is the recursive causal / anti-causal
+  pair with the pole ``z1 = sqrt(3) - 2`` and gain 6 (Unser, Aldroubi & Eden, "B-spline signal
+  processing: part II", IEEE TSP 41(2), 1993; Thévenaz, Blu & Unser, "Interpolation revisited",
+  IEEE TMI 19(7), 2000), with mirror boundaries (whole-sample symmetry, as
+  ``scipy.ndimage.spline_filter(order=3, mode="mirror")``). The causal filter's initial value is
+  the mirror-extended geometric sum ``Σ_k z1^k f_k``: exact (one period of the mirror extension,
+  divided by ``1 - z1^(2n-2)``) when the axis is shorter than the horizon ``K`` at which
+  ``|z1|^K`` falls below the dtype's machine epsilon, otherwise truncated after ``K`` terms
+  (``K = 28`` in float64, ``13`` in float32; the dropped tail is below ``eps · max|f|``).
+- ``"quasi"`` (the ``"cubic_bspline_quasi"`` filter): the 3-tap FIR ``[-1/6, 4/3, -1/6]`` per axis,
+  which inverts ``[1/6, 2/3, 1/6]`` up to ``O(ω⁴)``. The spline then has approximation order 4
+  (it reproduces cubic polynomials exactly), without interpolating: the quasi-interpolation of
+  Condat, Blu & Unser, "Beyond interpolation: optimal reconstruction by quasi-interpolation",
+  ICIP 2005, and the "prefiltered B-spline" evaluated by Csébfalvi, "An evaluation of prefiltered
+  reconstruction schemes for volume rendering", IEEE TVCG 14(2), 2008. Mirror boundaries: the
+  cubic reproduction holds where neither the prefilter nor the spline's taps cross a face, i.e.
+  at least 2 samples inside.
+
+Both act on ``(D, H, W)`` or ``(C, D, H, W)`` tensors in their dtype and device.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+
+from .kernels import PREFILTERED
+
+POLE = math.sqrt(3.0) - 2.0
+KINDS = ("interp", "quasi")
+
+
+def _causal_init_weights(n: int, z: float, dtype, device) -> torch.Tensor:
+    """Weights ``(K,)`` with ``c+[0] = Σ_k w_k f_k`` over the first ``K <= n`` samples (see the module
+    docstring: exact for short axes, truncated at the dtype's epsilon for long ones)."""
+    eps = torch.finfo(dtype).eps
+    horizon = int(math.ceil(math.log(eps) / math.log(abs(z))))
+    k = torch.arange(n, dtype=torch.float64)
+    if horizon < n:
+        return (z ** k[:horizon]).to(dtype=dtype, device=device)
+    w = z ** k + z ** (2 * n - 2 - k)
+    w[0] = 1.0
+    w[-1] = z ** (n - 1)
+    return (w / (1 - z ** (2 * n - 2))).to(dtype=dtype, device=device)
+
+
+def _interp_along(x: torch.Tensor, axis: int) -> torch.Tensor:
+    """The interpolating cubic prefilter along ``axis`` of ``x`` (a new tensor)."""
+    n = x.shape[axis]
+    if n == 1:
+        return x.clone()  # a constant along the axis: its own coefficients
+    z = POLE
+    # filter along the leading axis of a contiguous copy: each step is one whole-plane op
+    c = x.movedim(axis, 0).contiguous()
+    w = _causal_init_weights(n, z, c.dtype, c.device)
+    c0 = torch.tensordot(w, c[:w.shape[0]], dims=1)
+    c[0] = c0
+    for k in range(1, n):       # causal: c+[k] = f[k] + z c+[k-1]
+        c[k].add_(c[k - 1], alpha=z)
+    # anti-causal start for mirror boundaries, then c-[k] = z (c-[k+1] - c+[k])
+    c[n - 1] = (z / (z * z - 1)) * (c[n - 1] + z * c[n - 2])
+    for k in range(n - 2, -1, -1):
+        torch.sub(c[k + 1], c[k], out=c[k]).mul_(z)
+    c.mul_(6.0)  # the gain (1 - z)(1 - 1/z)
+    return c.movedim(0, axis)
+
+
+def _quasi_along(x: torch.Tensor, axis: int) -> torch.Tensor:
+    """The 3-tap quasi-interpolation prefilter ``[-1/6, 4/3, -1/6]`` along ``axis`` (mirror ends)."""
+    n = x.shape[axis]
+    if n == 1:
+        return x.clone()
+    idx = torch.arange(n, device=x.device)
+    left = torch.where(idx == 0, 1, idx - 1)
+    right = torch.where(idx == n - 1, n - 2, idx + 1)
+    nb = x.index_select(axis, left) + x.index_select(axis, right)
+    return x * (4.0 / 3.0) - nb * (1.0 / 6.0)
+
+
+def prefilter(data: torch.Tensor, kind: str = "interp") -> torch.Tensor:
+    """Cubic B-spline coefficients of ``data``.
+
+    Args:
+        data: ``(D, H, W)`` or ``(C, D, H, W)`` floating-point tensor (channels filtered apart).
+        kind: ``"interp"`` (interpolating, recursive) or ``"quasi"`` (3-tap, approximation order 4).
+    Returns:
+        the coefficients, same shape, dtype and device as ``data``.
+    """
+    if kind not in KINDS:
+        raise ValueError(f"kind must be one of {', '.join(KINDS)}; got {kind!r}")
+    if data.dim() not in (3, 4) or not data.is_floating_point():
+        raise ValueError(f"data must be a floating-point (D, H, W) or (C, D, H, W) tensor, got "
+                         f"{tuple(data.shape)} {data.dtype}")
+    along = _interp_along if kind == "interp" else _quasi_along
+    c = data
+    for axis in (-1, -2, -3):
+        c = along(c, axis)
+    return c.contiguous()
+
+
+def _kind(kind_or_filter: str) -> str:
+    kind = PREFILTERED.get(kind_or_filter, kind_or_filter)
+    if kind not in KINDS:
+        raise ValueError(f"kind must be one of {', '.join(KINDS)} (or a prefiltered filter name "
+                         f"{', '.join(PREFILTERED)}); got {kind_or_filter!r}")
+    return kind
+
+
+def bspline_coefficients(volume, kind: str = "interp") -> torch.Tensor:
+    """The volume's cached B-spline coefficients ``(D, H, W)`` (its dtype and device).
+
+    ``kind``: ``"interp"`` / ``"quasi"`` or the filter names ``"cubic_bspline_interp"`` /
+    ``"cubic_bspline_quasi"``. Built once under the cache key ``("bspline_coefficients", kind)``
+    (its build time lands in ``volume.build_seconds`` there) and rebuilt after in-place edits.
+    """
+    kind = _kind(kind)
+    return volume.cached(("bspline_coefficients", kind), lambda: prefilter(volume.data, kind))
+
+
+def source_for(volume, filter: str) -> torch.Tensor:
+    """The ``(D, H, W)`` tensor a method stacks (and samples with ``filter``): the raw data for the
+    filters over samples, the cached coefficients for the prefiltered B-splines (sample it with
+    ``coefficients=True``)."""
+    from .kernels import check_filter
+    check_filter(filter)
+    if filter in PREFILTERED:
+        return bspline_coefficients(volume, filter)
+    return volume.data
