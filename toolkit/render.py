@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import dataclasses
+import math
+import re
 import time
 
 import torch
@@ -10,14 +12,104 @@ from . import methods as _methods
 from .scene import RenderResult, RenderStats, Scene
 
 
+def _type_names(annotation) -> set[str]:
+    """``"float | None"`` -> ``{"float", "None"}`` (dataclass field types are strings here)."""
+    text = annotation if isinstance(annotation, str) else getattr(annotation, "__name__", str(annotation))
+    text = re.sub(r"^Optional\[(.*)\]$", r"\1 | None", text.strip())
+    return {t.strip() for t in text.split("|")}
+
+
+def _coerce(method: str, name: str, value, annotation):
+    """``value`` converted to the option's declared type where that is unambiguous (a number written
+    as a string, an integral float for an int), or a ValueError naming the option. Range checks stay
+    with the method's options class."""
+    kinds = _type_names(annotation)
+    what = f"option {name!r} of method {method!r}"
+    if value is None:
+        if "None" in kinds:
+            return None
+        raise ValueError(f"{what} must be {' or '.join(sorted(kinds))}, not None")
+    if "bool" in kinds and not kinds & {"int", "float"}:
+        if isinstance(value, str) and value.strip().lower() in ("true", "false", "1", "0", "yes", "no"):
+            return value.strip().lower() in ("true", "1", "yes")
+        if not isinstance(value, bool):
+            raise ValueError(f"{what} must be True or False, got {value!r}")
+        return value
+    numeric = kinds & {"int", "float"}
+    if numeric and not (isinstance(value, str) and "str" in kinds):
+        if isinstance(value, bool):
+            raise ValueError(f"{what} must be a number, got {value!r}")
+        if isinstance(value, str):
+            try:
+                value = float(value.strip())
+            except ValueError:
+                raise ValueError(f"{what} must be a number, got {value!r}") from None
+        if not isinstance(value, (int, float)):
+            raise ValueError(f"{what} must be a number, got {type(value).__name__} {value!r}")
+        if "float" in numeric:
+            return float(value)
+        if isinstance(value, float):
+            if not math.isfinite(value) or value != int(value):
+                raise ValueError(f"{what} must be an integer, got {value!r}")
+            value = int(value)
+        return value
+    if "str" in kinds and not isinstance(value, str):
+        raise ValueError(f"{what} must be a string, got {type(value).__name__} {value!r}")
+    return value
+
+
 def make_options(spec, options: dict):
-    """The method's options dataclass from keyword arguments; unknown names raise ValueError."""
-    known = [f.name for f in dataclasses.fields(spec.options)]
-    unknown = sorted(set(options) - set(known))
+    """The method's options dataclass from keyword arguments; unknown names raise ValueError.
+
+    Values are first coerced to the field's declared type (``"0.5"`` -> 0.5 for a float, ``2.0`` -> 2
+    for an int), so a value that cannot be read as that type fails with a message naming the option
+    instead of a conversion error; the options class then checks ranges and choices.
+    """
+    fields = {f.name: f for f in dataclasses.fields(spec.options)}
+    unknown = sorted(set(options) - set(fields))
     if unknown:
         raise ValueError(f"unknown option {', '.join(map(repr, unknown))} for method {spec.name!r}; "
-                         f"supported options: {', '.join(known)}")
-    return spec.options(**options)
+                         f"supported options: {', '.join(fields)}")
+    coerced = {k: _coerce(spec.name, k, v, fields[k].type) for k, v in options.items()}
+    try:
+        return spec.options(**coerced)
+    except (TypeError, OverflowError) as exc:  # a check that met a type it did not expect
+        raise ValueError(f"bad option for method {spec.name!r} ({', '.join(f'{k}={v!r}' for k, v in coerced.items())}): "
+                         f"{exc}") from None
+
+
+def _docstring_entries(doc: str, names: list[str]) -> dict[str, str]:
+    """The ``name: description`` entries of an options docstring: an entry starts a line (or follows
+    a sentence's full stop) with one or more field names, ``a, b: ...``."""
+    lines = "\n".join(line.strip() for line in (doc or "").splitlines())
+    alt = "|".join(re.escape(n) for n in sorted(names, key=len, reverse=True))
+    heads = list(re.finditer(rf"(?:^|(?<=\n)|(?<=\. ))((?:{alt})(?:, (?:{alt}))*): ", lines))
+    out: dict[str, str] = {}
+    for i, m in enumerate(heads):
+        end = heads[i + 1].start() if i + 1 < len(heads) else len(lines)
+        for n in m.group(1).split(", "):
+            out.setdefault(n, " ".join(lines[m.end():end].split()))
+    return out
+
+
+def describe_options(spec) -> list[tuple[str, str, object, str]]:
+    """``[(name, type, default, description), ...]`` for a method's options, read from its options
+    dataclass: the fields' types and defaults, and the ``name: description`` entries of the class
+    docstring (or of a base class's, for options it inherits)."""
+    fields = dataclasses.fields(spec.options)
+    names = [f.name for f in fields]
+    docs: dict[str, str] = {}
+    for cls in spec.options.__mro__:
+        if "__doc__" in vars(cls) and cls is not object:
+            for k, v in _docstring_entries(vars(cls)["__doc__"], names).items():
+                docs.setdefault(k, v)
+    out = []
+    for f in fields:
+        default = f.default if f.default is not dataclasses.MISSING else (
+            f.default_factory() if f.default_factory is not dataclasses.MISSING else None)
+        out.append((f.name, f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type)),
+                    default, docs.get(f.name, "")))
+    return out
 
 
 def render(scene: Scene, method: str = "raycast", **options) -> RenderResult:

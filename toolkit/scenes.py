@@ -3,18 +3,24 @@
 ``names()`` lists them; ``load(name, size=..., width=..., height=..., **changes)`` builds the scene
 (``changes`` go to :meth:`Scene.replace`, e.g. ``compositing="mip"``). Analytic scenes live on the
 cube [-1, 1]³ sampled with ``size`` points per axis and carry the analytic ``field`` that the
-reference method samples exactly.
+reference method samples exactly. ``from_volume(volume_or_path, ...)`` builds a scene for your own
+volume with a transfer function chosen from its histogram; ``parse_tf(spec, volume)`` reads the
+``--tf`` specs of the command line (a colormap with an opacity ramp, or a JSON file of points).
 """
 from __future__ import annotations
 
 import functools
+import json
 import math
+import os
+import re
+from pathlib import Path
 from typing import Callable
 
 import torch
 
 from .camera import Camera
-from .compositing import TwoLevel
+from .compositing import MIP, Average, MinIP, TwoLevel, as_compositing
 from .scene import Scene
 from .shading import BlinnPhong
 from .transfer import (CurvatureTransferFunction, FuzzyTransferFunction, LabelTransferFunction,
@@ -36,6 +42,21 @@ def names(*, hard: bool | None = None) -> list[str]:
     return [n for n in _CATALOGUE if hard is None or n.startswith("hard_") == hard]
 
 
+def describe(name: str) -> str:
+    """One line about the scene ``name``: the first sentence of its builder's docstring."""
+    if name not in _CATALOGUE:
+        raise ValueError(f"unknown scene {name!r}; available scenes: {', '.join(names())}")
+    doc = " ".join((_CATALOGUE[name].__doc__ or "").split())
+    doc = re.sub(r":\w+:`([^`]*)`", r"\1", doc).replace("``", "")
+    first = re.split(r"(?<!\bal)\.\s+(?=[A-Z(])", doc, maxsplit=1)[0] if doc else ""
+    first = first.rstrip(".")
+    if len(first) > 100:  # keep the catalogue listing to one line a scene: the first clause
+        first = re.split(r":\s|;\s", first, maxsplit=1)[0]
+    if len(first) > 100:
+        first = first[:99].rsplit(" ", 1)[0] + "…"
+    return (first[:1].upper() + first[1:]) or name
+
+
 def load(name: str, *, size: int | None = None, width: int = 128, height: int | None = None,
          azimuth: float = 30.0, elevation: float = 20.0, fov: float | None = None, **changes) -> Scene:
     """Build the scene ``name``; ``size`` is the volume's samples per axis (scene default if None)."""
@@ -49,7 +70,207 @@ def load(name: str, *, size: int | None = None, width: int = 128, height: int | 
     camera = extra.pop("_camera", None) or Camera.orbit(volume, azimuth, elevation, width=width, height=height,
                                                          fov=fov)
     scene = Scene(volume=volume, transfer=transfer, camera=camera, name=name, **extra)
-    return scene.replace(**changes) if changes else scene
+    if not changes:
+        return scene
+    if "compositing" in changes and "transfer" not in changes:
+        op = as_compositing(changes["compositing"])
+        if op.name != scene.compositing.name and _is_profile(op) and isinstance(transfer, TransferFunction1D):
+            # the scene's TF holds opacities per unit distance for alpha compositing (often a few
+            # percent): as the final opacity of a ray's maximum it would leave the image nearly black
+            changes = dict(changes, transfer=profile_tf(transfer, volume, op))
+    return scene.replace(**changes)
+
+
+def _is_profile(op) -> bool:
+    return isinstance(op, (MIP, MinIP, Average))
+
+
+def profile_tf(transfer: TransferFunction1D, volume: Volume, compositing="mip", *,
+               samples: int = 32) -> TransferFunction1D:
+    """A TF for the ray-profile operators (mip / minip / average) from an alpha-compositing TF.
+
+    Those operators map one value per ray (its max, min or mean) through the TF as the pixel's final
+    opacity, so a TF made for alpha compositing (small opacities per unit distance) shows almost
+    nothing. This keeps ``transfer``'s colours and replaces its opacity by a linear ramp over the
+    volume's value range, 0 at the minimum and 1 at the maximum (reversed for minip, so the minimum
+    is what shows): the extreme value the operator finds is drawn at full strength.
+    """
+    lo, hi = volume.value_range
+    if not hi > lo:
+        hi = lo + 1.0
+    xs = torch.linspace(lo, hi, samples, dtype=torch.float64)
+    rgb = transfer.classify(xs)[:, :3].clamp(0, 1)
+    ramp = (xs - lo) / (hi - lo)
+    if isinstance(as_compositing(compositing), MinIP):
+        ramp = 1 - ramp
+    pts = torch.cat([xs[:, None], rgb, ramp[:, None]], 1)
+    return TransferFunction1D(pts.tolist(), opacity_unit_distance=transfer.opacity_unit_distance)
+
+
+# -- your own volume --------------------------------------------------------------------------------
+DEFAULT_COLORMAP = "viridis"
+
+
+def _as_volume(volume) -> Volume:
+    if isinstance(volume, Volume):
+        return volume
+    if isinstance(volume, (str, os.PathLike)):
+        from .io import load as load_volume
+
+        return load_volume(volume)
+    raise ValueError(f"volume must be a toolkit.Volume or a path to a volume file, got {type(volume).__name__}")
+
+
+def _default_alpha(volume: Volume) -> float:
+    """Opacity per unit distance for an auto TF: about ten fully weighted samples along the longest
+    axis make a ray opaque, whatever the volume's size (capped at 0.8 for tiny volumes)."""
+    return min(0.8, 10.0 / max(volume.shape))
+
+
+def histogram_ramp(volume: Volume) -> tuple[float, float]:
+    """``(lo, hi)``: the value range of the default opacity ramp of :func:`from_volume`.
+
+    The background is taken to be the values at the volume's minimum (air, zero padding: usually
+    the most common value); over the remaining voxels the ramp runs from their median to their
+    99.5th percentile, so the densest half of the structure shows and the outliers do not set the
+    scale. Falls back to the whole range when no such voxels exist (a constant volume).
+    """
+    data = volume.data.detach().reshape(-1)
+    if data.numel() > 2_000_000:  # a strided subset gives the same quantiles to well below a bin
+        data = data[:: data.numel() // 1_000_000]
+    data = data.to(torch.float64)
+    vmin, vmax = float(data.min()), float(data.max())
+    if not vmax > vmin:
+        return vmin, vmin + 1.0
+    fg = data[data > vmin + 1e-6 * (vmax - vmin)]
+    if fg.numel() < 2:
+        return vmin, vmax
+    lo, hi = (float(v) for v in torch.quantile(fg.cpu(), torch.tensor([0.5, 0.995], dtype=torch.float64)))
+    if not hi > lo:
+        lo, hi = vmin, vmax
+    return lo, hi
+
+
+def _ramp_tf(colormap: str, lo: float, hi: float, alpha: float) -> TransferFunction1D:
+    """Colours of ``colormap`` over [lo, hi]; opacity 0 up to ``lo``, rising linearly to ``alpha``
+    at ``hi`` and held there."""
+    return TransferFunction1D.from_colormap(colormap, [(lo, 0.0), (hi, alpha)], range=(lo, hi))
+
+
+def default_tf(volume: Volume, colormap: str = DEFAULT_COLORMAP) -> TransferFunction1D:
+    """The histogram-based default TF of :func:`from_volume` (see :func:`histogram_ramp`)."""
+    lo, hi = histogram_ramp(volume)
+    return _ramp_tf(colormap, lo, hi, _default_alpha(volume))
+
+
+_RAMP = re.compile(r"^\s*([0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)\s*-\s*([0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)\s*$")
+
+
+def parse_tf(spec: str, volume: Volume | None = None) -> TransferFunction1D:
+    """A 1-D transfer function from a ``--tf`` spec.
+
+    Forms:
+        ``"viridis"``: a matplotlib colormap with the default opacity ramp of :func:`default_tf`
+            (from ``volume``'s histogram; over [0, 1] without a volume).
+        ``"viridis:0.2-0.8"``: opacity 0 at 20 % of the volume's value range rising to the maximum
+            at 80 % (fractions in [0, 1], lo < hi), colours over the same span.
+        ``"magma:0.3-1.0:0.6"``: the same with the maximum opacity (0 < a <= 1; default about ten
+            samples' worth per longest axis, see :func:`from_volume`).
+        ``"tf.json"``: a path to a JSON file holding control points ``[[value, r, g, b, a], ...]``
+            (values in the volume's units, increasing; colour and opacity in [0, 1]), or an object
+            ``{"points": [...]}``.
+    Opacities are per unit distance (the smallest spacing) for alpha compositing.
+    Raises:
+        ValueError naming ``--tf`` for an unknown colormap, a malformed ramp or a bad file.
+    """
+    if not isinstance(spec, str) or not spec.strip():
+        raise ValueError(f"--tf must be a colormap name (e.g. 'viridis:0.2-0.8') or a JSON file, got {spec!r}")
+    spec = spec.strip()
+    if spec.lower().endswith(".json") or os.sep in spec or Path(spec).is_file():
+        return _tf_from_json(Path(spec).expanduser())
+    name, *rest = spec.split(":")
+    import matplotlib
+
+    if name not in matplotlib.colormaps:
+        raise ValueError(f"--tf {spec!r}: unknown colormap {name!r} (any matplotlib colormap, e.g. viridis, "
+                         f"magma, inferno, bone; or a .json file of [value, r, g, b, a] points)")
+    if len(rest) > 2:
+        raise ValueError(f"--tf {spec!r}: expected NAME[:LO-HI[:ALPHA]], e.g. 'magma:0.3-1.0:0.6'")
+    if volume is not None:
+        vmin, vmax = volume.value_range
+    else:
+        vmin, vmax = 0.0, 1.0
+    if not vmax > vmin:
+        vmax = vmin + 1.0
+    alpha = _default_alpha(volume) if volume is not None else 0.5
+    if len(rest) == 2:
+        try:
+            alpha = float(rest[1])
+        except ValueError:
+            raise ValueError(f"--tf {spec!r}: the maximum opacity must be a number in (0, 1], got {rest[1]!r}") from None
+        if not 0 < alpha <= 1:
+            raise ValueError(f"--tf {spec!r}: the maximum opacity must lie in (0, 1], got {alpha}")
+    if rest:
+        m = _RAMP.match(rest[0])
+        if m is None:
+            raise ValueError(f"--tf {spec!r}: the ramp must be LO-HI fractions of the value range, e.g. 0.2-0.8; "
+                             f"got {rest[0]!r}")
+        f_lo, f_hi = float(m.group(1)), float(m.group(2))
+        if not (0 <= f_lo < f_hi <= 1):
+            raise ValueError(f"--tf {spec!r}: the ramp needs 0 <= LO < HI <= 1, got {f_lo}-{f_hi}")
+        lo, hi = vmin + f_lo * (vmax - vmin), vmin + f_hi * (vmax - vmin)
+    elif volume is not None:
+        lo, hi = histogram_ramp(volume)
+    else:
+        lo, hi = vmin, vmax
+    return _ramp_tf(name, lo, hi, alpha)
+
+
+def _tf_from_json(path: Path) -> TransferFunction1D:
+    if not path.is_file():
+        raise ValueError(f"--tf: no such file {str(path)!r} (give a colormap name or a JSON file of points)")
+    try:
+        points = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"--tf {str(path)!r}: not a readable JSON file ({exc})".replace("\n", " ")) from None
+    if isinstance(points, dict):
+        points = points.get("points")
+    if not isinstance(points, list) or not points or not all(
+            isinstance(p, list) and len(p) == 5 and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                        for v in p) for p in points):
+        raise ValueError(f"--tf {str(path)!r}: expected a JSON list of [value, r, g, b, a] points")
+    try:
+        return TransferFunction1D(points)
+    except ValueError as exc:
+        raise ValueError(f"--tf {str(path)!r}: {exc}") from None
+
+
+def from_volume(volume, *, transfer=None, width: int = 256, height: int | None = None, azimuth: float = 30.0,
+                elevation: float = 20.0, fov: float | None = None, compositing="alpha", shading=None,
+                background=(0.0, 0.0, 0.0)) -> Scene:
+    """A scene for your own volume: a :class:`Volume`, or a path read by :func:`toolkit.io.load`.
+
+    ``transfer``: a transfer function, a ``--tf`` spec string (:func:`parse_tf`), or None for the
+    histogram default (:func:`default_tf`): the ``viridis`` colours over an opacity ramp from the
+    median to the 99.5th percentile of the non-background values (the background: the voxels at the
+    volume's minimum), with a maximum opacity of ``min(0.8, 10 / longest axis)`` per unit distance,
+    so that a ray through the whole volume is just about opaque. For the profile operators (mip,
+    minip, average) the default is a ramp over the whole value range reaching full opacity at the
+    maximum (:func:`profile_tf`). The camera orbits the volume (:meth:`Camera.orbit`);
+    ``height`` defaults to ``width``.
+    """
+    vol = _as_volume(volume)
+    op = as_compositing(compositing)
+    if transfer is None:
+        transfer = default_tf(vol)
+        if _is_profile(op):
+            transfer = profile_tf(transfer, vol, op)
+    elif isinstance(transfer, str):
+        transfer = parse_tf(transfer, vol)
+    height = width if height is None else height
+    camera = Camera.orbit(vol, azimuth, elevation, width=width, height=height, fov=fov)
+    return Scene(volume=vol, transfer=transfer, camera=camera, compositing=op, shading=shading,
+                 background=background, name=vol.name)
 
 
 def cube_volume(field: Callable[[torch.Tensor], torch.Tensor], size: int, name: str,
@@ -120,6 +341,7 @@ def torus_field(points: torch.Tensor, radius: float = TORUS_RADIUS, sigma: float
 # -- the scenes -------------------------------------------------------------------------------------
 @register("marschner_lobb")
 def _marschner_lobb(size):
+    """The Marschner–Lobb test function (41³), a thin shaded layer at 0.5: aliasing shows as broken rings."""
     vol = cube_volume(marschner_lobb_field, size or 41, "marschner_lobb")
     tf = TransferFunction1D([(0.0, 0.2, 0.3, 0.9, 0.0), (0.4, 0.2, 0.5, 0.9, 0.0),
                              (0.5, 0.9, 0.8, 0.5, 0.5), (0.6, 0.9, 0.4, 0.2, 0.0),
@@ -129,6 +351,7 @@ def _marschner_lobb(size):
 
 @register("gaussian_blob")
 def _gaussian_blob(size):
+    """A Gaussian blob (64³) in an inferno ramp: closed-form X-ray and MIP oracles."""
     vol = cube_volume(gaussian_blob_field, size or 64, "gaussian_blob")
     tf = TransferFunction1D.from_colormap("inferno", [(0.0, 0.0), (0.1, 0.0), (1.0, 0.15)],
                                           range=(0.0, 1.0))
@@ -137,6 +360,7 @@ def _gaussian_blob(size):
 
 @register("sphere")
 def _sphere(size):
+    """A ball of constant density with a sharp edge (64³), faint white: Beer–Lambert chords."""
     vol = cube_volume(sphere_field, size or 64, "sphere")
     tf = TransferFunction1D([(0.0, 1.0, 1.0, 1.0, 0.0), (1.0, 0.9, 0.9, 0.8, 0.05)])
     return vol, tf, {}
@@ -144,6 +368,7 @@ def _sphere(size):
 
 @register("nested_shells")
 def _nested_shells(size):
+    """Two thin Gaussian shells (64³) in mostly empty space: skipping and thin features."""
     vol = cube_volume(nested_shells_field, size or 64, "nested_shells")
     tf = TransferFunction1D([(0.0, 0.0, 0.0, 0.0, 0.0), (0.45, 0.2, 0.4, 1.0, 0.0),
                              (0.7, 0.3, 0.9, 0.6, 0.25), (1.0, 1.0, 0.5, 0.2, 0.6)])
@@ -160,6 +385,7 @@ def small_blobs_field(points: torch.Tensor, sigma: float = 0.06) -> torch.Tensor
 
 @register("small_blobs")
 def _small_blobs(size):
+    """Four small Gaussian blobs in empty space (64³): a sparse scene for empty-space skipping."""
     vol = cube_volume(small_blobs_field, size or 64, "small_blobs")
     tf = TransferFunction1D([(0.0, 0.0, 0.0, 0.0, 0.0), (0.2, 0.9, 0.6, 0.2, 0.0),
                              (1.0, 1.0, 0.9, 0.6, 0.8)])
@@ -207,6 +433,8 @@ def _downsample(volume: Volume, size: int | None, *, labels: bool) -> Volume:
                   labels=small.to(torch.int64) if labels else None, name=volume.name)
 
 
+downsample = _downsample
+
 # Frog tissues (pyvista's bundled labels): 0 background; colours per tissue, skin kept faint
 FROG_TISSUES = {0: (0.0, 0.0, 0.0, 0.0), 1: (0.85, 0.65, 0.55, 0.01), 2: (0.95, 0.95, 0.85, 0.25), 3: (0.8, 0.2, 0.2, 0.3),
                 4: (0.9, 0.5, 0.3, 0.2), 5: (0.6, 0.3, 0.5, 0.3), 6: (0.3, 0.6, 0.3, 0.3),
@@ -240,6 +468,7 @@ def _frog_labels(size: int | None) -> Volume:
 
 @register("frog")
 def _frog(size):
+    """pyvista's frog tissue labels (128 on the longest axis) with a colour per tissue (label TF)."""
     vol = _frog_labels(size)
     tf = LabelTransferFunction(FROG_TISSUES, default=(0.8, 0.8, 0.8, 0.2))
     return vol, tf, {"background": (1.0, 1.0, 1.0)}
@@ -349,6 +578,7 @@ def _frog_styles(size):
 
 @register("mni_brain")
 def _mni_brain(size):
+    """The MNI152 T1 brain template (nilearn, 128 on the longest axis), shaded bone ramp."""
     from .io import load as load_volume, mni152_path
 
     path = mni152_path()
@@ -402,6 +632,7 @@ def _hard(name):
             if cam is not None:
                 extra = dict(extra, _camera=cam)
             return vol, tf, extra
+        build.__doc__ = fn.__doc__
         _CATALOGUE[name] = build
         return fn
     return deco
@@ -413,11 +644,13 @@ def _plain_tf(alpha: float, colour=(0.9, 0.7, 0.4)) -> TransferFunction1D:
 
 @_hard("hard_saturated")
 def _hard_saturated(size):
+    """a blob with opacity 1 everywhere (saturation after one sample)."""
     return _blob_volume(size or 24), _plain_tf(1.0), None, {}
 
 
 @_hard("hard_transparent")
 def _hard_transparent(size):
+    """a long slab with opacity 1e-6 (accumulating tiny contributions)."""
     n = size or 16
     vol = Volume(torch.ones(n * 16, n, n), spacing=(1.0, 1.0, 1.0), name="long_slab")  # long along z
     cam = Camera.look_at((n / 2 - 0.5, n / 2 - 0.5, -5.0), (n / 2 - 0.5, n / 2 - 0.5, 0.0), (0, 1, 0),
@@ -427,6 +660,7 @@ def _hard_transparent(size):
 
 @_hard("hard_underflow")
 def _hard_underflow(size):
+    """a long slab with opacity 1 - 1e-6 (transmittance underflow)."""
     n = size or 16
     vol = Volume(torch.ones(n * 16, n, n), name="long_slab")
     cam = Camera.look_at((n / 2 - 0.5, n / 2 - 0.5, -5.0), (n / 2 - 0.5, n / 2 - 0.5, 0.0), (0, 1, 0),
@@ -436,11 +670,13 @@ def _hard_underflow(size):
 
 @_hard("hard_tiny_step")
 def _hard_tiny_step(size):
+    """a 4³ blob rendered with a tiny step (see HARD_CASE_OPTIONS)."""
     return _blob_volume(size or 4), TransferFunction1D.from_colormap("magma", [(0.0, 0.0), (1.0, 0.3)]), None, {}
 
 
 @_hard("hard_huge_step")
 def _hard_huge_step(size):
+    """a blob rendered with a step of 8 voxels."""
     return _blob_volume(size or 24), TransferFunction1D.from_colormap("magma", [(0.0, 0.0), (1.0, 0.3)]), None, {}
 
 
@@ -455,6 +691,7 @@ def _hard_axis_rays(size):
 
 @_hard("hard_camera_on_face")
 def _hard_camera_on_face(size):
+    """the camera on the volume's front face."""
     vol = _blob_volume(size or 24)
     cam = Camera.look_at((0.0, 0.0, 1.0), (0.0, 0.0, 0.0), (0, 1, 0), width=32, height=32, view_height=2.0)
     return vol, TransferFunction1D.from_colormap("viridis", [(0.0, 0.0), (1.0, 0.5)]), cam, {}
@@ -462,6 +699,7 @@ def _hard_camera_on_face(size):
 
 @_hard("hard_camera_inside")
 def _hard_camera_inside(size):
+    """a perspective camera inside the volume."""
     vol = _blob_volume(size or 24)
     cam = Camera.look_at((0.1, 0.2, 0.3), (0.0, 0.0, -1.0), (0, 1, 0), width=32, height=32, fov=90.0)
     return vol, TransferFunction1D.from_colormap("viridis", [(0.0, 0.02), (1.0, 0.5)]), cam, {}
@@ -469,6 +707,7 @@ def _hard_camera_inside(size):
 
 @_hard("hard_looking_away")
 def _hard_looking_away(size):
+    """a camera looking away from the volume (an empty image)."""
     vol = _blob_volume(size or 16)
     cam = Camera.look_at((0.0, 0.0, 3.0), (0.0, 0.0, 6.0), (0, 1, 0), width=16, height=16, fov=40.0)
     return vol, _plain_tf(0.5), cam, {}
@@ -476,6 +715,7 @@ def _hard_looking_away(size):
 
 @_hard("hard_near_plane")
 def _hard_near_plane(size):
+    """a near plane that cuts the volume."""
     vol = _blob_volume(size or 24)
     cam = Camera.look_at((0.0, 0.0, 2.5), (0.0, 0.0, 0.0), (0, 1, 0), width=32, height=32, fov=40.0, near=2.4)
     return vol, TransferFunction1D.from_colormap("viridis", [(0.0, 0.02), (1.0, 0.5)]), cam, {}
@@ -483,6 +723,7 @@ def _hard_near_plane(size):
 
 @_hard("hard_constant_shaded")
 def _hard_constant_shaded(size):
+    """a constant volume, shaded (zero gradients must not give NaN)."""
     n = size or 12
     vol = Volume(torch.full((n, n, n), 0.5), name="constant")
     return vol, _plain_tf(0.1), None, {"shading": BlinnPhong()}
@@ -490,6 +731,7 @@ def _hard_constant_shaded(size):
 
 @_hard("hard_one_slice")
 def _hard_one_slice(size):
+    """a volume one slice thick."""
     n = size or 16
     vol = Volume(torch.rand(1, n, n, generator=torch.Generator().manual_seed(1)), name="one_slice")
     return vol, _plain_tf(0.5), None, {}
@@ -497,12 +739,14 @@ def _hard_one_slice(size):
 
 @_hard("hard_2x2x2")
 def _hard_2x2x2(size):
+    """the smallest volume, 2×2×2 samples."""
     vol = Volume(torch.tensor([[[0.0, 1.0], [0.5, 0.2]], [[0.9, 0.1], [0.3, 0.7]]]), name="2x2x2")
     return vol, TransferFunction1D.from_colormap("plasma", [(0.0, 0.1), (1.0, 0.9)]), None, {}
 
 
 @_hard("hard_anisotropic")
 def _hard_anisotropic(size):
+    """strongly anisotropic spacing (1, 1, 8)."""
     n = size or 24
     base = Volume(torch.zeros(max(n // 8, 2), n, n), spacing=(1.0, 1.0, 8.0))
     p = base.grid_points()
@@ -514,6 +758,7 @@ def _hard_anisotropic(size):
 
 @_hard("hard_out_of_range")
 def _hard_out_of_range(size):
+    """values far outside the TF's domain (clamped lookups)."""
     vol = Volume(_blob_volume(size or 16).data * 1e4 - 5e3, spacing=(2 / ((size or 16) - 1),) * 3,
                  origin=(-1.0,) * 3, name="out_of_range")
     return vol, TransferFunction1D([(0.2, 0.1, 0.2, 0.9, 0.1), (0.8, 0.9, 0.3, 0.1, 0.6)]), None, {}
