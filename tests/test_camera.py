@@ -61,3 +61,22 @@ def test_ray_box_axis_parallel_edges_and_corners():
     assert (t0[:4] == 1).all() and (t1[:4] == 2).all()     # through the middle, edges and corners
     assert t0[4] > t1[4]                                    # outside the slab: a miss
     assert t0[5] == pytest.approx(1.0) and t1[5] == pytest.approx(1.0)  # touches only the corner
+
+
+@pytest.mark.parametrize("kw, word", [
+    (dict(fov=0), "fov"), (dict(fov=180), "fov"), (dict(fov=float("nan")), "fov"), (dict(fov=1e-300), "fov"),
+    (dict(fov="wide"), "fov"), (dict(elevation=float("inf")), "elevation"), (dict(azimuth=float("nan")), "azimuth"),
+])
+def test_orbit_bad_angles_name_the_argument(kw, word):
+    vol = toolkit.Volume(torch.zeros(4, 4, 4))
+    with pytest.raises(ValueError, match=word):
+        toolkit.Camera.orbit(vol, **kw)
+
+
+def test_look_at_far_eye_names_eye_not_up():
+    with pytest.raises(ValueError, match="eye must lie within"):
+        toolkit.Camera.look_at((1e300, 1e300, 1e300), (0, 0, 0))
+    with pytest.raises(ValueError, match="fov"):
+        toolkit.Camera.look_at((0, 0, 5), (0, 0, 0), fov=0)
+    cam = toolkit.Camera.orbit(toolkit.Volume(torch.zeros(4, 4, 4)), fov=1e-3)  # narrow but fine
+    assert all(math.isfinite(v) for v in cam.eye)

@@ -47,3 +47,57 @@ def test_cache_reused_and_never_stale():
     vol.data += 1  # in-place change: the cache must drop
     c = vol.cached(("sum",), build)
     assert len(calls) == 2 and c == pytest.approx(a + 64, rel=1e-5)
+
+
+def _blob_scene(vol):
+    tf = toolkit.TransferFunction1D([(0.0, 1, 1, 1, 0.0), (1.0, 1, 1, 1, 0.9)])
+    cam = toolkit.Camera.orbit(vol, width=8, height=8)
+    return toolkit.Scene(volume=vol, transfer=tf, camera=cam)
+
+
+def test_numpy_input_is_copied_so_caches_cannot_go_stale():
+    import numpy as np
+
+    arr = np.ones((6, 6, 6), dtype=np.float32)
+    vol = toolkit.Volume(arr)
+    scene = _blob_scene(vol)
+    assert toolkit.render(scene, "raycast", step=1.0).alpha.max() > 0.9
+    arr[:] = 0  # the caller's array is theirs: the volume keeps its own samples
+    assert float(vol.data.min()) == 1.0
+    assert toolkit.render(scene, "raycast", step=1.0).alpha.max() > 0.9
+
+
+def test_writes_through_a_numpy_view_drop_the_cache():
+    vol = toolkit.Volume(torch.ones(6, 6, 6))
+    scene = _blob_scene(vol)
+    assert toolkit.render(scene, "raycast", step=1.0).alpha.max() > 0.9
+    assert vol.value_range == (1.0, 1.0)
+    vol.data.numpy()[:] = 0  # bypasses torch's version counter
+    res = toolkit.render(scene, "raycast", step=1.0)
+    assert float(res.alpha.max()) == 0.0
+    assert vol.value_range == (0.0, 0.0)
+
+
+def test_in_place_tensor_edits_of_the_callers_tensor_drop_the_cache():
+    data = torch.ones(6, 6, 6)
+    vol = toolkit.Volume(data)
+    scene = _blob_scene(vol)
+    assert toolkit.render(scene, "raycast", step=1.0).alpha.max() > 0.9
+    data.zero_()
+    assert float(toolkit.render(scene, "raycast", step=1.0).alpha.max()) == 0.0
+
+
+@pytest.mark.parametrize("method", ["raycast", "parc", "shearwarp", "splat", "reference"])
+@pytest.mark.parametrize("how", ["tensor", "numpy"])
+def test_nan_written_after_construction_is_refused_at_render(method, how):
+    vol = toolkit.Volume(torch.rand(6, 6, 6, generator=torch.Generator().manual_seed(0)))
+    scene = _blob_scene(vol)
+    toolkit.render(scene, method)
+    if how == "tensor":
+        vol.data[2, 3, 1] = float("nan")
+    else:
+        vol.data.numpy()[2, 3, 1] = float("inf")
+    with pytest.raises(ValueError, match="volume data .* NaN or inf"):
+        toolkit.render(scene, method)
+    with pytest.raises(ValueError, match="NaN or inf"):
+        toolkit.render(scene, "raycast", classification="pre")

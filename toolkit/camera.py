@@ -15,6 +15,38 @@ import torch
 
 from ._validate import as_positive_float, as_positive_int, as_triple
 
+#: the narrowest perspective field of view (degrees): below it the pixel scale ``1/tan(fov/2)``
+#: overflows in projections of ordinary world coordinates
+MIN_FOV = 1e-6
+#: the largest |coordinate| of an eye or target: beyond it rays lose their direction in float64
+MAX_COORDINATE = 1e12
+
+
+def _finite(value, name: str) -> float:
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number (degrees), got {value!r}") from None
+    if not math.isfinite(value):
+        raise ValueError(f"{name} must be a finite angle in degrees, got {value}")
+    return value
+
+
+def check_fov(fov) -> float | None:
+    """``fov`` as a float in (0, 180) degrees, or None (orthographic); else a ValueError naming fov."""
+    if fov is None:
+        return None
+    try:
+        fov = float(fov)
+    except (TypeError, ValueError):
+        raise ValueError(f"fov must be a number of degrees in (0, 180) or None, got {fov!r}") from None
+    if not (0.0 < fov < 180.0):
+        raise ValueError(f"fov must lie in (0, 180) degrees (0 < fov < 180) or be None, got {fov}")
+    if fov < MIN_FOV:
+        raise ValueError(f"fov must be at least {MIN_FOV:g} degrees (narrower views overflow the pixel "
+                         f"scale; use fov=None for an orthographic camera), got {fov:g}")
+    return fov
+
 
 @dataclass(frozen=True, eq=False)
 class Camera:
@@ -43,12 +75,13 @@ class Camera:
         up_t = torch.tensor(as_triple(up, "up"), dtype=torch.float64)
         width = as_positive_int(width, "width")
         height = as_positive_int(height, "height")
-        if fov is not None:
-            fov = float(fov)
-            if not (0.0 < fov < 180.0):
-                raise ValueError(f"fov must lie in (0, 180) degrees or be None, got {fov}")
+        fov = check_fov(fov)
         view_height = as_positive_float(view_height, "view_height")
         near = as_positive_float(near, "near", allow_zero=True)
+        for name, p in (("eye", eye_t), ("target", target_t)):
+            if float(p.abs().max()) > MAX_COORDINATE:
+                raise ValueError(f"{name} must lie within ±{MAX_COORDINATE:g} world units (float64 ray "
+                                 f"arithmetic loses the view beyond), got {tuple(p.tolist())}")
         d = target_t - eye_t
         dist = float(torch.linalg.vector_norm(d))
         if dist == 0.0 or dist < 1e-12 * max(1.0, float(eye_t.abs().max())):
@@ -78,7 +111,8 @@ class Camera:
         width = as_positive_int(width, "width")
         height = as_positive_int(height, "height")
         zoom = as_positive_float(zoom, "zoom")
-        az, el = math.radians(float(azimuth)), math.radians(float(elevation))
+        fov = check_fov(fov)
+        az, el = (math.radians(_finite(v, n)) for v, n in ((azimuth, "azimuth"), (elevation, "elevation")))
         target = volume.center
         r = volume.radius if volume.radius > 0 else volume.min_spacing
         direction = torch.tensor([math.cos(el) * math.sin(az), math.sin(el),
@@ -95,6 +129,10 @@ class Camera:
         half_v = math.radians(float(fov)) / 2
         half = min(half_v, math.atan(math.tan(half_v) * aspect))
         distance = r / math.sin(half) / zoom
+        if not distance <= MAX_COORDINATE / 2:
+            raise ValueError(f"fov={fov:g} (with zoom={zoom:g}) is too narrow: the camera would stand "
+                             f"{distance:.3g} world units away to frame the volume; use a wider fov or "
+                             f"fov=None (orthographic)")
         eye = target + direction * distance
         return cls.look_at(eye, target, up, width=width, height=height, fov=fov, near=near)
 

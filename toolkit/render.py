@@ -123,6 +123,7 @@ def render(scene: Scene, method: str = "raycast", **options) -> RenderResult:
         raise ValueError(f"scene must be a toolkit.Scene, got {type(scene).__name__}")
     spec = _methods.get(method)
     opts = make_options(spec, options)
+    scene.volume.check_data()  # stale caches after NumPy writes; NaN written after construction
     spec.supports(scene, opts)
     stats = RenderStats(method=method, options=dataclasses.asdict(opts), threads=torch.get_num_threads())
     t0 = time.perf_counter()

@@ -1,6 +1,7 @@
 """The sampled scalar field, its world coordinates, and a cache of derived fields."""
 from __future__ import annotations
 
+import zlib
 from typing import Callable, Hashable
 
 import torch
@@ -33,12 +34,31 @@ class Volume:
         name: a label for reports.
 
     Derived fields that do not depend on the view (gradients, classified volumes, pyramids) live in
-    :meth:`cached`, keyed by what they depend on and dropped when ``data`` is modified in place.
+    :meth:`cached`, keyed by what they depend on and dropped when ``data`` or ``labels`` change.
+
+    Ownership and changes: a NumPy array (or any non-tensor) is copied, so later writes to the
+    caller's array do not reach the volume; a tensor is used as is (no copy for a contiguous float32
+    or float64 tensor), and in-place tensor edits (``vol.data += 1``, ``vol.data[0] = 0``, also on
+    the caller's tensor) bump its version counter, which drops the cache at the next lookup. Writes
+    through a NumPy view of a CPU tensor (``vol.data.numpy()[...] = ...``) bypass that counter:
+    :meth:`check_data`, which :func:`toolkit.render` calls before every frame, compares a CRC-32 of
+    the bytes (about 20 ms per 256³ float32 volume here, outside the frame time) and drops the cache
+    when they changed. It also refuses data that has turned NaN or inf since construction (checked
+    once per data version).
     """
 
     def __init__(self, data, spacing=(1.0, 1.0, 1.0), origin=(0.0, 0.0, 0.0), *,
                  field: Field | None = None, labels=None, name: str = "volume"):
-        data = torch.as_tensor(data)
+        if not isinstance(data, torch.Tensor):
+            # own the samples: a float32 array would otherwise be shared, and NumPy writes to it
+            # would leave the derived-field cache stale
+            try:
+                import numpy as np
+
+                data = np.array(data, copy=True)
+            except (ImportError, TypeError, ValueError):
+                pass
+            data = torch.as_tensor(data)
         if data.dim() != 3:
             raise ValueError(f"data must be a 3-D (D, H, W) tensor, got shape {tuple(data.shape)}")
         if data.numel() == 0:
@@ -56,7 +76,7 @@ class Volume:
             raise ValueError("field must be callable: world points (..., 3) -> values (...)")
         self.field = field
         if labels is not None:
-            labels = torch.as_tensor(labels)
+            labels = labels if isinstance(labels, torch.Tensor) else torch.tensor(labels)
             if tuple(labels.shape) != tuple(self.data.shape):
                 raise ValueError(f"labels must have the data's shape {tuple(self.data.shape)}, "
                                  f"got {tuple(labels.shape)}")
@@ -66,7 +86,9 @@ class Volume:
         self.labels = labels
         self.name = name
         self._cache: dict[Hashable, object] = {}
+        self._edits = 0  # changes found by check_data that the version counters missed
         self._cache_version = self._version()
+        self._fingerprint = self._checksum()
 
     # -- geometry -----------------------------------------------------------------------------
     @property
@@ -130,9 +152,32 @@ class Volume:
         return self.cached(("value_range",), lambda: (float(self.data.min()), float(self.data.max())))
 
     # -- derived-field cache ------------------------------------------------------------------
-    def _version(self) -> tuple[int, int]:
-        lv = self.labels._version if self.labels is not None else -1
-        return (self.data._version, lv)
+    def _version(self) -> tuple:
+        labels = self.labels
+        lv = (id(labels), labels._version) if labels is not None else (0, -1)
+        return (id(self.data), self.data._version, *lv, self._edits)
+
+    def _checksum(self) -> int | None:
+        """CRC-32 of the CPU bytes of ``data`` and ``labels`` (None for other devices, where no NumPy
+        view can write behind the version counter)."""
+        crc = None
+        for t in (self.data, self.labels):
+            if t is None or t.device.type != "cpu" or not t.is_contiguous():
+                continue
+            crc = zlib.crc32(memoryview(t.detach().numpy()).cast("B"), crc or 0)
+        return crc
+
+    def check_data(self) -> None:
+        """Call before rendering: drop the cache if ``data``/``labels`` were changed behind torch's
+        version counter (NumPy writes), and raise ValueError when ``data`` holds NaN or inf (the
+        finiteness test is cached per data version, so repeated frames skip it)."""
+        crc = self._checksum()
+        if crc != self._fingerprint:
+            self._fingerprint = crc
+            self._edits += 1
+        if not self.cached(("finite",), lambda: bool(torch.isfinite(self.data).all())):
+            raise ValueError(f"volume data of {self.name!r} contains NaN or inf values (written after the "
+                             f"Volume was made); replace them (e.g. torch.nan_to_num_) before rendering")
 
     def cached(self, key: Hashable, build: Callable[[], object]):
         """Return the derived field stored under ``key``, building it with ``build()`` on first use.
