@@ -30,53 +30,6 @@ REAL_SCENES = ("frog", "mni_brain")
 PREFERRED_HARD = ("hard_anisotropic", "hard_saturated")
 
 
-# TEMPORARY: until MethodSpec declares sweeps (helper H1), today's tables.
-_FULL_SWEEPS: dict[str, dict[str, tuple]] = {
-    "raycast": {"step": (1.0, 0.25, 0.125), "filter": ("nearest", "cubic_bspline", "catmull_rom"),
-                "gradient": ("filter",), "classification": ("post", "pre", "pre_weighted"),
-                "order": ("back_to_front",), "early_termination": (0.9, 0.99, 0.999),
-                "skipping": ("octree", "distance"), "block": (4, 8)},
-    "parc": {"step": (1.0, 0.25, 0.125), "filter": ("nearest", "cubic_bspline"),
-             "classification": ("post", "pre", "pre_weighted"), "early_termination": (0.99,),
-             "skipping": ("octree", "distance"), "block": (2, 8)},
-    "splat": {"kernel": ("bspline", "tent"), "radius": (1.0, 1.5, 3.0), "table_resolution": (8, 16, 256),
-              "classification": ("post", "pre"), "sheet_mode": ("image_aligned",), "sheet_thickness": (0.5, 2.0),
-              "antialiasing": (False,)},
-    "shearwarp": {"intermediate_scale": (0.5, 1.5, 2.0), "classification": ("post", "pre"),
-                  "early_termination": (None, 0.95, 0.999), "skip_empty": (False, True), "slice_oversampling": (2, 4),
-                  "lut_bins": (256, 4096)},
-}
-# Combinations that a one-knob sweep misses and that tend to lie on the Pareto front.
-_FULL_COMBOS: dict[str, tuple[dict, ...]] = {
-    "raycast": ({"step": 1.0, "early_termination": 0.99, "skipping": "octree"},
-                {"step": 0.25, "early_termination": 0.99, "skipping": "octree"},
-                {"step": 0.25, "filter": "cubic_bspline"}),
-    "parc": ({"step": 0.25, "early_termination": 0.99, "skipping": "distance"},),
-    "splat": ({"kernel": "bspline", "radius": 3.0},),
-    "shearwarp": ({"intermediate_scale": 2.0, "slice_oversampling": 2},),
-}
-_QUICK_SWEEPS: dict[str, dict[str, tuple]] = {
-    "raycast": {"step": (1.0, 0.25), "filter": ("nearest", "cubic_bspline"), "classification": ("post", "pre"),
-                "early_termination": (0.99,), "skipping": ("octree",)},
-    "parc": {"step": (1.0, 0.25), "skipping": ("distance",)},
-    "splat": {"kernel": ("tent",), "radius": (1.5,), "table_resolution": (16,), "classification": ("post", "pre"),
-              "sheet_mode": ("image_aligned",)},
-    "shearwarp": {"intermediate_scale": (0.5, 2.0), "classification": ("post", "pre"), "early_termination": (None,),
-                  "slice_oversampling": (2,)},
-}
-_QUICK_COMBOS: dict[str, tuple[dict, ...]] = {
-    "raycast": ({"step": 1.0, "early_termination": 0.99, "skipping": "octree"},),
-}
-
-
-
-def _declared(spec, attr):
-    if hasattr(spec, attr):
-        return getattr(spec, attr)
-    table = {"sweeps": _FULL_SWEEPS, "combos": _FULL_COMBOS, "quick_sweeps": _QUICK_SWEEPS, "quick_combos": _QUICK_COMBOS}
-    return table[attr].get(spec.name)
-
-
 def _benchmarked_specs():
     from .. import methods as registry
 
@@ -87,7 +40,7 @@ def declared_sweeps(*, quick: bool = False) -> dict[str, dict[str, tuple]]:
     """Every registered method's declared one-knob sweeps (``quick_sweeps`` with ``quick``), and
     the VTK peer's: method -> knob -> values."""
     attr = "quick_sweeps" if quick else "sweeps"
-    out = {spec.name: {k: tuple(v) for k, v in dict(_declared(spec, attr) or {}).items()}
+    out = {spec.name: {k: tuple(v) for k, v in dict(getattr(spec, attr) or {}).items()}
            for spec in _benchmarked_specs()}
     out[VTK_METHOD] = dict(VTK_QUICK_SWEEPS if quick else VTK_SWEEPS)
     return out
@@ -98,7 +51,7 @@ def declared_combos(*, quick: bool = False) -> dict[str, tuple[dict, ...]]:
     attr = "quick_combos" if quick else "combos"
     out = {}
     for spec in _benchmarked_specs():
-        combos = tuple(dict(c) for c in (_declared(spec, attr) or ()))
+        combos = tuple(dict(c) for c in (getattr(spec, attr) or ()))
         if combos:
             out[spec.name] = combos
     return out
