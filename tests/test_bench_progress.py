@@ -44,7 +44,7 @@ def test_bench_and_compare_report_one_line_per_step(tmp_path, capsys):
                            scaling_widths=(), sweeps={"raycast": {"step": (1.0,)}}, combos={}, thumbnail=12)
     err = capsys.readouterr().err.splitlines()
     steps = [line for line in err if line.startswith("[")]
-    assert steps == ["[1/3] bench: gaussian_blob reference step=0.5 (reference)",
+    assert steps == ["[1/3] bench: gaussian_blob reference step=0.5",
                      "[2/3] bench: gaussian_blob raycast defaults", "[3/3] bench: gaussian_blob raycast step=1.0"]
     assert len([r for r in rows if r["kind"] in ("reference", "sweep")]) == 3
     bench.compare("gaussian_blob", size=8, width=12, out=tmp_path / "c", vtk=False, repeats=1,

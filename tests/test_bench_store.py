@@ -1,5 +1,7 @@
 """Results are never lost: a run writes aside and replaces the earlier results only when it has
 completed; an interrupt leaves them byte for byte and keeps the rows it finished."""
+import importlib
+
 import pytest
 import torch
 
@@ -80,3 +82,19 @@ def test_staging_commits_files_and_refuses_a_file_as_folder(tmp_path):
         Staging(tmp_path / "keep.txt")
     with pytest.raises(ValueError, match="out must be a folder"):
         Staging(tmp_path / "keep.txt" / "sub")
+
+
+def test_a_bad_out_folder_fails_before_any_work(tmp_path, monkeypatch):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+
+    def never(*args, **kw):
+        raise AssertionError("rendered before checking out")
+
+    monkeypatch.setattr(bench_runner, "plan_scene", never)
+    with pytest.raises(ValueError, match="out must be a folder"):
+        bench.run_bench(quick=True, out=blocker, **SMALL)
+    bench_compare = importlib.import_module("toolkit.bench.compare")  # the module, not the function
+    monkeypatch.setattr(bench_compare, "render", never)
+    with pytest.raises(ValueError, match="out must be a folder"):
+        bench.compare("gaussian_blob", size=8, width=8, out=blocker / "sub", vtk=False, progress=False)

@@ -12,7 +12,7 @@ from ..render import render
 from .figures import method_panel, reference_panel, refusal_panel, save_panel_sheet
 from .progress import Progress
 from .sources import downsample
-from .store import Staging
+from .store import Staging, prepare_out
 from .sweeps import VTK_DEFAULT_SAMPLE_DISTANCE, VTK_METHOD, peer_available
 from .timing import machine_info, timed
 
@@ -93,6 +93,7 @@ def compare(scene, *, size: int | None = None, width: int = 256, out: str = "out
             registry.get(m)  # an unknown name fails before any work
     if vtk and VTK_METHOD not in names:
         names.append(VTK_METHOD)
+    prepare_out(out)
     with Progress(1 + len(names), desc=f"compare {scene.name}", enabled=progress, unit="render") as bar:
         with bar.step("reference (float64 oracle)"):
             t0 = time.perf_counter()

@@ -18,7 +18,7 @@ from .jobs import Job, plan_scene
 from .progress import Progress
 from .report import write_report
 from .sources import resampled_from, scene_sources, with_width
-from .store import PARTIAL_ROWS, RowLog, Staging, jsonable, write_rows, write_summary_csv
+from .store import PARTIAL_ROWS, RowLog, Staging, jsonable, prepare_out, write_rows, write_summary_csv
 from .sweeps import VTK_DEFAULT_SAMPLE_DISTANCE, VTK_METHOD, BenchConfig, benchmarked_methods, label
 from .timing import clear_caches, machine_info, one_thread, timed_runs
 
@@ -142,6 +142,16 @@ class _ScalingScenes:
         return self.loaded
 
 
+def _step_label(scene: str, job: Job) -> str:
+    """What a progress step says: ``"frog raycast step=0.25"``, with the effect or the size."""
+    text = f"{scene} {job.method} {label(job.options)}"
+    if job.kind == "effect":
+        text += f", {job.note}"
+    elif job.kind == "scaling":
+        text += f", size {job.size}, width {job.width}"
+    return text
+
+
 def _run_scene(runner: Runner, src, scene, jobs: list[Job], unsupported, bar: Progress, config) -> None:
     name = src.name
     fields = _scene_fields(scene, config.size, src)
@@ -155,7 +165,7 @@ def _run_scene(runner: Runner, src, scene, jobs: list[Job], unsupported, bar: Pr
             if job_scene is None:
                 bar.skip()
                 continue
-        with bar.step(f"{name} {job.method} {label(job.options)}" + (f" ({job.kind})" if job.kind != "sweep" else "")):
+        with bar.step(_step_label(name, job)):
             if job.kind == "reference":
                 try:
                     row, ref = runner.reference(name, scene, job, fields)
@@ -214,11 +224,15 @@ def _write_scene_images(out_dir, scene: str, images: dict, ref, refusals: list[d
 
 
 def _config(quick, volume, size, width, tf, config, changes) -> BenchConfig:
+    from .._validate import as_positive_int
+
     if size is not None:
-        changes["size"] = size
+        changes["size"] = as_positive_int(size, "size")
     if width is not None:
-        changes["width"] = width
+        changes["width"] = as_positive_int(width, "width")
     if tf is not None:
+        if volume is None:
+            raise ValueError("tf needs volume: the catalogue's scenes keep their own transfer functions")
         changes["transfer"] = tf
     if volume is not None:
         changes["volume"] = str(volume)
@@ -280,6 +294,7 @@ def run_bench(quick: bool = False, out: str | os.PathLike = "out/bench", volume:
     effect over time without).
     """
     config = _config(quick, volume, size, width, tf, config, changes)
+    prepare_out(out)
     methods = benchmarked_methods(config)
     sources = scene_sources(config)
     staging = Staging(out)  # validated and loaded everything above: now the run may write

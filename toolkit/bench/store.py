@@ -96,6 +96,21 @@ class RowLog:
         self._fh.close()
 
 
+def prepare_out(out) -> Path:
+    """Create the folder ``out`` (ValueError naming it when it is a file, inside one, or not
+    writable), before any work, so that a long run cannot fail at its end for its folder."""
+    path = Path(out)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError) as exc:
+        raise ValueError(f"out must be a folder, but {path} is a file (or inside one)") from exc
+    except PermissionError as exc:
+        raise ValueError(f"out must be a writable folder: cannot create {path}") from exc
+    if not os.access(path, os.W_OK):
+        raise ValueError(f"out must be a writable folder: cannot write to {path}")
+    return path
+
+
 class Staging:
     """The write-aside folder of one run: ``<out>/.partial/`` (emptied when a run starts).
 
@@ -105,14 +120,8 @@ class Staging:
     """
 
     def __init__(self, out):
-        self.out = Path(out)
+        self.out = prepare_out(out)
         self.dir = self.out / PARTIAL_DIR
-        try:
-            self.out.mkdir(parents=True, exist_ok=True)
-        except (FileExistsError, NotADirectoryError) as exc:
-            raise ValueError(f"out must be a folder, but {self.out} is a file (or inside one)") from exc
-        if not os.access(self.out, os.W_OK):
-            raise ValueError(f"out must be a writable folder: cannot write to {self.out}")
         if self.dir.exists():
             shutil.rmtree(self.dir)  # an earlier interrupted run's leftovers
         self.dir.mkdir()
