@@ -38,6 +38,19 @@ def test_interp_prefilter_matches_scipy_spline_filter(shape, dtype):
     assert torch.allclose(stacked[1], 2 * coeffs, atol=1e-5)
 
 
+@pytest.mark.parametrize("shape", [(1, 1, 9), (6, 1, 1), (4, 5, 6)])
+def test_prefilters_leave_their_input_alone(shape):
+    data = torch.rand(*shape, dtype=torch.float64)
+    keep = data.clone()
+    vol = toolkit.Volume(data)
+    for kind in ("interp", "quasi"):
+        rec.prefilter(data, kind)
+        rec.bspline_coefficients(vol, kind)
+    assert torch.equal(data, keep) and torch.equal(vol.data, keep)
+    # the coefficients of one kind are not the other's (a shared buffer would make them equal)
+    assert not torch.allclose(rec.bspline_coefficients(vol, "interp"), rec.bspline_coefficients(vol, "quasi"))
+
+
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 def test_interp_bspline_reproduces_the_samples_and_scipy_between_them(dtype):
     data = torch.rand(6, 9, 11, dtype=torch.float64)

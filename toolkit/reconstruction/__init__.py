@@ -4,11 +4,11 @@ Filters (:data:`FILTERS`): ``"nearest"``, ``"trilinear"``, ``"catmull_rom"``, ``
 (the B-spline straight over the samples: smooth, approximating, blurs), and the prefiltered cubic
 B-splines ``"cubic_bspline_interp"`` (interpolating: exact recursive prefilter) and
 ``"cubic_bspline_quasi"`` (quasi-interpolating, approximation order 4: 3-tap prefilter
-``[-1/6, 4/3, -1/6]``); see :mod:`.prefilter` for both and their references.
+``[-1/6, 4/3, -1/6]``); see :mod:`.prefilters` for both and their references.
 
 Modules:
 - :mod:`.kernels`: names, 1-D tap weights (and derivatives), boundary rules.
-- :mod:`.prefilter`: :func:`prefilter`, :func:`bspline_coefficients` (cached on the volume),
+- :mod:`.prefilters`: :func:`prefilter`, :func:`bspline_coefficients` (cached on the volume),
   :func:`source_for`.
 - :mod:`.sampling`: :func:`sample_index` (the exact gather), :class:`GridSampler`,
   :class:`SlabSampler`, :func:`make_sampler`.
@@ -48,7 +48,7 @@ from .derivatives import (central_differences, central_gradient_source, curvatur
 from .fast import BSplineSampler
 from .kernels import (BSPLINE_FAMILY, CUBIC, FILTERS, GRADIENTS, PREFILTERED, boundary_of, check_filter,
                       is_prefiltered)
-from .prefilter import bspline_coefficients, prefilter, source_for
+from .prefilters import bspline_coefficients, prefilter, source_for
 from .sampling import GridSampler, SlabSampler, make_sampler, sample_index
 
 __all__ = ["FILTERS", "GRADIENTS", "PREFILTERED", "BSPLINE_FAMILY", "CUBIC", "check_filter", "is_prefiltered",

@@ -10,7 +10,7 @@ from __future__ import annotations
 import torch
 
 from .kernels import CUBIC, GRADIENTS, PREFILTERED, check_filter
-from .prefilter import prefilter, source_for
+from .prefilters import prefilter, source_for
 from .sampling import sample_index
 
 

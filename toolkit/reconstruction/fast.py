@@ -67,7 +67,7 @@ class BSplineSampler:
 
     Args:
         stack: ``(C, D, H, W)`` or ``(D, H, W)``: raw data for ``"cubic_bspline"``, the coefficients
-            of :func:`~.prefilter.source_for` for the prefiltered filters.
+            of :func:`~.prefilters.source_for` for the prefiltered filters.
         filter: one of ``"cubic_bspline"``, ``"cubic_bspline_interp"``, ``"cubic_bspline_quasi"``.
         coefficients: the stack holds prefiltered coefficients (required for the prefiltered names).
     """
@@ -104,7 +104,7 @@ class BSplineSampler:
         p = index.reshape(-1, 3).to(self.stack.dtype)
         n_pts = p.shape[0]
         plans = {}
-        grids, wts, counts = [], [], []
+        blocks = []
         for o in orders:
             if len(o) != 3 or any(int(v) not in (0, 1, 2) for v in o):
                 raise ValueError(f"derivative orders must be triples of 0, 1 or 2; got {o!r}")
@@ -112,23 +112,38 @@ class BSplineSampler:
             for a in range(3):
                 key = (a, int(o[a]))
                 if key not in plans:
-                    plans[key] = _axis_plan(p[:, a], self.sizes[a], int(o[a]))
+                    pos, wgt = _axis_plan(p[:, a], self.sizes[a], int(o[a]))
+                    plans[key] = (pos.mul_(self._pad_scale[a]).sub_(1), wgt)  # normalized, padded
                 axes.append(plans[key])
-            (px, wx), (py, wy), (pz, wz) = axes
+            blocks.append(axes)
+        total = sum(ax[0][0].shape[0] * ax[1][0].shape[0] * ax[2][0].shape[0] for ax in blocks)
+        # fetch-major layout (k, N, 3): consecutive points stay neighbours in memory
+        grid = torch.empty(total, n_pts, 3, dtype=p.dtype, device=p.device)
+        start = 0
+        for (px, _), (py, _), (pz, _) in blocks:
             kx, ky, kz = px.shape[0], py.shape[0], pz.shape[0]
-            # fetch-major layout (kz, ky, kx, N): consecutive points stay neighbours in memory
-            g = torch.stack(torch.broadcast_tensors(px[None, None], py[None, :, None], pz[:, None, None]), -1)
-            grids.append(g.reshape(-1, 3))
-            wts.append((wz[:, None, None] * wy[None, :, None] * wx[None, None]).reshape(-1, n_pts))
-            counts.append(kx * ky * kz)
-        grid = torch.cat(grids, 0) * self._pad_scale - 1  # (M, 3)
-        vals = self._fetch(grid)                           # (C, M)
-        out, start = [], 0
-        for k, w in zip(counts, wts):
-            v = vals[:, start * n_pts:(start + k) * n_pts].reshape(self.channels, k, n_pts)
-            out.append((v * w[None]).sum(1))
-            start += k
-        return torch.stack(out, 0).reshape(len(orders), self.channels, *shape)
+            g = grid[start:start + kx * ky * kz].view(kz, ky, kx, n_pts, 3)
+            g[..., 0].copy_(px[None, None])
+            g[..., 1].copy_(py[None, :, None])
+            g[..., 2].copy_(pz[:, None, None])
+            start += kx * ky * kz
+        vals = self._fetch(grid.view(-1, 3)).view(self.channels, total, n_pts)
+        out = torch.empty(len(orders), self.channels, n_pts, dtype=p.dtype, device=p.device)
+        start = 0
+        for b, ((px, wx), (py, wy), (pz, wz)) in enumerate(blocks):
+            wyx = (wy[:, None] * wx[None]).reshape(-1, n_pts)
+            acc = out[b]
+            first = True
+            for iz in range(pz.shape[0]):
+                for iyx in range(wyx.shape[0]):
+                    w = wyx[iyx] * wz[iz]
+                    if first:
+                        torch.mul(vals[:, start], w, out=acc)
+                        first = False
+                    else:
+                        acc.addcmul_(vals[:, start], w)
+                    start += 1
+        return out.reshape(len(orders), self.channels, *shape)
 
     def _fetch(self, grid: torch.Tensor) -> torch.Tensor:
         """Trilinear fetches of the padded stack at normalized points ``(M, 3)`` -> ``(C, M)``.
@@ -137,9 +152,10 @@ class BSplineSampler:
         m = grid.shape[0]
         batch = 2 if (m % 2 == 0 and m > 1 and torch.get_num_threads() > 1) else 1
         src = self.padded.expand(batch, *self.padded.shape[1:])
-        out = F.grid_sample(src, grid.reshape(batch, m // batch, 1, 1, 3), mode="bilinear",
+        out = F.grid_sample(src, grid.view(batch, m // batch, 1, 1, 3), mode="bilinear",
                             padding_mode="border", align_corners=True)      # (batch, C, m/b, 1, 1)
-        return out.reshape(batch, self.channels, m // batch).transpose(0, 1).reshape(self.channels, m)
+        out = out.view(batch, self.channels, m // batch)
+        return out[0] if batch == 1 else out.transpose(0, 1).reshape(self.channels, m)
 
     # -- the sampler interface -------------------------------------------------------------------
     def __call__(self, grid: torch.Tensor) -> torch.Tensor:

@@ -9,7 +9,7 @@ from __future__ import annotations
 import torch
 
 FILTERS = ("nearest", "trilinear", "cubic_bspline", "catmull_rom", "cubic_bspline_interp", "cubic_bspline_quasi")
-# the prefiltered filters: name -> coefficient kind (see :mod:`.prefilter`); they evaluate the cubic
+# the prefiltered filters: name -> coefficient kind (see :mod:`.prefilters`); they evaluate the cubic
 # B-spline over coefficients, never over the raw samples
 PREFILTERED = {"cubic_bspline_interp": "interp", "cubic_bspline_quasi": "quasi"}
 # the filters whose value is a cubic B-spline of a stack (raw data or coefficients)

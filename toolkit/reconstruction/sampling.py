@@ -26,7 +26,7 @@ def sample_index(data: torch.Tensor, index: torch.Tensor, *, filter: str = "tril
 
     Args:
         data: ``(D, H, W)`` or ``(C, D, H, W)``: the samples, or for the prefiltered filters the
-            B-spline coefficients (:func:`~.prefilter.source_for`).
+            B-spline coefficients (:func:`~.prefilters.source_for`).
         index: ``(..., 3)`` index coordinates in (x, y, z) order (clamped to the grid).
         filter: one of :data:`FILTERS`.
         derivative: derivative order along (x, y, z) in index units (nearest: all zero).
@@ -196,7 +196,7 @@ def make_sampler(stack: torch.Tensor, filter: str, *, coefficients: bool = False
     :class:`~.fast.BSplineSampler` (8 fetches) for the B-splines, else :class:`GridSampler`.
 
     ``stack`` ``(C, D, H, W)`` or ``(D, H, W)``; for the prefiltered filters it must hold their
-    coefficients (:func:`~.prefilter.source_for`) and ``coefficients=True``."""
+    coefficients (:func:`~.prefilters.source_for`) and ``coefficients=True``."""
     check_source(filter, coefficients)
     if filter == "trilinear":
         return SlabSampler(stack)

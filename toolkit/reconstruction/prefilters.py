@@ -57,8 +57,9 @@ def _interp_along(x: torch.Tensor, axis: int) -> torch.Tensor:
     if n == 1:
         return x.clone()  # a constant along the axis: its own coefficients
     z = POLE
-    # filter along the leading axis of a contiguous copy: each step is one whole-plane op
-    c = x.movedim(axis, 0).contiguous()
+    # filter in place along the leading axis of a contiguous copy (never the caller's tensor:
+    # ``contiguous()`` would return it as is): each step is one whole-plane op
+    c = x.movedim(axis, 0).clone(memory_format=torch.contiguous_format)
     w = _causal_init_weights(n, z, c.dtype, c.device)
     c0 = torch.tensordot(w, c[:w.shape[0]], dims=1)
     c[0] = c0
