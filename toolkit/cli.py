@@ -177,15 +177,22 @@ def _first_existing(path: Path) -> Path:
 
 
 def _check_writable_dir(path: str, arg: str = "--out") -> Path:
-    """``path`` as a folder that exists or can be created and written, else a ValueError naming ``arg``."""
+    """``path`` as a folder that exists or is created now and can be written (probed with a
+    temporary file), else a ValueError naming ``arg``."""
+    import tempfile
+
     p = Path(path).expanduser()
     if p.exists() and not p.is_dir():
         raise ValueError(f"{arg} {str(p)!r} is a file, not a folder")
     base = _first_existing(p.absolute())
     if not base.is_dir():
         raise ValueError(f"{arg} {str(p)!r}: {str(base)!r} is a file, so no folder can be made inside it")
-    if not os.access(base, os.W_OK | os.X_OK):
-        raise ValueError(f"{arg} {str(p)!r}: {str(base)!r} is not writable")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=p):
+            pass
+    except OSError as exc:
+        raise ValueError(f"{arg} {str(p)!r} is not writable ({exc.strerror or exc})") from None
     return p
 
 
@@ -197,7 +204,10 @@ def _render_target(path: str) -> Path:
         p = p / "render.png"
     elif p.suffix.lower() != ".png":
         raise ValueError(f"--out {path!r} must be a .png file (or an existing folder)")
-    _check_writable_dir(str(p.parent))
+    try:
+        _check_writable_dir(str(p.parent))
+    except ValueError as exc:
+        raise ValueError(f"--out {path!r}: its folder {str(exc).split(' ', 1)[1]}") from None
     if p.exists() and not os.access(p, os.W_OK):
         raise ValueError(f"--out {str(p)!r} is not writable")
     return p

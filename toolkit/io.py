@@ -16,6 +16,13 @@ Formats (by file name ending, case-insensitive):
   :func:`save` writes raw data (``.nhdr``: the header plus a ``.raw`` file beside it).
 - ``.nii``, ``.nii.gz``: NIfTI-1 through nibabel, else VTK's reader and writer.
 
+Before any reader allocates, the header is checked against the file: the voxel count must stay
+within :data:`MAX_VOXELS` (``load(..., max_voxels=...)`` raises it) and the file must hold the bytes
+its header promises (uncompressed data) or could plausibly expand to them (compressed data), so a
+crafted or truncated file is refused by name instead of aborting the process or loading garbage.
+VTK's and MetaIO's own console output is captured while they read; what they report becomes part of
+the one-line error.
+
 Orientation: a ``Volume`` is axis aligned with positive spacing. Files whose grid axes are flipped
 (negative diagonal direction / affine entries, e.g. a LAS NIfTI) are flipped into that form so that
 every sample keeps its world position; a rotated or permuted grid cannot be represented and loads
@@ -27,6 +34,7 @@ not in the origin.
 """
 from __future__ import annotations
 
+import contextlib
 import gzip
 import importlib.metadata
 import importlib.util
@@ -45,6 +53,11 @@ from .volume import Volume
 
 READ_FORMATS = (".vti", ".vtk", ".mha", ".mhd", ".nrrd", ".nhdr", ".nii", ".nii.gz")
 WRITE_FORMATS = READ_FORMATS
+
+#: the most voxels a file may declare (2³⁰, e.g. 1024³: 4 GiB as float32); ``load(max_voxels=...)``
+MAX_VOXELS = 1 << 30
+#: the largest expansion zlib can reach (about 1032:1); a compressed payload promising more is a lie
+_MAX_ZLIB_RATIO = 1100
 
 #: point-data array names that :func:`to_pyvista` writes and :func:`from_pyvista` reads back
 VALUES_ARRAY = "values"
@@ -72,7 +85,7 @@ def _check_ending(path: Path, supported: Sequence[str], verb: str) -> str:
 
 
 # -- reading ----------------------------------------------------------------------------------------
-def load(path, *, array: str | None = None, name: str | None = None) -> Volume:
+def load(path, *, array: str | None = None, name: str | None = None, max_voxels: int = MAX_VOXELS) -> Volume:
     """Read a scalar volume file into a :class:`~toolkit.Volume`.
 
     Args:
@@ -80,35 +93,281 @@ def load(path, *, array: str | None = None, name: str | None = None) -> Volume:
         array: for VTK files with several point arrays, the one to load (default: the active
             scalars, else the first array that is not ``"labels"``).
         name: the volume's name (default: the stored name, else the file name without ending).
+        max_voxels: refuse files whose header declares more voxels (default :data:`MAX_VOXELS`).
     Returns:
         A Volume with ``data (D, H, W)`` (float32; float64 files stay float64), the file's spacing
         and origin, and ``labels`` when a VTK file carries a ``"labels"`` array beside the values.
     Raises:
-        ValueError (a :class:`VolumeFileNotFoundError` for a missing file) naming the path: missing
-        file, unsupported ending, no scalar data, several components.
+        ValueError (a :class:`VolumeFileNotFoundError` for a missing file), one line naming the path:
+        missing file or a folder, unsupported ending, empty or truncated file, a header declaring
+        more voxels than ``max_voxels`` or than the file holds, no scalar data, several components,
+        NaN or inf samples.
     """
     p = Path(os.fspath(path)).expanduser()
+    if p.is_dir():
+        raise ValueError(f"{str(p)!r} is a folder, not a volume file")
     ending = _check_ending(p, READ_FORMATS, "load")
     if not p.is_file():
         raise VolumeFileNotFoundError(f"no such volume file: {str(p)!r}")
+    if p.stat().st_size == 0:
+        raise ValueError(f"{str(p)!r} is empty (0 bytes)")
     default_name = p.name[: -len(ending)] if p.name.lower().endswith(ending) else p.stem
     try:
         if ending in (".nrrd", ".nhdr"):
-            data, spacing, origin, axes = _read_nrrd(p)
+            data, spacing, origin, axes = _read_nrrd(p, max_voxels=max_voxels)
             vol = _volume_from_axes(data, spacing, origin, axes, str(p), name or default_name)
         elif ending in (".nii", ".nii.gz"):
-            data, affine = _read_nifti(p)
+            data, affine = _read_nifti(p, max_voxels=max_voxels)
             vol = _volume_from_affine(data, affine, str(p), name or default_name)
         else:
-            import pyvista
-
-            vol = from_pyvista(pyvista.read(str(p)), array=array, name=name, _source=str(p),
+            _check_vtk_header(p, ending, max_voxels)
+            vol = from_pyvista(_read_with_vtk(p), array=array, name=name, _source=str(p),
                                _default_name=default_name)
-    except (ValueError, FileNotFoundError):
+    except VolumeFileNotFoundError:
         raise
+    except (ValueError, FileNotFoundError) as exc:
+        raise ValueError(_one_line(exc, p)) from None
+    except MemoryError:
+        raise ValueError(f"cannot read {str(p)!r}: not enough memory for its data") from None
     except Exception as exc:  # a reader's own failure: say which file
-        raise ValueError(f"cannot read {str(p)!r}: {type(exc).__name__}: {exc}") from exc
+        raise ValueError(f"cannot read {str(p)!r}: {type(exc).__name__}: {_one_line(exc)}") from exc
     return vol
+
+
+def _one_line(exc, p: Path | None = None) -> str:
+    """``exc``'s message on one line, prefixed by the file unless it already names it."""
+    text = " ".join(str(exc).split())
+    if p is not None and str(p) not in text and p.name not in text:
+        text = f"{str(p)!r}: {text}"
+    return text
+
+
+# -- VTK readers: quiet, and guarded by our own header checks ---------------------------------------
+_ANSI = re.compile(r"\x1b\[[0-9;]*m")
+
+
+@contextlib.contextmanager
+def _captured_output():
+    """Capture what C++ code writes to the process's stdout/stderr (VTK's logger, MetaIO's
+    messages) and what pyvista echoes through Python logging and warnings while a reader runs.
+    Yields a list that holds the captured text once the block ends."""
+    import logging
+    import tempfile
+
+    captured: list[str] = []
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    saved = [os.dup(1), os.dup(2)]
+    previous = logging.root.manager.disable
+    with tempfile.TemporaryFile() as tmp:
+        os.dup2(tmp.fileno(), 1)
+        os.dup2(tmp.fileno(), 2)
+        logging.disable(logging.CRITICAL)
+        try:
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                yield captured
+        finally:
+            for stream in (sys.stdout, sys.stderr):
+                with contextlib.suppress(Exception):
+                    stream.flush()
+            os.dup2(saved[0], 1)
+            os.dup2(saved[1], 2)
+            for fd in saved:
+                os.close(fd)
+            logging.disable(previous)
+            tmp.seek(0)
+            captured.append(tmp.read().decode("utf-8", "replace"))
+            captured.extend(str(w.message) for w in caught)
+
+
+def _reader_error(text: str) -> str | None:
+    """The first error a VTK / MetaIO reader reported in its captured output, or None."""
+    for line in _ANSI.sub("", text).splitlines():
+        line = line.strip()
+        if "ERR|" in line:
+            return line.split("ERR|", 1)[1].split("): ", 1)[-1].strip()
+        low = line.lower()
+        if line and ("error" in low or "cannot" in low or "failed" in low or "not read" in low):
+            return line
+    return None
+
+
+def _read_with_vtk(p: Path):
+    """``pyvista.read(p)`` with the readers' console output captured; a reported error raises."""
+    import pyvista
+
+    with _captured_output() as out:
+        try:
+            image = pyvista.read(str(p))
+        except Exception as exc:
+            image, failure = None, exc
+        else:
+            failure = None
+    error = _reader_error("\n".join(out))
+    if failure is not None or error is not None:
+        reason = error or f"{type(failure).__name__}: {failure}"
+        raise ValueError(f"cannot read {str(p)!r}: {reason}")
+    return image
+
+
+_VTK_TYPES = {"bit": 1, "unsigned_char": 1, "char": 1, "signed_char": 1, "short": 2, "unsigned_short": 2,
+              "int": 4, "unsigned_int": 4, "long": 8, "unsigned_long": 8, "vtktypeint64": 8,
+              "vtktypeuint64": 8, "float": 4, "double": 8}
+_XML_TYPES = {"Int8": 1, "UInt8": 1, "Int16": 2, "UInt16": 2, "Int32": 4, "UInt32": 4, "Int64": 8,
+              "UInt64": 8, "Float32": 4, "Float64": 8}
+_MET_TYPES = {"MET_CHAR": 1, "MET_UCHAR": 1, "MET_SHORT": 2, "MET_USHORT": 2, "MET_INT": 4, "MET_UINT": 4,
+              "MET_LONG": 4, "MET_ULONG": 4, "MET_LONG_LONG": 8, "MET_ULONG_LONG": 8, "MET_FLOAT": 4,
+              "MET_DOUBLE": 8}
+
+
+def _check_voxels(p: Path, dims: Sequence[int], max_voxels: int, field: str) -> int:
+    """The voxel count of ``dims`` (from header ``field``), or a ValueError when it is not positive
+    or exceeds ``max_voxels``."""
+    if any(n < 1 for n in dims):
+        raise ValueError(f"{str(p)!r}: header field {field} = {' '.join(map(str, dims))} has a size below 1")
+    count = math.prod(dims)
+    if count > max_voxels:
+        raise ValueError(f"{str(p)!r}: header field {field} = {' '.join(map(str, dims))} declares {count:.3g} "
+                         f"voxels, more than max_voxels = {max_voxels:.3g} (raise it with "
+                         f"toolkit.io.load(path, max_voxels=...))")
+    return count
+
+
+def _check_bytes(p: Path, have: int, need: int, compressed: bool, what: str = "data") -> None:
+    """Refuse a file holding fewer bytes than its header promises (truncated), or a compressed
+    payload that could not expand to the promised size."""
+    if compressed:
+        if need > have * _MAX_ZLIB_RATIO:
+            raise ValueError(f"{str(p)!r}: {have} compressed bytes of {what} cannot hold the {need} bytes its "
+                             f"header declares")
+    elif have < need:
+        raise ValueError(f"{str(p)!r} is truncated: its header declares {need} bytes of {what}, the file holds {have}")
+
+
+def _int_fields(p: Path, text: str, field: str, count: int | None = None) -> list[int]:
+    try:
+        values = [int(v) for v in text.split()]
+    except ValueError:
+        raise ValueError(f"{str(p)!r}: header field {field} must hold integers, got {text.strip()!r}") from None
+    if count is not None and len(values) < count:
+        raise ValueError(f"{str(p)!r}: header field {field} needs {count} integers, got {text.strip()!r}")
+    return values
+
+
+def _check_vtk_header(p: Path, ending: str, max_voxels: int) -> None:
+    """Check a VTK or MetaImage header against ``max_voxels`` and the file's size before VTK reads it."""
+    if ending in (".mha", ".mhd"):
+        _check_metaimage(p, max_voxels)
+    elif ending == ".vti":
+        _check_vti(p, max_voxels)
+    else:
+        _check_legacy_vtk(p, max_voxels)
+
+
+def _check_metaimage(p: Path, max_voxels: int) -> None:
+    size = p.stat().st_size
+    with p.open("rb") as f:
+        head = f.read(1 << 16)
+    fields: dict[str, str] = {}
+    header_end = None
+    pos = 0
+    for raw_line in head.splitlines(keepends=True):
+        pos += len(raw_line)
+        line = raw_line.decode("latin-1").strip()
+        key, sep, value = line.partition("=")
+        if not sep:
+            if line:
+                break
+            continue
+        fields[key.strip().lower()] = value.strip()
+        if key.strip().lower() == "elementdatafile":
+            header_end = pos
+            break
+    if "ndims" not in fields or "dimsize" not in fields:
+        raise ValueError(f"{str(p)!r} is not a MetaImage file (its header lacks NDims or DimSize)")
+    ndims = _int_fields(p, fields["ndims"], "NDims", 1)[0]
+    dims = _int_fields(p, fields["dimsize"], "DimSize", ndims)[:ndims]
+    count = _check_voxels(p, dims, max_voxels, "DimSize")
+    etype = fields.get("elementtype", "").upper()
+    if etype not in _MET_TYPES:
+        raise ValueError(f"{str(p)!r}: header field ElementType {etype or '(missing)'!r} is not one of "
+                         f"{', '.join(_MET_TYPES)}")
+    channels = _int_fields(p, fields.get("elementnumberofchannels", "1"), "ElementNumberOfChannels", 1)[0]
+    need = count * max(channels, 1) * _MET_TYPES[etype]
+    compressed = fields.get("compresseddata", "false").lower() == "true"
+    target = fields.get("elementdatafile")
+    if target is None:
+        raise ValueError(f"{str(p)!r}: MetaImage header lacks ElementDataFile")
+    if target.upper() == "LOCAL":
+        have = size - (header_end or 0)
+    elif target.upper().startswith("LIST") or "%" in target:
+        return  # data split over several files: VTK checks those
+    else:
+        data_path = Path(target) if Path(target).is_absolute() else p.parent / target
+        if not data_path.is_file():
+            raise VolumeFileNotFoundError(f"{str(p)!r}: its data file {str(data_path)!r} does not exist")
+        have = data_path.stat().st_size
+    if compressed and "compresseddatasize" in fields:
+        declared = _int_fields(p, fields["compresseddatasize"], "CompressedDataSize", 1)[0]
+        _check_bytes(p, have, declared, False, "compressed data")
+    _check_bytes(p, have, need, compressed)
+
+
+def _check_vti(p: Path, max_voxels: int) -> None:
+    size = p.stat().st_size
+    with p.open("rb") as f:
+        head = f.read(1 << 16).decode("latin-1")
+        f.seek(max(size - 256, 0))
+        tail = f.read().decode("latin-1")
+    if "<VTKFile" not in head:
+        raise ValueError(f"{str(p)!r} is not a VTK XML file (no <VTKFile> element)")
+    m = re.search(r"<ImageData[^>]*WholeExtent=\"([^\"]*)\"", head)
+    if m is None:
+        raise ValueError(f"{str(p)!r}: no <ImageData WholeExtent=...> (not a VTK image data file)")
+    ext = _int_fields(p, m.group(1), "WholeExtent", 6)
+    dims = [ext[2 * a + 1] - ext[2 * a] + 1 for a in range(3)]
+    count = _check_voxels(p, dims, max_voxels, "WholeExtent")
+    if "</VTKFile>" not in tail:
+        raise ValueError(f"{str(p)!r} is truncated: it ends before </VTKFile> ({size} bytes)")
+    t = re.search(r"<DataArray[^>]*type=\"(\w+)\"", head)
+    item = _XML_TYPES.get(t.group(1), 1) if t else 1
+    compressed = "compressor=" in head[:1024]
+    # base64 holds 3 bytes in 4 characters, ascii at least 2 characters a value
+    _check_bytes(p, size, count * (1 if compressed else min(2, item * 3 // 4 or 1)), compressed)
+
+
+def _check_legacy_vtk(p: Path, max_voxels: int) -> None:
+    raw = p.read_bytes()
+    if not raw.startswith(b"# vtk DataFile"):
+        raise ValueError(f"{str(p)!r} is not a legacy VTK file (no '# vtk DataFile' line)")
+    head = raw[:1 << 16].decode("latin-1")
+    m = re.search(r"^DIMENSIONS[ \t]+([^\r\n]*)", head, re.M)
+    if m is None:
+        return  # not image data: from_pyvista names what it is
+    dims = _int_fields(p, m.group(1), "DIMENSIONS", 3)[:3]
+    count = _check_voxels(p, dims, max_voxels, "DIMENSIONS")
+    binary = re.search(r"^BINARY\s*$", head, re.M) is not None
+    for block in re.finditer(r"^(POINT_DATA|CELL_DATA)[ \t]+(\d+)", head, re.M):
+        n = int(block.group(2))
+        cells = math.prod(max(d - 1, 1) for d in dims)
+        if n not in (count, cells):
+            raise ValueError(f"{str(p)!r}: {block.group(1)} {n} does not match DIMENSIONS {' '.join(map(str, dims))}")
+        s = re.compile(r"^SCALARS[ \t]+\S+[ \t]+(\w+)(?:[ \t]+(\d+))?[ \t]*\r?\nLOOKUP_TABLE[ \t]+\S+[ \t]*\r?\n",
+                       re.M).search(head, block.end())
+        if s is None:
+            continue
+        item = _VTK_TYPES.get(s.group(1).lower())
+        ncomp = int(s.group(2) or 1)
+        start = len(head[: s.end()].encode("latin-1"))
+        if binary and item is not None:
+            _check_bytes(p, len(raw) - start, n * ncomp * item, False, f"SCALARS {s.group(1)}")
+        elif not binary:
+            tokens = len(raw[start:start + 64 * n * ncomp + 64].split(maxsplit=n * ncomp)[: n * ncomp])
+            if tokens < n * ncomp:
+                raise ValueError(f"{str(p)!r} is truncated: its header declares {n * ncomp} values, the file holds {tokens}")
+        break
 
 
 def from_pyvista(image, *, array: str | None = None, name: str | None = None,
@@ -208,14 +467,20 @@ def _volume_from_axes(data: np.ndarray, spacing, origin, axes, source: str, name
 
 
 # -- NIfTI ------------------------------------------------------------------------------------------
-def _read_nifti(p: Path) -> tuple[np.ndarray, np.ndarray]:
+def _read_nifti(p: Path, *, max_voxels: int = MAX_VOXELS) -> tuple[np.ndarray, np.ndarray]:
     """``(data indexed [x, y, z], affine (4, 4))``."""
     try:
         import nibabel
     except ImportError:
         nibabel = None
     if nibabel is not None:
-        img = nibabel.load(str(p))
+        img = nibabel.load(str(p))  # reads the header only
+        count = _check_voxels(p, [int(n) for n in img.shape], max_voxels, "dim")
+        if _ending(p) == ".nii":
+            offset = int(img.header.get("vox_offset", 352))
+            _check_bytes(p, p.stat().st_size - offset, count * img.get_data_dtype().itemsize, False)
+        else:
+            _check_bytes(p, p.stat().st_size, count * img.get_data_dtype().itemsize, True)
         data = np.asanyarray(img.dataobj)  # applies the header's scl_slope / scl_inter
         if data.dtype.kind not in "fiub":
             raise ValueError(f"{str(p)!r}: unsupported NIfTI data type {data.dtype}")
@@ -226,7 +491,11 @@ def _read_nifti(p: Path) -> tuple[np.ndarray, np.ndarray]:
 
     reader = vtkNIFTIImageReader()
     reader.SetFileName(str(p))
-    reader.Update()
+    with _captured_output() as captured:
+        reader.Update()
+    error = _reader_error("\n".join(captured))
+    if error is not None:
+        raise ValueError(f"cannot read {str(p)!r}: {error}")
     out = reader.GetOutput()
     dims = out.GetDimensions()
     scalars = out.GetPointData().GetScalars()
@@ -304,22 +573,32 @@ _NRRD_TYPES = {
     "uint64_t": "u8",
     "float": "f4", "double": "f8",
 }
-_NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?|nan|NaN|inf|-inf"
 
 
-def _nrrd_vectors(text: str) -> list[list[float] | None]:
+def _nrrd_vectors(text: str, p: Path, field: str) -> list[list[float] | None]:
+    """``"(1,0,0) none (0,2,0)"`` -> ``[[1, 0, 0], None, [0, 2, 0]]``; a non-numeric entry names the field."""
     out = []
     for token in re.findall(r"\([^)]*\)|none", text):
         if token == "none":
             out.append(None)
-        else:
-            out.append([float(v) for v in re.findall(_NUMBER, token)])
+            continue
+        parts = [v.strip() for v in token[1:-1].split(",")]
+        try:
+            out.append([float(v) for v in parts])
+        except ValueError:
+            raise ValueError(f"{str(p)!r}: NRRD field {field!r} must hold numbers, got {token!r}") from None
     return out
 
 
-def _read_nrrd(p: Path):
-    """``(data (D, H, W), spacing, origin (3,), axes (3, 3) or None)`` from a NRRD file."""
-    raw = p.read_bytes()
+def _nrrd_numbers(p: Path, fields: dict, field: str) -> list[float]:
+    try:
+        return [float(v) for v in fields[field].split()]
+    except ValueError:
+        raise ValueError(f"{str(p)!r}: NRRD field {field!r} must hold numbers, got {fields[field]!r}") from None
+
+
+def _nrrd_header(raw: bytes, p: Path) -> tuple[dict[str, str], bytes]:
+    """The header's ``field: value`` pairs (keys lower case) and the bytes after the blank line."""
     if not raw.startswith(b"NRRD"):
         raise ValueError(f"{str(p)!r} is not a NRRD file (no 'NRRD' magic)")
     end = raw.find(b"\n\n")
@@ -337,21 +616,28 @@ def _read_nrrd(p: Path):
         key, sep, value = line.partition(": ")
         if sep:
             fields[key.strip().lower()] = value.strip()
+    return fields, payload
+
+
+def _nrrd_layout(fields: dict, p: Path):
+    """``(dtype, sizes [x, y, z], space directions or None)`` of a 3-D scalar NRRD."""
     try:
-        dtype = np.dtype(_NRRD_TYPES[fields["type"].lower()])
-        ndim = int(fields["dimension"])
-        sizes = [int(v) for v in fields["sizes"].split()]
+        type_name, dim_text, size_text = fields["type"], fields["dimension"], fields["sizes"]
     except KeyError as exc:
-        raise ValueError(f"{str(p)!r}: NRRD header lacks or has an unknown {exc.args[0]!r} field") from None
+        raise ValueError(f"{str(p)!r}: NRRD header lacks the {exc.args[0]!r} field") from None
+    if type_name.lower() not in _NRRD_TYPES:
+        raise ValueError(f"{str(p)!r}: NRRD field 'type' has an unknown value {type_name!r}")
+    dtype = np.dtype(_NRRD_TYPES[type_name.lower()])
+    ndim = _int_fields(p, dim_text, "'dimension'", 1)[0]
+    sizes = _int_fields(p, size_text, "'sizes'")
     if dtype.itemsize > 1:
         endian = fields.get("endian", "little").lower()
         dtype = dtype.newbyteorder("<" if endian == "little" else ">")
-    kinds = fields.get("kinds", "").split()
-    directions = _nrrd_vectors(fields["space directions"]) if "space directions" in fields else None
+    directions = (_nrrd_vectors(fields["space directions"], p, "space directions")
+                  if "space directions" in fields else None)
     # a leading non-spatial axis of length 1 (e.g. a "scalar" kind) is harmless; others are vectors
-    if ndim == 4 and sizes[0] == 1:
+    if ndim == 4 and sizes[:1] == [1]:
         sizes, ndim = sizes[1:], 3
-        kinds = kinds[1:]
         if directions is not None and len(directions) == 4:
             directions = directions[1:]
     if ndim == 2:
@@ -359,6 +645,11 @@ def _read_nrrd(p: Path):
     if ndim != 3 or len(sizes) != 3:
         raise ValueError(f"{str(p)!r}: a {ndim}-D NRRD with sizes {sizes}; only 3-D scalar volumes "
                          f"are supported")
+    return dtype, sizes, directions
+
+
+def _nrrd_payload(fields: dict, p: Path, payload: bytes, count: int, sizes, dtype) -> np.ndarray:
+    """The ``count`` sample values (1-D, native byte order) from the attached or detached data."""
     if "data file" in fields or "datafile" in fields:
         data_file = (fields.get("data file") or fields["datafile"]).split()[0]
         if data_file.upper() == "LIST" or "%" in data_file:
@@ -370,27 +661,29 @@ def _read_nrrd(p: Path):
             raise VolumeFileNotFoundError(f"{str(p)!r}: its data file {str(target)!r} does not exist")
         payload = target.read_bytes()
     encoding = fields.get("encoding", "raw").lower()
-    count = sizes[0] * sizes[1] * sizes[2]
+    nbytes = count * dtype.itemsize
     if encoding in ("gzip", "gz"):
+        _check_bytes(p, len(payload), nbytes, True)
         payload = gzip.decompress(payload)
     elif encoding in ("ascii", "text", "txt"):
-        values = np.array(payload.decode("latin-1").split(), dtype=np.float64)[:count]
-        payload = None
+        try:
+            values = np.array(payload.decode("latin-1").split()[:count], dtype=np.float64)
+        except ValueError as exc:
+            raise ValueError(f"{str(p)!r}: NRRD ascii data holds a non-number ({exc})") from None
+        if values.size != count:
+            raise ValueError(f"{str(p)!r}: NRRD data holds {values.size} values, sizes {sizes} need {count}")
+        return values
     elif encoding != "raw":
         raise ValueError(f"{str(p)!r}: unsupported NRRD encoding {encoding!r} (raw, gzip, ascii)")
-    if payload is not None:
-        skip = int(fields.get("byte skip", fields.get("byteskip", "0")))
-        nbytes = count * dtype.itemsize
-        if skip == -1:
-            payload = payload[len(payload) - nbytes:]
-        else:
-            payload = payload[skip:]
-        if len(payload) < nbytes:
-            raise ValueError(f"{str(p)!r}: NRRD data holds {len(payload)} bytes, sizes {sizes} need {nbytes}")
-        values = np.frombuffer(payload[:nbytes], dtype=dtype).astype(dtype.newbyteorder("="))
-    if values.size != count:
-        raise ValueError(f"{str(p)!r}: NRRD data holds {values.size} values, sizes {sizes} need {count}")
-    data = values.reshape(sizes[2], sizes[1], sizes[0])  # NRRD's first axis is the fastest
+    skip = _int_fields(p, fields.get("byte skip", fields.get("byteskip", "0")), "'byte skip'", 1)[0]
+    payload = payload[len(payload) - nbytes:] if skip == -1 else payload[skip:]
+    if len(payload) < nbytes:
+        raise ValueError(f"{str(p)!r} is truncated: NRRD data holds {len(payload)} bytes, sizes {sizes} need {nbytes}")
+    return np.frombuffer(payload[:nbytes], dtype=dtype).astype(dtype.newbyteorder("="))
+
+
+def _nrrd_geometry(fields: dict, p: Path, directions):
+    """``(spacing, origin (3,), axes (3, 3) or None)`` from the space / axis fields."""
     origin = np.zeros(3)
     axes = None
     spacing = (1.0, 1.0, 1.0)
@@ -400,16 +693,28 @@ def _read_nrrd(p: Path):
             raise ValueError(f"{str(p)!r}: cannot use NRRD space directions {fields['space directions']!r}")
         axes = np.array(vecs, dtype=np.float64).T
     elif "spacings" in fields:
-        sp = [float(v) for v in re.findall(_NUMBER, fields["spacings"])]
+        sp = [v for v in _nrrd_numbers(p, fields, "spacings")]
         spacing = tuple(v if math.isfinite(v) and v > 0 else 1.0 for v in sp[-3:])
     if "space origin" in fields:
-        vec = _nrrd_vectors(fields["space origin"])
+        vec = _nrrd_vectors(fields["space origin"], p, "space origin")
         if vec and vec[0] is not None and len(vec[0]) == 3:
             origin = np.asarray(vec[0], dtype=np.float64)
     elif "axis mins" in fields or "axismins" in fields:
-        mins = [float(v) for v in re.findall(_NUMBER, fields.get("axis mins") or fields["axismins"])]
+        key = "axis mins" if "axis mins" in fields else "axismins"
+        mins = _nrrd_numbers(p, fields, key)
         if len(mins) >= 3 and all(math.isfinite(v) for v in mins[-3:]):
             origin = np.asarray(mins[-3:], dtype=np.float64)
+    return spacing, origin, axes
+
+
+def _read_nrrd(p: Path, *, max_voxels: int = MAX_VOXELS):
+    """``(data (D, H, W), spacing, origin (3,), axes (3, 3) or None)`` from a NRRD file."""
+    fields, payload = _nrrd_header(p.read_bytes(), p)
+    dtype, sizes, directions = _nrrd_layout(fields, p)
+    count = _check_voxels(p, sizes, max_voxels, "sizes")
+    values = _nrrd_payload(fields, p, payload, count, sizes, dtype)
+    data = values.reshape(sizes[2], sizes[1], sizes[0])  # NRRD's first axis is the fastest
+    spacing, origin, axes = _nrrd_geometry(fields, p, directions)
     return data, spacing, origin, axes
 
 
