@@ -1,0 +1,725 @@
+"""The explorer's engine, free of any web framework: what the page shows, built from its settings.
+
+``Explorer`` turns the page's settings (a plain dict, see :data:`DEFAULTS`) into a
+:class:`~toolkit.Scene` through the public API only, renders the chosen methods on a worker
+thread and the reference on another, and hands every update to ``publish(changes)`` as a dict of
+page-state keys. The web layer (``app.py``) only forwards settings in and updates out.
+
+Responsiveness:
+
+- one render worker takes the *latest* request only (a newer one supersedes a queued stale one,
+  and a running one gives up between methods), so drags never build a queue of outdated frames;
+- ``full=False`` requests (while dragging) render at a reduced resolution, ``full=True`` at the
+  page's width; only full frames go into the history and get SSIM/PSNR;
+- the reference renders on its own thread after the full frames, and the SSIMs fill in when it
+  is done; it is kept per view so the scores of later frames of the same view come at once;
+- the scene's :class:`~toolkit.Volume` is kept between frames, so the caches on it (gradients,
+  classified volumes, pyramids, footprint tables) are built once and reused.
+"""
+from __future__ import annotations
+
+import base64
+import dataclasses
+import io as _io
+import json
+import math
+import os
+import re
+import tempfile
+import threading
+import time
+import traceback
+from collections import OrderedDict
+from pathlib import Path
+from typing import Callable
+
+import torch
+
+from .. import io as tio
+from .. import metrics, peers, scenes
+from ..camera import Camera
+from ..compositing import MIP, Alpha, Average, FirstHit, MinIP, XRay
+from ..methods import get as get_method
+from ..methods import names as method_names
+from ..render import render
+from ..scene import Scene
+from ..shading import BlinnPhong
+from ..transfer import (CurvatureTransferFunction, LabelTransferFunction, TransferFunction,
+                        TransferFunction1D)
+from . import knobs as K
+
+PEER = "vtk"                        #: panel id of VTK's fixed-point ray caster
+REFERENCE = "reference"
+OPERATORS = ("alpha", "mip", "minip", "average", "xray", "first_hit")
+COLORMAPS = ("scene", "viridis", "magma", "inferno", "plasma", "cividis", "gray", "bone", "hot",
+             "coolwarm", "turbo")
+PRESETS = ("scene", "ramp", "surface", "two_surfaces", "dense")
+ERROR_SCALE = 0.25                  #: |Δ| shown white in the error maps
+MAX_WIDTH = 2048
+HIST_BINS = 64
+
+DEFAULTS = {
+    "width": 256, "drag_factor": 0.5,
+    "azimuth": 30.0, "elevation": 20.0, "zoom": 1.0, "projection": "orthographic", "fov": 30.0,
+    "op": "alpha", "op_threshold": 0.5, "op_scale": 1.0,
+    "shading": False, "ambient": 0.3, "diffuse": 0.7, "specular": 0.2, "shininess": 16.0,
+    "tf_kind": "editor", "tf_cmap": "scene", "tf_points": [[0.2, 0.0], [1.0, 0.6]],
+    "background": "black",
+}
+
+
+def panel_key(name: str) -> str:
+    """A page-state key fragment for a panel (method names are identifiers already)."""
+    return re.sub(r"\W", "_", name)
+
+
+def png_data_url(image: torch.Tensor) -> str:
+    """``(H, W, 3)`` or ``(H, W)`` in [0, 1] -> a ``data:image/png`` URL."""
+    from PIL import Image
+
+    a = (image.detach().float().clamp(0, 1) * 255 + 0.5).to(torch.uint8).cpu().numpy()
+    buf = _io.BytesIO()
+    Image.fromarray(a).save(buf, format="PNG", compress_level=1)
+    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode()
+
+
+def error_image(image: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
+    """The per-pixel error against the reference as an ``inferno`` picture, 0..ERROR_SCALE."""
+    import matplotlib
+
+    e = (metrics.error_map(image, ref) / ERROR_SCALE).clamp(0, 1).numpy()
+    return torch.as_tensor(matplotlib.colormaps["inferno"](e)[..., :3], dtype=torch.float32)
+
+
+# -- memory guard --------------------------------------------------------------------------------
+def memory_budget() -> int:
+    """Bytes a render may use: half the memory available now (at least 1 GB)."""
+    try:
+        avail = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        avail = 8 << 30
+    return max(int(avail * 0.5), 1 << 30)
+
+
+def estimate_bytes(scene: Scene, method: str) -> int:
+    """A coarse upper estimate of a render's memory: the volume and its cached derived fields
+    (value, gradients, classified RGBA, pyramids: about 16 floats a voxel, float64 for the
+    reference) plus the per-pixel working set (a few hundred floats a pixel)."""
+    voxels = math.prod(scene.volume.shape)
+    pixels = scene.camera.width * scene.camera.height
+    word = 8 if method == REFERENCE else 4
+    return voxels * word * 16 + pixels * word * 256
+
+
+def check_size(scene: Scene, method: str, budget: int | None = None) -> None:
+    """A ValueError with the estimate when ``method`` would need more memory than the budget."""
+    budget = memory_budget() if budget is None else budget
+    need = estimate_bytes(scene, method)
+    if need > budget:
+        shape = "×".join(map(str, scene.volume.shape))
+        raise ValueError(f"too large: {method} on a {shape} volume at {scene.camera.width}×"
+                         f"{scene.camera.height} needs about {need / 1e9:.1f} GB (estimate), more than "
+                         f"the {budget / 1e9:.1f} GB allowed here; choose a smaller size or image")
+
+
+# -- transfer functions --------------------------------------------------------------------------
+def simplify_points(xs: list[float], ys: list[float], tol: float = 1e-3) -> list[list[float]]:
+    """Drop points that lie on the line through their neighbours (keeps the ends)."""
+    pts = list(zip(xs, ys))
+    keep = [pts[0]] if pts else []
+    for i in range(1, len(pts) - 1):
+        (x0, y0), (x1, y1), (x2, y2) = keep[-1], pts[i], pts[i + 1]
+        t = (x1 - x0) / (x2 - x0) if x2 != x0 else 0.0
+        if abs(y0 + t * (y2 - y0) - y1) > tol:
+            keep.append(pts[i])
+    if len(pts) > 1:
+        keep.append(pts[-1])
+    return [[float(x), float(y)] for x, y in keep]
+
+
+def editor_points_of(tf: TransferFunction, lo: float, hi: float) -> list[list[float]] | None:
+    """A 1-D TF's opacity as editor points ``[[x in 0..1, alpha], ...]`` over [lo, hi]."""
+    base = tf.base if isinstance(tf, CurvatureTransferFunction) else tf
+    if not isinstance(base, TransferFunction1D):
+        return None
+    p = base.points
+    span = (hi - lo) or 1.0
+    xs = ((p[:, 0] - lo) / span).tolist()
+    return simplify_points(xs, p[:, 4].tolist())
+
+
+def preset_points(name: str) -> list[list[float]]:
+    """Opacity control points ``[[x in 0..1, alpha], ...]`` of a preset."""
+    return {"ramp": [[0.0, 0.0], [1.0, 0.8]],
+            "surface": [[0.0, 0.0], [0.45, 0.0], [0.5, 0.9], [0.55, 0.0], [1.0, 0.0]],
+            "two_surfaces": [[0.0, 0.0], [0.25, 0.0], [0.3, 0.3], [0.35, 0.0], [0.65, 0.0], [0.7, 0.9],
+                             [0.75, 0.0], [1.0, 0.0]],
+            "dense": [[0.0, 0.0], [0.1, 0.9], [1.0, 1.0]]}[name]
+
+
+def clean_points(points) -> list[tuple[float, float]]:
+    """Editor points clamped to [0, 1]², sorted, with strictly increasing x."""
+    try:
+        pts = sorted((min(max(float(x), 0.0), 1.0), min(max(float(a), 0.0), 1.0)) for x, a in points)
+    except (TypeError, ValueError):
+        raise ValueError("tf_points must be a list of [x, alpha] pairs") from None
+    if not pts:
+        raise ValueError("the transfer function needs at least one control point")
+    out = [pts[0]]
+    for x, a in pts[1:]:
+        out.append((max(x, out[-1][0] + 1e-6), a))
+    return out
+
+
+def editor_tf(points, cmap: str, lo: float, hi: float, scene_tf: TransferFunction | None) -> TransferFunction1D:
+    """The editor's 1-D TF: opacity through ``points`` over [lo, hi], colours from ``cmap`` (or, for
+    "scene", from the scene's own 1-D TF evaluated at the points and at its own points)."""
+    span = (hi - lo) or 1.0
+    op = [(lo + x * span, a) for x, a in clean_points(points)]
+    base = scene_tf.base if isinstance(scene_tf, CurvatureTransferFunction) else scene_tf
+    if cmap != "scene" or not isinstance(base, TransferFunction1D):
+        return TransferFunction1D.from_colormap("viridis" if cmap == "scene" else cmap, op, range=(lo, hi))
+    vs = torch.unique(torch.cat([torch.tensor([v for v, _ in op], dtype=torch.float64),
+                                 base.points[:, 0].clamp(min(lo, op[0][0]), max(hi, op[-1][0]))]))
+    rgb = base.classify(vs)[..., :3].clamp(0, 1)
+    ov = torch.tensor([v for v, _ in op], dtype=torch.float64)
+    oa = torch.tensor([a for _, a in op], dtype=torch.float64)
+    a = torch.from_numpy(__import__("numpy").interp(vs.numpy(), ov.numpy(), oa.numpy()))
+    return TransferFunction1D(torch.cat([vs[:, None], rgb.to(torch.float64), a[:, None]], 1),
+                              opacity_unit_distance=base.opacity_unit_distance)
+
+
+def tf_kinds(base: Scene) -> list[str]:
+    """The TF kinds the page offers for a scene: the editor's 1-D TF, the scene's own TF when it is
+    another kind, curvature colouring (any volume: the Hessian comes from the data) and label
+    colours where the volume has labels."""
+    kinds = ["editor"]
+    if not isinstance(base.transfer, TransferFunction1D):
+        kinds.append("scene")
+    kinds.append("curvature")
+    if base.volume.labels is not None:
+        kinds.append("labels")
+    return kinds
+
+
+def label_tf(volume, cmap: str) -> LabelTransferFunction:
+    """Each label of the volume a colour of ``cmap`` (label 0 transparent)."""
+    import matplotlib
+
+    ids = [int(v) for v in torch.unique(volume.labels).tolist() if int(v) != 0]
+    cm = matplotlib.colormaps["tab10" if cmap == "scene" else cmap]
+    colours = {i: (*cm((n % 10) / 9 if cmap == "scene" else (n + 1) / (len(ids) + 1))[:3], 0.3)
+               for n, i in enumerate(ids)}
+    return LabelTransferFunction(colours)
+
+
+# -- scenes --------------------------------------------------------------------------------------
+def default_tf(volume) -> TransferFunction1D:
+    """A TF for a user's volume, from its value histogram: transparent up to the 60th percentile
+    of the non-background values, rising to 0.6 at the maximum (``scenes.from_volume`` is used
+    instead where it exists)."""
+    lo, hi = volume.value_range
+    d = volume.data.flatten()
+    if d.numel() > 1 << 20:
+        d = d[torch.randperm(d.numel())[: 1 << 20]]
+    inside = d[d > lo + 1e-6 * (hi - lo)]
+    start = float(torch.quantile(inside.double(), 0.6)) if inside.numel() else lo
+    if not hi > start:
+        start, hi = lo, (hi if hi > lo else lo + 1.0)
+    return TransferFunction1D.from_colormap("viridis", [(start, 0.0), (hi, 0.6)], range=(lo, hi))
+
+
+def volume_scene(volume, *, name: str, width: int, tf=None) -> Scene:
+    """A Scene for a user's volume (the toolkit's ``scenes.from_volume`` when it exists)."""
+    from_volume = getattr(scenes, "from_volume", None)
+    if from_volume is not None:
+        scene = from_volume(volume, width=width, **({"transfer": tf} if tf is not None else {}))
+        return scene.replace(name=name)
+    cam = Camera.orbit(volume, 30.0, 20.0, width=width, height=width)
+    return Scene(volume=volume, transfer=tf if tf is not None else default_tf(volume), camera=cam, name=name)
+
+
+def parse_transfer(tf, volume):
+    """``tf`` as a TransferFunction: one already, or a spec for ``scenes.parse_tf`` where it exists."""
+    if tf is None or isinstance(tf, TransferFunction):
+        return tf
+    parse_tf = getattr(scenes, "parse_tf", None)
+    if parse_tf is None:
+        raise ValueError(f"tf must be a toolkit TransferFunction, got {type(tf).__name__}")
+    return parse_tf(tf, volume=volume)
+
+
+def histogram(volume, bins: int = HIST_BINS) -> list[float]:
+    """Normalized log-count histogram of the volume's values, ``bins`` bars in [0, 1]."""
+    lo, hi = volume.value_range
+    h = torch.histc(volume.data.float().flatten(), bins=bins, min=lo, max=hi if hi > lo else lo + 1)
+    h = torch.log1p(h)
+    return (h / h.max().clamp_min(1e-12)).tolist()
+
+
+def operator(name: str, threshold: float, scale: float, base: Scene):
+    """The compositing object for the page's operator choice."""
+    if name == "two_level":
+        return base.compositing
+    if name not in OPERATORS:
+        raise ValueError(f"op must be one of {', '.join(OPERATORS)}; got {name!r}")
+    return {"alpha": Alpha, "mip": MIP, "minip": MinIP, "average": Average}.get(name, lambda: None)() or (
+        XRay(scale=float(scale)) if name == "xray" else FirstHit(float(threshold)))
+
+
+@dataclasses.dataclass
+class Job:
+    """One request: the scene to show, each panel's options, and whether it is a full frame."""
+    scene: Scene
+    panels: list
+    options: dict
+    full: bool
+    key: str                            # the view: everything but the methods' options
+    ref_options: dict
+    gen: int = 0
+    t_request: float = 0.0
+
+
+class _Latest:
+    """A one-slot mailbox: ``put`` replaces what is waiting; ``stale(gen)`` tells a running job
+    that a newer one came."""
+
+    def __init__(self):
+        self.cv = threading.Condition()
+        self.job = None
+        self.gen = 0
+        self.closed = False
+
+    def put(self, job) -> int:
+        with self.cv:
+            self.gen += 1
+            job.gen = self.gen
+            self.job = job
+            self.cv.notify_all()
+            return self.gen
+
+    def take(self):
+        with self.cv:
+            while self.job is None and not self.closed:
+                self.cv.wait()
+            job, self.job = self.job, None
+            return job
+
+    def stale(self, gen: int) -> bool:
+        return self.gen != gen
+
+    def close(self):
+        with self.cv:
+            self.closed = True
+            self.cv.notify_all()
+
+
+def _fmt_time(s: float) -> str:
+    return f"{s * 1e3:.0f} ms" if s < 1 else f"{s:.2f} s"
+
+
+def _fmt_count(n: int) -> str:
+    return f"{n / 1e6:.2f} M" if n >= 1e5 else f"{n:,}"
+
+
+class Explorer:
+    """The page's engine: settings in, state updates out through ``publish(dict)``.
+
+    ``publish`` is called from worker threads; the web layer marshals it onto its event loop.
+    """
+
+    def __init__(self, publish: Callable[[dict], None], *, width: int = 256, budget: int | None = None):
+        self.publish = publish
+        self.budget = budget
+        self.base: Scene | None = None
+        self.source_key = ""
+        self.settings = dict(DEFAULTS, width=int(width))
+        self.panels: list[str] = []
+        self.raw_options: dict[str, dict] = {}
+        self.knobs = self._all_knobs()
+        self.history: list[dict] = []
+        self._refs: OrderedDict = OrderedDict()       # view key -> reference image (H, W, 3)
+        self._shown: dict[str, tuple] = {}            # panel -> (view key, image, row index or None)
+        self._lock = threading.RLock()
+        self._jobs, self._ref_jobs = _Latest(), _Latest()
+        self._threads = [threading.Thread(target=self._render_loop, name="dvr-explore-render", daemon=True),
+                         threading.Thread(target=self._reference_loop, name="dvr-explore-reference",
+                                          daemon=True)]
+        for t in self._threads:
+            t.start()
+
+    # -- what there is to choose ---------------------------------------------------------------
+    @staticmethod
+    def available_panels() -> list[str]:
+        """The registered methods (the reference last), then VTK's peer where VTK can be imported."""
+        ms = [m for m in method_names() if m != REFERENCE] + [REFERENCE]
+        return ms + ([PEER] if peers.available() else [])
+
+    def _all_knobs(self) -> dict[str, list[K.Knob]]:
+        probe = scenes.load("gaussian_blob", size=4, width=4)
+        out = {}
+        for m in self.available_panels():
+            if m == PEER:
+                out[m] = K.signature_knobs(peers.render_vtk, skip=("scene",))
+            else:
+                spec = get_method(m)
+                out[m] = K.knobs(spec.options, check=lambda o, spec=spec: spec.supports(probe, o))
+        return out
+
+    # -- the scene -----------------------------------------------------------------------------
+    def load_catalogue(self, name: str, size: int | None = None) -> dict:
+        """Switch to a catalogue scene; returns the page-state changes (volume info, TF editor)."""
+        if name not in scenes.names():
+            raise ValueError(f"unknown scene {name!r}; available scenes: {', '.join(scenes.names())}")
+        size = None if size in (None, "", 0) else int(size)
+        if size is not None and not 2 <= size <= 1024:
+            raise ValueError(f"size must be between 2 and 1024 samples per axis, got {size}")
+        w = int(self.settings["width"])
+        base = scenes.load(name, size=size, width=w)
+        return self._set_base(base, f"{name}:{size}")
+
+    def load_file(self, path, *, tf=None, display_name: str | None = None) -> dict:
+        """Switch to a user's volume file (.vti .nrrd .nii(.gz) .mha ...)."""
+        path = Path(str(path)).expanduser()
+        vol = tio.load(path)
+        voxels = math.prod(vol.shape)
+        limit = self.budget if self.budget is not None else memory_budget()
+        if voxels * 4 * 16 > limit:
+            raise ValueError(f"too large: {path.name} has {'×'.join(map(str, vol.shape))} voxels, about "
+                             f"{voxels * 64 / 1e9:.1f} GB with its derived fields (estimate), more than the "
+                             f"{limit / 1e9:.1f} GB allowed here")
+        base = volume_scene(vol, name=display_name or path.name, width=int(self.settings["width"]),
+                            tf=parse_transfer(tf, vol))
+        return self._set_base(base, f"file:{path.resolve()}:{path.stat().st_mtime_ns}")
+
+    def load_upload(self, filename: str, content: bytes) -> dict:
+        """Switch to an uploaded volume file: written to a temporary file with its ending, read."""
+        name = Path(filename).name
+        low = name.lower()
+        suffix = ".nii.gz" if low.endswith(".nii.gz") else Path(low).suffix
+        if suffix not in tio.READ_FORMATS:
+            raise ValueError(f"cannot read {name!r}: supported endings {', '.join(tio.READ_FORMATS)}")
+        folder = Path(tempfile.mkdtemp(prefix="dvr-explore-"))
+        target = folder / f"upload{suffix}"
+        target.write_bytes(content)
+        try:
+            return self.load_file(target, display_name=name)
+        finally:  # a .nhdr's detached data would not be there anyway; the volume is in memory now
+            for f in folder.iterdir():
+                f.unlink()
+            folder.rmdir()
+
+    def set_transfer(self, tf) -> None:
+        """Use ``tf`` (a TransferFunction or a spec) as the scene's own TF."""
+        tf = parse_transfer(tf, self.base.volume)
+        if tf is not None:
+            self.base = self.base.replace(transfer=tf)
+
+    def _set_base(self, base: Scene, key: str) -> dict:
+        with self._lock:
+            self.base, self.source_key = base, key
+            self._refs.clear()
+            self._shown.clear()
+        vol = base.volume
+        lo, hi = vol.value_range
+        pts = editor_points_of(base.transfer, lo, hi) or DEFAULTS["tf_points"]
+        op = base.compositing.name
+        sh = base.shading
+        cam = base.camera
+        changes = {
+            "vol_info": (f"{base.name}: {'×'.join(map(str, vol.shape))} samples (D×H×W), spacing "
+                         f"{tuple(round(s, 4) for s in vol.spacing)}, values {lo:.3g} … {hi:.3g}"
+                         + (", labels" if vol.labels is not None else "")
+                         + (", analytic field" if vol.field is not None else "")),
+            "hist": histogram(vol), "tf_range": [lo, hi], "tf_points": pts,
+            "tf_kinds": tf_kinds(base), "tf_kind": "scene" if not isinstance(base.transfer, TransferFunction1D)
+            else "editor", "tf_cmap": "scene",
+            "ops": list(OPERATORS) + (["two_level"] if op == "two_level" else []),
+            "op": op, "op_threshold": round(lo + 0.5 * (hi - lo), 6),
+            "shading": sh is not None,
+            "projection": "orthographic" if cam.fov is None else "perspective",
+            "camera_from_scene": True,
+        }
+        if isinstance(base.compositing, FirstHit):
+            changes["op_threshold"] = base.compositing.threshold
+        if isinstance(base.compositing, XRay):
+            changes["op_scale"] = base.compositing.scale
+        if sh is not None:
+            changes.update(ambient=sh.ambient, diffuse=sh.diffuse, specular=sh.specular, shininess=sh.shininess)
+        if cam.fov is not None:
+            changes["fov"] = cam.fov
+        self.settings.update({k: v for k, v in changes.items() if k in DEFAULTS or k == "camera_from_scene"})
+        return changes
+
+    def scene(self, settings: dict | None = None, *, width: int | None = None) -> Scene:
+        """The Scene the settings describe (``width`` overrides the image width)."""
+        s = dict(self.settings, **(settings or {}))
+        base = self.base
+        if base is None:
+            raise ValueError("no scene loaded")
+        w = int(float(s["width"])) if width is None else int(width)
+        if not 8 <= w <= MAX_WIDTH:
+            raise ValueError(f"width must be between 8 and {MAX_WIDTH} pixels, got {w}")
+        vol = base.volume
+        if s.get("camera_from_scene"):
+            cam = dataclasses.replace(base.camera, width=w, height=w)
+        else:
+            fov = float(s["fov"]) if s["projection"] == "perspective" else None
+            cam = Camera.orbit(vol, float(s["azimuth"]), float(s["elevation"]), width=w, height=w, fov=fov,
+                               zoom=float(s["zoom"]))
+        lo, hi = vol.value_range
+        kind = s["tf_kind"]
+        if kind == "scene":
+            tf = base.transfer
+        elif kind == "labels":
+            if vol.labels is None:
+                raise ValueError("tf_kind 'labels' needs a labelled volume")
+            tf = label_tf(vol, s["tf_cmap"])
+        else:
+            tf = editor_tf(s["tf_points"], s["tf_cmap"], lo, hi, base.transfer)
+            if kind == "curvature":
+                tf = CurvatureTransferFunction(tf, scale=4.0 / max(vol.radius, 1e-12))
+        shading = BlinnPhong(float(s["ambient"]), float(s["diffuse"]), float(s["specular"]),
+                             float(s["shininess"])) if s["shading"] else None
+        op = operator(s["op"], float(s["op_threshold"]), float(s["op_scale"]), base)
+        return base.replace(transfer=tf, camera=cam, compositing=op, shading=shading)
+
+    def view_key(self, settings: dict | None = None) -> str:
+        s = dict(self.settings, **(settings or {}))
+        keep = {k: s[k] for k in sorted(DEFAULTS) if k not in ("drag_factor",)}
+        keep["camera_from_scene"] = bool(s.get("camera_from_scene"))
+        return self.source_key + json.dumps(keep, sort_keys=True, default=str)
+
+    # -- options -------------------------------------------------------------------------------
+    def options_of(self, panel: str, raw: dict | None = None) -> tuple[dict, dict]:
+        """``(options, field errors)`` of a panel from the page's raw knob values."""
+        raw = self.raw_options.get(panel, {}) if raw is None else raw
+        return K.parse_all(self.knobs[panel], raw)
+
+    def validate(self, panel: str, raw: dict, scene: Scene | None = None) -> tuple[dict, dict, str]:
+        """``(options, field errors, panel message)``: parsed values, then the method's own checks."""
+        opts, errors = self.options_of(panel, raw)
+        if errors or panel == PEER:
+            return opts, errors, ""
+        spec = get_method(panel)
+        try:
+            o = spec.options(**opts)
+            if scene is not None:
+                spec.supports(scene, o)
+        except (ValueError, TypeError) as exc:
+            who = K.blame(self.knobs[panel], str(exc))
+            if who is not None and (who in opts or scene is None):
+                errors[who] = str(exc)
+                return opts, errors, ""
+            return opts, errors, str(exc)
+        return opts, errors, ""
+
+    # -- requests ------------------------------------------------------------------------------
+    def request(self, settings: dict, panels: list[str], raw_options: dict, *, full: bool = True) -> int:
+        """Ask for new frames (the latest request wins). Bad settings raise ValueError at once."""
+        self.settings.update(settings)
+        self.panels = [p for p in panels if p in self.knobs]
+        self.raw_options = {p: dict(raw_options.get(p, {})) for p in self.knobs}
+        w = int(float(self.settings["width"]))
+        if not full:
+            w = max(8, int(w * float(self.settings["drag_factor"])))
+        scene = self.scene(width=w)
+        options, ref_options = {}, self.options_of(REFERENCE)[0]
+        for p in self.panels:
+            options[p] = self.options_of(p)[0]
+        key = self.view_key() + json.dumps(ref_options, sort_keys=True, default=str)
+        job = Job(scene=scene, panels=list(self.panels), options=options, full=full, key=key,
+                  ref_options=ref_options, t_request=time.perf_counter())
+        return self._jobs.put(job)
+
+    def close(self) -> None:
+        self._jobs.close()
+        self._ref_jobs.close()
+        for t in self._threads:
+            t.join(timeout=0.2)
+
+    # -- workers -------------------------------------------------------------------------------
+    def _render_loop(self):
+        while True:
+            job = self._jobs.take()
+            if job is None:
+                return
+            try:
+                self._run(job)
+            except Exception:  # noqa: BLE001 - the worker must survive anything
+                self.publish({"status": "internal error: " + traceback.format_exc(limit=3)})
+
+    def _run(self, job: Job):
+        pk = {p: panel_key(p) for p in job.panels}
+        self.publish({f"busy_{pk[p]}": True for p in job.panels if p != REFERENCE})
+        for p in job.panels:
+            if self._jobs.stale(job.gen):
+                self.publish({f"busy_{pk[q]}": False for q in job.panels})
+                return
+            if p == REFERENCE:
+                continue
+            self._render_panel(job, p)
+        if not job.full or self._jobs.stale(job.gen):
+            return
+        with self._lock:
+            have = job.key in self._refs
+        if have:
+            self._fill_scores(job.key)
+            self._publish_reference(job.key, job)
+        else:
+            self._ref_jobs.put(dataclasses.replace(job))
+
+    def _render_panel(self, job: Job, p: str):
+        k = panel_key(p)
+        out = {f"busy_{k}": False, f"lowres_{k}": not job.full, f"knob_errors_{k}": {}}
+        try:
+            opts, errors, message = self.validate(p, self.raw_options.get(p, {}), job.scene)
+            out[f"knob_errors_{k}"] = errors
+            if errors:
+                raise ValueError("invalid option: " + "; ".join(errors.values()))
+            if message:
+                raise ValueError(message)
+            check_size(job.scene, p, self.budget)
+            if p == PEER:
+                res = peers.render_vtk(job.scene, **opts)
+            else:
+                res = render(job.scene, p, **opts)
+        except (ValueError, RuntimeError, MemoryError, TypeError) as exc:
+            text = str(exc) or type(exc).__name__
+            who = K.blame(self.knobs[p], text)
+            if who is not None and who in self.raw_options.get(p, {}) and who not in out[f"knob_errors_{k}"]:
+                out[f"knob_errors_{k}"] = {**out[f"knob_errors_{k}"], who: text}
+            if isinstance(exc, MemoryError) or "allocate" in text:
+                text = f"out of memory: {text.splitlines()[0]}; choose a smaller size or image"
+            out.update({f"msg_{k}": f"{p}: {text}", f"img_{k}": "", f"emap_{k}": "", f"cap_{k}": ""})
+            with self._lock:
+                self._shown.pop(p, None)
+            self.publish(out)
+            return
+        st = res.stats
+        latency = time.perf_counter() - job.t_request
+        cap = (f"frame {_fmt_time(st.seconds)}"
+               + (f" (+{_fmt_time(st.precompute_seconds)} precompute)" if st.precompute_seconds > 5e-4 else "")
+               + f" · {_fmt_count(st.samples)} samples · stages: {', '.join(st.stages) or 'none'}")
+        row = None
+        if job.full:
+            with self._lock:
+                row = len(self.history)
+                self.history.append({
+                    "render": row + 1, "method": p, "scene": self.base.name,
+                    "options": json.dumps(opts, sort_keys=True, default=str),
+                    "operator": job.scene.compositing.name, "shading": job.scene.shading is not None,
+                    "width": job.scene.camera.width, "seconds": st.seconds,
+                    "precompute_seconds": st.precompute_seconds, "samples": st.samples,
+                    "stages": " ".join(st.stages), "ssim": None, "psnr": None, "_key": job.key,
+                    "_image": res.image})
+        with self._lock:
+            self._shown[p] = (job.key if job.full else None, res.image, row, cap)
+        out.update({f"msg_{k}": "", f"img_{k}": png_data_url(res.image), f"cap_{k}": cap,
+                    f"score_{k}": "SSIM: dragging (scored at full resolution)" if not job.full
+                    else "SSIM: waiting for the reference", f"emap_{k}": "",
+                    f"latency_{k}": latency, f"gen_{k}": job.gen})
+        self.publish(out)
+
+    def _reference_loop(self):
+        while True:
+            job = self._ref_jobs.take()
+            if job is None:
+                return
+            with self._lock:
+                if job.key in self._refs:
+                    self._fill_scores(job.key)
+                    continue
+            t0 = time.perf_counter()
+            done = threading.Event()
+            gen = job.gen
+
+            def tick():
+                while not done.wait(0.5):
+                    if not self._ref_jobs.stale(gen):
+                        self.publish({"ref_busy": True,
+                                      "ref_status": f"reference rendering … {time.perf_counter() - t0:.1f} s"})
+            self.publish({"ref_busy": True, "ref_status": "reference rendering …"})
+            threading.Thread(target=tick, daemon=True).start()
+            try:
+                check_size(job.scene, REFERENCE, self.budget)
+                res = render(job.scene, REFERENCE, **job.ref_options)
+            except (ValueError, RuntimeError, MemoryError, TypeError) as exc:
+                done.set()
+                self.publish({"ref_busy": False, "ref_status": f"reference: {exc}",
+                              f"msg_{REFERENCE}": f"reference: {exc}"})
+                continue
+            finally:
+                done.set()
+            with self._lock:
+                self._refs[job.key] = res.image
+                while len(self._refs) > 8:
+                    self._refs.popitem(last=False)
+            self._fill_scores(job.key)
+            self.publish({"ref_busy": self._ref_jobs.job is not None,
+                          "ref_status": f"reference ready ({_fmt_time(res.stats.seconds)}, "
+                                        f"{_fmt_count(res.stats.samples)} samples)"})
+            self._publish_reference(job.key, job, res)
+
+    def _publish_reference(self, key: str, job: Job, res=None):
+        if REFERENCE not in job.panels:
+            return
+        with self._lock:
+            img = self._refs.get(key)
+        if img is None:
+            return
+        cap = "the float64 oracle" if res is None else (
+            f"frame {_fmt_time(res.stats.seconds)} · {_fmt_count(res.stats.samples)} samples · "
+            f"stages: {', '.join(res.stats.stages) or 'none'}")
+        self.publish({f"img_{REFERENCE}": png_data_url(img), f"cap_{REFERENCE}": cap,
+                      f"msg_{REFERENCE}": "", f"score_{REFERENCE}": "SSIM 1 (the reference)",
+                      f"busy_{REFERENCE}": False, f"lowres_{REFERENCE}": False})
+
+    def _fill_scores(self, key: str):
+        """SSIM/PSNR for the shown images and history rows of view ``key``, once its reference is in."""
+        with self._lock:
+            ref = self._refs.get(key)
+            if ref is None:
+                return
+            shown = [(p, v) for p, v in self._shown.items() if v[0] == key]
+            rows = [r for r in self.history if r["_key"] == key and r["ssim"] is None and "_image" in r]
+        out = {}
+        for r in rows:
+            if r["_image"].shape == ref.shape:
+                r["ssim"] = metrics.ssim(r["_image"], ref)
+                r["psnr"] = metrics.psnr(r["_image"], ref)
+            r.pop("_image", None)
+        for p, (_, img, row, cap) in shown:
+            if p == REFERENCE or img.shape != ref.shape:
+                continue
+            s, q = metrics.ssim(img, ref), metrics.psnr(img, ref)
+            k = panel_key(p)
+            out[f"score_{k}"] = f"SSIM {s:.4f} · PSNR {q:.1f} dB"
+            out[f"emap_{k}"] = png_data_url(error_image(img, ref))
+        with self._lock:  # rows of older views whose reference never came keep no image
+            for r in self.history:
+                if r["_key"] != key and "_image" in r and r["ssim"] is None and r["render"] < len(self.history) - 64:
+                    r.pop("_image", None)
+        out["plot"] = self.plot_points()
+        self.publish(out)
+
+    # -- history -------------------------------------------------------------------------------
+    def plot_points(self) -> list[dict]:
+        """The scored renders: ``[{"method", "seconds", "ssim", "render"}, ...]``."""
+        with self._lock:
+            return [{"method": r["method"], "seconds": r["seconds"], "ssim": r["ssim"], "render": r["render"]}
+                    for r in self.history if r["ssim"] is not None]
+
+    def csv(self) -> str:
+        """The history as CSV (one row per full-resolution render)."""
+        import csv
+
+        cols = ["render", "method", "scene", "operator", "shading", "width", "options", "seconds",
+                "precompute_seconds", "samples", "stages", "ssim", "psnr"]
+        buf = _io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        w.writerow(cols)
+        with self._lock:
+            for r in self.history:
+                w.writerow(["" if r[c] is None else r[c] for c in cols])
+        return buf.getvalue()
