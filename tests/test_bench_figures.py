@@ -61,5 +61,7 @@ def test_log_ticks_do_not_crowd():
         ax.set_xlim(lo, hi)
         figures._log_ticks(ax.xaxis, lo, hi)
         ticks = [t for t in ax.get_xticks() if lo <= t <= hi]
-        assert 2 <= len(ticks) <= 9, (lo, hi, ticks)
+        assert 3 <= len(ticks) <= 9, (lo, hi, ticks)
+        labels = [ax.xaxis.get_major_formatter()(t) for t in ticks]
+        assert len(set(labels)) == len(labels), labels  # distinct, plain numbers
         plt.close(fig)

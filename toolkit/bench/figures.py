@@ -169,15 +169,19 @@ def sweep_sheet(entries: list[tuple[dict, torch.Tensor]], ref_image: torch.Tenso
 
 # -- plots ------------------------------------------------------------------------------------------------
 def _log_ticks(axis, lo: float, hi: float) -> None:
-    """Major ticks at 1-2-5 (or fewer over many decades) with plain labels, no minor labels: the
-    default log labels crowd and overlap when a span is under a decade or over several."""
-    from matplotlib.ticker import FixedLocator, FuncFormatter, NullFormatter
+    """Major ticks at 1-2-5 (fewer over many decades; evenly spaced values under a decade) with
+    plain labels and no minor labels: matplotlib's default log labels crowd and overlap when a span
+    is under a decade or over several."""
+    from matplotlib.ticker import FixedLocator, FuncFormatter, MaxNLocator, NullFormatter
 
     decades = math.log10(hi / lo) if hi > lo > 0 else 0.0
-    subs = (1, 2, 3, 4, 5, 6, 7, 8, 9) if decades < 0.6 else (1, 2, 5) if decades < 2.2 else (1, 3) if decades < 3.5 else (1,)
+    subs = (1, 2, 5) if decades < 2.2 else (1, 3) if decades < 3.5 else (1,)
     ticks = [m * 10.0 ** e for e in range(math.floor(math.log10(lo)) - 1, math.ceil(math.log10(hi)) + 1)
              for m in subs]
-    axis.set_major_locator(FixedLocator([t for t in ticks if lo <= t <= hi] or [lo, hi]))
+    ticks = [t for t in ticks if lo <= t <= hi]
+    if len(ticks) < 3:  # under a decade: a few round values, evenly spaced in value
+        ticks = [t for t in MaxNLocator(nbins=5).tick_values(lo, hi) if lo <= t <= hi]
+    axis.set_major_locator(FixedLocator(ticks))
     axis.set_major_formatter(FuncFormatter(lambda x, _: sig(x)))
     axis.set_minor_formatter(NullFormatter())
 
