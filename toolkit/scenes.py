@@ -91,18 +91,20 @@ def profile_tf(transfer: TransferFunction1D, volume: Volume, compositing="mip", 
 
     Those operators map one value per ray (its max, min or mean) through the TF as the pixel's final
     opacity, so a TF made for alpha compositing (small opacities per unit distance) shows almost
-    nothing. This keeps ``transfer``'s colours and replaces its opacity by a linear ramp over the
-    volume's value range, 0 at the minimum and 1 at the maximum (reversed for minip, so the minimum
-    is what shows): the extreme value the operator finds is drawn at full strength.
+    nothing. This keeps ``transfer``'s colours and replaces its opacity by a linear ramp, 0 at the
+    volume's minimum and 1 at the largest value the operator can return: the maximum for mip and
+    minip (high values show), for average the largest mean along a grid axis (a ray's mean is far
+    below the volume's maximum). Values beyond the ramp keep full opacity.
     """
     lo, hi = volume.value_range
+    if isinstance(as_compositing(compositing), Average):
+        data = volume.data.detach().to(torch.float64)
+        hi = max(float(data.mean(dim=d).max()) for d in range(3))
     if not hi > lo:
         hi = lo + 1.0
     xs = torch.linspace(lo, hi, samples, dtype=torch.float64)
     rgb = transfer.classify(xs)[:, :3].clamp(0, 1)
     ramp = (xs - lo) / (hi - lo)
-    if isinstance(as_compositing(compositing), MinIP):
-        ramp = 1 - ramp
     pts = torch.cat([xs[:, None], rgb, ramp[:, None]], 1)
     return TransferFunction1D(pts.tolist(), opacity_unit_distance=transfer.opacity_unit_distance)
 
