@@ -29,6 +29,14 @@ import torch  # noqa: E402
 # quick mode: at most 24³ volumes and 48² images, so every script finishes in seconds
 QUICK_MAX_SIZE = 24
 QUICK_MAX_WIDTH = 48
+# figures stay projectable in both modes: quick mode is smaller in volume, not in pixels. Every
+# saved figure gets at least DPI dots per inch and at least MIN_FIGURE_PX pixels along its longer
+# side; image sheets enlarge their cells (nearest neighbour) to at least MIN_CELL_PX.
+DPI = 110
+MIN_FIGURE_PX = 720
+MIN_CELL_PX = 160
+# U+2212 for negative tick labels (DejaVu Sans has it); the ASCII hyphen fallback is easy to lose
+matplotlib.rcParams["axes.unicode_minus"] = True
 
 
 class Lecture:
@@ -65,29 +73,47 @@ class Lecture:
     def _path(self, name: str) -> Path:
         return self.out / (name if name.endswith(".png") else name + ".png")
 
-    def _record(self, path: Path) -> Path:
+    def _record(self, path: Path, *, display: bool = False) -> Path:
+        """Note a written figure; ``display``: show the PNG in a notebook (figures drawn by PIL,
+        which matplotlib's inline backend never sees)."""
         self.figures.append(path)
         print(f"  wrote {path}")
+        if display and IN_NOTEBOOK:
+            from IPython.display import Image, display as show_inline
+            show_inline(Image(filename=str(path)))
         return path
 
     def savefig(self, fig, name: str, *, dpi: int | None = None) -> Path:
-        """Save a matplotlib figure as ``OUT/name.png`` (shown inline in a notebook)."""
+        """Save a matplotlib figure as ``OUT/name.png`` (shown inline in a notebook).
+
+        The resolution is at least :data:`DPI` and enough for :data:`MIN_FIGURE_PX` pixels along
+        the longer side, in quick mode too; the bounding box is tightened around every label, so
+        titles and tick labels are never cut at the edge."""
         path = self._path(name)
-        fig.savefig(path, dpi=dpi or self.pick(110, 60))
+        w, h = fig.get_size_inches()
+        dpi = max(dpi or DPI, DPI, MIN_FIGURE_PX / max(w, h, 1e-3))
+        fig.savefig(path, dpi=min(dpi, 300), bbox_inches="tight", pad_inches=0.05)
         if IN_NOTEBOOK:
             plt.show()
         plt.close(fig)
         return self._record(path)
 
     def save_image(self, image, name: str) -> Path:
-        """Save an ``(H, W, 3)`` image through :func:`toolkit.io.save_png`."""
+        """Save an ``(H, W, 3)`` image through :func:`toolkit.io.save_png` (shown in a notebook)."""
         from toolkit.io import save_png
-        return self._record(save_png(image, self._path(name)))
+        return self._record(save_png(image, self._path(name)), display=True)
 
     def save_grid(self, images, name: str, *, titles=None, columns=None) -> Path:
-        """Tile images with :func:`toolkit.io.save_image_grid`."""
+        """Tile images with :func:`toolkit.io.save_image_grid` (shown in a notebook); cells smaller
+        than :data:`MIN_CELL_PX` (quick mode's thumbnails) are enlarged by whole pixels first."""
         from toolkit.io import save_image_grid
-        return self._record(save_image_grid(images, self._path(name), titles=titles, columns=columns))
+        images = [torch.as_tensor(im) for im in images]
+        side = max(max(im.shape[0], im.shape[1]) for im in images) if images else MIN_CELL_PX
+        factor = max(1, -(-MIN_CELL_PX // side))
+        if factor > 1:
+            images = [im.repeat_interleave(factor, 0).repeat_interleave(factor, 1) for im in images]
+        return self._record(save_image_grid(images, self._path(name), titles=titles, columns=columns),
+                            display=True)
 
     def note(self, text: str, name: str = "numbers") -> Path:
         """Write ``text`` to ``OUT/name.txt`` (the numbers a lecture prints, kept with its figures);
