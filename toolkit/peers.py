@@ -173,18 +173,8 @@ def render_vtk(scene: Scene, mapper: str = "fixed_point", sample_distance: float
         ValueError: unsupported scene, mapper, option values. RuntimeError: VTK failed to render
         (e.g. no OpenGL for the GPU mapper).
     """
-    check_supported(scene, mapper)
-    sample_distance = float(sample_distance)
-    if not (sample_distance > 0 and math.isfinite(sample_distance)):
-        raise ValueError(f"sample_distance must be a positive number of voxels, got {sample_distance}")
-    if readback not in READBACKS:
-        raise ValueError(f"unknown readback {readback!r}; supported: {', '.join(READBACKS)}")
-    if readback == "ray_image" and mapper != "fixed_point":
-        raise ValueError("readback='ray_image' needs mapper='fixed_point' (only it keeps a ray image)")
-    if threads is not None:
-        if isinstance(threads, bool) or int(threads) != threads or int(threads) < 1:
-            raise ValueError(f"threads must be a positive integer or None, got {threads!r}")
-        threads = int(threads)
+    sample_distance, threads = _check_options(scene, mapper, sample_distance, threads, readback)
+    scene.volume.check_data()
     try:
         vtk = _vtk()
     except ImportError as exc:
@@ -198,91 +188,123 @@ def render_vtk(scene: Scene, mapper: str = "fixed_point", sample_distance: float
     window = None
     try:
         errors = _ErrorLog()
-        vol = scene.volume
-        cam = scene.camera
-        step_world = sample_distance * vol.min_spacing
-        from .io import to_pyvista
-
-        image_data = to_pyvista(vol, include_labels=False)
-        vmapper = _make_mapper(vtk, mapper, step_world, scene.compositing.name, threads)
-        errors.watch(vmapper)
-        vmapper.SetInputData(image_data)
-        prop = _volume_property(vtk, scene, vol)
-        actor = vtk.rendering.vtkVolume()
-        actor.SetMapper(vmapper)
-        actor.SetProperty(prop)
-
-        renderer = vtk.rendering.vtkRenderer()
-        renderer.SetBackground(*scene.background)
-        renderer.SetBackgroundAlpha(0.0)  # the alpha plane then holds the accumulated opacity
-        renderer.AutomaticLightCreationOff()
-        renderer.RemoveAllLights()
-        light = vtk.rendering.vtkLight()
-        light.SetLightTypeToHeadlight()
-        light.SetIntensity(1.0)
-        light.SetColor(1.0, 1.0, 1.0)  # diffuse and specular colour
-        light.SetAmbientColor(1.0, 1.0, 1.0)  # black by default: the CPU caster's ambient term scales by it
-        renderer.TwoSidedLightingOn()  # our |n·l|: normals facing away are flipped
-        renderer.AddLight(light)
-        renderer.AddVolume(actor)
-        errors.watch(renderer)
-
-        window = vtk.rendering.vtkRenderWindow()
-        window.SetOffScreenRendering(1)
-        window.SetSize(cam.width, cam.height)
-        window.SetAlphaBitPlanes(1)
-        window.SetMultiSamples(0)
-        window.AddRenderer(renderer)
-        errors.watch(window)
-        _set_camera(renderer.GetActiveCamera(), scene, step_world)
-
-        window.Render()  # warm-up: upload, tables, gradients, shaders
-        _wait(window)
-        errors.raise_if_any(f"VTK's {mapper} mapper failed to render")
-        if mapper == "gpu" and not vmapper.IsRenderSupported(window, prop):
-            raise RuntimeError("VTK's GPU volume mapper is not supported by this OpenGL context "
-                               f"({window.GetClassName()}); use mapper='fixed_point'")
-        precompute = time.perf_counter() - t_setup
-
-        t0 = time.perf_counter()
-        window.Render()
-        _wait(window)
-        seconds = time.perf_counter() - t0
-        errors.raise_if_any(f"VTK's {mapper} mapper failed to render")
-
+        step_world = sample_distance * scene.volume.min_spacing
+        window, renderer, vmapper, prop = _pipeline(vtk, scene, mapper, step_world, threads, errors)
+        seconds = _render_frames(window, vmapper, prop, mapper, errors)
+        precompute = time.perf_counter() - t_setup - seconds
         used = mapper
         if mapper == "smart":
             mode = vmapper.GetLastUsedRenderMode()
             used = "gpu" if mode == vmapper.GPURenderMode else "fixed_point"
         if readback == "ray_image":
-            colour, alpha = _read_ray_image(vmapper, cam.width, cam.height)
+            colour, alpha = _read_ray_image(vmapper, scene.camera.width, scene.camera.height)
         else:
             colour, alpha = _read_screen(vtk, window, renderer, scene.background)
         n_threads = (vmapper.GetNumberOfThreads() if hasattr(vmapper, "GetNumberOfThreads")
                      else multithreader.GetGlobalDefaultNumberOfThreads())
-        version = vtk.core.vtkVersion.GetVTKVersion()
-        window_class = window.GetClassName()
+        extras = {"vtk_version": vtk.core.vtkVersion.GetVTKVersion(), "readback": readback,
+                  "render_window": window.GetClassName(), "mapper_used": used}
     finally:
         if threads is not None:
             multithreader.SetGlobalMaximumNumberOfThreads(previous_max)
         if window is not None:
             window.Finalize()
 
-    device = scene.volume.data.device
-    bg = torch.tensor(scene.background, dtype=torch.float64)
-    if scene.compositing.name == "average":
-        image, alpha = _classify_average(scene, colour, alpha, bg)
-    elif readback == "ray_image":  # premultiplied colour: composite over the background ourselves
-        image = colour + (1 - alpha)[..., None] * bg
-    else:
-        image = colour
+    image, alpha = _over_background(scene, colour, alpha, readback)
     stats = RenderStats(method=f"vtk_{used}", options={"mapper": mapper, "sample_distance": sample_distance},
                         seconds=seconds, precompute_seconds=precompute, samples=0, threads=int(n_threads))
-    extras = {"vtk_version": version, "readback": readback, "render_window": window_class,
-              "mapper_used": used}
+    device = scene.volume.data.device
     return RenderResult(image=image.clamp(0, 1).to(torch.float32).to(device).contiguous(),
                         alpha=alpha.clamp(0, 1).to(torch.float32).to(device).contiguous(),
                         stats=stats, extras=extras)
+
+
+def _check_options(scene: Scene, mapper: str, sample_distance, threads, readback: str) -> tuple[float, int | None]:
+    """Validate :func:`render_vtk`'s arguments; returns ``(sample_distance, threads)`` as numbers."""
+    check_supported(scene, mapper)
+    sample_distance = float(sample_distance)
+    if not (sample_distance > 0 and math.isfinite(sample_distance)):
+        raise ValueError(f"sample_distance must be a positive number of voxels, got {sample_distance}")
+    if readback not in READBACKS:
+        raise ValueError(f"unknown readback {readback!r}; supported: {', '.join(READBACKS)}")
+    if readback == "ray_image" and mapper != "fixed_point":
+        raise ValueError("readback='ray_image' needs mapper='fixed_point' (only it keeps a ray image)")
+    if threads is not None:
+        if isinstance(threads, bool) or int(threads) != threads or int(threads) < 1:
+            raise ValueError(f"threads must be a positive integer or None, got {threads!r}")
+        threads = int(threads)
+    return sample_distance, threads
+
+
+def _headlight_renderer(vtk, scene: Scene):
+    """A renderer with the scene's background (alpha plane cleared, so it collects the accumulated
+    opacity) and one white headlight, two-sided like the toolkit's ``|n·l|``."""
+    renderer = vtk.rendering.vtkRenderer()
+    renderer.SetBackground(*scene.background)
+    renderer.SetBackgroundAlpha(0.0)  # the alpha plane then holds the accumulated opacity
+    renderer.AutomaticLightCreationOff()
+    renderer.RemoveAllLights()
+    light = vtk.rendering.vtkLight()
+    light.SetLightTypeToHeadlight()
+    light.SetIntensity(1.0)
+    light.SetColor(1.0, 1.0, 1.0)  # diffuse and specular colour
+    light.SetAmbientColor(1.0, 1.0, 1.0)  # black by default: the CPU caster's ambient term scales by it
+    renderer.TwoSidedLightingOn()  # our |n·l|: normals facing away are flipped
+    renderer.AddLight(light)
+    return renderer
+
+
+def _pipeline(vtk, scene: Scene, mapper: str, step_world: float, threads: int | None, errors):
+    """The VTK objects for one off-screen frame of ``scene``: ``(window, renderer, mapper, property)``,
+    each watched by ``errors``; the camera matches the scene's."""
+    from .io import to_pyvista
+
+    vmapper = _make_mapper(vtk, mapper, step_world, scene.compositing.name, threads)
+    errors.watch(vmapper)
+    vmapper.SetInputData(to_pyvista(scene.volume, include_labels=False))
+    prop = _volume_property(vtk, scene, scene.volume)
+    actor = vtk.rendering.vtkVolume()
+    actor.SetMapper(vmapper)
+    actor.SetProperty(prop)
+    renderer = _headlight_renderer(vtk, scene)
+    renderer.AddVolume(actor)
+    errors.watch(renderer)
+
+    window = vtk.rendering.vtkRenderWindow()
+    window.SetOffScreenRendering(1)
+    window.SetSize(scene.camera.width, scene.camera.height)
+    window.SetAlphaBitPlanes(1)
+    window.SetMultiSamples(0)
+    window.AddRenderer(renderer)
+    errors.watch(window)
+    _set_camera(renderer.GetActiveCamera(), scene, step_world)
+    return window, renderer, vmapper, prop
+
+
+def _render_frames(window, vmapper, prop, mapper: str, errors) -> float:
+    """A warm-up frame (upload, tables, gradients, shaders), then the timed one: its seconds."""
+    window.Render()
+    _wait(window)
+    errors.raise_if_any(f"VTK's {mapper} mapper failed to render")
+    if mapper == "gpu" and not vmapper.IsRenderSupported(window, prop):
+        raise RuntimeError("VTK's GPU volume mapper is not supported by this OpenGL context "
+                           f"({window.GetClassName()}); use mapper='fixed_point'")
+    t0 = time.perf_counter()
+    window.Render()
+    _wait(window)
+    seconds = time.perf_counter() - t0
+    errors.raise_if_any(f"VTK's {mapper} mapper failed to render")
+    return seconds
+
+
+def _over_background(scene: Scene, colour: torch.Tensor, alpha: torch.Tensor, readback: str):
+    """The read-back colour as the toolkit's image over the background: ``(image, alpha)``."""
+    bg = torch.tensor(scene.background, dtype=torch.float64)
+    if scene.compositing.name == "average":
+        return _classify_average(scene, colour, alpha, bg)
+    if readback == "ray_image":  # premultiplied colour: composite over the background ourselves
+        return colour + (1 - alpha)[..., None] * bg, alpha
+    return colour, alpha
 
 
 # -- pieces -----------------------------------------------------------------------------------------
