@@ -148,6 +148,9 @@ def _intro(rows) -> list[str]:
             f"{r['transfer']}. ")
     if ok(r):
         desc += f"Reference: {r['config']}, {sig(r['seconds'])} s, {r['samples']} samples ({r['id']})."
+        estimate = (r.get("counters") or {}).get("error_estimate")
+        if estimate is not None:  # how far the oracle itself is from the converged integral
+            desc += f" The reference's own error estimate (against the converged integral): {sig(estimate)}."
     else:
         desc += f"No reference ({r.get('reason')}): quality is not scored."
     return [desc, ""]

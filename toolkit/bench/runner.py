@@ -77,7 +77,8 @@ class Runner:
                         "config": label(job.options), "options": job.options, **fields, "supported": True,
                         "seconds": seconds, "min": seconds, "max": seconds, "runs": 1,
                         "precompute_seconds": ref.stats.precompute_seconds, "samples": ref.stats.samples,
-                        "stages": list(ref.stats.stages), "threads": ref.stats.threads})
+                        "stages": list(ref.stats.stages), "threads": ref.stats.threads,
+                        "counters": dict(ref.stats.counters), "resolved_options": dict(ref.stats.options)})
         return row, ref
 
     def measure(self, name, scene, fields: dict, job: Job, ref, pairs) -> tuple[dict, torch.Tensor | None]:
