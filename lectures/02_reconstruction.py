@@ -42,7 +42,7 @@ from _lecture import plt
 
 L = _lecture.Lecture("02_reconstruction", out=args.out, quick=args.quick)
 rec = toolkit.reconstruction
-FILTERS = ("nearest", "trilinear", "cubic_bspline", "catmull_rom")
+FILTERS = rec.FILTERS  # nearest, trilinear, cubic_bspline, catmull_rom and the two prefiltered B-splines
 
 # %% [markdown]
 # ## Reconstructing the continuous field from samples (slide 3)
@@ -51,7 +51,9 @@ FILTERS = ("nearest", "trilinear", "cubic_bspline", "catmull_rom")
 # toolkit's filters along a line and on a slice, and compared with the analytic function the
 # samples came from. Nearest neighbour gives steps, trilinear a polyline, the cubic B-spline a
 # smooth but blurred curve (it approximates), Catmull–Rom a smooth curve through the samples
-# (it interpolates).
+# (it interpolates). The prefiltered B-splines run the same cubic B-spline over *coefficients*
+# instead of the samples: `cubic_bspline_interp` (exact recursive prefilter: through the samples)
+# and `cubic_bspline_quasi` (3-tap prefilter: not through them, but exact for cubic polynomials).
 
 # %%
 COARSE = L.pick(17, 12)
@@ -84,13 +86,88 @@ plane = torch.stack([uu, torch.zeros_like(uu), vv], -1)          # the y = 0 pla
 panels = [(vol.field(plane).numpy(), "analytic")]
 for f in FILTERS:
     panels.append((rec.sample(vol, plane.to(torch.float32), filter=f).numpy(), f))
-fig, axes = plt.subplots(1, 5, figsize=(12, 2.7))
+fig, axes = plt.subplots(1, len(panels), figsize=(2.3 * len(panels), 2.7))
 for ax, (img, title) in zip(axes, panels):
     ax.imshow(img, cmap="magma", vmin=0, vmax=1, interpolation="nearest")
-    ax.set_title(title, fontsize=8)
+    ax.set_title(title, fontsize=7)
     ax.axis("off")
 _lecture.layout(fig, f"the slice y = 0 reconstructed from {COARSE}³ samples")
 L.savefig(fig, "filters_on_a_slice")
+
+# %% [markdown]
+# ## What each filter passes and what it lets alias: frequency response and Marschner–Lobb
+#
+# A separable filter is a 1-D kernel `k(x)` per axis; reconstruction multiplies the sampled
+# signal's spectrum (the baseband repeated at every integer frequency) by `|H(f)|`, the Fourier
+# transform of `k`. The ideal filter passes `|f| < 0.5` cycles/sample unchanged and nothing
+# beyond: a drop inside the pass band is *blur*, anything left above 0.5 is *post-aliasing*
+# (the spectral copies leaking through: staircases, ringing).
+#
+# The impulse response of each scheme is measured with the toolkit itself: a volume holding a
+# single 1 is reconstructed along a line through it (`toolkit.reconstruction.sample`, which runs
+# the prefilter for the prefiltered filters), so the interpolating B-spline's curve is the
+# *cardinal* cubic spline (`β3` over the recursive prefilter: `B3 / sampled-B3` in frequency)
+# and the quasi-interpolant's is `β3 * [-1/6, 4/3, -1/6]`. `|H(f)|` is its cosine transform over
+# 0..3 cycles/sample. Beside it: the Marschner–Lobb slice `z = 0` (a 41³ sampling: its rings sit
+# at up to 0.3 cycles/sample, near the pass band's edge) reconstructed with that filter, and the
+# error against the analytic field. (Rendered images come when the methods take the new filters; the
+# slice is the reconstruction alone, free of classification and compositing.)
+
+# %%
+N_IMP, HALF, PER = 65, 12, L.pick(64, 16)   # impulse in the middle of 65 samples, window ±12, 64 points/sample
+impulse = torch.zeros(1, 1, N_IMP, dtype=torch.float64)
+impulse[0, 0, N_IMP // 2] = 1.0
+ivol = toolkit.Volume(impulse)
+xs = (torch.arange(2 * HALF * PER, dtype=torch.float64) + 0.5) / PER - HALF  # midpoints: no ties at ±0.5
+line_pts = torch.stack([xs + N_IMP // 2, torch.zeros_like(xs), torch.zeros_like(xs)], -1)
+freqs = torch.linspace(0, 3, L.pick(601, 151), dtype=torch.float64)
+dx = 1.0 / PER
+response = {}
+for f in FILTERS:
+    k = rec.sample(ivol, line_pts, filter=f)
+    response[f] = (k[None] * torch.cos(2 * torch.pi * freqs[:, None] * xs[None])).sum(-1).abs() * dx
+
+ML_SIZE = L.size(41, 16)
+ml41 = toolkit.scenes.load("marschner_lobb", size=ML_SIZE, width=16).volume
+n_px = L.pick(200, 48)
+u = torch.linspace(-1, 1, n_px, dtype=torch.float64)
+vv, uu = torch.meshgrid(-u, u, indexing="ij")
+plane = torch.stack([uu, vv, torch.zeros_like(uu)], -1)   # z = 0: the ripples are rings around the z axis
+truth = ml41.field(plane)
+in_band = freqs <= 0.5
+lines = [f"filter                 |H(0.25)|  |H(0.5)|  max|H| beyond 0.5  energy beyond 0.5  "
+         f"slice error ({ML_SIZE}³ ML): RMS   max",
+         "(energy beyond 0.5: the share of ∫|H|² over 0..3 cycles/sample that lies above 0.5)"]
+fig, axes = plt.subplots(3, len(FILTERS), figsize=(2.5 * len(FILTERS), 7.4))
+for c, f in enumerate(FILTERS):
+    ax = axes[0, c]
+    for g in FILTERS:
+        if g != f:
+            ax.plot(freqs, response[g], color="0.8", lw=0.7)
+    ax.plot([0, 0.5, 0.5, 3], [1, 1, 0, 0], "k--", lw=0.8)
+    ax.plot(freqs, response[f], color="C3", lw=1.5)
+    ax.axvspan(0, 0.5, color="C0", alpha=0.08)
+    ax.set_ylim(0, 1.15)
+    ax.set_xlabel("cycles / sample", fontsize=7)
+    ax.set_title(f, fontsize=8)
+    ax.tick_params(labelsize=6)
+    img = rec.sample(ml41, plane.to(torch.float32), filter=f).to(torch.float64)
+    err = (img - truth).abs()
+    _lecture.show(axes[1, c], img.numpy(), "Marschner–Lobb, z = 0", cmap="magma", vmin=0, vmax=1)
+    axes[2, c].imshow(err.numpy(), cmap="inferno", vmin=0, vmax=0.1, interpolation="nearest")
+    rms = float(err.pow(2).mean().sqrt())
+    axes[2, c].set_title(f"|error|: RMS {rms:.3f}, max {float(err.max()):.2f}", fontsize=7)
+    axes[2, c].axis("off")
+    h = response[f]
+    alias = float((h[~in_band] ** 2).sum() / (h ** 2).sum())
+    h_at = lambda q: float(h[(freqs - q).abs().argmin()])  # noqa: E731
+    lines.append(f"{f:22s} {h_at(0.25):9.3f} {h_at(0.5):9.3f} {float(h[~in_band].max()):17.3f} "
+                 f"{alias:18.3f}  {rms:27.4f} {float(err.max()):5.3f}")
+axes[0, 0].set_ylabel("|H(f)|  (dashed: ideal)", fontsize=7)
+_lecture.layout(fig, f"frequency response (pass band shaded); the Marschner–Lobb slice z = 0 from {ML_SIZE}³ samples; "
+                "its |error| (black 0, white ≥ 0.1)")
+L.savefig(fig, "filters_frequency_response")
+L.note("\n".join(lines), "filters_frequency_response")
 
 # %% [markdown]
 # ## Estimated normals (slide 3)
@@ -128,6 +205,17 @@ for filt, est in (("trilinear", "central"), ("cubic_bspline", "filter")):
     res = toolkit.render(scene, "raycast", filter=filt, gradient=est)
     renders.append(res.image)
     titles.append(f"shaded with filter={filt}, gradient={est}")
+
+# every filter's own derivative at the same hit points (the prefiltered B-splines differentiate
+# the spline over their coefficients: the same kernels, other weights)
+normal_lines = ["mean / 95th-percentile normal error (degrees) at the first-hit points, by gradient estimator:"]
+for filt in FILTERS[1:]:
+    for est in ("central", "filter"):
+        g = rec.gradient(vol, points.to(torch.float32), filter=filt, estimator=est).to(torch.float64)
+        cos = (torch.nn.functional.normalize(g, dim=-1) * true_n).sum(-1).abs().clamp(max=1)
+        ang = torch.rad2deg(torch.acos(cos))
+        normal_lines.append(f"  {filt:22s} {est:8s} {float(ang.mean()):6.2f}  {float(ang.quantile(0.95)):6.2f}")
+L.note("\n".join(normal_lines), "normal_estimation")
 
 fig, axes = plt.subplots(1, 4, figsize=(11, 3))
 for i in range(2):

@@ -63,3 +63,20 @@ def test_marschner_lobb_known_values():
     assert marschner_lobb_field(pts).tolist() == pytest.approx([0.2, 1.0, 0.6])
     g = marschner_lobb_field(torch.rand(10000, 3, dtype=torch.float64) * 2 - 1)
     assert float(g.min()) >= 0 and float(g.max()) <= 1
+
+
+@pytest.mark.parametrize("filt", rec.FILTERS)
+def test_points_beyond_the_faces_take_the_face_value(filt):
+    data = torch.rand(5, 6, 7, dtype=torch.float64)
+    co = rec.is_prefiltered(filt)
+    src = rec.source_for(toolkit.Volume(data), filt)
+    inside = torch.rand(50, 3, dtype=torch.float64) * torch.tensor([6.0, 5.0, 4.0])
+    beyond = inside.clone()
+    beyond[:25, 0] = -0.7           # past the x = 0 face
+    beyond[25:, 2] = 4.3            # past the z = D-1 face
+    on_face = beyond.clone()
+    on_face[:25, 0] = 0.0
+    on_face[25:, 2] = 4.0
+    a = rec.sample_index(src, beyond, filter=filt, coefficients=co)
+    b = rec.sample_index(src, on_face, filter=filt, coefficients=co)
+    assert torch.allclose(a, b, atol=1e-12)
