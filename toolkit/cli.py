@@ -244,90 +244,118 @@ def _load_volume(path: str, size: int | None):
     return toolkit.scenes.downsample(vol, size, labels=False)
 
 
-def _run(args) -> int:
+def _cmd_scenes(args) -> int:
     import toolkit
 
-    if args.command == "scenes":
-        names = toolkit.scenes.names()
-        pad = max(map(len, names))
-        for name in names:
-            print(f"{name:<{pad}}  {_describe_scene(name)}")
+    names = toolkit.scenes.names()
+    pad = max(map(len, names))
+    for name in names:
+        print(f"{name:<{pad}}  {_describe_scene(name)}")
+    return 0
+
+
+def _cmd_methods(args) -> int:
+    import toolkit
+
+    if args.name is not None:
+        print(_options_help(args.name))
         return 0
-    if args.command == "methods":
-        if args.name is not None:
-            print(_options_help(args.name))
-            return 0
-        names = toolkit.methods()
-        pad = max(map(len, names))
-        for name in names:
-            spec = toolkit.methods.get(name)
-            print(f"{name:<{pad}}  {spec.family}: {spec.summary}")
-        return 0
-    if args.command == "render":
-        target = _render_target(args.out)
-        toolkit.methods.get(args.method)  # an unknown method fails before the scene is built
-        camera = dict(azimuth=args.azimuth, elevation=args.elevation, fov=args.fov)
-        scene = _scene_from_args(args, width=args.width, camera=camera, compositing=args.compositing)
-        res = toolkit.render(scene, args.method, **_parse_options(args.option))
-        from .io import save_png
-        save_png(res.image, target)
-        print(f"{scene.name} / {args.method}: {res.stats.seconds:.3f} s, {res.stats.samples} samples, "
-              f"stages {res.stats.stages or '-'} -> {target}")
-        return 0
-    if args.command == "compare":
-        _check_writable_dir(args.out)
-        from .bench import compare
-        if args.volume is None and args.tf is None:
-            compare(args.scene or "marschner_lobb", size=args.size, width=args.width, out=args.out,
-                    vtk=not args.no_vtk)
-        else:
-            scene = _scene_from_args(args, width=args.width)
-            compare(scene, size=args.size, width=args.width, out=args.out, vtk=not args.no_vtk)
-        return 0
-    if args.command == "lectures":
-        import importlib.util
-        _check_writable_dir(args.out)
-        script = Path(__file__).resolve().parent.parent / "lectures" / "run_all.py"
-        if not script.exists():
-            raise ValueError("the lectures live in the repository checkout (lectures/), not in the installed package")
-        spec = importlib.util.spec_from_file_location("lectures_run_all", script)
-        mod = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(mod)
-        mod.run_all(args.out, quick=args.quick)
-        return 0
-    if args.command == "bench":
-        _check_writable_dir(args.out)
-        if args.volume is None and args.tf is not None:
-            raise ValueError("--tf needs --volume (the catalogue scenes keep their own transfer functions)")
-        for name in ("size", "width"):
-            value = getattr(args, name)
-            if value is not None and value < 1:
-                raise ValueError(f"--{name} must be a positive integer, got {value}")
-        if args.tf is not None:
-            toolkit.scenes.parse_tf(args.tf)  # a malformed spec fails now, not after the catalogue
-        if args.volume is not None:
-            p = Path(args.volume).expanduser()
-            if not p.is_file():
-                raise ValueError(f"--volume: no such volume file: {args.volume!r}"
-                                 + (" (it is a folder)" if p.is_dir() else ""))
-        from .bench import run_bench
-        run_bench(quick=args.quick, out=args.out, volume=args.volume, size=args.size, width=args.width,
-                  tf=args.tf)
-        return 0
-    if args.command == "explore":
-        if args.scene is not None and args.volume is not None:
-            raise ValueError("give --scene or --volume, not both")
-        if not 0 <= args.port <= 65535:
-            raise ValueError(f"--port must lie in 0..65535, got {args.port}")
-        try:
-            import toolkit.explore as explore
-        except ImportError:
-            print('dvr: error: dvr explore needs the explore extra: pip install -e ".[explore]"', file=sys.stderr)
-            return 2
-        explore.serve(scene=args.scene, volume=args.volume, tf=args.tf, port=args.port,
-                      open_browser=not args.no_browser)
-        return 0
-    raise ValueError(f"unknown command {args.command!r}")
+    names = toolkit.methods()
+    pad = max(map(len, names))
+    for name in names:
+        spec = toolkit.methods.get(name)
+        print(f"{name:<{pad}}  {spec.family}: {spec.summary}")
+    return 0
+
+
+def _cmd_render(args) -> int:
+    import toolkit
+    from .io import save_png
+
+    target = _render_target(args.out)
+    toolkit.methods.get(args.method)  # an unknown method fails before the scene is built
+    camera = dict(azimuth=args.azimuth, elevation=args.elevation, fov=args.fov)
+    scene = _scene_from_args(args, width=args.width, camera=camera, compositing=args.compositing)
+    res = toolkit.render(scene, args.method, **_parse_options(args.option))
+    save_png(res.image, target)
+    print(f"{scene.name} / {args.method}: {res.stats.seconds:.3f} s, {res.stats.samples} samples, "
+          f"stages {res.stats.stages or '-'} -> {target}")
+    return 0
+
+
+def _cmd_compare(args) -> int:
+    _check_writable_dir(args.out)
+    from .bench import compare
+
+    if args.volume is None and args.tf is None:
+        compare(args.scene or "marschner_lobb", size=args.size, width=args.width, out=args.out,
+                vtk=not args.no_vtk)
+    else:
+        scene = _scene_from_args(args, width=args.width)
+        compare(scene, size=args.size, width=args.width, out=args.out, vtk=not args.no_vtk)
+    return 0
+
+
+def _cmd_lectures(args) -> int:
+    import importlib.util
+
+    _check_writable_dir(args.out)
+    script = Path(__file__).resolve().parent.parent / "lectures" / "run_all.py"
+    if not script.exists():
+        raise ValueError("the lectures live in the repository checkout (lectures/), not in the installed package")
+    spec = importlib.util.spec_from_file_location("lectures_run_all", script)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    mod.run_all(args.out, quick=args.quick)
+    return 0
+
+
+def _cmd_bench(args) -> int:
+    import toolkit
+
+    _check_writable_dir(args.out)
+    if args.volume is None and args.tf is not None:
+        raise ValueError("--tf needs --volume (the catalogue scenes keep their own transfer functions)")
+    for name in ("size", "width"):
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            raise ValueError(f"--{name} must be a positive integer, got {value}")
+    if args.tf is not None:
+        toolkit.scenes.parse_tf(args.tf)  # a malformed spec fails now, not after the catalogue
+    if args.volume is not None:
+        p = Path(args.volume).expanduser()
+        if not p.is_file():
+            raise ValueError(f"--volume: no such volume file: {args.volume!r}"
+                             + (" (it is a folder)" if p.is_dir() else ""))
+    from .bench import run_bench
+
+    run_bench(quick=args.quick, out=args.out, volume=args.volume, size=args.size, width=args.width, tf=args.tf)
+    return 0
+
+
+def _cmd_explore(args) -> int:
+    if args.scene is not None and args.volume is not None:
+        raise ValueError("give --scene or --volume, not both")
+    if not 0 <= args.port <= 65535:
+        raise ValueError(f"--port must lie in 0..65535, got {args.port}")
+    try:
+        import toolkit.explore as explore
+    except ImportError:
+        print('dvr: error: dvr explore needs the explore extra: pip install -e ".[explore]"', file=sys.stderr)
+        return 2
+    explore.serve(scene=args.scene, volume=args.volume, tf=args.tf, port=args.port,
+                  open_browser=not args.no_browser)
+    return 0
+
+
+_COMMANDS = {"scenes": _cmd_scenes, "methods": _cmd_methods, "render": _cmd_render, "compare": _cmd_compare,
+             "lectures": _cmd_lectures, "bench": _cmd_bench, "explore": _cmd_explore}
+
+
+def _run(args) -> int:
+    if args.command not in _COMMANDS:
+        raise ValueError(f"unknown command {args.command!r}")
+    return _COMMANDS[args.command](args)
 
 
 if __name__ == "__main__":
