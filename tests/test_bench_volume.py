@@ -58,3 +58,16 @@ def test_compare_takes_a_ready_scene(tmp_path):
     assert bench.resolve_scene(scene) is scene
     with pytest.raises(ValueError, match="scene must be a scene name or a toolkit.Scene"):
         bench.compare(42, out=tmp_path)
+
+
+def test_resampling_keeps_label_volumes_labels():
+    from toolkit.bench.sources import downsample
+
+    data = torch.zeros(8, 8, 8)
+    data[:, :, 3:] = 3.0  # a border inside a 2-block: a mean would make label 1.5
+    lab = toolkit.Volume(data, labels=data.to(torch.int64))
+    small = downsample(lab, 4)
+    assert set(small.data.unique().tolist()) <= {0.0, 3.0} and small.labels is not None  # no invented label
+    smooth = downsample(toolkit.Volume(data), 4)
+    assert smooth.labels is None and 1.5 in smooth.data.unique().tolist()
+    assert small.shape == smooth.shape == (4, 4, 4)

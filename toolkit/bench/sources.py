@@ -5,19 +5,22 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+import torch
+
 #: the catalogue's orbit view, which own volumes and re-sized images use too
 AZIMUTH, ELEVATION = 30.0, 20.0
 
 
 def downsample(volume, size: int | None):
-    """The catalogue's resampling (block means; nearest for a label volume) to at most ``size``
-    samples on the largest axis; the world box stays put."""
+    """The catalogue's resampling to at most ``size`` samples on the largest axis (the world box
+    stays put): block means, or nearest when the volume's values are its labels (the frog), where
+    a mean would invent labels. Separate labels beside the values are not resampled (dropped)."""
     from .. import scenes as catalogue
 
-    public = getattr(catalogue, "downsample", None)
-    if public is not None:
-        return public(volume, size, labels=volume.labels is not None)
-    return catalogue._downsample(volume, size, labels=volume.labels is not None)
+    resample = getattr(catalogue, "downsample", None) or catalogue._downsample
+    labels = volume.labels
+    values_are_labels = labels is not None and torch.equal(labels.to(volume.data.dtype), volume.data)
+    return resample(volume, size, labels=values_are_labels)
 
 
 def shape_text(shape) -> str:
