@@ -81,9 +81,26 @@ def block_occupancy(pyr: MinMaxPyramid, transfer, compositing) -> list:
     return levels
 
 
+def filter_halo(filter: str) -> int:
+    """Cells a reconstruction filter reaches beyond its sample's own cell: a block is empty for
+    a filter only if its min/max range, widened by this halo, is transparent (cubic filters reach
+    one cell further than trilinear and nearest)."""
+    return 1 if filter in ("cubic_bspline", "catmull_rom") else 0
+
+
+def occupancy_key(transfer, compositing, block: int, halo: int) -> tuple:
+    """The cache key of :func:`occupancy` (so callers can tell a first build from a reuse)."""
+    return ("occupancy", block, halo, transfer.key, compositing.key)
+
+
+def distance_field_key(transfer, compositing, block: int, halo: int) -> tuple:
+    """The cache key of :func:`distance_field`."""
+    return ("distance_field", block, halo, transfer.key, compositing.key)
+
+
 def occupancy(volume, transfer, compositing, block: int = 8, halo: int = 0) -> list:
     """The cached :func:`block_occupancy` of the volume's pyramid."""
-    key = ("occupancy", block, halo, transfer.key, compositing.key)
+    key = occupancy_key(transfer, compositing, block, halo)
     return volume.cached(key, lambda: block_occupancy(pyramid(volume, block, halo), transfer, compositing))
 
 
@@ -106,4 +123,4 @@ def distance_field(volume, transfer, compositing, block: int = 1, halo: int = 0)
         diag = math.sqrt(sum(s * s for s in size))
         dist = torch.as_tensor(edt, dtype=torch.float64) - diag
         return torch.where(occ, torch.zeros_like(dist), dist.clamp_min(0))
-    return volume.cached(("distance_field", block, halo, transfer.key, compositing.key), build)
+    return volume.cached(distance_field_key(transfer, compositing, block, halo), build)

@@ -19,6 +19,8 @@ import torch
 # Transmittance below exp(-80) (≈ 2e-35) is treated as zero: it stops denormal arithmetic on long
 # opaque rays (denormals are ~100x slower on x86) and changes no pixel by more than 1e-30.
 LOG_T_FLOOR = -80.0
+#: the same floor for methods that accumulate transmittance itself rather than its logarithm
+T_FLOOR = math.exp(LOG_T_FLOOR)
 
 
 def over(front: tuple[torch.Tensor, torch.Tensor], back: tuple[torch.Tensor, torch.Tensor]):

@@ -297,9 +297,19 @@ def prefilter(data: torch.Tensor, table: FootprintTable, dims: tuple[int, ...] =
 _TABLES: dict = {}
 
 
+def _table_key(kernel: str, radius: float, sigma: float | None, resolution: int) -> tuple:
+    return (kernel, float(radius), None if kernel != "gaussian" else float(sigma), int(resolution))
+
+
+def table_is_cached(kernel: str, radius: float, sigma: float | None, resolution: int) -> bool:
+    """Whether :func:`footprint_table` has these parameters' table already (a frame reusing it
+    reports no precompute time)."""
+    return _table_key(kernel, radius, sigma, resolution) in _TABLES
+
+
 def footprint_table(kernel: str, radius: float, sigma: float | None, resolution: int) -> tuple[FootprintTable, bool]:
     """The cached :class:`FootprintTable` for these parameters and whether it was built just now."""
-    key = (kernel, float(radius), None if kernel != "gaussian" else float(sigma), int(resolution))
+    key = _table_key(kernel, radius, sigma, resolution)
     if key in _TABLES:
         return _TABLES[key], False
     table = build_table(kernel, radius, sigma if kernel == "gaussian" else None, resolution)

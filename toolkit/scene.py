@@ -79,10 +79,20 @@ class RenderStats:
     def cached(self, volume, key, build):
         """``volume.cached(key, build)``, adding a first-time build to ``precompute_seconds`` (the
         frame time then excludes view-independent work)."""
+        return self.timed_build(volume, key, lambda: volume.cached(key, build))
+
+    def timed_build(self, volume, key, build):
+        """``build()``, its time added to ``precompute_seconds`` when ``key`` is not yet cached on
+        ``volume``: for builders that cache their view-independent part under ``key`` themselves
+        (skippers, occupancy)."""
+        return self.timed(not volume.is_cached(key), build)
+
+    def timed(self, fresh: bool, build):
+        """``build()``, its time added to ``precompute_seconds`` when ``fresh`` (a first build of a
+        view-independent part the caller caches itself)."""
         import time
-        fresh = not volume.is_cached(key)
         t0 = time.perf_counter()
-        value = volume.cached(key, build)
+        value = build()
         if fresh:
             self.precompute_seconds += time.perf_counter() - t0
         return value

@@ -87,14 +87,10 @@ def render(scene, opts: ParcOptions, stats):
     vol = scene.volume
     step = opts.step * vol.min_spacing
     stats.ran("skipping")
-    halo = 1 if opts.filter in ("cubic_bspline", "catmull_rom") else 0
-    key = ("occupancy", opts.block, halo, scene.transfer.key, scene.compositing.key)
-    fresh = not vol.is_cached(key)
-    import time
-    t0 = time.perf_counter()
-    acceleration.occupancy(vol, scene.transfer, scene.compositing, opts.block, halo)
-    if fresh:
-        stats.precompute_seconds += time.perf_counter() - t0
+    halo = acceleration.filter_halo(opts.filter)
+    key = acceleration.occupancy_key(scene.transfer, scene.compositing, opts.block, halo)
+    stats.timed_build(vol, key, lambda: acceleration.occupancy(vol, scene.transfer, scene.compositing,
+                                                               opts.block, halo))
     near, far, blocks = depth_bounds(scene, opts.block, halo)
     rays = cast_rays(scene.camera, vol, step, dtype=torch.float64, device=vol.data.device)
     n_box = len(rays)

@@ -9,15 +9,17 @@ from the working set after each run (compaction), so dead rays cost nothing.
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass
 
 import torch
 
+from .. import acceleration
 from .. import reconstruction as rec
+from ..classify import classify_grid, hessian_from_planes, tf_inputs
 from ..compositing import Alpha, FirstHit, on_background
 from ..plan import plan as make_plan
-from ..transfer import TransferFunction1D, log_transmittance
+from ..shading import headlight_cos, normal_dot_eye
+from ..transfer import TransferFunction1D, ValueTable, log_transmittance
 from . import MethodSpec, register
 from ._rays import RaySet, cast_rays, check_step
 
@@ -181,31 +183,6 @@ def _gradient_sampler(scene, opts, stats, dtype):
                         lambda: rec.make_sampler(grad.to(dtype), opts.filter))
 
 
-def _norm3(v: torch.Tensor) -> torch.Tensor:
-    """Length of channel-first vectors ``(3, ...)`` -> ``(...)``; ``linalg.vector_norm`` over the
-    leading dimension is ~50x slower here (it made shading the slowest stage of the caster)."""
-    return torch.addcmul(torch.addcmul(v[0] * v[0], v[1], v[1]), v[2], v[2]).sqrt()
-
-
-def _cos_to_eye(grad: torch.Tensor, to_eye: torch.Tensor) -> torch.Tensor:
-    """Headlight ``|n·v|`` ``(...)`` from channel-first gradients ``(3, ...)`` and unit directions to
-    the eye ``(3, ...)`` (broadcast); 0 where the gradient vanishes. ``shading.normal_dot_eye`` for
-    the caster's layout (channel first, no ``vector_norm`` or ``where``: both are slow here)."""
-    gm = _norm3(grad)
-    dot = (grad * to_eye).sum(0).abs()
-    return (dot / gm.clamp_min(1e-12)).mul_(gm > 1e-12).clamp_(0, 1)
-
-
-def eye_normals(grad: torch.Tensor, camera) -> torch.Tensor:
-    """Unit normals ``(..., 3)`` in eye space (x right, y up, z toward the viewer) from gradients
-    ``(..., 3)``, turned to face the viewer; zero where the gradient vanishes."""
-    axes = torch.tensor([camera.right, camera.up, camera.forward], dtype=grad.dtype, device=grad.device)
-    e = grad @ axes.T
-    e = torch.cat([e[..., :2], -e[..., 2:]], -1)  # z toward the viewer
-    n = e / torch.linalg.vector_norm(e, dim=-1, keepdim=True).clamp_min(1e-12)
-    return torch.where(n[..., 2:] < 0, -n, n)
-
-
 def needs_labels_only(tf, opts) -> bool:
     """A post-classified label TF samples only the labels (through its own nearest sampler)."""
     return tf.needs == frozenset({"labels"}) and opts.classification == "post"
@@ -213,13 +190,7 @@ def needs_labels_only(tf, opts) -> bool:
 
 def _classify_grid(volume, tf, dtype) -> torch.Tensor:
     """Pre-classification: RGBA at every grid point, ``(4, D, H, W)``."""
-    fields = {}
-    if "gradient_magnitude" in tf.needs:
-        fields["gradient_magnitude"] = torch.linalg.vector_norm(rec.grid_gradient(volume), dim=0)
-    if "labels" in tf.needs:
-        fields["labels"] = volume.labels
-    rgba = tf.classify(volume.data.to(torch.float64), **fields)
-    return rgba.movedim(-1, 0).to(dtype).contiguous()
+    return classify_grid(volume, tf).movedim(-1, 0).to(dtype).contiguous()
 
 
 # -- the frame -------------------------------------------------------------------------------------
@@ -282,32 +253,6 @@ def render_rays(scene, opts: RaycastOptions, stats, rays: RaySet):
     return image, alpha.reshape(cam.height, cam.width), None if depth is None else depth.reshape(cam.height, cam.width)
 
 
-class ValueTable:
-    """Post-classification table of a 1-D TF: RGB and ``log_scale·ln(1 - α)`` at ``bins`` values
-    evenly over the TF's domain, read by nearest bin.
-
-    A gather from a fine table costs half of a bilinear ``grid_sample`` from a coarse one here; at
-    65536 bins the nearest bin is off by at most 1/131072 of the domain (values outside it clamp to
-    its ends, as the TF does)."""
-
-    def __init__(self, tf: TransferFunction1D, log_scale: float, dtype, device, bins: int = 65536):
-        lo, hi = tf.domain
-        hi = hi if hi > lo else lo + 1.0
-        xs = torch.linspace(lo, hi, bins, dtype=torch.float64, device=device)
-        rgba = tf.classify(xs)
-        self.table = torch.cat([rgba[:, :3].T, log_scale * log_transmittance(rgba[:, 3])[None]], 0) \
-            .to(dtype).contiguous()                                   # (4, bins)
-        self.bins = bins
-        k = (bins - 1) / (hi - lo)
-        self._k = torch.tensor(k, dtype=dtype, device=device)
-        self._c = torch.tensor(0.5 - lo * k, dtype=dtype, device=device)  # +0.5: truncation rounds
-
-    def lookup(self, value: torch.Tensor) -> torch.Tensor:
-        """Values ``(...)`` -> ``(4, ...)``: r, g, b, ``log_scale·ln(1 - α)``."""
-        i = torch.addcmul(self._c, value, self._k).clamp_(0, self.bins - 1).to(torch.int32)
-        return self.table.index_select(1, i.reshape(-1)).reshape(4, *value.shape)
-
-
 def _map_chunks(render_chunk, chunks: list, workers: int | None):
     """``render_chunk`` over ``chunks``, in order; with several workers, chunks run concurrently on
     a thread pool with torch's intra-op threads set to one (restored after), so each worker thread
@@ -340,17 +285,13 @@ def make_skipper(scene, opts, rays, stats):
     from ._skipping import DistanceSkipper, OctreeSkipper
 
     stats.ran("skipping")
-    halo = 1 if opts.filter in ("cubic_bspline", "catmull_rom") else 0
-    cls = OctreeSkipper if opts.skipping == "octree" else DistanceSkipper
-    key = ("distance_field", 1, halo, scene.transfer.key, scene.compositing.key) if opts.skipping == "distance" \
-        else ("occupancy", opts.block, halo,
-              scene.transfer.key, scene.compositing.key)
-    fresh = not scene.volume.is_cached(key)
-    t0 = time.perf_counter()
-    skipper = cls(scene, rays, halo, opts.block)
-    if fresh:
-        stats.precompute_seconds += time.perf_counter() - t0
-    return skipper
+    halo = acceleration.filter_halo(opts.filter)
+    tf, op = scene.transfer, scene.compositing
+    if opts.skipping == "distance":
+        cls, key = DistanceSkipper, acceleration.distance_field_key(tf, op, 1, halo)
+    else:
+        cls, key = OctreeSkipper, acceleration.occupancy_key(tf, op, opts.block, halo)
+    return stats.timed_build(scene.volume, key, lambda: cls(scene, rays, halo, opts.block))
 
 
 class _Context:
@@ -528,22 +469,11 @@ class _Context:
 
     def extra_fields(self, f, idx) -> dict:
         """The TF inputs beyond the value, each ``(R, S)`` (curvature: a pair), from sampled fields."""
-        tf = self.scene.transfer
-        out = {}
-        if "gradient_magnitude" in tf.needs:
-            out["gradient_magnitude"] = _norm3(f["gradient"])
-        if "labels" in tf.needs:
-            out["labels"] = f["labels"]
-        if "curvature" in tf.needs:
-            h = torch.stack([f["hxx"], f["hxy"], f["hxz"], f["hxy"], f["hyy"], f["hyz"], f["hxz"], f["hyz"], f["hzz"]],
-                            -1).reshape(*f["hxx"].shape, 3, 3)
-            out["curvature"] = rec.curvatures_from_derivatives(f["gradient"].movedim(0, -1), h)
-        if "normal_eye" in tf.needs:
-            out["normal_eye"] = eye_normals(f["gradient"].movedim(0, -1), self.scene.camera)
-        if "position" in tf.needs:
-            vol = self.scene.volume
-            out["position"] = vol.index_to_world(f["index"])
-        return out
+        hess = ("hxx", "hxy", "hxz", "hyy", "hyz", "hzz")
+        return tf_inputs(self.scene.transfer.needs, gradient=f.get("gradient"),
+                         hessian=lambda: hessian_from_planes(torch.stack([f[h] for h in hess])),
+                         labels=f.get("labels"), camera=self.scene.camera,
+                         position=lambda: self.scene.volume.index_to_world(f["index"]))
 
     def _shade_visible(self, rgb, log_t, coords, idx):
         """Shade ``rgb (3, R, S)`` (in place) at the samples with ``log_t (R, S) < 0`` only, their
@@ -561,15 +491,14 @@ class _Context:
         to_eye = -self.rays.direction.index_select(0, idx.index_select(0, ray)).to(self.dtype)  # (M, 3)
         flat = rgb.reshape(3, -1)
         sub = flat.index_select(1, visible)
-        flat[:, visible] = self.scene.shading.shade_cos(sub.T, _cos_to_eye(grad, to_eye.T)).T
+        flat[:, visible] = self.scene.shading.shade_planes(sub, headlight_cos(grad, to_eye.T))
         return rgb
 
     def _shade(self, rgb, f, idx):
         """Blinn-Phong headlight shading of ``rgb (3, R, S)`` with the sampled gradient."""
         if self.pl.shading:
             to_eye = -self.rays.direction[idx].to(self.dtype)  # (R, 3)
-            cos = _cos_to_eye(f["gradient"], to_eye.T[:, :, None])
-            rgb = self.scene.shading.shade_cos(rgb.movedim(0, -1), cos).movedim(-1, 0)
+            rgb = self.scene.shading.shade_planes(rgb, headlight_cos(f["gradient"], to_eye.T[:, :, None]))
         return rgb
 
     def chunk(self, idx):
@@ -695,7 +624,6 @@ class _Context:
             f = self.fields(h_idx, t_hit[:, None])
             grad = f["gradient"][:, :, 0].T  # (N, 3)
             to_eye = -self.rays.direction[h_idx].to(self.dtype)
-            from ..shading import normal_dot_eye
             base = self.scene.shading.shade_cos(base, normal_dot_eye(grad, to_eye))
         colour[hit] = base
         alpha[hit] = 1.0

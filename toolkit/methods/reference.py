@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import torch
 
 from .. import reconstruction as rec
+from ..classify import classify
 from ..compositing import Alpha, Average, FirstHit, MinIP, MIP, XRay, on_background
 from ..plan import plan as make_plan
 from ..shading import normal_dot_eye
@@ -107,23 +108,12 @@ class _Field:
 
 
 def _classify(scene, field, p, v, need):
-    """RGBA ``(N, 4)`` of samples at ``p (N, 3)`` with values ``v (N,)``."""
-    extra = {}
-    grad = None
-    if "gradient" in need:
-        grad = field.gradient(p)
-    if "gradient_magnitude" in scene.transfer.needs:
-        extra["gradient_magnitude"] = torch.linalg.vector_norm(grad, dim=-1)
-    if "labels" in scene.transfer.needs:
-        extra["labels"] = field.labels(p)
-    if "curvature" in scene.transfer.needs:
-        extra["curvature"] = rec.curvatures_from_derivatives(grad, field.hessian(p))
-    if "normal_eye" in scene.transfer.needs:
-        from .raycast import eye_normals
-        extra["normal_eye"] = eye_normals(grad, scene.camera)
-    if "position" in scene.transfer.needs:
-        extra["position"] = p
-    return scene.transfer.classify(v, **extra), grad
+    """RGBA ``(N, 4)`` of samples at ``p (N, 3)`` with values ``v (N,)``, and the gradient (or None)."""
+    grad = field.gradient(p) if "gradient" in need else None
+    rgba = classify(scene.transfer, v, gradient=None if grad is None else grad.T,
+                    hessian=lambda: field.hessian(p), labels=lambda: field.labels(p), position=p,
+                    camera=scene.camera)
+    return rgba, grad
 
 
 def render(scene, opts: ReferenceOptions, stats):

@@ -69,9 +69,11 @@ import torch
 import torch.nn.functional as F
 
 from .. import reconstruction as rec
-from ..compositing import MIP, Alpha, Average, MinIP, XRay, classify_profile, on_background
+from ..classify import classify_grid, hessian_from_planes, tf_inputs
+from ..compositing import MIP, T_FLOOR, Alpha, Average, MinIP, XRay, classify_profile, on_background
 from ..plan import plan as make_plan
-from ..transfer import TransferFunction1D, log_transmittance
+from ..shading import headlight_cos
+from ..transfer import TransferFunction1D, corrected_opacity_from_log, log_transmittance
 from . import MethodSpec, register
 
 CLASSIFICATIONS = ("post", "pre")
@@ -85,8 +87,6 @@ _FAR = -16.0
 _GROUP_SAMPLES = 1 << 21
 # cache the oversampled sample planes up to this many elements (1 GiB of float32)
 _PLANES_MAX = 1 << 28
-# transmittance below this is set to 0 (denormal arithmetic is ~100x slower on x86)
-_T_FLOOR = 1e-30
 # a ray parallel to a slice axis lies inside the slab when within this of its faces (index units)
 _TOL = 1e-6
 # intermediate pixels kept around the volume's footprint: the bicubic warp's stencil reaches 2
@@ -749,24 +749,8 @@ def _planes(stack, fac, stats, vol, key):
 
 
 def _classify_grid(vol, tf, dtype) -> torch.Tensor:
-    """Pre-classification: RGBA at every grid point, ``(4, D, H, W)``, from the view-independent
-    fields the TF needs (gradient magnitude, labels, curvature, position)."""
-    fields = {}
-    needs = tf.needs
-    if needs & {"gradient_magnitude", "curvature"}:
-        grad = rec.grid_gradient(vol).to(torch.float64)
-        if "gradient_magnitude" in needs:
-            fields["gradient_magnitude"] = torch.sqrt((grad * grad).sum(0))
-        if "curvature" in needs:
-            hess = rec.grid_hessian(vol).to(torch.float64)
-            fields["curvature"] = rec.curvatures_from_derivatives(grad.movedim(0, -1),
-                                                                  hess.movedim(0, -1).movedim(0, -1))
-    if "labels" in needs:
-        fields["labels"] = vol.labels
-    if "position" in needs:
-        fields["position"] = vol.grid_points(torch.float64)
-    rgba = tf.classify(vol.data.to(torch.float64), **fields)
-    return rgba.movedim(-1, 0).to(dtype).contiguous()
+    """Pre-classification: RGBA at every grid point, ``(4, D, H, W)`` (:func:`toolkit.classify.classify_grid`)."""
+    return classify_grid(vol, tf).movedim(-1, 0).to(dtype).contiguous()
 
 
 def _lut_table(scene, opts, dtype) -> torch.Tensor:
@@ -790,7 +774,7 @@ def _frame_table(base: torch.Tensor, ratio: float, dtype) -> torch.Tensor:
     """Per-frame table ``(L, 4)``: opacity-weighted colour α'·(r, g, b) and transmittance 1 - α' for
     a step of ``ratio`` opacity unit distances (the sentinel row: 0, 0, 0, 1)."""
     trans = torch.exp(base[:, 3] * ratio)
-    alpha = -torch.expm1(base[:, 3] * ratio)
+    alpha = corrected_opacity_from_log(base[:, 3], ratio)
     return torch.cat([base[:, :3] * alpha[:, None], trans[:, None]], 1).to(dtype).contiguous()
 
 
@@ -1039,27 +1023,15 @@ class _Classifier:
 
     def _extra_fields(self, x, labels, index) -> dict:
         """The TF inputs beyond the value, from the resampled channels (as the ray caster's)."""
-        needs, ch = self.tf.needs, self.src.ch
-        out = {}
+        ch = self.src.ch
         grad = x[ch["gradient"]:ch["gradient"] + 3] if "gradient" in ch else None
-        if "gradient_magnitude" in needs:
-            out["gradient_magnitude"] = torch.sqrt((grad * grad).sum(0))
-        if "labels" in needs:
-            out["labels"] = labels
-        if "curvature" in needs:
-            hx = x[ch["hessian"]:ch["hessian"] + 6]
-            h = torch.stack([hx[0], hx[1], hx[2], hx[1], hx[3], hx[4], hx[2], hx[4], hx[5]], -1)
-            out["curvature"] = rec.curvatures_from_derivatives(grad.movedim(0, -1), h.reshape(*hx.shape[1:], 3, 3))
-        if "normal_eye" in needs:
-            from .raycast import eye_normals
-            out["normal_eye"] = eye_normals(grad.movedim(0, -1), self.scene.camera)
-        if "position" in needs:
-            out["position"] = self.scene.volume.index_to_world(index)
-        return out
+        return tf_inputs(self.tf.needs, gradient=grad, labels=labels, camera=self.scene.camera,
+                         hessian=lambda: hessian_from_planes(x[ch["hessian"]:ch["hessian"] + 6]),
+                         position=lambda: self.scene.volume.index_to_world(index))
 
     def _cos(self, x, to_eye):
         g = self.src.ch["gradient"]
-        return _cos_headlight(x[g:g + 3], self.to_eye if to_eye is None else to_eye)
+        return headlight_cos(x[g:g + 3], self.to_eye if to_eye is None else to_eye)
 
     def full(self, smp: _Samples, rays: _Rays, j0: int):
         """Premultiplied colour ``(3, K, *S)`` and transmittance ``(K, *S)`` of a chunk's samples
@@ -1074,7 +1046,7 @@ class _Classifier:
                 g[:, p] = _rows(self.half, x[0, p])
             prem, tr = g[:3], g[3]
             if self.shading is not None:
-                prem = _shade_premultiplied(self.shading, prem, tr, self._cos(x, to_eye))
+                prem = self.shading.shade_premultiplied(prem, tr, self._cos(x, to_eye))
             return prem, tr
         rgb, log_t = self._rgb_log_t(x, smp.labels, smp.index)
         ratio = self._ratio(rays.step_world)
@@ -1094,7 +1066,7 @@ class _Classifier:
 
     def _finish(self, rgb, log_t, x, to_eye):
         if self.shading is not None:
-            rgb = _shade(self.shading, rgb, self._cos(x, to_eye))
+            rgb = self.shading.shade_planes(rgb, self._cos(x, to_eye))
         return rgb * (-torch.expm1(log_t))[None], torch.exp(log_t)
 
 
@@ -1103,63 +1075,6 @@ def _rows(table: torch.Tensor, coord: torch.Tensor) -> torch.Tensor:
     bin, see :func:`_lut_map`) -> ``(4, ...)``; int32 indices and ``index_select`` are the fastest
     gather here."""
     return table.index_select(1, coord.reshape(-1).to(torch.int32)).reshape(4, *coord.shape)
-
-
-def _shade(shading, rgb, cos):
-    """Blinn-Phong of channels-first colours ``rgb (3, ...)`` by ``cos = |n·l| (...)``:
-    ``c·(ka + kd·cos) + ks·cos^n`` (as :meth:`BlinnPhong.shade_cos`)."""
-    lit = rgb * (cos * shading.diffuse + shading.ambient)[None]
-    if shading.specular > 0:
-        lit = lit + (shading.specular * cos.pow(shading.shininess))[None]
-    return lit
-
-
-def _cos_headlight(grad: torch.Tensor, to_eye) -> torch.Tensor:
-    """``|n·l|`` for gradients ``(3, ...)`` and the headlight ``to_eye`` ``(3,)`` or ``(3, ...)``;
-    0 where the gradient vanishes (as :func:`toolkit.shading.normal_dot_eye`)."""
-    g0, g1, g2 = grad[0], grad[1], grad[2]
-    if to_eye.dim() == 1:
-        lx, ly, lz = (float(v) for v in to_eye)
-        dot = g0 * lx
-        dot.add_(g1, alpha=ly).add_(g2, alpha=lz)
-    else:
-        dot = g0 * to_eye[0]
-        dot.addcmul_(g1, to_eye[1]).addcmul_(g2, to_eye[2])
-    norm2 = g0 * g0
-    norm2.addcmul_(g1, g1).addcmul_(g2, g2)
-    # |dot| <= |g|: a vanishing gradient gives 0 · 1e12 = 0, never NaN
-    return dot.abs_().mul_(norm2.clamp_min_(1e-24).rsqrt_()).clamp_(max=1.0)
-
-
-def _shade_premultiplied(shading, prem, tr, cos):
-    """Blinn-Phong on opacity-weighted colours: α'·(c·(ka + kd·cos) + ks·cos^n), α' = 1 - tr.
-
-    ``prem (3, ...)`` = α'·c, ``tr (...)``, ``cos (...)`` (overwritten)."""
-    lit_factor = cos.mul(shading.diffuse).add_(shading.ambient)
-    if shading.specular <= 0:
-        return prem * lit_factor[None]
-    spec = _pow_(cos, shading.shininess).mul_(torch.sub(shading.specular, tr, alpha=shading.specular))
-    return torch.addcmul(spec[None], prem, lit_factor[None])
-
-
-def _pow_(x: torch.Tensor, n: float) -> torch.Tensor:
-    """``x ** n`` in place; whole exponents by repeated squaring (several times faster than pow)."""
-    if float(n).is_integer() and 1 <= n <= 256:
-        n = int(n)
-        if n & (n - 1) == 0:                       # a power of two: square in place
-            while n > 1:
-                x.mul_(x)
-                n >>= 1
-            return x
-        result, base = None, x.clone()
-        while n:
-            if n & 1:
-                result = base.clone() if result is None else result.mul_(base)
-            n >>= 1
-            if n:
-                base.mul_(base)
-        return x.copy_(result)
-    return x.pow_(n)
 
 
 # -- the frame -------------------------------------------------------------------------------------
@@ -1412,7 +1327,7 @@ def _composite_chunk(src, cls, fac, rays: _Rays, group, j0, j1, trans, colour, d
     for p in (range(K) if fac.front == 0 else range(K - 1, -1, -1)):
         colour.addcmul_(trans[None], prem[:, p])
         trans.mul_(tr[p])
-    trans.masked_fill_(trans < _T_FLOOR, 0.0)
+    trans.masked_fill_(trans < T_FLOOR, 0.0)  # the shared floor: no denormals
     return smp.out.shape[0] * smp.out[0, 0].numel()
 
 

@@ -74,7 +74,6 @@ elliptical stamp, evaluated in batches.
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass
 
 import torch
@@ -82,8 +81,10 @@ import torch.nn.functional as F
 
 from .. import reconstruction as rec
 from ..camera import ray_box
+from ..classify import classify_grid, grid_inputs, tf_inputs
 from ..compositing import LOG_T_FLOOR, MIP, Alpha, Average, XRay, classify_profile, on_background
-from ..footprint import DEFAULT_RADIUS, DEFAULT_SIGMA, KERNELS, FootprintTable, footprint_table, prefilter
+from ..footprint import (DEFAULT_RADIUS, DEFAULT_SIGMA, KERNELS, FootprintTable, footprint_table, prefilter,
+                         table_is_cached)
 from ..plan import plan as make_plan
 from ..shading import normal_dot_eye
 from ..transfer import TransferFunction1D, log_transmittance
@@ -240,11 +241,8 @@ def supports(scene, options: SplatOptions) -> None:
 
 # -- view-independent precomputation (cached on the volume / per kernel) ----------------------------
 def _table(opts: SplatOptions, stats) -> FootprintTable:
-    t0 = time.perf_counter()
-    table, fresh = footprint_table(opts.kernel, opts.support, opts.sigma, int(opts.table_resolution))
-    if fresh:
-        stats.precompute_seconds += time.perf_counter() - t0
-    return table
+    args = (opts.kernel, opts.support, opts.sigma, int(opts.table_resolution))
+    return stats.timed(not table_is_cached(*args), lambda: footprint_table(*args)[0])
 
 
 @dataclass
@@ -313,41 +311,10 @@ def _make_voxels(volume, keep: torch.Tensor, dtype, radius: float, pads=(0, 0, 0
     return _Voxels(ijk, src, sign, world, inside, value)
 
 
-def _eye_normals(grad: torch.Tensor, camera) -> torch.Tensor:
-    """Unit normals ``(..., 3)`` in eye space (x right, y up, z toward the viewer) from gradients
-    ``(..., 3)``, turned to face the viewer; zero where the gradient vanishes."""
-    axes = torch.tensor([camera.right, camera.up, camera.forward], dtype=grad.dtype, device=grad.device)
-    e = grad @ axes.T
-    e = torch.cat([e[..., :2], -e[..., 2:]], -1)
-    n = e / torch.linalg.vector_norm(e, dim=-1, keepdim=True).clamp_min(1e-12)
-    return torch.where(n[..., 2:] < 0, -n, n)
-
-
-def _tf_fields(volume, tf, camera=None) -> dict:
-    """The TF inputs beyond the value at every voxel, each ``(D, H, W)`` (curvature: a pair,
-    position and eye normals ``(D, H, W, 3)``); eye normals need the ``camera``."""
-    fields = {}
-    if {"gradient_magnitude", "curvature", "normal_eye"} & tf.needs:
-        grad = rec.grid_gradient(volume)
-        if "gradient_magnitude" in tf.needs:
-            fields["gradient_magnitude"] = torch.linalg.vector_norm(grad, dim=0)
-        if "curvature" in tf.needs:
-            hess = rec.grid_hessian(volume)
-            fields["curvature"] = rec.curvatures_from_derivatives(grad.movedim(0, -1),
-                                                                  hess.movedim(0, -1).movedim(0, -1))
-        if "normal_eye" in tf.needs:
-            fields["normal_eye"] = _eye_normals(grad.movedim(0, -1), camera)
-    if "labels" in tf.needs:
-        fields["labels"] = volume.labels
-    if "position" in tf.needs:
-        fields["position"] = volume.grid_points(torch.float64).to(volume.data.dtype)
-    return fields
-
-
 def _pre_voxels(volume, tf, dtype, radius: float, pads, camera=None) -> _Voxels:
     """Pre-classified voxels with non-zero opacity, and their ghosts (which take their mirror
     image's classification); ``camera`` for view-dependent TFs."""
-    rgba = tf.classify(volume.data.to(torch.float64), **_tf_fields(volume, tf, camera))   # (D, H, W, 4)
+    rgba = classify_grid(volume, tf, camera=camera)                                    # (D, H, W, 4)
     vox = _make_voxels(volume, rgba[..., 3] > 0, dtype, radius, pads)
     flat_rgba = rgba.reshape(-1, 4)[vox.src]
     vox.rgb = flat_rgba[:, :3].to(dtype).contiguous()
@@ -1226,20 +1193,20 @@ def render(scene, opts: SplatOptions, stats):
     if pl.gradient and vox.gradient is None and isinstance(op, Alpha):
         # the voxels' gradients, kept with the cached voxel set (built once per volume and TF);
         # a ghost carries its image's gradient with the mirrored components negated
-        t0 = time.perf_counter()
-        grad = rec.grid_gradient(vol)
-        if not pre and opts.prefilter:   # splatted like the values: prefiltered to interpolate
-            grad = torch.stack([prefilter(g, table, dims) for g in grad], 0)
-        vox.gradient = (grad.reshape(3, -1)[:, vox.src].T * vox.sign).to(dtype).contiguous()
-        stats.precompute_seconds += time.perf_counter() - t0
+        def voxel_gradients():
+            grad = rec.grid_gradient(vol)
+            if not pre and opts.prefilter:   # splatted like the values: prefiltered to interpolate
+                grad = torch.stack([prefilter(g, table, dims) for g in grad], 0)
+            return (grad.reshape(3, -1)[:, vox.src].T * vox.sign).to(dtype).contiguous()
+        vox.gradient = stats.timed(True, voxel_gradients)
     if not pre and isinstance(op, Alpha) and "curvature" in tf.needs and vox.curvature is None:
         # κ1, κ2 at the voxels, splatted like the values (a ghost's mirror image has the same)
-        t0 = time.perf_counter()
-        k = torch.stack(_tf_fields(vol, tf)["curvature"], 0).to(vol.data.dtype)
-        if opts.prefilter:
-            k = torch.stack([prefilter(c, table, dims) for c in k], 0)
-        vox.curvature = k.reshape(2, -1)[:, vox.src].T.to(dtype).contiguous()
-        stats.precompute_seconds += time.perf_counter() - t0
+        def voxel_curvatures():
+            k = torch.stack(grid_inputs(vol, tf)["curvature"], 0).to(vol.data.dtype)
+            if opts.prefilter:
+                k = torch.stack([prefilter(c, table, dims) for c in k], 0)
+            return k.reshape(2, -1)[:, vox.src].T.to(dtype).contiguous()
+        vox.curvature = stats.timed(True, voxel_curvatures)
     if pl.gradient:
         stats.ran("gradient")
     if pl.hessian:
@@ -1425,16 +1392,10 @@ class _Compositor:
             table = tf.lookup(value.reshape(-1))
             rgb, lt = table[:3], table[3]
         else:
-            fields = {}
-            if "gradient_magnitude" in tf.needs:
-                fields["gradient_magnitude"] = torch.linalg.vector_norm(grad, dim=0).reshape(-1)
-            if "normal_eye" in tf.needs:
-                fields["normal_eye"] = _eye_normals(grad.permute(1, 2, 3, 0).reshape(-1, 3), self.frame.cam)
-            if "position" in tf.needs:
-                fields["position"] = (self.origins[None] + t[..., None] * self.dirs[None]).reshape(-1, 3)
-            if self.has_curvature:
-                fields["curvature"] = (aux[-2].reshape(-1), aux[-1].reshape(-1))
-            rgba = tf.classify(value.reshape(-1), **fields)
+            fields = tf_inputs(tf.needs, gradient=grad, camera=self.frame.cam,
+                               curvature=(aux[-2], aux[-1]) if self.has_curvature else None,
+                               position=lambda: self.origins[None] + t[..., None] * self.dirs[None])
+            rgba = tf.classify(value, **fields).reshape(-1, 4)
             rgb, lt = rgba[:, :3].T, log_transmittance(rgba[:, 3])
         if self.shading is not None and grad is not None:
             gv = grad.permute(1, 2, 3, 0).reshape(s, h * w, 3)
