@@ -65,3 +65,24 @@ def test_log_ticks_do_not_crowd():
         labels = [ax.xaxis.get_major_formatter()(t) for t in ticks]
         assert len(set(labels)) == len(labels), labels  # distinct, plain numbers
         plt.close(fig)
+
+
+def test_a_method_that_crashes_in_compare_is_a_panel_with_its_reason(tmp_path, monkeypatch):
+    from dataclasses import dataclass
+
+    from toolkit.methods import MethodSpec
+
+    @dataclass(frozen=True)
+    class Opts:
+        step: float = 0.5
+
+    def boom(scene, opts, stats):
+        raise TypeError("boom")
+
+    monkeypatch.setitem(toolkit.methods._REGISTRY, "broken_fake",
+                        MethodSpec("broken_fake", Opts, boom, lambda scene, opts: None, "image-order"))
+    rows = bench.compare("gaussian_blob", size=8, width=10, out=tmp_path, vtk=False, repeats=1,
+                         methods=["broken_fake", "raycast"], progress=False)
+    assert [r["method"] for r in rows] == ["broken_fake", "raycast", "reference"]
+    assert rows[0]["failed"] and "TypeError: boom" in rows[0]["reason"]
+    assert "| broken_fake | failed with TypeError: boom |" in (tmp_path / "summary.md").read_text()

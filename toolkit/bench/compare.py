@@ -53,12 +53,22 @@ def _render_methods(scene, names, ref, repeats, bar: Progress) -> tuple[list[dic
                 except ValueError as exc:
                     row, image = {"method": name, "supported": False, "reason": str(exc)}, None
                 else:
-                    res, timing = timed(lambda: render(scene, name), repeats)
-                    row, image = _row(name, res, timing, ref), res.image
+                    row, image = _render_method(scene, name, ref, repeats)
         rows.append(row)
         if image is not None:
             images[name] = image
     return rows, images
+
+
+def _render_method(scene, name, ref, repeats):
+    try:
+        res, timing = timed(lambda: render(scene, name), repeats)
+    except ValueError as exc:  # a limit the method checks only when it runs (e.g. its work budget)
+        return {"method": name, "supported": False, "reason": str(exc)}, None
+    except Exception as exc:  # a bug in one method must not cost the others' pictures
+        return {"method": name, "supported": False, "failed": True,
+                "reason": f"failed with {type(exc).__name__}: {exc}"}, None
+    return _row(name, res, timing, ref), res.image
 
 
 def _render_vtk(scene, ref, repeats):
@@ -87,7 +97,7 @@ def compare(scene, *, size: int | None = None, width: int = 256, out: str = "out
     from .. import methods as registry
 
     scene = resolve_scene(scene, size=size, width=width)
-    names = list(methods) if methods else [m for m in registry.names() if m != "reference"]
+    names = [m for m in (methods or registry.names()) if m != "reference"]  # the reference is always there
     for m in names:
         if m != VTK_METHOD:
             registry.get(m)  # an unknown name fails before any work
@@ -140,7 +150,8 @@ def _write_compare(out_dir: Path, scene, rows, images, ref) -> None:
              "|---|---|---|---|---|---|"]
     for r in rows:
         if not r.get("supported", True):
-            lines.append(f"| {r['method']} | not supported: {r['reason']} | | | | |")
+            said = r["reason"] if r.get("failed") else f"not supported: {r['reason']}"
+            lines.append(f"| {r['method']} | {said} | | | | |")
             continue
         lines.append(f"| {r['method']} | {r['seconds']:.3f} | {r.get('precompute_seconds', 0):.3f} | "
                      f"{r.get('samples', 0)} | {r['ssim']:.4f} | {r['psnr']:.1f} |")
