@@ -121,3 +121,52 @@ def test_run_all_reports_script_seconds_and_figures(quick_run):
     assert [r[0] for r in results] == [Path(s).stem for s in SCRIPTS]
     for name, seconds, figures in results:
         assert isinstance(name, str) and seconds > 0 and isinstance(figures, list)
+
+
+def test_quick_figures_are_big_enough_to_project(quick_run):
+    """Quick mode is smaller in volume, not in pixels (it once wrote 180x60 px figures)."""
+    from PIL import Image
+
+    _, figures, _, _ = quick_run
+    small = []
+    for paths in figures.values():
+        for path in paths:
+            w, h = Image.open(path).size
+            if max(w, h) < 400 or min(w, h) < 150:
+                small.append((Path(path).name, (w, h)))
+    assert not small, f"figures too small to read: {small}"
+
+
+def test_every_saved_figure_displays_in_a_notebook(monkeypatch, tmp_path):
+    """In a notebook each figure the script saves is shown, PIL-drawn sheets included."""
+    import sys
+    import types
+
+    import torch
+
+    sys.path.insert(0, str(LECTURES))
+    try:
+        import _lecture  # (imports matplotlib before the stand-in IPython below exists)
+    finally:
+        sys.path.remove(str(LECTURES))
+    shown = []
+    display = types.ModuleType("IPython.display")
+    display.Image = lambda filename: ("image", filename)
+    display.display = lambda obj: shown.append(obj)
+    ipython = types.ModuleType("IPython")
+    ipython.display = display
+    ipython.get_ipython = lambda: None  # what matplotlib asks a present IPython
+    ipython.version_info = (8, 0, 0)
+    monkeypatch.setitem(sys.modules, "IPython", ipython)
+    monkeypatch.setitem(sys.modules, "IPython.display", display)
+    monkeypatch.setattr(_lecture, "IN_NOTEBOOK", True)
+    monkeypatch.setattr(_lecture.plt, "show", lambda: shown.append("plt"))
+    L = _lecture.Lecture("t", out=str(tmp_path), quick=True)
+    fig, _ = _lecture.image_row([torch.rand(8, 8, 3)], ["x"])
+    L.savefig(fig, "fig")
+    L.save_image(torch.rand(8, 8, 3), "image")
+    L.save_grid([torch.rand(8, 8, 3)] * 2, "grid", titles=["a", "b"])
+    assert len(shown) == 3 == len(L.figures)
+    from PIL import Image
+
+    assert min(Image.open(L.figures[2]).size) >= _lecture.MIN_CELL_PX  # quick thumbnails enlarged
