@@ -78,22 +78,27 @@ def run_all(out, quick: bool = False, *, jobs: int = 1, only=None, timeout: floa
         raise ValueError(f"no lecture scripts matched {only!r} in {LECTURES}")
     t0 = time.perf_counter()
     results, failed = [], []
+    if verbose:  # progress goes to stderr, a line per lecture, terminal or not
+        print(f"running {len(todo)} lectures{' (quick)' if quick else ''} -> {out}", file=sys.stderr, flush=True)
 
     def report(item):
         name, seconds, figures, code, log = item
         if verbose:
             status = "ok" if code == 0 else f"FAILED (exit {code}; see {out / name / 'log.txt'})"
-            print(f"{name:40s} {seconds:7.1f} s  {len(figures):3d} figures  {status}", flush=True)
+            print(f"[{len(results) + 1}/{len(todo)}] {name:40s} {seconds:7.1f} s  {len(figures):3d} figures  {status}",
+                  file=sys.stderr, flush=True)
         if code != 0:
             failed.append((name, code, log))
         return name, seconds, figures
 
     if jobs <= 1:
-        results = [report(_run_one(s, out, quick, timeout, env)) for s in todo]
+        for s in todo:
+            results.append(report(_run_one(s, out, quick, timeout, env)))
     else:
         with ThreadPoolExecutor(max_workers=int(jobs)) as pool:
             futures = [pool.submit(_run_one, s, out, quick, timeout, env) for s in todo]
-            results = [report(f.result()) for f in futures]
+            for f in futures:
+                results.append(report(f.result()))
     if verbose:
         total = sum(s for _, s, _ in results)
         print(f"{len(results)} lectures, {sum(len(f) for _, _, f in results)} figures, {total:.1f} s of script time "
@@ -117,6 +122,9 @@ def main(argv=None) -> int:
     except LectureFailed as exc:
         print(str(exc), file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        print("run_all: interrupted", file=sys.stderr)
+        return 130
     return 0
 
 

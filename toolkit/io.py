@@ -811,10 +811,26 @@ def save_png(image, path) -> Path:
     from PIL import Image
 
     p = Path(os.fspath(path)).expanduser()
-    p.parent.mkdir(parents=True, exist_ok=True)
     arr = _image_uint8(image)
-    Image.fromarray(np.ascontiguousarray(arr), mode="RGBA" if arr.shape[-1] == 4 else "RGB").save(str(p))
+    _save_atomically(Image.fromarray(np.ascontiguousarray(arr), mode="RGBA" if arr.shape[-1] == 4 else "RGB"), p)
     return p
+
+
+def _save_atomically(pil_image, p: Path) -> None:
+    """Write a PIL image beside ``p`` and rename it into place: an interrupted save (Ctrl-C) leaves
+    the earlier file, never half a PNG. Parent folders are created."""
+    import tempfile
+
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".part", dir=p.parent)
+    os.close(fd)
+    try:
+        pil_image.save(tmp, format="PNG")
+        os.replace(tmp, p)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
 
 
 def save_image_grid(images, path, *, columns: int | None = None, titles: Sequence[str] | None = None,
@@ -850,10 +866,8 @@ def save_image_grid(images, path, *, columns: int | None = None, titles: Sequenc
             fg = (0, 0, 0) if sum(bg) > 384 else (255, 255, 255)
             draw.text((x, y), str(titles[i])[: max(1, cell_w // 6)], fill=fg)
         canvas.paste(Image.fromarray(np.ascontiguousarray(im), mode="RGB"), (x, y + title_h))
-    p = Path(os.fspath(path)).expanduser()
-    p.parent.mkdir(parents=True, exist_ok=True)
-    canvas.save(str(p))
-    return p
+    _save_atomically(canvas, Path(os.fspath(path)).expanduser())
+    return Path(os.fspath(path)).expanduser()
 
 
 # -- bundled data -----------------------------------------------------------------------------------
