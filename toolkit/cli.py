@@ -306,7 +306,11 @@ def _cmd_lectures(args) -> int:
     spec = importlib.util.spec_from_file_location("lectures_run_all", script)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    mod.run_all(args.out, quick=args.quick)
+    try:
+        mod.run_all(args.out, quick=args.quick)
+    except mod.LectureFailed as exc:  # its message carries the logs' tails: keep the first line
+        first = str(exc).splitlines()[0]
+        raise ValueError(f"{first} (each script's output: {args.out}/NAME/log.txt)") from None
     return 0
 
 
