@@ -42,7 +42,7 @@ from _lecture import plt
 
 L = _lecture.Lecture("02_reconstruction", out=args.out, quick=args.quick)
 rec = toolkit.reconstruction
-FILTERS = rec.FILTERS  # nearest, trilinear, cubic_bspline, catmull_rom and the two prefiltered B-splines
+FILTERS = rec.FILTERS  # nearest, trilinear, cubic_bspline, catmull_rom and the prefiltered B-splines
 
 # %% [markdown]
 # ## Reconstructing the continuous field from samples (slide 3)
@@ -53,7 +53,8 @@ FILTERS = rec.FILTERS  # nearest, trilinear, cubic_bspline, catmull_rom and the 
 # smooth but blurred curve (it approximates), Catmull–Rom a smooth curve through the samples
 # (it interpolates). The prefiltered B-splines run the same cubic B-spline over *coefficients*
 # instead of the samples: `cubic_bspline_interp` (exact recursive prefilter: through the samples)
-# and `cubic_bspline_quasi` (3-tap prefilter: not through them, but exact for cubic polynomials).
+# and `cubic_bspline_quasi` (3-tap prefilter: not through them, but exact for cubic polynomials);
+# `quintic_bspline_interp` interpolates with the degree-5 spline (6 taps per axis).
 
 # %%
 COARSE = L.pick(17, 12)
@@ -107,7 +108,8 @@ L.savefig(fig, "filters_on_a_slice")
 # single 1 is reconstructed along a line through it (`toolkit.reconstruction.sample`, which runs
 # the prefilter for the prefiltered filters), so the interpolating B-spline's curve is the
 # *cardinal* cubic spline (`β3` over the recursive prefilter: `B3 / sampled-B3` in frequency)
-# and the quasi-interpolant's is `β3 * [-1/6, 4/3, -1/6]`. `|H(f)|` is its cosine transform over
+# and the quasi-interpolant's is `β3 * [-1/6, 4/3, -1/6]` (the quintic: `B5 / sampled-B5`).
+# `|H(f)|` is its cosine transform over
 # 0..3 cycles/sample. Beside it: the Marschner–Lobb slice `z = 0` (a 41³ sampling: its rings sit
 # at up to 0.3 cycles/sample, near the pass band's edge) reconstructed with that filter, and the
 # error against the analytic field. (Rendered images come when the methods take the new filters; the

@@ -27,14 +27,16 @@ def _grid_index(shape, dtype=torch.float64):
 # the causal filter's horizon (the truncated initial value: 28 terms in float64, 13 in float32)
 @pytest.mark.parametrize("shape", [(5, 6, 7), (1, 4, 3), (2, 2, 9), (7, 40, 33)])
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
-def test_interp_prefilter_matches_scipy_spline_filter(shape, dtype):
+@pytest.mark.parametrize("kind, order", [("interp", 3), ("quintic_interp", 5)])
+def test_interp_prefilter_matches_scipy_spline_filter(shape, dtype, kind, order):
     data = torch.rand(*shape, dtype=torch.float64)
-    expected = ndi.spline_filter(data.numpy(), order=3, mode="mirror")
-    coeffs = rec.prefilter(data.to(dtype), "interp")
+    expected = ndi.spline_filter(data.numpy(), order=order, mode="mirror")
+    coeffs = rec.prefilter(data.to(dtype), kind)
     assert coeffs.dtype == dtype and coeffs.shape == data.shape
-    assert np.abs(coeffs.double().numpy() - expected).max() < 1e-5
+    # relative to the coefficients' size (the quintic's reach ~5 for data in [0, 1])
+    assert np.abs(coeffs.double().numpy() - expected).max() < 1e-5 * max(1.0, np.abs(expected).max())
     # channels are filtered independently
-    stacked = rec.prefilter(torch.stack([data, 2 * data]).to(dtype), "interp")
+    stacked = rec.prefilter(torch.stack([data, 2 * data]).to(dtype), kind)
     assert torch.allclose(stacked[1], 2 * coeffs, atol=1e-5)
 
 
@@ -52,20 +54,21 @@ def test_prefilters_leave_their_input_alone(shape):
 
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
-def test_interp_bspline_reproduces_the_samples_and_scipy_between_them(dtype):
+@pytest.mark.parametrize("filt, order", [("cubic_bspline_interp", 3), ("quintic_bspline_interp", 5)])
+def test_interp_bspline_reproduces_the_samples_and_scipy_between_them(dtype, filt, order):
     data = torch.rand(6, 9, 11, dtype=torch.float64)
     vol = toolkit.Volume(data.to(dtype), spacing=(0.5, 1.0, 2.0), origin=(1.0, -2.0, 0.5))
-    at_grid = rec.sample(vol, vol.grid_points(dtype), filter="cubic_bspline_interp")
+    at_grid = rec.sample(vol, vol.grid_points(dtype), filter=filt)
     assert (at_grid.double() - data).abs().max() < 1e-5
     # the fast sampler hits the samples too
-    src = rec.source_for(vol, "cubic_bspline_interp")
-    fast = rec.make_sampler(src, "cubic_bspline_interp", coefficients=True)
+    src = rec.source_for(vol, filt)
+    fast = rec.make_sampler(src, filt, coefficients=True)
     idx = _grid_index(data.shape, dtype)
     assert (fast.derivatives_index(idx, [(0, 0, 0)])[0, 0].double() - data.permute(2, 1, 0)).abs().max() < 1e-5
-    # between the samples it is scipy's cubic spline with mirror boundaries
+    # between the samples it is scipy's spline of that order with mirror boundaries
     pts = torch.rand(400, 3, dtype=torch.float64) * torch.tensor([10.0, 8.0, 5.0])
-    mine = rec.sample_index(src, pts.to(dtype), filter="cubic_bspline_interp", coefficients=True)
-    theirs = ndi.map_coordinates(data.numpy(), pts.flip(-1).T.numpy(), order=3, mode="mirror")
+    mine = rec.sample_index(src, pts.to(dtype), filter=filt, coefficients=True)
+    theirs = ndi.map_coordinates(data.numpy(), pts.flip(-1).T.numpy(), order=order, mode="mirror")
     assert np.abs(mine.double().numpy() - theirs).max() < 1e-5
     # while the plain B-spline over the raw samples does not interpolate
     plain = rec.sample(vol, vol.grid_points(dtype), filter="cubic_bspline")
@@ -108,7 +111,7 @@ def test_quasi_prefilter_is_the_three_tap_stencil_with_mirror_ends():
 
 
 # -- 8 fetches = 64 taps -------------------------------------------------------------------------------
-@pytest.mark.parametrize("filt", ["cubic_bspline", "cubic_bspline_interp", "cubic_bspline_quasi"])
+@pytest.mark.parametrize("filt", rec.BSPLINE_FAMILY)
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 def test_eight_fetch_equals_64_tap_values_gradients_hessians(filt, dtype):
     torch.manual_seed(1)
@@ -126,8 +129,10 @@ def test_eight_fetch_equals_64_tap_values_gradients_hessians(filt, dtype):
     fast = sampler.derivatives_index(idx, ORDERS)[:, 0]
     for k, order in enumerate(ORDERS):
         exact = rec.sample_index(src, idx, filter=filt, derivative=order, coefficients=co)
-        scale = max(1.0, float(exact.abs().max()))
+        # float rounding is relative to what is summed: the coefficients (up to ~5 for the quintic)
+        scale = max(1.0, float(exact.abs().max()), float(src.abs().max()))
         assert (fast[k] - exact).abs().max() <= 1e-5 * scale, order
+    # (the quintic's twin has 216 taps: 27 fetches per value)
     # the sampler interface (normalized coordinates, channels) agrees with the same numbers
     two = torch.stack([src, -src])
     s2 = rec.make_sampler(two, filt, coefficients=co)
@@ -176,12 +181,18 @@ def test_bspline_gradients_match_the_analytic_derivative():
     true = p.grad
     scale = float(torch.linalg.vector_norm(true, dim=-1).max())
 
-    def rel(filt):
-        g = rec.gradient(vol, pts, filter=filt, estimator="filter")
-        return float(torch.linalg.vector_norm(g - true, dim=-1).max()) / scale
+    def rel(filt, where=pts, exact=true):
+        g = rec.gradient(vol, where, filter=filt, estimator="filter")
+        return float(torch.linalg.vector_norm(g - exact, dim=-1).max()) / scale
 
     assert rel("cubic_bspline_interp") < 1e-3
     assert rel("cubic_bspline_quasi") < 1e-3
+    # the quintic's mirror boundaries reach deeper (|z1| = 0.43): 11 samples in, it beats the cubic
+    # (measured 7.0e-5 against 2.3e-4)
+    deep = pts[((pts > 11 * h) & (pts < 1 - 11 * h)).all(-1)]
+    deep_true = true[((pts > 11 * h) & (pts < 1 - 11 * h)).all(-1)]
+    assert len(deep) > 20
+    assert rel("quintic_bspline_interp", deep, deep_true) < min(1e-4, rel("cubic_bspline_interp", deep, deep_true))
     assert rel("cubic_bspline") > 1e-2 and rel("catmull_rom") > 5e-3
     # values too: the interpolating spline is the most accurate
     assert float((rec.sample(vol, pts, filter="cubic_bspline_interp") - f(pts)).abs().max()) < 1e-4

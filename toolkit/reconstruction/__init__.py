@@ -4,7 +4,8 @@ Filters (:data:`FILTERS`): ``"nearest"``, ``"trilinear"``, ``"catmull_rom"``, ``
 (the B-spline straight over the samples: smooth, approximating, blurs), and the prefiltered cubic
 B-splines ``"cubic_bspline_interp"`` (interpolating: exact recursive prefilter) and
 ``"cubic_bspline_quasi"`` (quasi-interpolating, approximation order 4: 3-tap prefilter
-``[-1/6, 4/3, -1/6]``); see :mod:`.prefilters` for both and their references.
+``[-1/6, 4/3, -1/6]``), and the interpolating quintic B-spline ``"quintic_bspline_interp"`` (two-pole
+recursive prefilter, 6 taps per axis); see :mod:`.prefilters` for them and their references.
 
 Modules:
 - :mod:`.kernels`: names, 1-D tap weights (and derivatives), boundary rules.
@@ -12,8 +13,8 @@ Modules:
   :func:`source_for`.
 - :mod:`.sampling`: :func:`sample_index` (the exact gather), :class:`GridSampler`,
   :class:`SlabSampler`, :func:`make_sampler`.
-- :mod:`.fast`: :class:`BSplineSampler`, the B-splines as 8 trilinear fetches (values, gradients,
-  Hessians), the fast twin of :func:`sample_index`.
+- :mod:`.fast`: :class:`BSplineSampler`, the B-splines as trilinear fetches (8 per cubic value, 27
+  per quintic; gradients, Hessians), the fast twin of :func:`sample_index`.
 - :mod:`.derivatives`: grid gradients / Hessians, and :func:`sample`, :func:`gradient`,
   :func:`hessian`, :func:`principal_curvatures` at world points.
 
@@ -46,12 +47,12 @@ from __future__ import annotations
 from .derivatives import (central_differences, central_gradient_source, curvatures_from_derivatives,
                           gradient, grid_gradient, grid_hessian, hessian, principal_curvatures, sample)
 from .fast import BSplineSampler
-from .kernels import (BSPLINE_FAMILY, CUBIC, FILTERS, GRADIENTS, PREFILTERED, boundary_of, check_filter,
-                      is_prefiltered)
+from .kernels import (BSPLINE_DEGREE, BSPLINE_FAMILY, CUBIC, FILTERS, GRADIENTS, PREFILTERED, boundary_of,
+                      check_filter, is_prefiltered)
 from .prefilters import bspline_coefficients, prefilter, source_for
 from .sampling import GridSampler, SlabSampler, make_sampler, sample_index
 
-__all__ = ["FILTERS", "GRADIENTS", "PREFILTERED", "BSPLINE_FAMILY", "CUBIC", "check_filter", "is_prefiltered",
+__all__ = ["FILTERS", "GRADIENTS", "PREFILTERED", "BSPLINE_FAMILY", "BSPLINE_DEGREE", "CUBIC", "check_filter", "is_prefiltered",
            "boundary_of", "prefilter", "bspline_coefficients", "source_for", "sample_index", "GridSampler",
            "SlabSampler", "BSplineSampler", "make_sampler", "central_differences", "grid_gradient",
            "grid_hessian", "central_gradient_source", "sample", "gradient", "hessian",

@@ -1,4 +1,5 @@
-"""Tricubic B-spline evaluation as 8 trilinear fetches (Sigg & Hadwiger, GPU Gems 2, ch. 20).
+"""Tricubic B-spline evaluation as 8 trilinear fetches (Sigg & Hadwiger, GPU Gems 2, ch. 20),
+and the quintic likewise.
 
 Along one axis at fractional offset ``t`` the cubic B-spline weights ``w0..w3`` of the taps
 ``b-1 .. b+2`` are all positive, so each pair collapses into one linear interpolation:
@@ -10,56 +11,83 @@ second-derivative weights ``(1-t, 3t-2, 1-3t, t)`` change sign inside a pair; th
 over second differences, ``w'' · c = lerp(c, b-1+t) - 2 lerp(c, b+t) + lerp(c, b+1+t)``: three
 fetches along that axis (12 for a pure second derivative, 8 for a mixed one).
 
-The stack is padded once by one sample per side (mirrored for the prefiltered filters, repeated
-for the plain B-spline over raw data: the boundaries of :func:`~.sampling.sample_index`), and
-coordinates are clamped to the grid, so the fetches never leave the padded volume and the result
-equals the 64-tap gather (its exact twin) up to float rounding.
+The quintic B-spline (6 taps per axis) groups the same way where signs allow: its value weights
+are all positive (3 fetches per axis, 27 in all instead of 216 taps); its first and second
+derivative weights change sign between (resp. inside) the two middle taps, which are fetched
+alone (4 per axis).
+
+The stack is padded once by the taps' reach beyond the cell (1 sample per side for the cubic, 2 for
+the quintic; mirrored for the prefiltered filters, repeated for the plain B-spline over raw data:
+the boundaries of :func:`~.sampling.sample_index`), and coordinates are clamped to the grid, so the
+fetches never leave the padded volume and the result equals the 64-tap (216-tap) gather, its exact
+twin, up to float rounding.
 """
 from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
 
-from .kernels import BSPLINE_FAMILY, bspline_weights, boundary_of, check_source, mirror_index
+from .kernels import BSPLINE_DEGREE, BSPLINE_FAMILY, boundary_of, bspline_weights, check_source, mirror_index, \
+    quintic_weights
 
-# per-axis fetch plans for derivative orders 0, 1, 2: (positions, weights) in padded index units
-_SECOND_OFFSETS = (0.0, 1.0, 2.0)
-_SECOND_WEIGHTS = (1.0, -2.0, 1.0)
+# Per-axis fetch groups by (degree, derivative order): adjacent taps whose weights share a sign
+# collapse into one linear fetch, a lone tap is a fetch at its integer position. The cubic second
+# derivative is the exception: the tent over second differences (see the module docstring).
+_GROUPS = {
+    (3, 0): ((0, 1), (2, 3)),
+    (3, 1): ((0, 1), (2, 3)),
+    (5, 0): ((0, 1), (2, 3), (4, 5)),
+    (5, 1): ((0, 1), (2,), (3,), (4, 5)),   # β5' changes sign between taps 2 and 3
+    (5, 2): ((0, 1), (2,), (3,), (4, 5)),   # β5'' changes sign inside taps 2 and 3
+}
 
 
-def pad_stack(stack: torch.Tensor, boundary: str) -> torch.Tensor:
-    """``(C, D, H, W)`` -> ``(C, D+2, H+2, W+2)``: one sample more per side, mirrored
+def pad_stack(stack: torch.Tensor, boundary: str, pad: int = 1) -> torch.Tensor:
+    """``(C, D, H, W)`` -> ``(C, D+2p, H+2p, W+2p)``: ``pad`` samples more per side, mirrored
     (``c[-1] = c[1]``) or repeated (``c[-1] = c[0]``)."""
     out = stack
     for axis in (1, 2, 3):
         n = stack.shape[axis]
-        i = torch.arange(-1, n + 1, device=stack.device)
+        i = torch.arange(-pad, n + pad, device=stack.device)
         i = mirror_index(i, n) if boundary == "mirror" else i.clamp(0, n - 1)
         out = out.index_select(axis, i)
     return out.contiguous()
 
 
-def _axis_plan(x: torch.Tensor, n: int, order: int):
+def _axis_plan(x: torch.Tensor, n: int, order: int, degree: int = 3):
     """Fetch positions and weights ``(k, N)`` along one axis for index coordinates ``x (N,)``.
 
-    Positions are in the padded volume's index units (original index + 1)."""
+    Positions are in the padded volume's index units: original index + pad, the taps' reach
+    beyond the cell (1 for the cubic, 2 for the quintic)."""
     x = x.clamp(0, n - 1)
     base = x.floor().clamp(0, max(n - 2, 0))
     t = x - base
-    if order == 2:
-        pos = torch.stack([base + t + o for o in _SECOND_OFFSETS], 0)
-        wgt = torch.stack([torch.full_like(t, v) for v in _SECOND_WEIGHTS], 0)
+    first = -(degree // 2)       # -1 (cubic), -2 (quintic): the first tap's offset from floor
+    pad = -first
+    if degree == 3 and order == 2:
+        # w'' c = lerp(c, b-1+t) - 2 lerp(c, b+t) + lerp(c, b+1+t)
+        pos = torch.stack([base + t + (first + pad + o) for o in range(3)], 0)
+        wgt = torch.stack([torch.full_like(t, v) for v in (1.0, -2.0, 1.0)], 0)
         return pos, wgt
-    w = bspline_weights(t, order)
-    g0 = w[:, 0] + w[:, 1]
-    g1 = w[:, 2] + w[:, 3]
-    # g0, g1 never vanish for orders 0 and 1 (|g| >= 1/6 resp. 1/2): the ratios are in [0, 1]
-    pos = torch.stack([base + w[:, 1] / g0, base + 2 + w[:, 3] / g1], 0)
-    return pos, torch.stack([g0, g1], 0)
+    w = bspline_weights(t, order) if degree == 3 else quintic_weights(t, order)
+    pos, wgt = [], []
+    for g in _GROUPS[(degree, order)]:
+        at = base + (first + pad + g[0])
+        if len(g) == 1:
+            pos.append(at)
+            wgt.append(w[:, g[0]])
+            continue
+        total = w[:, g[0]] + w[:, g[1]]
+        # same-sign pairs vanish only where both weights do: any position serves there
+        safe = torch.where(total != 0, total, torch.ones_like(total))
+        pos.append(at + w[:, g[1]] / safe)
+        wgt.append(total)
+    return torch.stack(pos, 0), torch.stack(wgt, 0)
 
 
 class BSplineSampler:
-    """The cubic B-spline of a ``(C, D, H, W)`` stack, by 8 trilinear fetches per value.
+    """The B-spline of a ``(C, D, H, W)`` stack by trilinear fetches: 8 per value for the cubic,
+    27 for the quintic.
 
     Same coordinate conventions as :class:`~.sampling.GridSampler` (``grid_sample``'s normalized
     coordinates for ``align_corners=True`` over the unpadded stack: :attr:`scale`, :attr:`shift`,
@@ -68,7 +96,8 @@ class BSplineSampler:
     Args:
         stack: ``(C, D, H, W)`` or ``(D, H, W)``: raw data for ``"cubic_bspline"``, the coefficients
             of :func:`~.prefilters.source_for` for the prefiltered filters.
-        filter: one of ``"cubic_bspline"``, ``"cubic_bspline_interp"``, ``"cubic_bspline_quasi"``.
+        filter: one of :data:`~.kernels.BSPLINE_FAMILY` (``"cubic_bspline"``, ``"cubic_bspline_interp"``,
+            ``"cubic_bspline_quasi"``, ``"quintic_bspline_interp"``).
         coefficients: the stack holds prefiltered coefficients (required for the prefiltered names).
     """
 
@@ -80,14 +109,17 @@ class BSplineSampler:
             stack = stack[None]
         self.channels, d, h, w = stack.shape
         self.filter = filter
+        self.degree = BSPLINE_DEGREE[filter]
         self.sizes = (w, h, d)
         self.stack = stack
-        self.padded = pad_stack(stack, boundary_of(filter))[None]  # (1, C, D+2, H+2, W+2)
+        pad = self.degree // 2
+        self.padded = pad_stack(stack, boundary_of(filter), pad)[None]  # (1, C, D+2p, H+2p, W+2p)
         self.scale = torch.tensor([2.0 / (n - 1) if n > 1 else 0.0 for n in self.sizes],
                                   dtype=stack.dtype, device=stack.device)
         self.shift = (self.scale > 0).to(stack.dtype)
         # padded index -> normalized coordinates of the padded volume (align_corners=True)
-        self._pad_scale = torch.tensor([2.0 / (n + 1) for n in self.sizes], dtype=stack.dtype, device=stack.device)
+        self._pad_scale = torch.tensor([2.0 / (n + 2 * pad - 1) for n in self.sizes], dtype=stack.dtype,
+                                       device=stack.device)
 
     def to_index(self, grid: torch.Tensor) -> torch.Tensor:
         """This sampler's coordinates ``(..., 3)`` back to index coordinates."""
@@ -112,7 +144,7 @@ class BSplineSampler:
             for a in range(3):
                 key = (a, int(o[a]))
                 if key not in plans:
-                    pos, wgt = _axis_plan(p[:, a], self.sizes[a], int(o[a]))
+                    pos, wgt = _axis_plan(p[:, a], self.sizes[a], int(o[a]), self.degree)
                     plans[key] = (pos.mul_(self._pad_scale[a]).sub_(1), wgt)  # normalized, padded
                 axes.append(plans[key])
             blocks.append(axes)
@@ -168,16 +200,16 @@ class BSplineSampler:
 
     def value_and_gradient(self, grid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Normalized coordinates ``(..., 3)`` -> values ``(C, ...)`` and the gradient ``(3, C, ...)``
-        (d/dx, d/dy, d/dz in index units: divide by the spacing for world units); 32 fetches."""
+        (d/dx, d/dy, d/dz in index units: divide by the spacing for world units); 32 fetches (cubic)."""
         out = self.derivatives_index(self.to_index(grid), [(0, 0, 0), (1, 0, 0), (0, 1, 0), (0, 0, 1)])
         return out[0], out[1:]
 
     def gradient(self, grid: torch.Tensor) -> torch.Tensor:
-        """Normalized coordinates ``(..., 3)`` -> gradient ``(3, C, ...)`` in index units; 24 fetches."""
+        """Normalized coordinates ``(..., 3)`` -> gradient ``(3, C, ...)`` in index units; 24 fetches (cubic)."""
         return self.derivatives_index(self.to_index(grid), [(1, 0, 0), (0, 1, 0), (0, 0, 1)])
 
     def hessian(self, grid: torch.Tensor) -> torch.Tensor:
         """Normalized coordinates ``(..., 3)`` -> the six Hessian entries ``(6, C, ...)`` in index
-        units, ordered xx, xy, xz, yy, yz, zz; 60 fetches."""
+        units, ordered xx, xy, xz, yy, yz, zz; 60 fetches (cubic)."""
         orders = [(2, 0, 0), (1, 1, 0), (1, 0, 1), (0, 2, 0), (0, 1, 1), (0, 0, 2)]
         return self.derivatives_index(self.to_index(grid), orders)

@@ -8,12 +8,17 @@ from __future__ import annotations
 
 import torch
 
-FILTERS = ("nearest", "trilinear", "cubic_bspline", "catmull_rom", "cubic_bspline_interp", "cubic_bspline_quasi")
-# the prefiltered filters: name -> coefficient kind (see :mod:`.prefilters`); they evaluate the cubic
+FILTERS = ("nearest", "trilinear", "cubic_bspline", "catmull_rom", "cubic_bspline_interp", "cubic_bspline_quasi",
+           "quintic_bspline_interp")
+# the prefiltered filters: name -> coefficient kind (see :mod:`.prefilters`); they evaluate a
 # B-spline over coefficients, never over the raw samples
-PREFILTERED = {"cubic_bspline_interp": "interp", "cubic_bspline_quasi": "quasi"}
-# the filters whose value is a cubic B-spline of a stack (raw data or coefficients)
-BSPLINE_FAMILY = ("cubic_bspline",) + tuple(PREFILTERED)
+PREFILTERED = {"cubic_bspline_interp": "interp", "cubic_bspline_quasi": "quasi",
+               "quintic_bspline_interp": "quintic_interp"}
+# the filters whose value is a B-spline of a stack (raw data or coefficients), and its degree
+BSPLINE_DEGREE = {"cubic_bspline": 3, "cubic_bspline_interp": 3, "cubic_bspline_quasi": 3,
+                  "quintic_bspline_interp": 5}
+BSPLINE_FAMILY = tuple(BSPLINE_DEGREE)
+# the smooth filters: derivatives of the kernel itself (gradient="filter", Hessians)
 CUBIC = ("catmull_rom",) + BSPLINE_FAMILY
 GRADIENTS = ("central", "filter")
 
@@ -61,12 +66,43 @@ def bspline_weights(t: torch.Tensor, order: int) -> torch.Tensor:
     return torch.stack(w, dim=-1)
 
 
+def quintic_weights(t: torch.Tensor, order: int) -> torch.Tensor:
+    """Quintic B-spline tap weights at ``t (N,)`` -> ``(N, 6)`` for the taps ``floor - 2 .. floor + 3``.
+
+    ``β5^(d)(x) = (-sign x)^d / (5-d)! · Σ_k (-1)^k C(6, k) (3 - |x| - k)_+^(5-d)``: in the
+    variable ``3 - |x|`` the terms stay small near the support's ends (float32-safe)."""
+    if order not in (0, 1, 2):
+        raise ValueError(f"derivative order must be 0, 1 or 2; got {order}")
+    binom = (1.0, -6.0, 15.0, -20.0)
+    fact = (120.0, 24.0, 6.0)[order]
+    cols = []
+    for j in range(-2, 4):
+        x = t - j
+        u = 3 - x.abs()
+        acc = torch.zeros_like(t)
+        for k, b in enumerate(binom):
+            acc = acc + b * (u - k).clamp_min(0) ** (5 - order)
+        if order == 1:
+            acc = -torch.sign(x) * acc
+        cols.append(acc / fact)
+    return torch.stack(cols, dim=-1)
+
+
+def taps_of(kind: str) -> tuple[int, int]:
+    """``(first tap offset from floor, number of taps)`` of a filter."""
+    if kind == "trilinear":
+        return 0, 2
+    if BSPLINE_DEGREE.get(kind) == 5:
+        return -2, 6
+    return -1, 4
+
+
 def weights(t: torch.Tensor, kind: str, order: int) -> torch.Tensor:
     """Weights of the taps for fractional offsets ``t (N,)`` -> ``(N, taps)``, the ``order``-th
-    derivative of the kernel (0, 1 or 2). Cubic taps sit at floor-1 .. floor+2, linear at floor,
-    floor+1."""
-    if kind in BSPLINE_FAMILY:
-        return bspline_weights(t, order)
+    derivative of the kernel (0, 1 or 2). Cubic taps sit at floor-1 .. floor+2, quintic at
+    floor-2 .. floor+3, linear at floor, floor+1 (:func:`taps_of`)."""
+    if kind in BSPLINE_DEGREE:
+        return quintic_weights(t, order) if BSPLINE_DEGREE[kind] == 5 else bspline_weights(t, order)
     t2, t3 = t * t, t * t * t
     one = torch.ones_like(t)
     zero = torch.zeros_like(t)

@@ -23,7 +23,12 @@ blurs. Two prefilters fix that:
   cubic reproduction holds where neither the prefilter nor the spline's taps cross a face, i.e.
   at least 2 samples inside.
 
-Both act on ``(D, H, W)`` or ``(C, D, H, W)`` tensors in their dtype and device.
+- ``"quintic_interp"`` (the ``"quintic_bspline_interp"`` filter): the interpolating quintic
+  B-spline, the same recursion with the two poles ``z1 ≈ -0.4306``, ``z2 ≈ -0.0431`` and gain 120
+  (as ``scipy.ndimage.spline_filter(order=5, mode="mirror")``); 6 taps per axis, approximation
+  order 6, a flatter pass band and less post-aliasing than the cubic.
+
+All act on ``(D, H, W)`` or ``(C, D, H, W)`` tensors in their dtype and device.
 """
 from __future__ import annotations
 
@@ -34,7 +39,11 @@ import torch
 from .kernels import PREFILTERED
 
 POLE = math.sqrt(3.0) - 2.0
-KINDS = ("interp", "quasi")
+# the quintic B-spline's two poles (Unser, Aldroubi & Eden 1993; Thévenaz, Blu & Unser 2000)
+QUINTIC_POLES = (math.sqrt(135.0 / 2.0 - math.sqrt(17745.0 / 4.0)) + math.sqrt(105.0 / 4.0) - 13.0 / 2.0,
+                 math.sqrt(135.0 / 2.0 + math.sqrt(17745.0 / 4.0)) - math.sqrt(105.0 / 4.0) - 13.0 / 2.0)
+KINDS = ("interp", "quasi", "quintic_interp")
+_POLES = {"interp": (POLE,), "quintic_interp": QUINTIC_POLES}
 
 
 def _causal_init_weights(n: int, z: float, dtype, device) -> torch.Tensor:
@@ -51,25 +60,29 @@ def _causal_init_weights(n: int, z: float, dtype, device) -> torch.Tensor:
     return (w / (1 - z ** (2 * n - 2))).to(dtype=dtype, device=device)
 
 
-def _interp_along(x: torch.Tensor, axis: int) -> torch.Tensor:
-    """The interpolating cubic prefilter along ``axis`` of ``x`` (a new tensor)."""
+def _interp_along(x: torch.Tensor, axis: int, poles=(POLE,)) -> torch.Tensor:
+    """The interpolating B-spline prefilter with ``poles`` along ``axis`` of ``x`` (a new tensor):
+    per pole a causal and an anti-causal first-order recursion; the gain ``Π (1-z)(1-1/z)`` (6 for
+    the cubic, 120 for the quintic) makes the filter's DC response 1."""
     n = x.shape[axis]
     if n == 1:
         return x.clone()  # a constant along the axis: its own coefficients
-    z = POLE
     # filter in place along the leading axis of a contiguous copy (never the caller's tensor:
     # ``contiguous()`` would return it as is): each step is one whole-plane op
     c = x.movedim(axis, 0).clone(memory_format=torch.contiguous_format)
-    w = _causal_init_weights(n, z, c.dtype, c.device)
-    c0 = torch.tensordot(w, c[:w.shape[0]], dims=1)
-    c[0] = c0
-    for k in range(1, n):       # causal: c+[k] = f[k] + z c+[k-1]
-        c[k].add_(c[k - 1], alpha=z)
-    # anti-causal start for mirror boundaries, then c-[k] = z (c-[k+1] - c+[k])
-    c[n - 1] = (z / (z * z - 1)) * (c[n - 1] + z * c[n - 2])
-    for k in range(n - 2, -1, -1):
-        torch.sub(c[k + 1], c[k], out=c[k]).mul_(z)
-    c.mul_(6.0)  # the gain (1 - z)(1 - 1/z)
+    gain = 1.0
+    for z in poles:
+        gain *= (1 - z) * (1 - 1 / z)
+    c.mul_(gain)
+    for z in poles:
+        w = _causal_init_weights(n, z, c.dtype, c.device)
+        c[0] = torch.tensordot(w, c[:w.shape[0]], dims=1)
+        for k in range(1, n):       # causal: c+[k] = f[k] + z c+[k-1]
+            c[k].add_(c[k - 1], alpha=z)
+        # anti-causal start for mirror boundaries, then c-[k] = z (c-[k+1] - c+[k])
+        c[n - 1] = (z / (z * z - 1)) * (c[n - 1] + z * c[n - 2])
+        for k in range(n - 2, -1, -1):
+            torch.sub(c[k + 1], c[k], out=c[k]).mul_(z)
     return c.movedim(0, axis)
 
 
@@ -90,7 +103,8 @@ def prefilter(data: torch.Tensor, kind: str = "interp") -> torch.Tensor:
 
     Args:
         data: ``(D, H, W)`` or ``(C, D, H, W)`` floating-point tensor (channels filtered apart).
-        kind: ``"interp"`` (interpolating, recursive) or ``"quasi"`` (3-tap, approximation order 4).
+        kind: ``"interp"`` (interpolating cubic, recursive), ``"quasi"`` (cubic, 3-tap, approximation
+            order 4) or ``"quintic_interp"`` (interpolating quintic, recursive with two poles).
     Returns:
         the coefficients, same shape, dtype and device as ``data``.
     """
@@ -99,10 +113,9 @@ def prefilter(data: torch.Tensor, kind: str = "interp") -> torch.Tensor:
     if data.dim() not in (3, 4) or not data.is_floating_point():
         raise ValueError(f"data must be a floating-point (D, H, W) or (C, D, H, W) tensor, got "
                          f"{tuple(data.shape)} {data.dtype}")
-    along = _interp_along if kind == "interp" else _quasi_along
     c = data
     for axis in (-1, -2, -3):
-        c = along(c, axis)
+        c = _quasi_along(c, axis) if kind == "quasi" else _interp_along(c, axis, _POLES[kind])
     return c.contiguous()
 
 
@@ -117,8 +130,8 @@ def _kind(kind_or_filter: str) -> str:
 def bspline_coefficients(volume, kind: str = "interp") -> torch.Tensor:
     """The volume's cached B-spline coefficients ``(D, H, W)`` (its dtype and device).
 
-    ``kind``: ``"interp"`` / ``"quasi"`` or the filter names ``"cubic_bspline_interp"`` /
-    ``"cubic_bspline_quasi"``. Built once under the cache key ``("bspline_coefficients", kind)``
+    ``kind``: ``"interp"`` / ``"quasi"`` / ``"quintic_interp"`` or the filter names of
+    :data:`~.kernels.PREFILTERED`. Built once under the cache key ``("bspline_coefficients", kind)``
     (its build time lands in ``volume.build_seconds`` there) and rebuilt after in-place edits.
     """
     kind = _kind(kind)

@@ -17,6 +17,7 @@ import torch.nn.functional as F
 
 from .fast import BSplineSampler
 from .kernels import BSPLINE_FAMILY, PREFILTERED, check_source, mirror_index
+from .kernels import taps_of
 from .kernels import weights as kernel_weights
 
 
@@ -46,6 +47,7 @@ def sample_index(data: torch.Tensor, index: torch.Tensor, *, filter: str = "tril
     out = torch.empty(c, idx.shape[0], dtype=data.dtype, device=data.device)
     sizes = (w, h, d)
     hi = torch.tensor([float(n - 1) for n in sizes], dtype=idx.dtype, device=idx.device)
+    chunk = max(1, min(chunk, (1 << 24) // taps_of(filter)[1] ** 3))  # bounds the (chunk, taps³) gather
     for start in range(0, idx.shape[0], chunk):
         p = torch.minimum(idx[start:start + chunk].clamp_min(0), hi)
         if filter == "nearest":
@@ -62,7 +64,7 @@ def sample_index(data: torch.Tensor, index: torch.Tensor, *, filter: str = "tril
             base = base.clamp(0, max(sizes[a] - 2, 0))
             t = p[:, a] - base
             wa = kernel_weights(t, filter, derivative[a])
-            first = 0 if filter == "trilinear" else -1
+            first = taps_of(filter)[0]
             offs = torch.arange(first, first + wa.shape[1], device=data.device)
             ia = base.long()[:, None] + offs
             ia = mirror_index(ia, sizes[a]) if mirror else ia.clamp(0, sizes[a] - 1)
