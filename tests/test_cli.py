@@ -36,3 +36,31 @@ def test_errors_are_one_line_with_status_2(args, word):
     assert out.returncode == 2
     assert word in out.stderr
     assert "Traceback" not in out.stderr and len(out.stderr.strip().splitlines()) == 1
+
+
+def test_real_process_messages_are_one_line(tmp_path):
+    """In a real process (VTK writes to the file descriptors, not to sys.stderr)."""
+    (tmp_path / "empty.vti").write_bytes(b"")
+    (tmp_path / "empty.mha").write_bytes(b"")
+    for args, word in [(("render", "--volume", str(tmp_path / "empty.vti")), "empty.vti"),
+                       (("render", "--volume", str(tmp_path / "empty.mha")), "empty.mha"),
+                       (("render", "--sceen", "x"), "dvr render: error")]:
+        out = _dvr(*args)
+        assert out.returncode == 2, out.stderr
+        lines = out.stderr.strip().splitlines()
+        assert len(lines) == 1 and word in lines[0], out.stderr
+
+
+def test_version_and_mip_switch_is_visible(tmp_path):
+    import numpy as np
+    from PIL import Image
+
+    import toolkit
+
+    out = _dvr("--version")
+    assert out.returncode == 0 and toolkit.__version__ in out.stdout
+    target = tmp_path / "mip.png"
+    out = _dvr("render", "--scene", "gaussian_blob", "--size", "16", "--width", "24", "--compositing", "mip",
+               "-o", "step=1.0", "--out", str(target))
+    assert out.returncode == 0, out.stderr
+    assert np.asarray(Image.open(target)).max() > 200  # 38/255 with the alpha-compositing TF
