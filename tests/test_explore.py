@@ -9,6 +9,7 @@ working. It skips only where the browser or the framework is not installed.
 from __future__ import annotations
 
 import base64
+import csv
 import dataclasses
 import io
 import os
@@ -268,6 +269,10 @@ def test_page_in_chromium(server, tmp_path):
         splat_after_drag = src("splat")
         assert text("#camera_info") != cam0 and "azimuth -2°" in text("#camera_info")
         assert abs(_pixels(after_drag) - _pixels(after_op)).max() > 0.02 * 255
+        page.mouse.move(cx, cy)
+        page.mouse.wheel(0, -120)                                 # zoom in by 10 %
+        page.wait_for_selector("#camera_info:has-text('zoom 1.10')")
+        after_drag = wait_new_image("raycast", after_drag)
 
         # the TF editor: drag a control point up (more opacity)
         page.click("#op_select", force=True)
@@ -283,6 +288,18 @@ def test_page_in_chromium(server, tmp_path):
         after_tf = wait_new_image("raycast", with_alpha)
         assert abs(_pixels(after_tf) - _pixels(with_alpha)).max() > 0.02 * 255
         wait_new_image("splat", splat_after_drag)
+
+        # the error map of an image, once the reference is in; the renders so far as CSV
+        page.wait_for_function("() => document.getElementById('score_raycast').textContent.includes('PSNR')",
+                               timeout=30000)
+        page.click("#showerr_raycast")
+        page.wait_for_function("() => { const e = document.getElementById('emap_img_raycast');"
+                               " return e && e.offsetParent !== null && e.naturalWidth === 96; }")
+        with page.expect_download() as dl:
+            page.click("#export_csv")
+        rows = list(csv.DictReader(io.StringIO(Path(dl.value.path()).read_text())))
+        assert len(rows) >= 3 and {"method", "seconds", "ssim", "psnr", "options"} <= set(rows[0])
+        assert any(r["method"] == "raycast" and 0 < float(r["ssim"] or 0) <= 1 for r in rows)
 
         # a bad file: the page says so and the server keeps rendering
         bad = tmp_path / "broken.vti"

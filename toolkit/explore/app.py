@@ -24,6 +24,20 @@ RENDER_KEYS = ("width", "azimuth", "elevation", "zoom", "projection", "fov", "op
                "op_scale", "shading", "ambient", "diffuse", "specular", "shininess", "tf_kind", "tf_cmap",
                "tf_points", "camera_from_scene")
 
+# orbit and zoom on any image, in the browser (only the angles cross the wire): horizontal drag
+# turns the azimuth, vertical the elevation, half a degree a pixel; the wheel zooms by 10 %
+ORBIT = [
+    '@pointerdown="drag = {x: $event.clientX, y: $event.clientY, az: Number(azimuth), el: Number(elevation)}; '
+    'dragging = true; $event.target.setPointerCapture($event.pointerId)"',
+    '@pointermove="drag && (azimuth = (Math.round(drag.az - ($event.clientX - drag.x) * 0.5) % 360 + 540) % 360 - 180, '
+    'elevation = Math.max(-89, Math.min(89, Math.round(drag.el + ($event.clientY - drag.y) * 0.5))), '
+    'camera_from_scene = false)"',
+    '@pointerup="drag = null; dragging = false"',
+    '@pointercancel="drag = null; dragging = false"',
+    '@wheel.prevent="zoom = Math.max(0.25, Math.min(8, Number(zoom) * ($event.deltaY < 0 ? 1.1 : 1 / 1.1))); '
+    'camera_from_scene = false"',
+]
+
 
 def knob_key(panel: str, name: str) -> str:
     return f"kn_{S.panel_key(panel)}__{name}"
@@ -319,22 +333,17 @@ def _panel(v, html, explorer: S.Explorer, p: str):
                           disabled=(f"!emap_{k}",), color="orange", classes="ml-2 flex-grow-0",
                           id=f"showerr_{k}")
             with html.Div(style="position: relative; line-height: 0;"):
-                html.Img(src=(f"showerr_{k} && emap_{k} ? emap_{k} : img_{k}",), v_show=(f"img_{k}",),
+                html.Img(src=(f"img_{k}",), v_show=(f"img_{k}",),
                          id=f"img_{k}", classes="orbit", draggable="false",
                          style=("{width: width + 'px', height: width + 'px', cursor: 'grab', touchAction: 'none',"
                                 " imageRendering: 'auto', userSelect: 'none'}",),
-                         raw_attrs=[
-                             '@pointerdown="drag = {x: $event.clientX, y: $event.clientY, az: Number(azimuth), '
-                             'el: Number(elevation)}; dragging = true; '
-                             '$event.target.setPointerCapture($event.pointerId)"',
-                             '@pointermove="drag && (azimuth = Math.round(drag.az - ($event.clientX - drag.x) * 0.5), '
-                             'elevation = Math.max(-89, Math.min(89, Math.round(drag.el + ($event.clientY - drag.y) '
-                             '* 0.5))), camera_from_scene = false)"',
-                             '@pointerup="drag = null; dragging = false"',
-                             '@pointercancel="drag = null; dragging = false"',
-                             '@wheel.prevent="zoom = Math.max(0.25, Math.min(8, Number(zoom) * ($event.deltaY < 0 '
-                             '? 1.1 : 1 / 1.1))); camera_from_scene = false"',
-                         ])
+                         raw_attrs=ORBIT)
+                html.Img(src=(f"emap_{k}",), v_show=(f"showerr_{k} && emap_{k}",), id=f"emap_img_{k}",
+                         draggable="false", title="error against the reference", raw_attrs=ORBIT,
+                         style=("{width: width + 'px', height: width + 'px', marginTop: '2px', cursor: 'grab',"
+                                " touchAction: 'none', userSelect: 'none'}",))
+            html.Div(f"error |Δ| against the reference: black 0 … yellow ≥ {S.ERROR_SCALE:g} (max over RGB)",
+                     v_show=(f"showerr_{k} && emap_{k}",), classes="text-caption px-2")
             v.VAlert(text=(f"msg_{k}",), v_show=(f"msg_{k}",), type="error", density="compact",
                      classes="ma-1 text-caption", id=f"msg_{k}")
             html.Div(f"{{{{ cap_{k} }}}}", classes="text-caption px-2", id=f"cap_{k}")

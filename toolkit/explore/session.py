@@ -340,6 +340,7 @@ class Explorer:
         self.history: list[dict] = []
         self._refs: OrderedDict = OrderedDict()       # view key -> reference image (H, W, 3)
         self._shown: dict[str, tuple] = {}            # panel -> (view key, image, row index or None)
+        self._updated: dict[str, int] = {}            # panel -> generation of its newest frame
         self._lock = threading.RLock()
         self._jobs, self._ref_jobs = _Latest(), _Latest()
         self._threads = [threading.Thread(target=self._render_loop, name="dvr-explore-render", daemon=True),
@@ -552,7 +553,10 @@ class Explorer:
     def _run(self, job: Job):
         pk = {p: panel_key(p) for p in job.panels}
         self.publish({f"busy_{pk[p]}": True for p in job.panels if p != REFERENCE})
-        for p in job.panels:
+        # the panels updated longest ago first: while a drag supersedes every frame after its first
+        # method, the views still take turns instead of the first one alone following the drag
+        order = sorted(job.panels, key=lambda p: self._updated.get(p, -1))
+        for p in order:
             if self._jobs.stale(job.gen):
                 self.publish({f"busy_{pk[q]}": False for q in job.panels})
                 return
@@ -591,9 +595,11 @@ class Explorer:
                 out[f"knob_errors_{k}"] = {**out[f"knob_errors_{k}"], who: text}
             if isinstance(exc, MemoryError) or "allocate" in text:
                 text = f"out of memory: {text.splitlines()[0]}; choose a smaller size or image"
-            out.update({f"msg_{k}": f"{p}: {text}", f"img_{k}": "", f"emap_{k}": "", f"cap_{k}": ""})
+            out.update({f"msg_{k}": f"{p}: {text}", f"img_{k}": "", f"emap_{k}": "", f"cap_{k}": "",
+                        f"score_{k}": ""})
             with self._lock:
                 self._shown.pop(p, None)
+                self._updated[p] = job.gen
             self.publish(out)
             return
         st = res.stats
@@ -615,6 +621,7 @@ class Explorer:
                     "_image": res.image})
         with self._lock:
             self._shown[p] = (job.key if job.full else None, res.image, row, cap)
+            self._updated[p] = job.gen
         out.update({f"msg_{k}": "", f"img_{k}": png_data_url(res.image), f"cap_{k}": cap,
                     f"score_{k}": "SSIM: dragging (scored at full resolution)" if not job.full
                     else "SSIM: waiting for the reference", f"emap_{k}": "",
