@@ -166,8 +166,8 @@ for c, f in enumerate(FILTERS):
     lines.append(f"{f:22s} {h_at(0.25):9.3f} {h_at(0.5):9.3f} {float(h[~in_band].max()):17.3f} "
                  f"{alias:18.3f}  {rms:27.4f} {float(err.max()):5.3f}")
 axes[0, 0].set_ylabel("|H(f)|  (dashed: ideal)", fontsize=7)
-_lecture.layout(fig, f"frequency response (pass band shaded); the Marschner–Lobb slice z = 0 from {ML_SIZE}³ samples; "
-                "its |error| (black 0, white ≥ 0.1)")
+_lecture.layout(fig, "frequency response (pass band shaded); the Marschner–Lobb slice z = 0 from "
+                f"{ML_SIZE}³ samples; its |error| (black 0, white ≥ 0.1)")
 L.savefig(fig, "filters_frequency_response")
 L.note("\n".join(lines), "filters_frequency_response")
 

@@ -52,8 +52,8 @@ from .kernels import (BSPLINE_DEGREE, BSPLINE_FAMILY, CUBIC, FILTERS, GRADIENTS,
 from .prefilters import bspline_coefficients, prefilter, source_for
 from .sampling import GridSampler, SlabSampler, make_sampler, sample_index
 
-__all__ = ["FILTERS", "GRADIENTS", "PREFILTERED", "BSPLINE_FAMILY", "BSPLINE_DEGREE", "CUBIC", "check_filter", "is_prefiltered",
-           "boundary_of", "prefilter", "bspline_coefficients", "source_for", "sample_index", "GridSampler",
+__all__ = ["FILTERS", "GRADIENTS", "PREFILTERED", "BSPLINE_FAMILY", "BSPLINE_DEGREE", "CUBIC", "check_filter",
+           "is_prefiltered", "boundary_of", "prefilter", "bspline_coefficients", "source_for", "sample_index", "GridSampler",
            "SlabSampler", "BSplineSampler", "make_sampler", "central_differences", "grid_gradient",
            "grid_hessian", "central_gradient_source", "sample", "gradient", "hessian",
            "curvatures_from_derivatives", "principal_curvatures"]
