@@ -91,15 +91,25 @@ def profile_tf(transfer: TransferFunction1D, volume: Volume, compositing="mip", 
 
     Those operators map one value per ray (its max, min or mean) through the TF as the pixel's final
     opacity, so a TF made for alpha compositing (small opacities per unit distance) shows almost
-    nothing. This keeps ``transfer``'s colours and replaces its opacity by a linear ramp, 0 at the
-    volume's minimum and 1 at the largest value the operator can return: the maximum for mip and
-    minip (high values show), for average the largest mean along a grid axis (a ray's mean is far
-    below the volume's maximum). Values beyond the ramp keep full opacity.
+    nothing. This keeps ``transfer``'s colours and replaces its opacity by a linear ramp from 0 where
+    ``transfer`` starts to show anything (its last fully transparent point before the first opaque
+    one; the volume's minimum if it is opaque from the start) to 1 at the largest value the operator
+    can return: the volume's maximum for mip and minip, so what the scene hid stays hidden. For
+    average the ramp runs from the minimum to the largest mean along a grid axis (a ray's mean mixes
+    in the empty space and stays far below the maximum). Above the ramp the opacity stays 1.
     """
-    lo, hi = volume.value_range
-    if isinstance(as_compositing(compositing), Average):
+    vmin, hi = volume.value_range
+    average = isinstance(as_compositing(compositing), Average)
+    if average:
         data = volume.data.detach().to(torch.float64)
         hi = max(float(data.mean(dim=d).max()) for d in range(3))
+    pts = transfer.points.detach().cpu()
+    shown = (pts[:, 4] > 0).nonzero()
+    lo = vmin
+    if not average and len(shown) and int(shown[0]) > 0:
+        lo = max(vmin, float(pts[int(shown[0]) - 1, 0]))
+    if not hi > lo:
+        lo = vmin
     if not hi > lo:
         hi = lo + 1.0
     xs = torch.linspace(lo, hi, samples, dtype=torch.float64)
