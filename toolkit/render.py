@@ -118,6 +118,11 @@ def render(scene: Scene, method: str = "raycast", **options) -> RenderResult:
     Returns a :class:`RenderResult` whose ``stats.seconds`` is the frame time without
     view-independent precomputation (``stats.precompute_seconds``, e.g. gradients or footprint
     tables built on first use and cached on the volume).
+
+    Before the method runs: option values are coerced to their declared types (:func:`make_options`)
+    and ``scene.volume.check_data()`` drops caches the data has outgrown and refuses data that turned
+    NaN or inf after construction (a ValueError naming the volume data; checked once per data
+    version, outside the frame time).
     """
     if not isinstance(scene, Scene):
         raise ValueError(f"scene must be a toolkit.Scene, got {type(scene).__name__}")
