@@ -87,13 +87,14 @@ def _parser(render_epilog: str | None = None) -> argparse.ArgumentParser:
     r.add_argument("--volume", default=None, metavar="FILE",
                    help="your own volume (.vti .vtk .nrrd .nhdr .nii .nii.gz .mha .mhd) instead of --scene")
     r.add_argument("--tf", default=None, metavar="SPEC", help=tf_help)
-    r.add_argument("--method", default="raycast")
+    r.add_argument("--method", default="raycast",
+                   help="a registered method (dvr methods); its options (-o) are listed below")
     r.add_argument("--size", type=int, default=None,
                    help="volume samples per axis (a file volume is shrunk to at most this on its longest axis)")
     r.add_argument("--width", type=int, default=256, help="image width (and height)")
     r.add_argument("--compositing", default=None, help="alpha, mip, minip, average, xray or first_hit")
-    r.add_argument("--azimuth", type=float, default=30.0)
-    r.add_argument("--elevation", type=float, default=20.0)
+    r.add_argument("--azimuth", type=float, default=30.0, help="orbit angle about +y in degrees (0: from +z)")
+    r.add_argument("--elevation", type=float, default=20.0, help="orbit angle above the horizon in degrees")
     r.add_argument("--fov", type=float, default=None,
                    help="perspective vertical field of view in degrees, 0 < fov < 180 (default orthographic)")
     r.add_argument("--option", "-o", action="append", help="method option NAME=VALUE (repeatable)")
