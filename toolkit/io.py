@@ -339,35 +339,40 @@ def _check_vti(p: Path, max_voxels: int) -> None:
 
 
 def _check_legacy_vtk(p: Path, max_voxels: int) -> None:
-    raw = p.read_bytes()
-    if not raw.startswith(b"# vtk DataFile"):
+    size = p.stat().st_size
+    with p.open("rb") as f:
+        head_bytes = f.read(1 << 16)
+    if not head_bytes.startswith(b"# vtk DataFile"):
         raise ValueError(f"{str(p)!r} is not a legacy VTK file (no '# vtk DataFile' line)")
-    head = raw[:1 << 16].decode("latin-1")
+    head = head_bytes.decode("latin-1")
     m = re.search(r"^DIMENSIONS[ \t]+([^\r\n]*)", head, re.M)
     if m is None:
         return  # not image data: from_pyvista names what it is
     dims = _int_fields(p, m.group(1), "DIMENSIONS", 3)[:3]
     count = _check_voxels(p, dims, max_voxels, "DIMENSIONS")
     binary = re.search(r"^BINARY\s*$", head, re.M) is not None
-    for block in re.finditer(r"^(POINT_DATA|CELL_DATA)[ \t]+(\d+)", head, re.M):
-        n = int(block.group(2))
-        cells = math.prod(max(d - 1, 1) for d in dims)
-        if n not in (count, cells):
-            raise ValueError(f"{str(p)!r}: {block.group(1)} {n} does not match DIMENSIONS {' '.join(map(str, dims))}")
-        s = re.compile(r"^SCALARS[ \t]+\S+[ \t]+(\w+)(?:[ \t]+(\d+))?[ \t]*\r?\nLOOKUP_TABLE[ \t]+\S+[ \t]*\r?\n",
-                       re.M).search(head, block.end())
-        if s is None:
-            continue
-        item = _VTK_TYPES.get(s.group(1).lower())
-        ncomp = int(s.group(2) or 1)
-        start = len(head[: s.end()].encode("latin-1"))
-        if binary and item is not None:
-            _check_bytes(p, len(raw) - start, n * ncomp * item, False, f"SCALARS {s.group(1)}")
-        elif not binary:
-            tokens = len(raw[start:start + 64 * n * ncomp + 64].split(maxsplit=n * ncomp)[: n * ncomp])
-            if tokens < n * ncomp:
-                raise ValueError(f"{str(p)!r} is truncated: its header declares {n * ncomp} values, the file holds {tokens}")
-        break
+    block = re.search(r"^(POINT_DATA|CELL_DATA)[ \t]+(\d+)", head, re.M)
+    if block is None:
+        return
+    n = int(block.group(2))
+    if n not in (count, math.prod(max(d - 1, 1) for d in dims)):
+        raise ValueError(f"{str(p)!r}: {block.group(1)} {n} does not match DIMENSIONS {' '.join(map(str, dims))}")
+    s = re.compile(r"^SCALARS[ \t]+\S+[ \t]+(\w+)(?:[ \t]+(\d+))?[ \t]*\r?\nLOOKUP_TABLE[ \t]+\S+[ \t]*\r?\n",
+                   re.M).search(head, block.end())
+    if s is None:
+        return
+    item = _VTK_TYPES.get(s.group(1).lower())
+    values = n * int(s.group(2) or 1)
+    start = len(head[: s.end()].encode("latin-1"))  # latin-1: one byte per character
+    if binary and item is not None:
+        _check_bytes(p, size - start, values * item, False, f"SCALARS {s.group(1)}")
+    elif not binary:
+        with p.open("rb") as f:  # ascii: at least two characters a value; count the tokens there
+            f.seek(start)
+            text = f.read(min(size - start, 64 * values + 64))
+        tokens = len(text.split(maxsplit=values)[:values])
+        if tokens < values:
+            raise ValueError(f"{str(p)!r} is truncated: its header declares {values} values, the file holds {tokens}")
 
 
 def from_pyvista(image, *, array: str | None = None, name: str | None = None,
