@@ -91,11 +91,12 @@ def _quasi_along(x: torch.Tensor, axis: int) -> torch.Tensor:
     n = x.shape[axis]
     if n == 1:
         return x.clone()
-    idx = torch.arange(n, device=x.device)
-    left = torch.where(idx == 0, 1, idx - 1)
-    right = torch.where(idx == n - 1, n - 2, idx + 1)
-    nb = x.index_select(axis, left) + x.index_select(axis, right)
-    return x * (4.0 / 3.0) - nb * (1.0 / 6.0)
+    xs = x.movedim(axis, 0)
+    nb = torch.empty_like(xs)                      # the two neighbours' sum, mirrored at the ends
+    torch.add(xs[:-2], xs[2:], out=nb[1:-1])
+    torch.mul(xs[1], 2.0, out=nb[0])
+    torch.mul(xs[-2], 2.0, out=nb[-1])
+    return torch.add(xs * (4.0 / 3.0), nb, alpha=-1.0 / 6.0).movedim(0, axis)
 
 
 def prefilter(data: torch.Tensor, kind: str = "interp") -> torch.Tensor:
