@@ -227,93 +227,101 @@ def test_page_in_chromium(server, tmp_path):
                 arg=[f"img_{panel}", old, full], timeout=30000)
             return src(panel)
 
-        first = wait_new_image("raycast", "")
-        page.wait_for_function("() => document.getElementById('cap_raycast').textContent.includes('samples')")
-        cap0 = text("#cap_raycast")
-        assert "frame" in cap0 and "stages" in cap0
+        try:
+            first = wait_new_image("raycast", "")
+            page.wait_for_function("() => document.getElementById('cap_raycast').textContent.includes('samples')")
+            cap0 = text("#cap_raycast")
+            assert "frame" in cap0 and "stages" in cap0
 
-        # a knob: the ray caster's step (generated from RaycastOptions)
-        page.click("#panel_raycast .v-expansion-panel-title")
-        page.fill("#raycast__step", "0.2")
-        after_knob = wait_new_image("raycast", first)
-        page.wait_for_function("(old) => document.getElementById('cap_raycast').textContent !== old", arg=cap0)
-        assert text("#cap_raycast") != cap0
-        assert abs(_pixels(after_knob) - _pixels(first)).max() > 0
+            # a knob: the ray caster's step (generated from RaycastOptions)
+            page.click("#panel_raycast .v-expansion-panel-title")
+            page.fill("#raycast__step", "0.2")
+            after_knob = wait_new_image("raycast", first)
+            page.wait_for_function("(old) => document.getElementById('cap_raycast').textContent !== old", arg=cap0)
+            assert text("#cap_raycast") != cap0
+            assert abs(_pixels(after_knob) - _pixels(first)).max() > 0
 
-        # an invalid knob value: the field says why, the server goes on
-        page.fill("#raycast__step", "abc")
-        page.wait_for_selector("#panel_raycast .v-messages__message:has-text('step must be a number')")
-        page.fill("#raycast__step", "0.5")
-        page.wait_for_function("() => !document.querySelector('#panel_raycast .v-messages__message')")
+            # an invalid knob value: the field says why, the server goes on
+            page.fill("#raycast__step", "abc")
+            page.wait_for_selector("#panel_raycast .v-messages__message:has-text('step must be a number')")
+            page.fill("#raycast__step", "0.5")
+            page.wait_for_function("() => !document.querySelector('#panel_raycast .v-messages__message')")
 
-        # the operator: MIP; parc refuses it and its panel shows why
-        current = src("raycast")
-        page.click("#op_select", force=True)
-        page.locator(".v-overlay .v-list-item", has_text=re.compile(r"^\s*mip\s*$")).click()
-        page.wait_for_selector("#msg_parc:has-text('alpha and first_hit')")
-        after_op = wait_new_image("raycast", current)
-        assert abs(_pixels(after_op) - _pixels(current)).max() > 0.02 * 255
+            # the operator: MIP; parc refuses it and its panel shows why
+            current = src("raycast")
+            page.click("#op_select", force=True)
+            page.locator(".v-overlay .v-list-item", has_text=re.compile(r"^\s*mip\s*$")).click()
+            page.wait_for_selector("#msg_parc:has-text('alpha and first_hit')")
+            after_op = wait_new_image("raycast", current)
+            assert abs(_pixels(after_op) - _pixels(current)).max() > 0.02 * 255
 
-        # orbit: drag on an image; every view follows, the angles are shown
-        cam0 = text("#camera_info")
-        page.locator("#img_raycast").scroll_into_view_if_needed()
-        box = page.locator("#img_raycast").bounding_box()
-        cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
-        page.mouse.move(cx, cy)
-        page.mouse.down()
-        for i in range(1, 9):
-            page.mouse.move(cx + 8 * i, cy + 3 * i)
-            time.sleep(0.03)
-        page.mouse.up()
-        after_drag = wait_new_image("raycast", after_op)
-        splat_after_drag = src("splat")
-        assert text("#camera_info") != cam0 and "azimuth -2°" in text("#camera_info")
-        assert abs(_pixels(after_drag) - _pixels(after_op)).max() > 0.02 * 255
-        page.mouse.move(cx, cy)
-        page.mouse.wheel(0, -120)                                 # zoom in by 10 %
-        page.wait_for_selector("#camera_info:has-text('zoom 1.10')")
-        after_drag = wait_new_image("raycast", after_drag)
+            # orbit: drag on an image; every view follows, the angles are shown
+            cam0 = text("#camera_info")
+            page.locator("#img_raycast").scroll_into_view_if_needed()
+            box = page.locator("#img_raycast").bounding_box()
+            cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+            page.mouse.move(cx, cy)
+            page.mouse.down()
+            for i in range(1, 9):
+                page.mouse.move(cx + 8 * i, cy + 3 * i)
+                time.sleep(0.03)
+            page.mouse.up()
+            after_drag = wait_new_image("raycast", after_op)
+            splat_after_drag = src("splat")
+            assert text("#camera_info") != cam0 and "azimuth -2°" in text("#camera_info")
+            assert abs(_pixels(after_drag) - _pixels(after_op)).max() > 0.02 * 255
+            page.mouse.move(cx, cy)
+            page.mouse.wheel(0, -120)                                 # zoom in by 10 %
+            page.wait_for_selector("#camera_info:has-text('zoom 1.10')")
+            after_drag = wait_new_image("raycast", after_drag)
 
-        # the TF editor: drag a control point up (more opacity)
-        page.click("#op_select", force=True)
-        page.locator(".v-overlay .v-list-item", has_text=re.compile(r"^\s*alpha\s*$")).click()
-        with_alpha = wait_new_image("raycast", after_drag)
-        page.wait_for_function("() => document.querySelectorAll('#tf_editor circle').length >= 2")
-        page.locator("#tf_editor circle").nth(1).scroll_into_view_if_needed()
-        pt = page.locator("#tf_editor circle").nth(1).bounding_box()
-        page.mouse.move(pt["x"] + pt["width"] / 2, pt["y"] + pt["height"] / 2)
-        page.mouse.down()
-        page.mouse.move(pt["x"] + pt["width"] / 2 - 20, pt["y"] - 40, steps=6)
-        page.mouse.up()
-        after_tf = wait_new_image("raycast", with_alpha)
-        assert abs(_pixels(after_tf) - _pixels(with_alpha)).max() > 0.02 * 255
-        wait_new_image("splat", splat_after_drag)
+            # the TF editor: drag a control point up (more opacity)
+            page.click("#op_select", force=True)
+            page.locator(".v-overlay .v-list-item", has_text=re.compile(r"^\s*alpha\s*$")).click()
+            with_alpha = wait_new_image("raycast", after_drag)
+            page.wait_for_function("() => document.querySelectorAll('#tf_editor circle').length >= 2")
+            page.locator("#tf_editor circle").nth(1).scroll_into_view_if_needed()
+            pt = page.locator("#tf_editor circle").nth(1).bounding_box()
+            page.mouse.move(pt["x"] + pt["width"] / 2, pt["y"] + pt["height"] / 2)
+            page.mouse.down()
+            page.mouse.move(pt["x"] + pt["width"] / 2 - 20, pt["y"] - 40, steps=6)
+            page.mouse.up()
+            after_tf = wait_new_image("raycast", with_alpha)
+            assert abs(_pixels(after_tf) - _pixels(with_alpha)).max() > 0.02 * 255
+            wait_new_image("splat", splat_after_drag)
 
-        # the error map of an image, once the reference is in; the renders so far as CSV
-        page.wait_for_function("() => document.getElementById('score_raycast').textContent.includes('PSNR')",
-                               timeout=30000)
-        page.click("#showerr_raycast")
-        page.wait_for_function("() => { const e = document.getElementById('emap_img_raycast');"
-                               " return e && e.offsetParent !== null && e.naturalWidth === 96; }")
-        with page.expect_download() as dl:
-            page.click("#export_csv")
-        rows = list(csv.DictReader(io.StringIO(Path(dl.value.path()).read_text())))
-        assert len(rows) >= 3 and {"method", "seconds", "ssim", "psnr", "options"} <= set(rows[0])
-        assert any(r["method"] == "raycast" and 0 < float(r["ssim"] or 0) <= 1 for r in rows)
+            # the error map of an image, once the reference is in; the renders so far as CSV
+            page.wait_for_function("() => document.getElementById('score_raycast').textContent.includes('PSNR')",
+                                   timeout=30000)
+            page.click("#showerr_raycast")
+            page.wait_for_function("() => { const e = document.getElementById('emap_img_raycast');"
+                                   " return e && e.offsetParent !== null && e.naturalWidth === 96; }")
+            with page.expect_download() as dl:
+                page.click("#export_csv")
+            rows = list(csv.DictReader(io.StringIO(Path(dl.value.path()).read_text())))
+            assert len(rows) >= 3 and {"method", "seconds", "ssim", "psnr", "options"} <= set(rows[0])
+            assert any(r["method"] == "raycast" and 0 < float(r["ssim"] or 0) <= 1 for r in rows)
 
-        # a bad file: the page says so and the server keeps rendering
-        bad = tmp_path / "broken.vti"
-        bad.write_bytes(b"\x00garbage, not VTK XML")
-        page.locator("#volume_path").scroll_into_view_if_needed()
-        page.fill("#volume_path", str(bad))
-        page.click("#open_path")
-        page.wait_for_selector("#source_error:has-text('cannot open')")
-        page.set_input_files("#upload", files=[{"name": "junk.nii", "mimeType": "application/octet-stream",
-                                               "buffer": b"short"}])
-        page.wait_for_selector("#source_error:has-text('junk.nii')")
-        before = src("raycast")
-        page.fill("#raycast__step", "0.3")
-        wait_new_image("raycast", before)
+            # a bad file: the page says so and the server keeps rendering
+            bad = tmp_path / "broken.vti"
+            bad.write_bytes(b"\x00garbage, not VTK XML")
+            page.locator("#volume_path").scroll_into_view_if_needed()
+            page.fill("#volume_path", str(bad))
+            page.click("#open_path")
+            page.wait_for_selector("#source_error:has-text('cannot open')")
+            page.set_input_files("#upload", files=[{"name": "junk.nii", "mimeType": "application/octet-stream",
+                                                   "buffer": b"short"}])
+            page.wait_for_selector("#source_error:has-text('junk.nii')")
+            before = src("raycast")
+            page.fill("#raycast__step", "0.3")
+            wait_new_image("raycast", before)
+        except Exception:
+            page.screenshot(path=str(tmp_path / "failure.png"), full_page=True)
+            keys = ["op", "status", "source_error", "msg_raycast", "msg_parc", "cap_raycast", "busy_raycast",
+                    "knob_errors_raycast", "kn_raycast__step", "azimuth", "dragging"]
+            seen = {k: page.evaluate(f"() => window.trame.state.get('{k}')") for k in keys}
+            print("page state:", seen, "\nserver output:", "".join(lines), "\nscreenshot:", tmp_path / "failure.png")
+            raise
         assert proc.poll() is None, "".join(lines)
         assert not errors, errors
         browser.close()

@@ -57,7 +57,7 @@ def plot_layout(points: list[dict], methods: list[str]) -> dict:
     w, h, pad = PLOT_W, PLOT_H, PLOT_PAD
 
     def x(t):
-        return pad + (math.log10(max(t, 1e-4)) - lx0) / (lx1 - lx0) * (w - pad - 8)
+        return pad + (math.log10(max(t, 1e-4)) - lx0) / (lx1 - lx0) * (w - pad - 24)
 
     def y(s):
         return 8 + (y1 - s) / (y1 - y0) * (h - pad - 8)
@@ -342,7 +342,7 @@ def _panel(v, html, explorer: S.Explorer, p: str):
                          draggable="false", title="error against the reference", raw_attrs=ORBIT,
                          style=("{width: width + 'px', height: width + 'px', marginTop: '2px', cursor: 'grab',"
                                 " touchAction: 'none', userSelect: 'none'}",))
-            html.Div(f"error |Δ| against the reference: black 0 … yellow ≥ {S.ERROR_SCALE:g} (max over RGB)",
+            html.Div(f"error vs reference: black 0 … yellow ≥ {S.ERROR_SCALE:g} (max |Δ| over RGB)",
                      v_show=(f"showerr_{k} && emap_{k}",), classes="text-caption px-2")
             v.VAlert(text=(f"msg_{k}",), v_show=(f"msg_{k}",), type="error", density="compact",
                      classes="ma-1 text-caption", id=f"msg_{k}")

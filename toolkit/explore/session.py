@@ -7,8 +7,9 @@ page-state keys. The web layer (``app.py``) only forwards settings in and update
 
 Responsiveness:
 
-- one render worker takes the *latest* request only (a newer one supersedes a queued stale one,
-  and a running one gives up between methods), so drags never build a queue of outdated frames;
+- each panel has its own render worker that takes the *latest* request only (a newer one replaces a
+  waiting stale one), so drags never build a queue of outdated frames and a slow method never holds
+  up a fast one;
 - ``full=False`` requests (while dragging) render at a reduced resolution, ``full=True`` at the
   page's width; only full frames go into the history and get SSIM/PSNR;
 - the reference renders on its own thread after the full frames, and the SSIMs fill in when it
@@ -269,14 +270,15 @@ def operator(name: str, threshold: float, scale: float, base: Scene):
 
 @dataclasses.dataclass
 class Job:
-    """One request: the scene to show, each panel's options, and whether it is a full frame."""
+    """One request: the scene to show, the panels' raw knobs, and whether it is a full frame."""
     scene: Scene
     panels: list
-    options: dict
+    raw: dict                           # panel -> its knobs as the page holds them
     full: bool
     key: str                            # the view: everything but the methods' options
     ref_options: dict
-    gen: int = 0
+    rid: int = 0                        # the request's number
+    gen: int = 0                        # the mailbox's number
     t_request: float = 0.0
 
 
@@ -340,14 +342,14 @@ class Explorer:
         self.history: list[dict] = []
         self._refs: OrderedDict = OrderedDict()       # view key -> reference image (H, W, 3)
         self._shown: dict[str, tuple] = {}            # panel -> (view key, image, row index or None)
-        self._updated: dict[str, int] = {}            # panel -> generation of its newest frame
         self._lock = threading.RLock()
-        self._jobs, self._ref_jobs = _Latest(), _Latest()
-        self._threads = [threading.Thread(target=self._render_loop, name="dvr-explore-render", daemon=True),
-                         threading.Thread(target=self._reference_loop, name="dvr-explore-reference",
+        self._mail: dict[str, _Latest] = {}           # panel -> its worker's one-slot mailbox
+        self._outstanding: dict[int, set] = {}        # the latest request -> panels still on it
+        self._request_id = 0
+        self._ref_jobs = _Latest()
+        self._threads = [threading.Thread(target=self._reference_loop, name="dvr-explore-reference",
                                           daemon=True)]
-        for t in self._threads:
-            t.start()
+        self._threads[0].start()
 
     # -- what there is to choose ---------------------------------------------------------------
     @staticmethod
@@ -517,7 +519,8 @@ class Explorer:
 
     # -- requests ------------------------------------------------------------------------------
     def request(self, settings: dict, panels: list[str], raw_options: dict, *, full: bool = True) -> int:
-        """Ask for new frames (the latest request wins). Bad settings raise ValueError at once."""
+        """Ask for new frames (the latest request wins); returns the request's number. Bad settings
+        raise ValueError at once."""
         self.settings.update(settings)
         self.panels = [p for p in panels if p in self.knobs]
         self.raw_options = {p: dict(raw_options.get(p, {})) for p in self.knobs}
@@ -525,59 +528,79 @@ class Explorer:
         if not full:
             w = max(8, int(w * float(self.settings["drag_factor"])))
         scene = self.scene(width=w)
-        options, ref_options = {}, self.options_of(REFERENCE)[0]
-        for p in self.panels:
-            options[p] = self.options_of(p)[0]
+        ref_options = self.options_of(REFERENCE)[0]
         key = self.view_key() + json.dumps(ref_options, sort_keys=True, default=str)
-        job = Job(scene=scene, panels=list(self.panels), options=options, full=full, key=key,
-                  ref_options=ref_options, t_request=time.perf_counter())
-        return self._jobs.put(job)
+        renders = [p for p in self.panels if p != REFERENCE]
+        with self._lock:
+            self._request_id += 1
+            rid = self._request_id
+            self._outstanding = {rid: set(renders)}       # older requests no longer count
+        job = Job(scene=scene, panels=list(self.panels), raw={p: self.raw_options[p] for p in renders},
+                  full=full, key=key, ref_options=ref_options, rid=rid, t_request=time.perf_counter())
+        self.publish({f"busy_{panel_key(p)}": True for p in renders})
+        for p in renders:
+            self._mailbox(p).put(dataclasses.replace(job))
+        if not renders:
+            self._panel_done(job, None)
+        return rid
 
     def close(self) -> None:
-        self._jobs.close()
-        self._ref_jobs.close()
+        with self._lock:
+            boxes = list(self._mail.values())
+        for box in boxes + [self._ref_jobs]:
+            box.close()
         for t in self._threads:
             t.join(timeout=0.2)
 
     # -- workers -------------------------------------------------------------------------------
-    def _render_loop(self):
+    def _mailbox(self, p: str) -> _Latest:
+        """The panel's mailbox; its worker thread starts on first use. One worker per panel, so a
+        slow method (seconds a frame) never holds up the fast ones' frames while dragging."""
+        with self._lock:
+            box = self._mail.get(p)
+            if box is None:
+                box = self._mail[p] = _Latest()
+                t = threading.Thread(target=self._panel_loop, args=(p, box), name=f"dvr-explore-{p}",
+                                     daemon=True)
+                self._threads.append(t)
+                t.start()
+            return box
+
+    def _panel_loop(self, p: str, box: _Latest):
         while True:
-            job = self._jobs.take()
+            job = box.take()
             if job is None:
                 return
             try:
-                self._run(job)
+                self._render_panel(job, p)
+                self._panel_done(job, p)
             except Exception:  # noqa: BLE001 - the worker must survive anything
-                self.publish({"status": "internal error: " + traceback.format_exc(limit=3)})
+                self.publish({"status": "internal error: " + traceback.format_exc(limit=3),
+                              f"busy_{panel_key(p)}": False})
 
-    def _run(self, job: Job):
-        pk = {p: panel_key(p) for p in job.panels}
-        self.publish({f"busy_{pk[p]}": True for p in job.panels if p != REFERENCE})
-        # the panels updated longest ago first: while a drag supersedes every frame after its first
-        # method, the views still take turns instead of the first one alone following the drag
-        order = sorted(job.panels, key=lambda p: self._updated.get(p, -1))
-        for p in order:
-            if self._jobs.stale(job.gen):
-                self.publish({f"busy_{pk[q]}": False for q in job.panels})
-                return
-            if p == REFERENCE:
-                continue
-            self._render_panel(job, p)
-        if not job.full or self._jobs.stale(job.gen):
-            return
+    def _panel_done(self, job: Job, p: str | None):
+        """After a panel's frame: scores where the view's reference is in; once every panel of the
+        latest full request is done, the reference for its view (in the background)."""
         with self._lock:
             have = job.key in self._refs
+            left = self._outstanding.get(job.rid)
+            last = left is not None and not (left - {p})
+            if left is not None:
+                left.discard(p)
+        if not job.full:
+            return
         if have:
-            self._fill_scores(job.key)
-            self._publish_reference(job.key, job)
-        else:
+            self._fill_scores(job.key, p)
+            if last:
+                self._publish_reference(job.key, job)
+        elif last:
             self._ref_jobs.put(dataclasses.replace(job))
 
     def _render_panel(self, job: Job, p: str):
         k = panel_key(p)
         out = {f"busy_{k}": False, f"lowres_{k}": not job.full, f"knob_errors_{k}": {}}
         try:
-            opts, errors, message = self.validate(p, self.raw_options.get(p, {}), job.scene)
+            opts, errors, message = self.validate(p, job.raw.get(p, {}), job.scene)
             out[f"knob_errors_{k}"] = errors
             if errors:
                 raise ValueError("invalid option: " + "; ".join(errors.values()))
@@ -591,7 +614,7 @@ class Explorer:
         except (ValueError, RuntimeError, MemoryError, TypeError) as exc:
             text = str(exc) or type(exc).__name__
             who = K.blame(self.knobs[p], text)
-            if who is not None and who in self.raw_options.get(p, {}) and who not in out[f"knob_errors_{k}"]:
+            if who is not None and who in job.raw.get(p, {}) and who not in out[f"knob_errors_{k}"]:
                 out[f"knob_errors_{k}"] = {**out[f"knob_errors_{k}"], who: text}
             if isinstance(exc, MemoryError) or "allocate" in text:
                 text = f"out of memory: {text.splitlines()[0]}; choose a smaller size or image"
@@ -599,7 +622,6 @@ class Explorer:
                         f"score_{k}": ""})
             with self._lock:
                 self._shown.pop(p, None)
-                self._updated[p] = job.gen
             self.publish(out)
             return
         st = res.stats
@@ -621,11 +643,10 @@ class Explorer:
                     "_image": res.image})
         with self._lock:
             self._shown[p] = (job.key if job.full else None, res.image, row, cap)
-            self._updated[p] = job.gen
         out.update({f"msg_{k}": "", f"img_{k}": png_data_url(res.image), f"cap_{k}": cap,
                     f"score_{k}": "SSIM: dragging (scored at full resolution)" if not job.full
                     else "SSIM: waiting for the reference", f"emap_{k}": "",
-                    f"latency_{k}": latency, f"gen_{k}": job.gen})
+                    f"latency_{k}": latency, f"gen_{k}": job.rid})
         self.publish(out)
 
     def _reference_loop(self):
@@ -633,40 +654,47 @@ class Explorer:
             job = self._ref_jobs.take()
             if job is None:
                 return
-            with self._lock:
-                if job.key in self._refs:
-                    self._fill_scores(job.key)
-                    continue
-            t0 = time.perf_counter()
-            done = threading.Event()
-            gen = job.gen
-
-            def tick():
-                while not done.wait(0.5):
-                    if not self._ref_jobs.stale(gen):
-                        self.publish({"ref_busy": True,
-                                      "ref_status": f"reference rendering … {time.perf_counter() - t0:.1f} s"})
-            self.publish({"ref_busy": True, "ref_status": "reference rendering …"})
-            threading.Thread(target=tick, daemon=True).start()
             try:
-                check_size(job.scene, REFERENCE, self.budget)
-                res = render(job.scene, REFERENCE, **job.ref_options)
-            except (ValueError, RuntimeError, MemoryError, TypeError) as exc:
-                done.set()
-                self.publish({"ref_busy": False, "ref_status": f"reference: {exc}",
-                              f"msg_{REFERENCE}": f"reference: {exc}"})
-                continue
-            finally:
-                done.set()
-            with self._lock:
-                self._refs[job.key] = res.image
-                while len(self._refs) > 8:
-                    self._refs.popitem(last=False)
+                self._reference(job)
+            except Exception:  # noqa: BLE001 - the worker must survive anything
+                self.publish({"ref_busy": False, "status": "internal error: " + traceback.format_exc(limit=3)})
+
+    def _reference(self, job: Job):
+        """Render the reference of the job's view, then fill in the scores of its frames."""
+        with self._lock:
+            have = job.key in self._refs
+        if have:
             self._fill_scores(job.key)
-            self.publish({"ref_busy": self._ref_jobs.job is not None,
-                          "ref_status": f"reference ready ({_fmt_time(res.stats.seconds)}, "
-                                        f"{_fmt_count(res.stats.samples)} samples)"})
-            self._publish_reference(job.key, job, res)
+            return
+        t0 = time.perf_counter()
+        done = threading.Event()
+
+        def tick():  # the progress line: how long the oracle has been at it
+            while not done.wait(0.5):
+                if not self._ref_jobs.stale(job.gen):
+                    self.publish({"ref_busy": True,
+                                  "ref_status": f"reference rendering … {time.perf_counter() - t0:.1f} s"})
+
+        self.publish({"ref_busy": True, "ref_status": "reference rendering …"})
+        threading.Thread(target=tick, daemon=True).start()
+        try:
+            check_size(job.scene, REFERENCE, self.budget)
+            res = render(job.scene, REFERENCE, **job.ref_options)
+        except (ValueError, RuntimeError, MemoryError, TypeError) as exc:
+            self.publish({"ref_busy": False, "ref_status": f"reference: {exc}",
+                          f"msg_{REFERENCE}": f"reference: {exc}"})
+            return
+        finally:
+            done.set()
+        with self._lock:
+            self._refs[job.key] = res.image
+            while len(self._refs) > 8:
+                self._refs.popitem(last=False)
+        self._fill_scores(job.key)
+        self.publish({"ref_busy": self._ref_jobs.job is not None,
+                      "ref_status": f"reference ready ({_fmt_time(res.stats.seconds)}, "
+                                    f"{_fmt_count(res.stats.samples)} samples)"})
+        self._publish_reference(job.key, job, res)
 
     def _publish_reference(self, key: str, job: Job, res=None):
         if REFERENCE not in job.panels:
@@ -682,20 +710,22 @@ class Explorer:
                       f"msg_{REFERENCE}": "", f"score_{REFERENCE}": "SSIM 1 (the reference)",
                       f"busy_{REFERENCE}": False, f"lowres_{REFERENCE}": False})
 
-    def _fill_scores(self, key: str):
-        """SSIM/PSNR for the shown images and history rows of view ``key``, once its reference is in."""
+    def _fill_scores(self, key: str, only: str | None = None):
+        """SSIM/PSNR for the shown images (of panel ``only``, or all) and the history rows of view
+        ``key``, once its reference is in."""
         with self._lock:
             ref = self._refs.get(key)
             if ref is None:
                 return
-            shown = [(p, v) for p, v in self._shown.items() if v[0] == key]
-            rows = [r for r in self.history if r["_key"] == key and r["ssim"] is None and "_image" in r]
+            shown = [(p, v) for p, v in self._shown.items() if v[0] == key and only in (None, p)]
+            # each row's image is taken under the lock, so concurrent fills score it once
+            rows = [(r, r.pop("_image")) for r in self.history
+                    if r["_key"] == key and r["ssim"] is None and "_image" in r]
         out = {}
-        for r in rows:
-            if r["_image"].shape == ref.shape:
-                r["ssim"] = metrics.ssim(r["_image"], ref)
-                r["psnr"] = metrics.psnr(r["_image"], ref)
-            r.pop("_image", None)
+        for r, img in rows:
+            if img.shape == ref.shape:
+                r["psnr"] = metrics.psnr(img, ref)
+                r["ssim"] = metrics.ssim(img, ref)
         for p, (_, img, row, cap) in shown:
             if p == REFERENCE or img.shape != ref.shape:
                 continue
