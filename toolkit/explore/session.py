@@ -34,6 +34,7 @@ from collections import OrderedDict
 from pathlib import Path
 from typing import Callable
 
+import numpy as np
 import torch
 
 from .. import io as tio
@@ -46,7 +47,7 @@ from ..render import render
 from ..scene import Scene
 from ..shading import BlinnPhong
 from ..transfer import (CurvatureTransferFunction, LabelTransferFunction, TransferFunction,
-                        TransferFunction1D)
+                        TransferFunction1D, TransferFunction2D)
 from . import knobs as K
 
 PEER = "vtk"                        #: panel id of VTK's fixed-point ray caster
@@ -145,7 +146,7 @@ def editor_points_of(tf: TransferFunction, lo: float, hi: float) -> list[list[fl
         return None
     p = base.points
     span = (hi - lo) or 1.0
-    xs = ((p[:, 0] - lo) / span).tolist()
+    xs = ((p[:, 0] - lo) / span).clamp(0, 1).tolist()
     return simplify_points(xs, p[:, 4].tolist())
 
 
@@ -185,22 +186,33 @@ def editor_tf(points, cmap: str, lo: float, hi: float, scene_tf: TransferFunctio
     rgb = base.classify(vs)[..., :3].clamp(0, 1)
     ov = torch.tensor([v for v, _ in op], dtype=torch.float64)
     oa = torch.tensor([a for _, a in op], dtype=torch.float64)
-    a = torch.from_numpy(__import__("numpy").interp(vs.numpy(), ov.numpy(), oa.numpy()))
+    a = torch.from_numpy(np.interp(vs.numpy(), ov.numpy(), oa.numpy()))
     return TransferFunction1D(torch.cat([vs[:, None], rgb.to(torch.float64), a[:, None]], 1),
                               opacity_unit_distance=base.opacity_unit_distance)
 
 
 def tf_kinds(base: Scene) -> list[str]:
     """The TF kinds the page offers for a scene: the editor's 1-D TF, the scene's own TF when it is
-    another kind, curvature colouring (any volume: the Hessian comes from the data) and label
-    colours where the volume has labels."""
+    another kind, Levoy's iso-contours over value × gradient magnitude at the editor's points,
+    curvature colouring (any volume: gradient and Hessian come from the data) and label colours
+    where the volume has labels."""
     kinds = ["editor"]
     if not isinstance(base.transfer, TransferFunction1D):
         kinds.append("scene")
-    kinds.append("curvature")
+    kinds += ["levoy_2d", "curvature"]
     if base.volume.labels is not None:
         kinds.append("labels")
     return kinds
+
+
+def levoy_tf(tf: TransferFunction1D, volume) -> TransferFunction2D:
+    """Levoy's iso-value contours at the editor's non-transparent points (their colour and
+    opacity), two voxels thick."""
+    p = tf.points
+    keep = p[p[:, 4] > 0]
+    if keep.shape[0] == 0:
+        raise ValueError("the levoy_2d TF needs a control point with opacity above 0")
+    return TransferFunction2D(keep.tolist(), width=2.0 * volume.min_spacing)
 
 
 def label_tf(volume, cmap: str) -> LabelTransferFunction:
@@ -264,8 +276,11 @@ def operator(name: str, threshold: float, scale: float, base: Scene):
         return base.compositing
     if name not in OPERATORS:
         raise ValueError(f"op must be one of {', '.join(OPERATORS)}; got {name!r}")
-    return {"alpha": Alpha, "mip": MIP, "minip": MinIP, "average": Average}.get(name, lambda: None)() or (
-        XRay(scale=float(scale)) if name == "xray" else FirstHit(float(threshold)))
+    if name == "xray":
+        return XRay(scale=float(scale))
+    if name == "first_hit":
+        return FirstHit(float(threshold))
+    return {"alpha": Alpha, "mip": MIP, "minip": MinIP, "average": Average}[name]()
 
 
 @dataclasses.dataclass
@@ -480,7 +495,9 @@ class Explorer:
             tf = label_tf(vol, s["tf_cmap"])
         else:
             tf = editor_tf(s["tf_points"], s["tf_cmap"], lo, hi, base.transfer)
-            if kind == "curvature":
+            if kind == "levoy_2d":
+                tf = levoy_tf(tf, vol)
+            elif kind == "curvature":
                 tf = CurvatureTransferFunction(tf, scale=4.0 / max(vol.radius, 1e-12))
         shading = BlinnPhong(float(s["ambient"]), float(s["diffuse"]), float(s["specular"]),
                              float(s["shininess"])) if s["shading"] else None
