@@ -1,0 +1,40 @@
+"""Image-order ray casting (Levoy 1988), vectorized over chunks of rays and runs of samples.
+
+Per chunk of rays, samples are taken in runs of ``chunk_samples`` along the ray lattice (see
+``_rays``): reconstruction (one batched ``grid_sample`` over all fields the plan needs),
+classification (post, pre, or pre with opacity-weighted colours), optional Blinn-Phong shading, and
+compositing of the run by the scene's operator. Rays that finished or terminated early are dropped
+from the working set after each run (compaction), so dead rays cost nothing.
+
+The package, along the caster's seams: :mod:`.options` (knobs and support check), :mod:`.sources`
+(view-independent samplers and tables), :mod:`.frame` (what a frame's chunks share: the lattice),
+:mod:`.samples` (classification and shading of a run), :mod:`.march` (the chunk loop, first hit),
+:mod:`.render` (the frame).
+"""
+from __future__ import annotations
+
+from ...shading import eye_normals
+from ...transfer import ValueTable
+from .. import MethodSpec, register
+from .frame import Frame
+from .options import CLASSIFICATIONS, ORDERS, SKIPPING, RaycastOptions, supports
+from .render import render, render_rays
+from .sources import make_skipper, needs_labels_only, shades_visible_only
+
+__all__ = ["CLASSIFICATIONS", "ORDERS", "SKIPPING", "Frame", "RaycastOptions", "ValueTable", "eye_normals",
+           "make_skipper", "needs_labels_only", "render", "render_rays", "shades_visible_only", "supports"]
+
+register(MethodSpec("raycast", RaycastOptions, render, supports, "image-order",
+                    "ray casting: chunks of rays, grid_sample reconstruction, post/pre classification",
+    sweeps={"step": (1.0, 0.25, 0.125), "filter": ("nearest", "cubic_bspline", "catmull_rom"),
+            "gradient": ("filter",), "classification": ("post", "pre", "pre_weighted"),
+            "order": ("back_to_front",), "early_termination": (0.9, 0.99, 0.999),
+            "skipping": ("octree", "distance"), "block": (4, 8)},
+    combos=({"step": 1.0, "early_termination": 0.99, "skipping": "octree"},
+            {"step": 0.25, "early_termination": 0.99, "skipping": "octree"},
+            {"step": 0.25, "filter": "cubic_bspline"}),
+    quick_sweeps={"step": (1.0, 0.25), "filter": ("nearest", "cubic_bspline"),
+                  "classification": ("post", "pre"), "early_termination": (0.99,),
+                  "skipping": ("octree",)},
+    quick_combos=({"step": 1.0, "early_termination": 0.99, "skipping": "octree"},),
+))

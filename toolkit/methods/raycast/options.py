@@ -1,0 +1,104 @@
+"""The ray caster's knobs (:class:`RaycastOptions`) and the scenes it renders (:func:`supports`)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ... import reconstruction as rec
+from ...compositing import Alpha
+from ...transfer import TransferFunction1D
+from .._rays import check_step
+
+CLASSIFICATIONS = ("post", "pre", "pre_weighted", "preintegrated")
+ORDERS = ("front_to_back", "back_to_front")
+SKIPPING = (None, "octree", "distance")
+
+
+@dataclass(frozen=True)
+class RaycastOptions:
+    """Knobs of the ray caster.
+
+    step: sample distance in units of the smallest voxel spacing.
+    filter: reconstruction filter: "nearest", "trilinear", "cubic_bspline", "catmull_rom".
+    gradient: "central" (grid central differences, interpolated) or "filter" (the filter's own
+        derivative).
+    classification: "post" (classify the reconstructed value), "pre" (classify the grid, interpolate
+        colour and opacity), "pre_weighted" (interpolate opacity-weighted colours: no colour bleeding),
+        "preintegrated" (Engel et al. 2001: each sample's cell is classified from the values at its
+        two ends through a pre-integrated 2-D table; keeps thin TF features at large steps).
+    order: "front_to_back" or "back_to_front" compositing (alpha only; same image).
+    early_termination: stop a ray once its opacity reaches this (e.g. 0.99), or None.
+    skipping: None, "octree" (leap over the coarsest empty block of the min/max pyramid) or
+        "distance" (leap by the distance field); alpha and first_hit only. Same image, fewer samples.
+    block: cells per block of the octree's finest level (the distance field always works on cells).
+    chunk_rays, chunk_samples: working-set size (speed only, never the image); with skipping a
+        run holds at most the skipper's ``run_samples`` (a sixth of the largest dimension, at least
+        8 for the octree and 16 for the distance field), so rays get back to leaping soon after they
+        leave matter, and with early termination at most 16.
+    workers: chunks rendered concurrently, each on one thread (None: ``torch.get_num_threads()``).
+        Whole chunks in parallel scale better than splitting each small tensor op over the
+        threads; every chunk is computed the same way whatever the count, so the image is too.
+    """
+    step: float = 0.5
+    filter: str = "trilinear"
+    gradient: str = "central"
+    classification: str = "post"
+    order: str = "front_to_back"
+    early_termination: float | None = None
+    skipping: str | None = None
+    block: int = 2
+    chunk_rays: int = 8192
+    chunk_samples: int = 48
+    workers: int | None = None
+
+    def __post_init__(self):
+        check_step(self.step)
+        rec.check_filter(self.filter)
+        if self.gradient not in rec.GRADIENTS:
+            raise ValueError(f"gradient must be one of {', '.join(rec.GRADIENTS)}; got {self.gradient!r}")
+        if self.classification not in CLASSIFICATIONS:
+            raise ValueError(f"classification must be one of {', '.join(CLASSIFICATIONS)}; "
+                             f"got {self.classification!r}")
+        if self.order not in ORDERS:
+            raise ValueError(f"order must be one of {', '.join(ORDERS)}; got {self.order!r}")
+        if self.early_termination is not None and not (0 < float(self.early_termination) <= 1):
+            raise ValueError(f"early_termination must lie in (0, 1] or be None, got {self.early_termination}")
+        if self.skipping not in SKIPPING:
+            raise ValueError(f"skipping must be one of None, 'octree', 'distance'; got {self.skipping!r}")
+        if self.workers is not None and int(self.workers) < 1:
+            raise ValueError(f"workers must be a positive integer or None, got {self.workers}")
+        for name in ("chunk_rays", "chunk_samples", "block"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be a positive integer")
+
+
+def supports(scene, options: RaycastOptions) -> None:
+    op = scene.compositing
+    tf = scene.transfer
+    if options.order == "back_to_front" and not isinstance(op, Alpha):
+        raise ValueError("order='back_to_front' applies to alpha compositing only; "
+                         "other operators are order-independent")
+    if options.order == "back_to_front" and options.early_termination is not None:
+        raise ValueError("early_termination needs order='front_to_back' (back to front cannot stop early)")
+    if op.name == "two_level":
+        if not isinstance(tf, TransferFunction1D):
+            raise ValueError("two_level compositing maps region profiles through a 1-D value TF only")
+        if options.order != "front_to_back" or options.skipping is not None or options.early_termination:
+            raise ValueError("two_level compositing supports order='front_to_back' without skipping or "
+                             "early termination only")
+    if op.kind in ("profile", "surface") and not isinstance(tf, TransferFunction1D):
+        raise ValueError(f"{op.name} compositing maps the profile through a 1-D value TF; "
+                         f"{type(tf).__name__} is supported with alpha compositing only")
+    if options.skipping is not None:
+        if op.name not in ("alpha", "first_hit"):
+            raise ValueError(f"skipping={options.skipping!r} applies to alpha and first_hit compositing "
+                             f"(every sample counts for {op.name})")
+        if options.order != "front_to_back":
+            raise ValueError("skipping needs order='front_to_back'")
+    if options.classification == "preintegrated":
+        if op.name != "alpha" or not isinstance(tf, TransferFunction1D):
+            raise ValueError("classification='preintegrated' supports alpha compositing with a 1-D TF only")
+        if scene.shading is not None:
+            raise ValueError("classification='preintegrated' supports unshaded scenes only")
+    if options.classification != "post" and op.kind != "per_sample":
+        raise ValueError(f"classification={options.classification!r} applies to alpha compositing; "
+                         f"{op.name} classifies the reduced profile")

@@ -1,0 +1,80 @@
+"""Classification and shading of a run of ray samples (through the shared stages:
+:mod:`toolkit.classify`, :class:`toolkit.transfer.ValueTable`, :mod:`toolkit.shading`)."""
+from __future__ import annotations
+
+import torch
+
+from ...classify import hessian_from_planes, tf_inputs
+from ...shading import headlight_cos
+from ...transfer import TransferFunction1D, log_transmittance
+
+
+def classify_run(frame, f, idx, length):
+    """Per-sample RGB ``(3, R, S)`` and ``ln(1 - α')`` ``(R, S)`` after opacity correction."""
+    tf, opts = frame.scene.transfer, frame.opts
+    if frame.preintegration is not None:
+        v = f["value"]
+        lo, hi = tf.domain
+        k = 2.0 / ((hi - lo) if hi > lo else 1.0)
+        front, back = v[:, :-1], v[:, 1:]
+        grid = torch.stack([(front - lo) * k - 1, (back - lo) * k - 1], -1).reshape(1, 1, -1, 2)
+        out = torch.nn.functional.grid_sample(frame.preintegration, grid, mode="bilinear", padding_mode="border",
+                                              align_corners=True).reshape(4, *front.shape)
+        return out[:3], out[3] * length
+    if opts.classification == "pre":
+        rgb = torch.stack([f["r"], f["g"], f["b"]], 0)
+        sigma = log_transmittance(f["a"])
+    elif opts.classification == "pre_weighted":
+        a = f["a"]
+        safe = torch.where(a > 1e-12, a, torch.ones_like(a))
+        rgb = torch.stack([f["rw"], f["gw"], f["bw"]], 0) / safe
+        rgb = torch.where(a > 1e-12, rgb, torch.zeros_like(rgb)).clamp(0, 1)
+        sigma = log_transmittance(a)
+    elif isinstance(tf, TransferFunction1D):
+        table = frame.value_table.lookup(f["value"])
+        log_t = table[3] * length  # ln(1 - α') per world length
+        if frame.visible_only:
+            return shade_visible(frame, table[:3], log_t, f["coords"], idx), log_t
+        return shade(frame, table[:3], f, idx), log_t
+    else:
+        value = f.get("value", torch.zeros_like(length))
+        rgba = tf.classify(value, **extra_fields(frame, f, idx))
+        rgb, sigma = rgba.movedim(-1, 0)[:3], log_transmittance(rgba[..., 3])
+    return shade(frame, rgb, f, idx), sigma * (length * frame.ratio)
+
+
+def extra_fields(frame, f, idx) -> dict:
+    """The TF inputs beyond the value, each ``(R, S)`` (curvature: a pair), from sampled fields."""
+    hess = ("hxx", "hxy", "hxz", "hyy", "hyz", "hzz")
+    return tf_inputs(frame.scene.transfer.needs, gradient=f.get("gradient"),
+                     hessian=lambda: hessian_from_planes(torch.stack([f[h] for h in hess])),
+                     labels=f.get("labels"), camera=frame.scene.camera,
+                     position=lambda: frame.scene.volume.index_to_world(f["index"]))
+
+
+def shade_visible(frame, rgb, log_t, coords, idx):
+    """Shade ``rgb (3, R, S)`` (in place) at the samples with ``log_t (R, S) < 0`` only, their
+    gradients sampled at ``coords (3, R, S)`` there; the others have α' = 0 and add nothing."""
+    s_ = log_t.shape[1]
+    visible = (log_t.reshape(-1) < 0).nonzero()[:, 0]
+    if len(visible) == 0:
+        return rgb
+    pts = coords.reshape(3, -1).index_select(1, visible)[:, None, :]          # (3, 1, M)
+    if frame.gradient_sampler is not None:
+        grad = frame.gradient_sampler.sample_planes(pts)[:, 0]                  # (3, M)
+    else:
+        grad = frame.filter_gradient(frame.sampler.to_index(pts.movedim(0, -1)))[:, 0]
+    ray = torch.div(visible, s_, rounding_mode="floor")
+    to_eye = -frame.rays.direction.index_select(0, idx.index_select(0, ray)).to(frame.dtype)  # (M, 3)
+    flat = rgb.reshape(3, -1)
+    sub = flat.index_select(1, visible)
+    flat[:, visible] = frame.scene.shading.shade_planes(sub, headlight_cos(grad, to_eye.T))
+    return rgb
+
+
+def shade(frame, rgb, f, idx):
+    """Blinn-Phong headlight shading of ``rgb (3, R, S)`` with the sampled gradient."""
+    if frame.plan.shading:
+        to_eye = -frame.rays.direction[idx].to(frame.dtype)  # (R, 3)
+        rgb = frame.scene.shading.shade_planes(rgb, headlight_cos(f["gradient"], to_eye.T[:, :, None]))
+    return rgb

@@ -1,0 +1,105 @@
+"""The ray caster's view-independent inputs, cached on the volume (build time reported apart):
+the sampler of the planned fields, the gradient sampler, the pre-classified grid, the
+pre-integration table, and the skipping structure."""
+from __future__ import annotations
+
+import torch
+
+from ... import acceleration
+from ... import reconstruction as rec
+from ...classify import classify_grid
+from ...transfer import TransferFunction1D, preintegration_table
+from .._skipping import DistanceSkipper, OctreeSkipper
+
+
+def field_sampler(scene, opts, pl, stats, dtype):
+    """The GridSampler over the channels this scene samples, and the channel names."""
+    vol, tf = scene.volume, scene.transfer
+    names: list[str] = []
+    parts = []
+    data = vol.data.to(dtype)
+    per_sample = scene.compositing.kind == "per_sample"
+    if per_sample and opts.classification in ("pre", "pre_weighted"):
+        rgba = stats.cached(vol, ("classified", tf.key, dtype),
+                             lambda: classify_grid_planes(vol, tf, dtype))
+        if opts.classification == "pre_weighted":
+            names += ["rw", "gw", "bw", "a"]
+            parts.append(torch.cat([rgba[:3] * rgba[3:], rgba[3:]], 0))
+        else:
+            names += ["r", "g", "b", "a"]
+            parts.append(rgba)
+    else:
+        # a label-only TF still gets the value channel: the sampler carries the ray coordinates
+        if "value" in pl.fields or not per_sample or needs_labels_only(tf, opts):
+            names.append("value")
+            parts.append(data[None])
+    needs_grad = pl.gradient and not (per_sample and opts.classification in ("pre", "pre_weighted")
+                                      and not pl.shading)
+    if needs_grad and opts.gradient == "central" and not shades_visible_only(scene, opts, pl):
+        grad = stats.cached(vol, ("gradient", "central", vol.data.dtype), lambda: rec.grid_gradient(vol))
+        names += ["gx", "gy", "gz"]
+        parts.append(grad.to(dtype))
+    if pl.hessian:
+        hess = stats.cached(vol, ("hessian", "central", vol.data.dtype), lambda: rec.grid_hessian(vol))
+        names += ["hxx", "hxy", "hxz", "hyy", "hyz", "hzz"]
+        parts.append(torch.stack([hess[0, 0], hess[0, 1], hess[0, 2], hess[1, 1], hess[1, 2], hess[2, 2]]).to(dtype))
+        stats.ran("hessian")
+    if pl.gradient:
+        stats.ran("gradient")
+    pre = opts.classification in ("pre", "pre_weighted")
+    key = ("sampler", tuple(names), opts.filter, opts.classification if pre else "post", tf.key if pre else None,
+           dtype)
+    sampler = stats.cached(vol, key, lambda: rec.make_sampler(torch.cat(parts, 0), opts.filter))
+    label_sampler = None
+    if ("labels" in tf.needs and opts.classification == "post" and per_sample) or scene.compositing.name == "two_level":
+        label_sampler = stats.cached(vol, ("sampler", "labels", dtype), lambda: rec.GridSampler(
+            vol.labels.to(dtype)[None], filter="nearest"))
+    return sampler, {n: i for i, n in enumerate(names)}, label_sampler
+
+
+def shades_visible_only(scene, opts, pl) -> bool:
+    """Whether gradients are sampled only where a sample is visible (classified opacity > 0).
+
+    With a post-classified 1-D TF the opacity needs no gradient, so the caster classifies first
+    and samples gradients for shading only at the visible samples (a sample with α = 0 adds
+    nothing, whatever its colour): on typical scenes most samples are transparent."""
+    return (pl.shading and scene.compositing.kind == "per_sample" and opts.classification == "post"
+            and isinstance(scene.transfer, TransferFunction1D))
+
+
+def gradient_sampler(scene, opts, stats, dtype):
+    """The sampler of the grid's central-difference gradients alone ``(3, D, H, W)``."""
+    vol = scene.volume
+    grad = stats.cached(vol, ("gradient", "central", vol.data.dtype), lambda: rec.grid_gradient(vol))
+    return stats.cached(vol, ("sampler", ("gx", "gy", "gz"), opts.filter, "post", None, dtype),
+                        lambda: rec.make_sampler(grad.to(dtype), opts.filter))
+
+
+def needs_labels_only(tf, opts) -> bool:
+    """A post-classified label TF samples only the labels (through its own nearest sampler)."""
+    return tf.needs == frozenset({"labels"}) and opts.classification == "post"
+
+
+def classify_grid_planes(volume, tf, dtype) -> torch.Tensor:
+    """Pre-classification: RGBA at every grid point, ``(4, D, H, W)``."""
+    return classify_grid(volume, tf).movedim(-1, 0).to(dtype).contiguous()
+
+
+def preintegration(scene, step, stats, dtype):
+    """The cached pre-integration table for this TF and step, ``(1, 4, N, N)`` in ``dtype``."""
+    tf = scene.transfer
+    unit = tf.unit_distance(scene.volume)
+    key = ("preintegration", tf.key, step, unit, dtype)
+    return stats.cached(scene.volume, key, lambda: preintegration_table(tf, step, unit).to(dtype))
+
+
+def make_skipper(scene, opts, rays, stats):
+    """The skipping structure for ``opts.skipping`` (its view-independent parts cached and timed)."""
+    stats.ran("skipping")
+    halo = acceleration.filter_halo(opts.filter)
+    tf, op = scene.transfer, scene.compositing
+    if opts.skipping == "distance":
+        cls, key = DistanceSkipper, acceleration.distance_field_key(tf, op, 1, halo)
+    else:
+        cls, key = OctreeSkipper, acceleration.occupancy_key(tf, op, opts.block, halo)
+    return stats.timed_build(scene.volume, key, lambda: cls(scene, rays, halo, opts.block))
