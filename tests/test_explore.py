@@ -150,6 +150,7 @@ def test_bad_files_are_refused_with_their_reason(tmp_path):
         toolkit.io.save(vol, good)
         info = ex.load_file(good)
         assert "6×7×8" in info["vol_info"]
+        assert "6×7×8" in ex.load_upload("mine.nrrd", good.read_bytes())["vol_info"]
         assert ex.scene().volume.shape == (6, 7, 8)
     finally:
         ex.close()
@@ -314,6 +315,14 @@ def test_page_in_chromium(server, tmp_path):
             page.wait_for_selector("#source_error:has-text('junk.nii')")
             before = src("raycast")
             page.fill("#raycast__step", "0.3")
+            wait_new_image("raycast", before)
+            # ... and opens a good upload after the bad ones
+            good = tmp_path / "mine.nrrd"
+            toolkit.io.save(toolkit.Volume(torch.rand(6, 7, 8)), good)
+            before = src("raycast")
+            page.set_input_files("#upload", files=[{"name": "mine.nrrd", "mimeType": "application/octet-stream",
+                                                   "buffer": good.read_bytes()}])
+            page.wait_for_selector("#vol_info:has-text('6×7×8')")
             wait_new_image("raycast", before)
         except Exception:
             page.screenshot(path=str(tmp_path / "failure.png"), full_page=True)

@@ -66,11 +66,11 @@ def serve(*, scene: str | None = None, volume: str | None = None, tf=None, port:
     explorer = session.Explorer(lambda changes: None, width=width)
     try:
         if volume is not None:
-            explorer.load_file(volume, tf=tf)
+            initial = explorer.load_file(volume, tf=tf)
         else:
-            explorer.load_catalogue(scene or "marschner_lobb", size)
+            initial = explorer.load_catalogue(scene or "marschner_lobb", size)
             if tf is not None:
-                explorer.set_transfer(tf)
+                initial = explorer.set_transfer(tf)
         available = explorer.available_panels()
         if methods is None:
             methods = [m for m in ("raycast", "shearwarp", "parc", "splat", session.PEER) if m in available]
@@ -81,7 +81,7 @@ def serve(*, scene: str | None = None, volume: str | None = None, tf=None, port:
 
         _SERVERS[0] += 1
         server = get_server(f"dvr-explore-{_SERVERS[0]}", client_type="vue3")
-        app.build(server, explorer, panels=methods)
+        app.build(server, explorer, panels=methods, initial=initial)
 
         def announce(**_):
             print(f"dvr explore: http://{host}:{server.port}/", flush=True)

@@ -73,8 +73,9 @@ def plot_layout(points: list[dict], methods: list[str]) -> dict:
     return {"dots": dots, "xticks": xticks, "yticks": yticks}
 
 
-def build(server, explorer: S.Explorer, *, panels: list[str]):
-    """Lay out the page on ``server`` and connect it to ``explorer``; returns the layout."""
+def build(server, explorer: S.Explorer, *, panels: list[str], initial: dict | None = None):
+    """Lay out the page on ``server`` and connect it to ``explorer``; ``initial``: the page-state
+    changes of the scene loaded before (volume info, histogram, TF editor). Returns the layout."""
     from trame.ui.vuetify3 import SinglePageWithDrawerLayout
     from trame.widgets import html
     from trame.widgets import vuetify3 as v
@@ -124,6 +125,7 @@ def build(server, explorer: S.Explorer, *, panels: list[str]):
                       f"busy_{k}": False, f"lowres_{k}": False, f"showerr_{k}": False, f"knob_errors_{k}": {}})
         for kn in explorer.knobs[p]:
             state[knob_key(p, kn.name)] = kn.default if kn.kind == "bool" else kn.text(kn.default)
+    state.update(initial or {})
     state.client_only("drag", "tf_drag")
 
     def settings_from_state() -> dict:
@@ -342,7 +344,7 @@ def _panel(v, html, explorer: S.Explorer, p: str):
                          draggable="false", title="error against the reference", raw_attrs=ORBIT,
                          style=("{width: width + 'px', height: width + 'px', marginTop: '2px', cursor: 'grab',"
                                 " touchAction: 'none', userSelect: 'none'}",))
-            html.Div(f"error vs reference: black 0 … yellow ≥ {S.ERROR_SCALE:g} (max |Δ| over RGB)",
+            html.Div(f"error |Δ| vs reference: black 0 … yellow ≥ {S.ERROR_SCALE:g}",
                      v_show=(f"showerr_{k} && emap_{k}",), classes="text-caption px-2")
             v.VAlert(text=(f"msg_{k}",), v_show=(f"msg_{k}",), type="error", density="compact",
                      classes="ma-1 text-caption", id=f"msg_{k}")

@@ -427,11 +427,11 @@ class Explorer:
                 f.unlink()
             folder.rmdir()
 
-    def set_transfer(self, tf) -> None:
-        """Use ``tf`` (a TransferFunction or a spec) as the scene's own TF."""
+    def set_transfer(self, tf) -> dict:
+        """Use ``tf`` (a TransferFunction or a spec) as the scene's own TF; returns the page-state
+        changes, as the loaders do."""
         tf = parse_transfer(tf, self.base.volume)
-        if tf is not None:
-            self.base = self.base.replace(transfer=tf)
+        return self._set_base(self.base.replace(transfer=tf), self.source_key)
 
     def _set_base(self, base: Scene, key: str) -> dict:
         with self._lock:
