@@ -99,4 +99,5 @@ def serve(*, scene: str | None = None, volume: str | None = None, tf=None, port:
         finally:
             sys.argv = argv
     finally:
+        print("dvr explore: stopping", flush=True)
         explorer.close()

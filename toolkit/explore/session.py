@@ -561,13 +561,17 @@ class Explorer:
             self._panel_done(job, None)
         return rid
 
-    def close(self) -> None:
+    def close(self, timeout: float = 60.0) -> None:
+        """Stop the workers: nothing new starts, the renders in progress finish (a thread still
+        inside a torch or VTK call when the interpreter exits aborts the process)."""
         with self._lock:
             boxes = list(self._mail.values())
+            threads = list(self._threads)
         for box in boxes + [self._ref_jobs]:
             box.close()
-        for t in self._threads:
-            t.join(timeout=0.2)
+        deadline = time.monotonic() + timeout
+        for t in threads:
+            t.join(timeout=max(0.0, deadline - time.monotonic()))
 
     # -- workers -------------------------------------------------------------------------------
     def _mailbox(self, p: str) -> _Latest:
