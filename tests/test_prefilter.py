@@ -111,15 +111,16 @@ def test_quasi_prefilter_is_the_three_tap_stencil_with_mirror_ends():
 
 
 # -- 8 fetches = 64 taps -------------------------------------------------------------------------------
-@pytest.mark.parametrize("filt", rec.BSPLINE_FAMILY)
+@pytest.mark.parametrize("filt", rec.FETCH_FILTERS)
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 def test_eight_fetch_equals_64_tap_values_gradients_hessians(filt, dtype):
+    # the cubic B-splines in 8 fetches per value; Catmull-Rom and the quintic in 27
     torch.manual_seed(1)
     data = torch.rand(9, 10, 11, dtype=dtype)
     co = rec.is_prefiltered(filt)
     src = rec.prefilter(data, rec.PREFILTERED[filt]) if co else data
     sampler = rec.make_sampler(src, filt, coefficients=co)
-    assert isinstance(sampler, rec.BSplineSampler)
+    assert isinstance(sampler, rec.FetchSampler)
     size = torch.tensor([10.0, 9.0, 8.0], dtype=dtype)
     idx = torch.rand(1200, 3, dtype=dtype) * size
     idx[:200, 0] = 0                                     # on faces

@@ -13,8 +13,9 @@ Modules:
   :func:`source_for`.
 - :mod:`.sampling`: :func:`sample_index` (the exact gather), :class:`GridSampler`,
   :class:`SlabSampler`, :func:`make_sampler`.
-- :mod:`.fast`: :class:`BSplineSampler`, the B-splines as trilinear fetches (8 per cubic value, 27
-  per quintic; gradients, Hessians), the fast twin of :func:`sample_index`.
+- :mod:`.fast`: :class:`FetchSampler` (and :class:`BSplineSampler`, its B-spline-only form), the
+  cubic filters as trilinear fetches (8 per cubic B-spline value, 27 per quintic or Catmull-Rom
+  value; gradients, Hessians), the fast twin of :func:`sample_index`.
 - :mod:`.derivatives`: grid gradients / Hessians, and :func:`sample`, :func:`gradient`,
   :func:`hessian`, :func:`principal_curvatures` at world points.
 
@@ -46,7 +47,7 @@ from __future__ import annotations
 
 from .derivatives import (central_differences, central_gradient_source, curvatures_from_derivatives,
                           gradient, grid_gradient, grid_hessian, hessian, principal_curvatures, sample)
-from .fast import BSplineSampler
+from .fast import FETCH_FILTERS, BSplineSampler, FetchSampler
 from .kernels import (BSPLINE_DEGREE, BSPLINE_FAMILY, CUBIC, FILTERS, GRADIENTS, PREFILTERED, boundary_of,
                       check_filter, is_prefiltered)
 from .prefilters import bspline_coefficients, prefilter, source_for
@@ -54,6 +55,6 @@ from .sampling import GridSampler, SlabSampler, make_sampler, sample_index
 
 __all__ = ["FILTERS", "GRADIENTS", "PREFILTERED", "BSPLINE_FAMILY", "BSPLINE_DEGREE", "CUBIC", "check_filter",
            "is_prefiltered", "boundary_of", "prefilter", "bspline_coefficients", "source_for", "sample_index", "GridSampler",
-           "SlabSampler", "BSplineSampler", "make_sampler", "central_differences", "grid_gradient",
+           "SlabSampler", "BSplineSampler", "FetchSampler", "FETCH_FILTERS", "make_sampler", "central_differences", "grid_gradient",
            "grid_hessian", "central_gradient_source", "sample", "gradient", "hessian",
            "curvatures_from_derivatives", "principal_curvatures"]

@@ -21,6 +21,11 @@ the quintic; mirrored for the prefiltered filters, repeated for the plain B-spli
 the boundaries of :func:`~.sampling.sample_index`), and coordinates are clamped to the grid, so the
 fetches never leave the padded volume and the result equals the 64-tap (216-tap) gather, its exact
 twin, up to float rounding.
+
+Catmull-Rom (:class:`FetchSampler`) has negative outer weights (``w0, w3 <= 0 <= w1, w2`` for the
+value), so only its middle pair collapses: 3 fetches per axis, 27 per value instead of 64 taps; its
+derivative weights change sign inside every pair and are fetched tap by tap (4 per axis). Its
+boundary is the clamped one of the gather (the edge sample repeated).
 """
 from __future__ import annotations
 
@@ -29,6 +34,11 @@ import torch.nn.functional as F
 
 from .kernels import BSPLINE_DEGREE, BSPLINE_FAMILY, boundary_of, bspline_weights, check_source, mirror_index, \
     quintic_weights
+from .kernels import weights as kernel_weights
+
+# the filters evaluated by trilinear fetches, and their per-axis kernel: the B-spline degree, or
+# "cr" for Catmull-Rom (4 taps like the cubic, other sign pattern)
+FETCH_FILTERS = BSPLINE_FAMILY + ("catmull_rom",)
 
 # Per-axis fetch groups by (degree, derivative order): adjacent taps whose weights share a sign
 # collapse into one linear fetch, a lone tap is a fetch at its integer position. The cubic second
@@ -39,6 +49,9 @@ _GROUPS = {
     (5, 0): ((0, 1), (2, 3), (4, 5)),
     (5, 1): ((0, 1), (2,), (3,), (4, 5)),   # β5' changes sign between taps 2 and 3
     (5, 2): ((0, 1), (2,), (3,), (4, 5)),   # β5'' changes sign inside taps 2 and 3
+    ("cr", 0): ((0,), (1, 2), (3,)),         # w0, w3 <= 0 <= w1, w2 on [0, 1]
+    ("cr", 1): ((0,), (1,), (2,), (3,)),     # w0' and w3' change sign inside [0, 1]
+    ("cr", 2): ((0,), (1,), (2,), (3,)),
 }
 
 
@@ -54,22 +67,26 @@ def pad_stack(stack: torch.Tensor, boundary: str, pad: int = 1) -> torch.Tensor:
     return out.contiguous()
 
 
-def _axis_plan(x: torch.Tensor, n: int, order: int, degree: int = 3):
+def _axis_plan(x: torch.Tensor, n: int, order: int, degree=3):
     """Fetch positions and weights ``(k, N)`` along one axis for index coordinates ``x (N,)``.
 
-    Positions are in the padded volume's index units: original index + pad, the taps' reach
-    beyond the cell (1 for the cubic, 2 for the quintic)."""
+    ``degree``: 3 or 5 (the B-splines) or ``"cr"`` (Catmull-Rom). Positions are in the padded
+    volume's index units: original index + pad, the taps' reach beyond the cell (1 for the cubics,
+    2 for the quintic)."""
     x = x.clamp(0, n - 1)
     base = x.floor().clamp(0, max(n - 2, 0))
     t = x - base
-    first = -(degree // 2)       # -1 (cubic), -2 (quintic): the first tap's offset from floor
+    first = -2 if degree == 5 else -1    # the first tap's offset from floor
     pad = -first
-    if degree == 3 and order == 2:
+    if degree == "cr":
+        w = kernel_weights(t, "catmull_rom", order)
+    elif degree == 3 and order == 2:
         # w'' c = lerp(c, b-1+t) - 2 lerp(c, b+t) + lerp(c, b+1+t)
         pos = torch.stack([base + t + (first + pad + o) for o in range(3)], 0)
         wgt = torch.stack([torch.full_like(t, v) for v in (1.0, -2.0, 1.0)], 0)
         return pos, wgt
-    w = bspline_weights(t, order) if degree == 3 else quintic_weights(t, order)
+    else:
+        w = bspline_weights(t, order) if degree == 3 else quintic_weights(t, order)
     pos, wgt = [], []
     for g in _GROUPS[(degree, order)]:
         at = base + (first + pad + g[0])
@@ -85,34 +102,37 @@ def _axis_plan(x: torch.Tensor, n: int, order: int, degree: int = 3):
     return torch.stack(pos, 0), torch.stack(wgt, 0)
 
 
-class BSplineSampler:
-    """The B-spline of a ``(C, D, H, W)`` stack by trilinear fetches: 8 per value for the cubic,
-    27 for the quintic.
+class FetchSampler:
+    """A separable filter of a ``(C, D, H, W)`` stack by trilinear fetches: 8 per value for the
+    cubic B-splines, 27 for the quintic and for Catmull-Rom (:data:`FETCH_FILTERS`).
 
     Same coordinate conventions as :class:`~.sampling.GridSampler` (``grid_sample``'s normalized
     coordinates for ``align_corners=True`` over the unpadded stack: :attr:`scale`, :attr:`shift`,
     :meth:`to_index`), so a caller swaps one for the other.
 
     Args:
-        stack: ``(C, D, H, W)`` or ``(D, H, W)``: raw data for ``"cubic_bspline"``, the coefficients
-            of :func:`~.prefilters.source_for` for the prefiltered filters.
-        filter: one of :data:`~.kernels.BSPLINE_FAMILY` (``"cubic_bspline"``, ``"cubic_bspline_interp"``,
-            ``"cubic_bspline_quasi"``, ``"quintic_bspline_interp"``).
+        stack: ``(C, D, H, W)`` or ``(D, H, W)``: raw data for ``"cubic_bspline"`` and
+            ``"catmull_rom"``, the coefficients of :func:`~.prefilters.source_for` for the
+            prefiltered filters.
+        filter: one of :data:`FETCH_FILTERS` (``"cubic_bspline"``, ``"cubic_bspline_interp"``,
+            ``"cubic_bspline_quasi"``, ``"quintic_bspline_interp"``, ``"catmull_rom"``).
         coefficients: the stack holds prefiltered coefficients (required for the prefiltered names).
     """
+    accepts = FETCH_FILTERS
 
     def __init__(self, stack: torch.Tensor, *, filter: str = "cubic_bspline", coefficients: bool = False):
         check_source(filter, coefficients)
-        if filter not in BSPLINE_FAMILY:
-            raise ValueError(f"BSplineSampler filter must be one of {', '.join(BSPLINE_FAMILY)}; got {filter!r}")
+        if filter not in self.accepts:
+            raise ValueError(f"{type(self).__name__} filter must be one of {', '.join(self.accepts)}; "
+                             f"got {filter!r}")
         if stack.dim() == 3:
             stack = stack[None]
         self.channels, d, h, w = stack.shape
         self.filter = filter
-        self.degree = BSPLINE_DEGREE[filter]
+        self.degree = BSPLINE_DEGREE.get(filter, "cr")
         self.sizes = (w, h, d)
         self.stack = stack
-        pad = self.degree // 2
+        pad = 2 if self.degree == 5 else 1
         self.padded = pad_stack(stack, boundary_of(filter), pad)[None]  # (1, C, D+2p, H+2p, W+2p)
         self.scale = torch.tensor([2.0 / (n - 1) if n > 1 else 0.0 for n in self.sizes],
                                   dtype=stack.dtype, device=stack.device)
@@ -200,7 +220,8 @@ class BSplineSampler:
 
     def value_and_gradient(self, grid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Normalized coordinates ``(..., 3)`` -> values ``(C, ...)`` and the gradient ``(3, C, ...)``
-        (d/dx, d/dy, d/dz in index units: divide by the spacing for world units); 32 fetches (cubic)."""
+        (d/dx, d/dy, d/dz in index units: divide by the spacing for world units); 32 fetches (cubic
+        B-spline), 135 (Catmull-Rom)."""
         out = self.derivatives_index(self.to_index(grid), [(0, 0, 0), (1, 0, 0), (0, 1, 0), (0, 0, 1)])
         return out[0], out[1:]
 
@@ -213,3 +234,8 @@ class BSplineSampler:
         units, ordered xx, xy, xz, yy, yz, zz; 60 fetches (cubic)."""
         orders = [(2, 0, 0), (1, 1, 0), (1, 0, 1), (0, 2, 0), (0, 1, 1), (0, 0, 2)]
         return self.derivatives_index(self.to_index(grid), orders)
+
+
+class BSplineSampler(FetchSampler):
+    """:class:`FetchSampler` for the B-splines only (:data:`~.kernels.BSPLINE_FAMILY`)."""
+    accepts = BSPLINE_FAMILY

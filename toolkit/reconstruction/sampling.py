@@ -4,7 +4,7 @@
   order, 64 taps for the cubics); the reference method and the tests use it.
 - :class:`GridSampler` is the fast path for ray casting: 3-D ``grid_sample`` split into a batch of 2
   (``grid_sample`` threads over the batch only), with nearest and trilinear; the cubic B-splines
-  run as 8 trilinear fetches (:class:`~.fast.BSplineSampler`); Catmull-Rom falls back to the gather.
+  run as 8 trilinear fetches, Catmull-Rom as 27 (:class:`~.fast.FetchSampler`).
 - :class:`SlabSampler`: trilinear on the 2-D ``grid_sample`` kernel.
 Index coordinates are ``(..., 3)`` in (x, y, z) = (k, j, i) order. Coordinates outside the grid are
 clamped to it (a sample beyond a face takes the value on the face), so a ray that enters exactly on
@@ -15,8 +15,8 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-from .fast import BSplineSampler
-from .kernels import BSPLINE_FAMILY, PREFILTERED, check_source, mirror_index
+from .fast import FETCH_FILTERS, FetchSampler
+from .kernels import PREFILTERED, check_source, mirror_index
 from .kernels import taps_of
 from .kernels import weights as kernel_weights
 
@@ -97,9 +97,9 @@ class GridSampler:
         self.filter = filter
         self.coefficients = coefficients
         self.stack = stack
-        # the B-splines: 8 trilinear fetches per value (same coordinates as this sampler's)
-        self.bspline = BSplineSampler(stack, filter=filter, coefficients=coefficients) \
-            if filter in BSPLINE_FAMILY else None
+        # the cubics: trilinear fetches (same coordinates as this sampler's)
+        self.fetch = FetchSampler(stack, filter=filter, coefficients=coefficients) \
+            if filter in FETCH_FILTERS else None
         self.batched = stack[None].expand(2, *stack.shape)  # a view: grid_sample reads strides
         # index -> normalized [-1, 1] (align_corners=True); a 1-sample axis maps everything to 0
         self.scale = torch.tensor([2.0 / (n - 1) if n > 1 else 0.0 for n in (w, h, d)],
@@ -114,13 +114,10 @@ class GridSampler:
     def __call__(self, grid: torch.Tensor) -> torch.Tensor:
         """Normalized coordinates ``(R, S, 3)`` -> samples ``(C, R, S)``.
 
-        The B-splines take 8 trilinear fetches; Catmull-Rom goes through :func:`sample_index`
-        (a gather: exact, slower)."""
+        The cubic filters take trilinear fetches (:class:`~.fast.FetchSampler`)."""
         r, s, _ = grid.shape
-        if self.bspline is not None:
-            return self.bspline(grid)
-        if self.filter == "catmull_rom":
-            return sample_index(self.stack, self.to_index(grid), filter=self.filter)
+        if self.fetch is not None:
+            return self.fetch(grid)
         mode = "nearest" if self.filter == "nearest" else "bilinear"
         if r % 2 == 0 and r > 1:
             g = grid.reshape(2, r // 2, s, 1, 3)
@@ -195,15 +192,16 @@ class SlabSampler:
 
 def make_sampler(stack: torch.Tensor, filter: str, *, coefficients: bool = False):
     """The fastest sampler for ``filter``: :class:`SlabSampler` for trilinear,
-    :class:`~.fast.BSplineSampler` (8 fetches) for the B-splines, else :class:`GridSampler`.
+    :class:`~.fast.FetchSampler` for the cubics (8 fetches for the cubic B-splines, 27 for the
+    quintic and Catmull-Rom), else :class:`GridSampler` (nearest).
 
     ``stack`` ``(C, D, H, W)`` or ``(D, H, W)``; for the prefiltered filters it must hold their
     coefficients (:func:`~.prefilters.source_for`) and ``coefficients=True``."""
     check_source(filter, coefficients)
     if filter == "trilinear":
         return SlabSampler(stack)
-    if filter in BSPLINE_FAMILY:
-        return BSplineSampler(stack, filter=filter, coefficients=coefficients)
+    if filter in FETCH_FILTERS:
+        return FetchSampler(stack, filter=filter, coefficients=coefficients)
     return GridSampler(stack, filter=filter)
 
 
