@@ -125,11 +125,12 @@ def test_engine_renders_scores_refuses_and_guards():
         assert _wait(lambda: seen("gen_raycast") and seen("gen_raycast")[-1] == gens[-1])
         assert len(seen("gen_raycast")) < len(gens)
         # a volume too large for the budget: a clear message with the estimate, not a crash
+        with pytest.raises(ValueError, match=r"too large: .*needs about"):
+            S.check_size(ex.scene(), "raycast", budget=1 << 16)
         small = S.Explorer(lambda c: None, width=32, budget=1 << 20)
         try:
-            small.load_catalogue("gaussian_blob", 40)
-            with pytest.raises(ValueError, match=r"too large: .*needs about"):
-                S.check_size(small.scene(), "raycast", small.budget)
+            with pytest.raises(ValueError, match=r"too large: gaussian_blob at size 40 .*needs about"):
+                small.load_catalogue("gaussian_blob", 40)
         finally:
             small.close()
     finally:
@@ -197,10 +198,12 @@ def server():
     if proc.poll() is None:
         proc.send_signal(signal.SIGINT)       # Ctrl-C stops it cleanly
         try:
-            proc.wait(timeout=20)
+            proc.wait(timeout=30)
         except subprocess.TimeoutExpired:
             proc.kill()
             pytest.fail("the server did not stop on Ctrl-C")
+        time.sleep(0.2)
+        assert proc.returncode == 0 and "terminate called" not in "".join(lines), "".join(lines)
 
 
 def test_page_in_chromium(server, tmp_path):

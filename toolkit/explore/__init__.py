@@ -16,6 +16,7 @@ import threading
 __all__ = ["serve", "ExploreUnavailable"]
 
 INSTALL_HINT = 'pip install -e ".[explore]"'
+UPLOAD_LIMIT = 256 << 20          #: bytes of the largest upload (larger volumes: give their path)
 
 
 class ExploreUnavailable(ImportError):
@@ -59,6 +60,9 @@ def serve(*, scene: str | None = None, volume: str | None = None, tf=None, port:
         raise ValueError("give scene or volume, not both")
     if port is not None and not (0 <= int(port) <= 65535):
         raise ValueError(f"port must be between 0 and 65535, got {port}")
+    # uploads travel as one websocket message: allow volume files up to UPLOAD_LIMIT (wslink reads
+    # this when first imported; its default is 4 MB)
+    os.environ.setdefault("WSLINK_MAX_MSG_SIZE", str(UPLOAD_LIMIT))
     get_server = _import_trame()
     os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
     from . import app, session

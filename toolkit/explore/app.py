@@ -13,6 +13,7 @@ import math
 from html import escape
 
 from .. import scenes
+from . import UPLOAD_LIMIT
 from . import session as S
 
 PALETTE = ("#4e79a7", "#f28e2b", "#e15759", "#76b7b2", "#59a14f", "#edc948", "#b07aa1", "#ff9da7",
@@ -245,7 +246,7 @@ def build(server, explorer: S.Explorer, *, panels: list[str], initial: dict | No
                             v.VTextField(label="or a file: .vti .nrrd .nii(.gz) .mha", v_model=("volume_path",),
                                          density="compact", hide_details=True, id="volume_path")
                             v.VBtn("open", click=ctrl.open_path, classes="ml-1", id="open_path")
-                        v.VFileInput(label="or upload a volume", v_model=("upload",), density="compact",
+                        v.VFileInput(label=f"or upload a volume (up to {UPLOAD_LIMIT >> 20} MB)", v_model=("upload",), density="compact",
                                      hide_details=True, classes="mt-2", id="upload",
                                      accept=".vti,.vtk,.nrrd,.nhdr,.nii,.gz,.mha,.mhd")
                         v.VAlert(text=("source_error",), v_show=("source_error",), type="error", density="compact",

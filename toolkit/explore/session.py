@@ -392,6 +392,12 @@ class Explorer:
         size = None if size in (None, "", 0) else int(size)
         if size is not None and not 2 <= size <= 1024:
             raise ValueError(f"size must be between 2 and 1024 samples per axis, got {size}")
+        if size is not None:   # analytic scenes sample float64 world points and their field: ~100 B a voxel
+            need, limit = size ** 3 * 100, self.budget if self.budget is not None else memory_budget()
+            if need > limit:
+                raise ValueError(f"too large: {name} at size {size} ({size}³ voxels) needs about "
+                                 f"{need / 1e9:.1f} GB to build (estimate), more than the {limit / 1e9:.1f} GB "
+                                 f"allowed here; choose a smaller size")
         w = int(self.settings["width"])
         base = scenes.load(name, size=size, width=w)
         return self._set_base(base, f"{name}:{size}")
