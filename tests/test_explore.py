@@ -26,8 +26,20 @@ import pytest
 import torch
 
 import toolkit
-from toolkit.explore import knobs as K
-from toolkit.explore import session as S
+
+
+@pytest.fixture()
+def K():
+    # imported when a test runs, not at collection: other tests swap ``toolkit.explore`` in
+    # sys.modules for a fake and must not find the real module bound on the package already
+    from toolkit.explore import knobs
+    return knobs
+
+
+@pytest.fixture()
+def S():
+    from toolkit.explore import session
+    return session
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -55,7 +67,7 @@ class _Opts:
             raise ValueError(f"step must be positive, got {self.step}")
 
 
-def test_knobs_follow_the_dataclass():
+def test_knobs_follow_the_dataclass(K):
     ks = {k.name: k for k in K.knobs(_Opts)}
     assert list(ks) == ["step", "mode", "kind", "count", "flag", "picked"]
     assert (ks["step"].kind, ks["step"].default, ks["step"].doc) == ("float", 0.5, "sample distance.")
@@ -71,7 +83,7 @@ def test_knobs_follow_the_dataclass():
     assert set(errors) == {"step", "count", "mode"} and "step must be a number" in errors["step"]
 
 
-def test_every_registered_method_gets_its_knobs():
+def test_every_registered_method_gets_its_knobs(S):
     ex = S.Explorer(lambda changes: None, width=32)
     try:
         for m in toolkit.methods():
@@ -93,7 +105,7 @@ def _wait(pred, timeout=60.0):
     return False
 
 
-def test_engine_renders_scores_refuses_and_guards():
+def test_engine_renders_scores_refuses_and_guards(S):
     log: list[dict] = []
     lock = threading.Lock()
 
@@ -115,6 +127,7 @@ def test_engine_renders_scores_refuses_and_guards():
         log.clear()
         ex.request({"op": "alpha"}, ["raycast"], {})
         assert _wait(lambda: any(s.startswith("SSIM 0.") or s.startswith("SSIM 1") for s in seen("score_raycast")))
+        assert _wait(lambda: any(s.startswith("reference ready") for s in seen("ref_status")))
         row = ex.history[-1]
         assert row["method"] == "raycast" and 0.5 < row["ssim"] <= 1.0
         assert ex.csv().splitlines()[0].startswith("render,method,scene")
@@ -137,7 +150,7 @@ def test_engine_renders_scores_refuses_and_guards():
         ex.close()
 
 
-def test_bad_files_are_refused_with_their_reason(tmp_path):
+def test_bad_files_are_refused_with_their_reason(S, tmp_path):
     ex = S.Explorer(lambda c: None, width=32)
     try:
         bad = tmp_path / "broken.vti"

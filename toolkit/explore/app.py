@@ -115,7 +115,7 @@ def build(server, explorer: S.Explorer, *, panels: list[str], initial: dict | No
         "scene_size": explorer.source_key.split(":")[1] if explorer.source_key.split(":")[0] in scenes.names()
         and explorer.source_key.split(":")[1] != "None" else "", "volume_path": "", "source_error": "", "status": "",
         "selected": panels, "dragging": False, "drag": None, "tf_drag": -1,
-        "ref_busy": False, "ref_status": "", "plot": plot_layout([], all_panels),
+        "ref_busy": False, "ref_status": "", "ref_progress": None, "plot": plot_layout([], all_panels),
         "colormaps": list(S.COLORMAPS), "presets": list(S.PRESETS), "tf_preset": None,
         "upload": None, "camera_from_scene": s0.get("camera_from_scene", True),
         "ops": list(S.OPERATORS),
@@ -231,8 +231,9 @@ def build(server, explorer: S.Explorer, *, panels: list[str], initial: dict | No
                      "{{ camera_from_scene ? 'the scene\\'s camera' : projection }}", classes="text-caption mx-4",
                      id="camera_info")
             html.Div("{{ ref_status }}", classes="text-caption mx-2", id="ref_status")
-            v.VProgressLinear(indeterminate=True, absolute=True, location="bottom", v_show=("ref_busy",),
-                              color="orange")
+            v.VProgressLinear(indeterminate=("ref_progress === null",), model_value=("ref_progress || 0",),
+                              absolute=True, location="bottom", v_show=("ref_busy",), color="orange",
+                              id="ref_progress")
         layout.footer.hide()
         with layout.drawer:
             with v.VExpansionPanels(multiple=True, v_model=("open_sections", [0, 1, 3, 4]), variant="accordion"):

@@ -331,6 +331,14 @@ class _Latest:
             self.cv.notify_all()
 
 
+def _reference_work(scene: Scene, ref_options: dict) -> float:
+    """Rays times samples along the volume's diagonal at the reference's step: what its time scales
+    with, to turn the last reference's pace into a progress estimate for the next."""
+    step = float(ref_options.get("step", getattr(get_method(REFERENCE).options(), "step", 0.1)))
+    diag = 2.0 * scene.volume.radius / (scene.volume.min_spacing * step)
+    return scene.camera.width * scene.camera.height * max(diag, 1.0)
+
+
 def _fmt_time(s: float) -> str:
     return f"{s * 1e3:.0f} ms" if s < 1 else f"{s:.2f} s"
 
@@ -362,6 +370,7 @@ class Explorer:
         self._outstanding: dict[int, set] = {}        # the latest request -> panels still on it
         self._request_id = 0
         self._ref_jobs = _Latest()
+        self._ref_rate: float | None = None           # seconds per unit of _reference_work, last seen
         self._threads = [threading.Thread(target=self._reference_loop, name="dvr-explore-reference",
                                           daemon=True)]
         self._threads[0].start()
@@ -695,15 +704,23 @@ class Explorer:
             return
         t0 = time.perf_counter()
         done = threading.Event()
+        work = _reference_work(job.scene, job.ref_options)
+        expected = None if self._ref_rate is None else self._ref_rate * work
 
-        def tick():  # the progress line: how long the oracle has been at it
+        def tick():  # the progress line: elapsed time, and a fraction from the last reference's pace
             while not done.wait(0.5):
-                if not self._ref_jobs.stale(job.gen):
-                    self.publish({"ref_busy": True,
-                                  "ref_status": f"reference rendering … {time.perf_counter() - t0:.1f} s"})
+                if self._ref_jobs.stale(job.gen):
+                    continue
+                el = time.perf_counter() - t0
+                msg = {"ref_busy": True, "ref_status": f"reference rendering … {el:.1f} s"}
+                if expected:
+                    msg["ref_status"] += f" of about {expected:.0f} s"
+                    msg["ref_progress"] = min(99.0, 100.0 * el / expected)
+                self.publish(msg)
 
-        self.publish({"ref_busy": True, "ref_status": "reference rendering …"})
-        threading.Thread(target=tick, daemon=True).start()
+        self.publish({"ref_busy": True, "ref_status": "reference rendering …", "ref_progress": None})
+        ticker = threading.Thread(target=tick, daemon=True)
+        ticker.start()
         try:
             check_size(job.scene, REFERENCE, self.budget)
             res = render(job.scene, REFERENCE, **job.ref_options)
@@ -713,6 +730,8 @@ class Explorer:
             return
         finally:
             done.set()
+            ticker.join(timeout=2.0)
+        self._ref_rate = (time.perf_counter() - t0) / max(work, 1.0)
         with self._lock:
             self._refs[job.key] = res.image
             while len(self._refs) > 8:
