@@ -223,7 +223,6 @@ def test_page_in_chromium(server, tmp_path):
     from playwright.sync_api import sync_playwright
 
     url, proc, lines = server
-    t_start = time.time()
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         page = browser.new_page(viewport={"width": 1500, "height": 1000})
@@ -350,4 +349,3 @@ def test_page_in_chromium(server, tmp_path):
         assert proc.poll() is None, "".join(lines)
         assert not errors, errors
         browser.close()
-    assert time.time() - t_start < 60

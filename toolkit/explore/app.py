@@ -15,6 +15,7 @@ from html import escape
 from .. import scenes
 from . import UPLOAD_LIMIT
 from . import session as S
+from . import settings as P
 
 PALETTE = ("#4e79a7", "#f28e2b", "#e15759", "#76b7b2", "#59a14f", "#edc948", "#b07aa1", "#ff9da7",
            "#9c755f", "#bab0ac")
@@ -116,9 +117,9 @@ def build(server, explorer: S.Explorer, *, panels: list[str], initial: dict | No
         and explorer.source_key.split(":")[1] != "None" else "", "volume_path": "", "source_error": "", "status": "",
         "selected": panels, "dragging": False, "drag": None, "tf_drag": -1,
         "ref_busy": False, "ref_status": "", "ref_progress": None, "plot": plot_layout([], all_panels),
-        "colormaps": list(S.COLORMAPS), "presets": list(S.PRESETS), "tf_preset": None,
+        "colormaps": list(P.COLORMAPS), "presets": list(P.PRESETS), "tf_preset": None,
         "upload": None, "camera_from_scene": s0.get("camera_from_scene", True),
-        "ops": list(S.OPERATORS),
+        "ops": list(P.OPERATORS),
     })
     for p in all_panels:
         k = S.panel_key(p)
@@ -213,9 +214,9 @@ def build(server, explorer: S.Explorer, *, panels: list[str], initial: dict | No
             return
         if tf_preset == "scene":
             lo, hi = explorer.base.volume.value_range
-            state.tf_points = S.editor_points_of(explorer.base.transfer, lo, hi) or S.DEFAULTS["tf_points"]
+            state.tf_points = P.editor_points_of(explorer.base.transfer, lo, hi) or S.DEFAULTS["tf_points"]
         else:
-            state.tf_points = S.preset_points(tf_preset)
+            state.tf_points = P.preset_points(tf_preset)
         state.tf_preset = None
 
     @ctrl.trigger("export_csv")
@@ -346,7 +347,7 @@ def _panel(v, html, explorer: S.Explorer, p: str):
                          draggable="false", title="error against the reference", raw_attrs=ORBIT,
                          style=("{width: width + 'px', height: width + 'px', marginTop: '2px', cursor: 'grab',"
                                 " touchAction: 'none', userSelect: 'none'}",))
-            html.Div(f"error |Δ| vs reference: black 0 … yellow ≥ {S.ERROR_SCALE:g}",
+            html.Div(f"error |Δ| vs reference: black 0 … yellow ≥ {P.ERROR_SCALE:g}",
                      v_show=(f"showerr_{k} && emap_{k}",), classes="text-caption px-2")
             v.VAlert(text=(f"msg_{k}",), v_show=(f"msg_{k}",), type="error", density="compact",
                      classes="ma-1 text-caption", id=f"msg_{k}")
