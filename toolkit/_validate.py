@@ -53,3 +53,28 @@ def as_unit_float(value, name: str) -> float:
     if not (0.0 <= value <= 1.0):
         raise ValueError(f"{name} must lie in [0, 1], got {value}")
     return value
+
+
+def one_of(value, choices, name: str):
+    """``value`` if it is one of ``choices``, else a ValueError naming ``name`` and the choices."""
+    if value not in choices:
+        raise ValueError(f"{name} must be one of {', '.join(str(c) for c in choices)}; got {value!r}")
+    return value
+
+
+def opacity_threshold(value, name: str = "early_termination"):
+    """An accumulated-opacity threshold in (0, 1], or None (off)."""
+    if value is not None and not (0 < float(value) <= 1):
+        raise ValueError(f"{name} must lie in (0, 1] or be None, got {value}")
+    return value
+
+
+def step_voxels(value, name: str = "step") -> float:
+    """A sample distance in units of the smallest voxel spacing: a positive finite number."""
+    try:
+        step = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a positive number of voxels, got {value!r}") from None
+    if not (step > 0 and math.isfinite(step)):
+        raise ValueError(f"{name} must be a positive number of voxels, got {value}")
+    return step

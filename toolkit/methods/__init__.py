@@ -54,16 +54,22 @@ def get(name: str) -> MethodSpec:
     return _REGISTRY[name]
 
 
+#: the order in which :func:`names` lists the families (then by name): the same order in every
+#: program, whatever imported which method first
+FAMILIES = ("image-order", "object-order", "hybrid", "oracle")
+
+
 def names() -> list[str]:
+    """Registered method names: image order, object order, hybrid, then the oracle; by name within."""
     _load_all()
-    return list(_REGISTRY)
+    rank = {f: i for i, f in enumerate(FAMILIES)}
+    return sorted(_REGISTRY, key=lambda n: (rank.get(_REGISTRY[n].family, len(rank)), n))
 
 
 def _load_all() -> None:
     """Import every public module / sub-package of this package; each registers its method.
 
-    Modules starting with ``_`` are helpers shared by the methods, not methods. The registry keeps
-    the order of registration (a method importing another registers that one first).
+    Modules starting with ``_`` are helpers shared by the methods, not methods.
     """
     for info in pkgutil.iter_modules(__path__):
         if not info.name.startswith("_"):

@@ -9,11 +9,11 @@ ray enters, so skipping structures can jump along it without changing the image.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
 
+from .._validate import step_voxels
 from ..camera import ray_box
 
 
@@ -88,7 +88,5 @@ def cast_rays(camera, volume, step_world: float, dtype=torch.float64, device=Non
 
 
 def check_step(step) -> float:
-    step = float(step)
-    if not (step > 0 and math.isfinite(step)):
-        raise ValueError(f"step must be a positive number of voxels, got {step}")
-    return step
+    """A step in units of the smallest voxel spacing (:func:`toolkit._validate.step_voxels`)."""
+    return step_voxels(step)

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import torch
 
 from .. import reconstruction as rec
+from .._validate import one_of
 from ..classify import classify
 from ..compositing import Alpha, Average, FirstHit, MinIP, MIP, XRay, on_background
 from ..plan import plan as make_plan
@@ -43,10 +44,8 @@ class ReferenceOptions:
     def __post_init__(self):
         check_step(self.step)
         rec.check_filter(self.filter)
-        if self.gradient not in rec.GRADIENTS:
-            raise ValueError(f"gradient must be one of {', '.join(rec.GRADIENTS)}; got {self.gradient!r}")
-        if self.order not in ("front_to_back", "back_to_front"):
-            raise ValueError(f"order must be 'front_to_back' or 'back_to_front'; got {self.order!r}")
+        one_of(self.gradient, rec.GRADIENTS, "gradient")
+        one_of(self.order, ("front_to_back", "back_to_front"), "order")
 
 
 def supports(scene, options: ReferenceOptions) -> None:
@@ -184,6 +183,13 @@ def render(scene, opts: ReferenceOptions, stats):
                 found[h] = True
             prev_t[live] = t
     stats.samples = samples
+    return _finish(scene, pl, field, rays, colour, acc, depth, found, profile, integral, total_length)
+
+def _finish(scene, pl, field, rays, colour, acc, depth, found, profile, integral, total_length):
+    """The rays' results ``(N, ...)`` -> ``image (H, W, 3)``, ``alpha (H, W)``, depth (first hit) or
+    None: the profile operators map their reduced value through the TF, first hit shades the hit."""
+    cam, op = scene.camera, scene.compositing
+    to_eye = -rays.direction
     if isinstance(op, (MIP, MinIP)):
         hit = torch.isfinite(profile)
         colour, acc = _through_tf(scene, profile, hit)

@@ -5,6 +5,7 @@ from dataclasses import dataclass
 
 from ... import reconstruction as rec
 from ...compositing import Alpha
+from ..._validate import one_of, opacity_threshold
 from ...transfer import TransferFunction1D
 from .._rays import check_step
 
@@ -26,7 +27,10 @@ class RaycastOptions:
         "preintegrated" (Engel et al. 2001: each sample's cell is classified from the values at its
         two ends through a pre-integrated 2-D table; keeps thin TF features at large steps).
     order: "front_to_back" or "back_to_front" compositing (alpha only; same image).
-    early_termination: stop a ray once its opacity reaches this (e.g. 0.99), or None.
+    early_termination: stop a ray once its opacity reaches this (e.g. 0.99), or None. Off by
+        default: the ray caster is the image-order baseline the other methods are compared with,
+        so its default image is the untruncated sum (shear-warp, whose tiles stop as a whole,
+        defaults to 0.999).
     skipping: None, "octree" (leap over the coarsest empty block of the min/max pyramid) or
         "distance" (leap by the distance field); alpha and first_hit only. Same image, fewer samples.
     block: cells per block of the octree's finest level (the distance field always works on cells).
@@ -53,15 +57,10 @@ class RaycastOptions:
     def __post_init__(self):
         check_step(self.step)
         rec.check_filter(self.filter)
-        if self.gradient not in rec.GRADIENTS:
-            raise ValueError(f"gradient must be one of {', '.join(rec.GRADIENTS)}; got {self.gradient!r}")
-        if self.classification not in CLASSIFICATIONS:
-            raise ValueError(f"classification must be one of {', '.join(CLASSIFICATIONS)}; "
-                             f"got {self.classification!r}")
-        if self.order not in ORDERS:
-            raise ValueError(f"order must be one of {', '.join(ORDERS)}; got {self.order!r}")
-        if self.early_termination is not None and not (0 < float(self.early_termination) <= 1):
-            raise ValueError(f"early_termination must lie in (0, 1] or be None, got {self.early_termination}")
+        one_of(self.gradient, rec.GRADIENTS, "gradient")
+        one_of(self.classification, CLASSIFICATIONS, "classification")
+        one_of(self.order, ORDERS, "order")
+        opacity_threshold(self.early_termination)
         if self.skipping not in SKIPPING:
             raise ValueError(f"skipping must be one of None, 'octree', 'distance'; got {self.skipping!r}")
         if self.workers is not None and int(self.workers) < 1:
