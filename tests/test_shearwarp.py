@@ -112,7 +112,7 @@ def test_default_sampling_resolves_thin_shells(references):
 
 def test_oversampled_planes_cached_or_per_chunk_agree(monkeypatch):
     """The in-between planes come from the cache or are interpolated per chunk: same image."""
-    import toolkit.methods.shearwarp as sw
+    import toolkit.methods.shearwarp.slices as sw
     def scene():
         return toolkit.scenes.load("nested_shells", size=32, width=64, azimuth=30, elevation=20, shading=True)
     cached = toolkit.render(scene(), "shearwarp", slice_oversampling=3)

@@ -1,0 +1,217 @@
+"""Compositing the planes in the intermediate image: alpha front to back (with the rays' end
+samples) and the order-independent reductions (mip, minip, average, xray)."""
+from __future__ import annotations
+
+import math
+
+import torch
+
+from ...compositing import Average, classify_profile, MinIP, MIP, T_FLOOR, XRay
+from .rays import _End, _plane_weight, _Rays
+from .slices import _lut_bins, _lut_map
+from .skipping import _chunk_tiles, _occupancy
+from .resample import _resample
+from .samples import _Classifier
+
+# samples resampled per batched grid_sample call (the working set; never changes the image)
+_GROUP_SAMPLES = 1 << 21
+
+
+def _groups(act: torch.Tensor, planes: int, tile: int):
+    """Split the active tiles of a chunk into groups of about ``_GROUP_SAMPLES`` samples, which
+    bounds the working set (and keeps it in cache) whatever the image size."""
+    size = max(1, _GROUP_SAMPLES // (planes * tile * tile))
+    return [act[i:i + size] for i in range(0, len(act), size)]
+
+
+def _edge_windows(fac, opts, count: int) -> list[tuple[int, int]]:
+    """Windows of planes for the ``count`` edge rays: 4 chunks wide (a few calls per frame)."""
+    if count == 0:
+        return []
+    k = 4 * opts.chunk_slices
+    return [(j0, min(j0 + k, fac.n_pos) - 1) for j0 in range(0, fac.n_pos, k)]
+
+
+def _edge_batch(edges: _Rays, j0: int, j1: int, alive=None):
+    """Indices ``(N,)`` of the single rays whose samples reach planes ``j0 .. j1``."""
+    sel = (edges.first[:, 0, 0] <= j1) & (edges.last[:, 0, 0] >= j0)
+    if alive is not None:
+        sel &= alive
+    return sel.nonzero()[:, 0]
+
+
+def _render_alpha(scene, opts, pl, fac, src, tiles, rays, edges, chunks, counters, stats, dtype, device):
+    """Front-to-back alpha compositing: premultiplied colour ``(3, n, t, t)`` and opacity
+    ``(n, t, t)`` of the intermediate image, the same ``(3, R)``, ``(R,)`` of the edge rays, and the
+    number of samples."""
+    cls = _Classifier(scene, opts, pl, fac, src, dtype, device)
+    sat = None
+    if opts.skip_empty and src.kind in ("lut", "rgba"):
+        sat = _occupancy(scene, opts, fac, src, chunks, stats)
+        stats.ran("skipping")
+    todo = _chunk_tiles(fac, tiles, chunks, sat).to(device)
+    n, t = tiles.n, tiles.t
+    trans = torch.ones(n, t, t, dtype=dtype, device=device)
+    colour = torch.zeros(3, n, t, t, dtype=dtype, device=device)          # channels first
+    R = 0 if edges is None else edges.s_in.shape[0]
+    e_trans = torch.ones(R, 1, 1, dtype=dtype, device=device)
+    e_colour = torch.zeros(3, R, 1, 1, dtype=dtype, device=device)
+    thr = opts.early_termination
+    t_alive = None if thr is None or thr >= 1 else 1.0 - float(thr)
+    order = range(len(chunks)) if fac.front == 0 else range(len(chunks) - 1, -1, -1)
+    near, far = (0, 1) if fac.front == 0 else (1, 0)        # the ends' order along the view
+    samples = _composite_ends(cls, rays, rays.ends[near], trans, colour, True)
+    if R:
+        samples += _composite_ends(cls, edges, edges.ends[near], e_trans, e_colour, True)
+    for i in order:
+        j0, j1 = chunks[i]
+        active = todo[i]
+        counters["tile_chunks_empty"] += int(n - int(active.sum()))
+        if t_alive is not None:
+            alive = trans.reshape(n, -1).amax(1) > t_alive
+            counters["tile_chunks_terminated"] += int((active & ~alive).sum())
+            active = active & alive
+        act_all = active.nonzero()[:, 0]
+        counters["tile_chunks_sampled"] += len(act_all)
+        for act in _groups(act_all, j1 - j0 + 1, t):
+            tr_a, c_a = trans[act], colour[:, act]
+            samples += _composite_chunk(src, cls, fac, rays, act, j0, j1, tr_a, c_a, dtype)
+            trans[act], colour[:, act] = tr_a, c_a
+    # the silhouette's exact rays: few, with short segments; wider windows of planes save calls
+    windows = _edge_windows(fac, opts, R)
+    for j0, j1 in (windows if fac.front == 0 else windows[::-1]):
+        idx = _edge_batch(edges, j0, j1, None if t_alive is None else e_trans[:, 0, 0] > t_alive)
+        if len(idx):
+            tr_e, c_e = e_trans[idx], e_colour[:, idx]
+            samples += _composite_chunk(src, cls, fac, edges, idx, j0, j1, tr_e, c_e, dtype)
+            e_trans[idx], e_colour[:, idx] = tr_e, c_e
+    samples += _composite_ends(cls, rays, rays.ends[far], trans, colour, False)
+    if R:
+        samples += _composite_ends(cls, edges, edges.ends[far], e_trans, e_colour, False)
+    return colour, 1.0 - trans, e_colour.reshape(3, R), 1.0 - e_trans.reshape(R), samples
+
+
+def _composite_chunk(src, cls, fac, rays: _Rays, group, j0, j1, trans, colour, dtype) -> int:
+    """Composite planes ``j0 .. j1`` of the batch entries ``group (G,)`` of ``rays`` front to back into
+    ``trans (G, h, w)`` and ``colour (3, G, h, w)`` (in place): ``C += T·α'c, T *= 1 - α'``.
+    Returns the samples taken."""
+    part = rays.take(group)
+    smp = _resample(src, fac, part, j0, j1, dtype)
+    prem, tr = cls.full(smp, part, j0)                              # (3, K, G, h, w), (K, G, h, w)
+    K = j1 - j0 + 1
+    for p in (range(K) if fac.front == 0 else range(K - 1, -1, -1)):
+        colour.addcmul_(trans[None], prem[:, p])
+        trans.mul_(tr[p])
+    trans.masked_fill_(trans < T_FLOOR, 0.0)  # the shared floor: no denormals
+    return smp.out.shape[0] * smp.out[0, 0].numel()
+
+
+def _composite_ends(cls, rays: _Rays, end: _End, trans, colour, first: bool) -> int:
+    """Composite the rays' first (``first``: into empty ``trans``, ``colour``) or last samples, all
+    at once; ``trans (*S)`` and ``colour (3, *S)`` are updated in place. Returns the samples."""
+    if len(end.ray) == 0:
+        return 0
+    flat = end.ray
+    step = None if rays.step_world is None else rays.step_world.reshape(-1)[flat]
+    to_eye = None if rays.to_eye is None else rays.to_eye.reshape(3, -1)[:, flat]
+    prem, tr = cls.weighted(end.vals, end.labels, end.index, end.w, step, to_eye)
+    t_flat, c_flat = trans.view(-1), colour.view(3, -1)
+    if first:
+        t_flat[flat] = tr.to(trans.dtype)
+        c_flat[:, flat] = prem.to(colour.dtype)
+    else:
+        c_flat[:, flat] += t_flat[flat][None] * prem.to(colour.dtype)
+        t_flat[flat] *= tr.to(trans.dtype)
+    return len(flat)
+
+
+def _render_profile(scene, opts, pl, fac, src, tiles, rays, edges, chunks, counters, stats, dtype, device):
+    """mip / minip / average / xray: order-independent reductions over the planes; returns what
+    :func:`_render_alpha` does."""
+    op, tf = scene.compositing, scene.transfer
+    extremum = isinstance(op, (MIP, MinIP))
+    todo = _chunk_tiles(fac, tiles, chunks, None).to(device)
+    n, t = tiles.n, tiles.t
+    R = 0 if edges is None else edges.s_in.shape[0]
+    empty = 0.0 if isinstance(op, MIP) else (math.inf if extremum else 0.0)
+    acc = torch.full((n, t, t), empty, dtype=dtype, device=device)     # max / min / sum per ray
+    e_acc = torch.full((R, 1, 1), empty, dtype=dtype, device=device)
+    samples = 0
+    for batch, a_ in ((rays, acc), (edges, e_acc)):
+        for end in () if batch is None else batch.ends:     # the rays' first and last samples
+            samples += _reduce_ends(end, op, a_)
+    for i, (j0, j1) in enumerate(chunks):
+        active = todo[i]
+        counters["tile_chunks_empty"] += int(n - int(active.sum()))
+        act_all = active.nonzero()[:, 0]
+        counters["tile_chunks_sampled"] += len(act_all)
+        for act in _groups(act_all, j1 - j0 + 1, t):
+            a_ = acc[act]
+            samples += _reduce_chunk(src, fac, rays, act, j0, j1, op, a_, dtype)
+            acc[act] = a_
+    for j0, j1 in _edge_windows(fac, opts, R):
+        idx = _edge_batch(edges, j0, j1)
+        if len(idx):
+            a_ = e_acc[idx]
+            samples += _reduce_chunk(src, fac, edges, idx, j0, j1, op, a_, dtype)
+            e_acc[idx] = a_
+
+    def finish(acc, rays):
+        length = rays.s_out - rays.s_in                              # plane steps inside the box
+        if extremum:
+            lo, sc = _lut_map(scene.volume, _lut_bins(scene, opts))
+            hit = (acc > 0) & torch.isfinite(acc)
+            value = lo + (acc - 1.5) / sc if sc > 0 else torch.full_like(acc, lo)
+            value = torch.where(hit, value, torch.zeros_like(value))
+        else:
+            hit = length > 0
+            if isinstance(op, Average):
+                value = acc / torch.where(hit, length, torch.ones_like(length)).to(dtype)
+            else:
+                step = fac.step_world if rays.step_world is None else rays.step_world
+                value = acc * step
+        if isinstance(op, XRay):
+            c, a_ = op.finish({"integral": value.reshape(-1)})
+        else:
+            c, a_ = classify_profile(value.reshape(-1), hit.reshape(-1), tf)
+        return c.to(dtype).T, a_.to(dtype)
+
+    c, a_ = finish(acc, rays)
+    colour, alpha = c.reshape(3, n, t, t), a_.reshape(n, t, t)
+    if R:
+        e_c, e_a = finish(e_acc, edges)
+    else:
+        e_c, e_a = torch.zeros(3, 0, dtype=dtype, device=device), torch.zeros(0, dtype=dtype, device=device)
+    return colour, alpha, e_c, e_a, samples
+
+
+def _reduce_chunk(src, fac, rays: _Rays, group, j0, j1, op, acc, dtype) -> int:
+    """Reduce planes ``j0 .. j1`` of the batch entries ``group`` of ``rays`` into ``acc (G, h, w)``
+    (in place): max / min of the LUT coordinate (0: no sample) or the sum of values weighted by
+    their plane steps."""
+    smp = _resample(src, fac, rays.take(group), j0, j1, dtype)
+    v = smp.out[:, 0]                                                  # (K, G, h, w)
+    if isinstance(op, MIP):
+        acc.copy_(torch.maximum(acc, v.amax(0)))
+    elif isinstance(op, MinIP):
+        acc.copy_(torch.minimum(acc, v.masked_fill(v == 0, math.inf).amin(0)))
+    else:
+        for p in range(v.shape[0]):
+            if _plane_weight(j0 + p, fac.last) != 1.0:
+                v[p] *= 0.5
+        acc.add_(v.sum(0))
+    return v.numel()
+
+
+def _reduce_ends(end: _End, op, acc) -> int:
+    """Fold the rays' first or last samples into ``acc (*S)``: their values, or weight · value."""
+    if len(end.ray) == 0:
+        return 0
+    a_flat, v = acc.view(-1), end.vals[0].to(acc.dtype)
+    if isinstance(op, MIP):
+        a_flat[end.ray] = torch.maximum(a_flat[end.ray], v)
+    elif isinstance(op, MinIP):
+        a_flat[end.ray] = torch.minimum(a_flat[end.ray], v)
+    else:
+        a_flat[end.ray] += end.w.to(acc.dtype) * v
+    return len(end.ray)

@@ -1,0 +1,159 @@
+"""The intermediate image's rays: their segments in the box, the sample planes each ray takes, and
+their end samples on the box's faces."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+
+from .factorization import _Factor, _ray_steps
+
+# a ray parallel to a slice axis lies inside the slab when within this of its faces (index units)
+_TOL = 1e-6
+
+
+def _axis_range(fac: _Factor, axis: str, pix: torch.Tensor):
+    """Where rays at intermediate coordinate ``pix`` (columns for ``axis`` "a", rows for "b"; any
+    shape) lie inside the slices along that axis, all shaped like ``pix``: the plane-unit range
+    ``(lo, hi)`` (float64), the first and last plane ``(first, last)`` (int64) whose interval
+    ``[j - 1/2, j + 1/2] ∩ [0, L]`` lies within it, and the ray's slice coordinate at plane 0
+    and per plane (``pos(j) = p0 + slope·j``)."""
+    sc, sh, n = (fac.au, fac.ab, fac.n_a) if axis == "a" else (fac.bv, fac.bb, fac.n_b)
+    last = fac.last
+    p0 = sc[0] * pix + sh[0]
+    slope = (sc[last] * pix + sh[last] - p0) / last
+    flat = slope.abs() < 1e-12
+    safe = torch.where(flat, torch.ones_like(slope), slope)
+    t1, t2 = (0 - p0) / safe, (n - 1 - p0) / safe
+    inside = (p0 >= -_TOL) & (p0 <= n - 1 + _TOL)
+    big = torch.full_like(p0, float(last + 2))
+    lo = torch.where(flat, torch.where(inside, -big, big), torch.minimum(t1, t2)).clamp_(-1.0, last + 1.0)
+    hi = torch.where(flat, torch.where(inside, big, -big), torch.maximum(t1, t2)).clamp_(-1.0, last + 1.0)
+    # the end planes' intervals are halves ([0, 1/2] and [L - 1/2, L])
+    first = torch.where(lo <= 0, 0.0, torch.ceil(lo + 0.5)).to(torch.int64)
+    final = torch.where(hi >= last, float(last), torch.floor(hi - 0.5)).to(torch.int64)
+    return lo, hi, first, final, p0, slope
+
+
+@dataclass
+class _End:
+    """The first (or last) samples of a batch's rays, for the rays that have one: ``ray (N,)`` flat
+    index into the batch layout ``(B, h, w)``, weight ``w (N,)`` in plane steps, the fields
+    ``vals (C, N)``, nearest ``labels (N,)`` and index coordinates ``index (N, 3)`` (x, y, z) (None
+    unless the TF reads them) at the point where the ray enters (leaves) the box, on a face."""
+    ray: torch.Tensor
+    w: torch.Tensor
+    vals: torch.Tensor
+    labels: torch.Tensor | None
+    index: torch.Tensor | None
+
+
+@dataclass
+class _Rays:
+    """A batch of rays, shape ``S = (B, h, w)``: intermediate coordinates ``iu``, ``iv`` (broadcasting
+    to ``S``: ``(T, 1, t)`` / ``(T, t, 1)`` for T tiles, ``(R, 1, 1)`` for R single rays), the planes
+    each samples along the slice axes ``first_a``, ``last_a`` (shaped like ``iu``) and ``first_b``,
+    ``last_b`` (like ``iv``), and (perspective) ``step_world (S)`` and ``to_eye (3, *S)``; for the
+    whole batch also its segment ``[s_in, s_out]`` in plane units, the planes it samples ``first``
+    .. ``last`` (``(S)`` each) and its two :class:`_End` samples at ``s_in`` and ``s_out`` (None in
+    the parts that :meth:`take` returns)."""
+    iu: torch.Tensor
+    iv: torch.Tensor
+    first_a: torch.Tensor
+    last_a: torch.Tensor
+    first_b: torch.Tensor
+    last_b: torch.Tensor
+    step_world: torch.Tensor | None
+    to_eye: torch.Tensor | None
+    s_in: torch.Tensor | None = None
+    s_out: torch.Tensor | None = None
+    first: torch.Tensor | None = None
+    last: torch.Tensor | None = None
+    ends: tuple | None = None
+
+    def take(self, idx) -> "_Rays":
+        """The geometry of batch entries ``idx (N,)`` (tiles, or single rays)."""
+        return _Rays(self.iu[idx], self.iv[idx], self.first_a[idx], self.last_a[idx], self.first_b[idx],
+                     self.last_b[idx], None if self.step_world is None else self.step_world[idx],
+                     None if self.to_eye is None else self.to_eye[:, idx])
+
+
+def _plane_weight(j: int, last: int) -> float:
+    """The weight (plane steps) of plane ``j`` where it is sampled: its interval ``[j - 1/2,
+    j + 1/2] ∩ [0, L]``, 1/2 for the end planes (the trapezoid rule), else 1."""
+    return 0.5 if j in (0, last) else 1.0
+
+
+def _picker(flat: torch.Tensor, shape):
+    """A function taking the entries ``flat (N,)`` (flat indices into ``shape = (B, h, w)``) of a
+    tensor broadcastable to ``shape`` (per ray, per column ``(B, 1, w)`` or per row ``(B, h, 1)``),
+    without expanding it: one 1-D gather each."""
+    B, h, w = shape
+    b, y, x = flat // (h * w), (flat // w) % h, flat % w
+    index = {(B, h, w): flat, (B, 1, w): b * w + x, (B, h, 1): b * h + y}
+
+    def pick(t: torch.Tensor) -> torch.Tensor:
+        return t.reshape(-1)[index[tuple(t.shape)]]
+    return pick
+
+
+def _make_rays(fac: _Factor, src, iu: torch.Tensor, iv: torch.Tensor, dtype, device) -> _Rays:
+    """Rays at intermediate coordinates ``iu``, ``iv`` (float64, broadcasting to ``S``) with their
+    segments and end samples.
+
+    A ray samples the planes whose interval lies inside its segment ``[s_in, s_out]`` (the same
+    planes for the rays of a column along ``a`` and of a row along ``b``: a separable test). The
+    rest of the segment, a piece shorter than a plane step at each end, is one sample with that
+    piece's length as weight, taken where the ray enters (leaves) the box: a point on a face,
+    reconstructed bilinearly on the face's own grid. A ray that samples no plane (it clips an
+    edge or corner between two planes) has its length split between those two samples. The
+    weights add up to ``s_out - s_in`` exactly."""
+    lo_a, hi_a, first_a, last_a, pa0, sa = _axis_range(fac, "a", iu)
+    lo_b, hi_b, first_b, last_b, pb0, sb = _axis_range(fac, "b", iv)
+    last = fac.last
+    s_in = torch.maximum(lo_a, lo_b).clamp_(min=0.0)
+    s_out = torch.minimum(hi_a, hi_b).clamp_(max=float(last))
+    shape = s_in.shape
+    length = (s_out - s_in).clamp_(min=0.0)
+    j0 = torch.maximum(first_a, first_b)
+    j1 = torch.minimum(last_a, last_b)
+    some = j0 <= j1
+    w_in = torch.where(some, (j0 - 0.5).clamp(min=0.0) - s_in, 0.5 * length).clamp_(min=0.0)
+    w_out = torch.where(some, s_out - (j1 + 0.5).clamp(max=float(last)), 0.5 * length).clamp_(min=0.0)
+    ends = []
+    for entering, s, w_ in ((True, s_in, w_in), (False, s_out, w_out)):
+        idx = (w_ > 0).reshape(-1).nonzero()[:, 0]
+        pick = _picker(idx, shape)
+        z, slope_a, slope_b = pick(s), pick(sa), pick(sb)
+        pa = (pick(pa0) + slope_a * z).clamp_(0, fac.n_a - 1)
+        pb = (pick(pb0) + slope_b * z).clamp_(0, fac.n_b - 1)
+        # the face the point lies on: the bound of the segment (an end slice, or a side face)
+        la, lb = (pick(lo_a), pick(lo_b)) if entering else (pick(hi_a), pick(hi_b))
+        on_c = (z <= 0) if entering else (z >= last)
+        on_a = ~on_c & ((la >= lb) if entering else (la <= lb))
+        on_b = ~on_c & ~on_a
+        pa = torch.where(on_a, torch.where((slope_a > 0) == entering, 0.0, fac.n_a - 1.0), pa)
+        pb = torch.where(on_b, torch.where((slope_b > 0) == entering, 0.0, fac.n_b - 1.0), pb)
+        zs = (z * fac.dz).clamp_(0, fac.n_c - 1)                      # slice coordinate
+        # the point on its face's own grid, placed in the atlas of faces (see _face_atlas)
+        face = torch.where(on_c, 4 + int(not entering), torch.where(on_a, (pa > 0).long(), 2 + (pb > 0).long()))
+        x = torch.where(on_a, pb, pa)
+        y = torch.where(on_c, pb, zs)
+        atlas, ox, aw, ah = src.faces
+        g = torch.stack([(x + ox.to(device)[face]) * (2.0 / (aw - 1)) - 1, y * (2.0 / (ah - 1)) - 1], -1)
+        g = g.to(dtype).reshape(1, 1, -1, 2)
+        vals = F.grid_sample(atlas, g, mode="bilinear", padding_mode="border", align_corners=True)[0, :, 0]
+        labels = None
+        if src.labels is not None:
+            labels = F.grid_sample(src.label_faces[0], g, mode="nearest", padding_mode="border",
+                                   align_corners=True)[0, 0, 0]
+        index = None
+        if "position" in src.tf_needs:
+            index = torch.zeros(len(idx), 3, dtype=dtype, device=device)
+            index[:, fac.a], index[:, fac.b], index[:, fac.c] = pa.to(dtype), pb.to(dtype), zs.to(dtype)
+        ends.append(_End(idx, pick(w_).to(dtype), vals, labels, index))
+    steps = _ray_steps(fac, iu, iv)
+    step_world, to_eye = (None, None) if steps is None else (steps[0].expand(shape).to(dtype),
+                                                              steps[1].expand(3, *shape).to(dtype))
+    return _Rays(iu, iv, first_a, last_a, first_b, last_b, step_world, to_eye, s_in, s_out, j0, j1, tuple(ends))

@@ -1,0 +1,179 @@
+"""A shear-warp frame: factorize, composite the planes in the intermediate image, warp; silhouette
+rays."""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+from ...compositing import Alpha, MinIP, MIP, on_background
+from ...plan import plan as make_plan
+from .options import _AXES, _principal, ShearWarpOptions
+from .factorization import _Factor, factorize
+from .rays import _axis_range, _make_rays
+from .slices import _source
+from .skipping import _Tiles
+from .composite import _render_alpha, _render_profile
+
+
+def render(scene, opts: ShearWarpOptions, stats):
+    """One frame: ``image (H, W, 3)``, ``alpha (H, W)``, no depth.
+
+    ``stats.samples``: resampled plane samples (grid_sample outputs, tile padding included) and
+    face samples. ``stats.counters``: ``principal_axis`` ("x", "y", "z"), ``slices`` (along it),
+    ``sample_planes``, ``plane_spacing`` (slices between planes), ``sample_distance`` (along the
+    central ray, smallest-spacing units), ``intermediate_height`` / ``_width``, ``tiles``,
+    ``edge_rays`` (silhouette pixels cast as exact rays), ``face_samples`` (end samples between
+    planes), and per (chunk of planes, tile) pair: ``tile_chunks_sampled``, ``tile_chunks_empty``
+    (nothing non-transparent, or outside the chunk's footprint: not resampled) and
+    ``tile_chunks_terminated`` (all pixels opaque: early ray termination).
+
+    ``stats.extras`` (the method interface returns only images; ``render`` moves it into
+    ``RenderResult.extras``): ``intermediate_image (hi, wi, 3)`` premultiplied colour and
+    ``intermediate_alpha (hi, wi)``, and the factorization: ``principal_axis``, ``front_slice``,
+    ``sample_planes``, ``plane_spacing``, ``shear`` (slice-coordinate shift per slice along the
+    intermediate image's columns and rows; orthographic) or ``slice_scale (n_pos,)`` (perspective),
+    ``slice_maps (n_pos, 4)`` (au, ab, bv, bb: plane j samples column ``au·iu + ab``, row
+    ``bv·iv + bb``), ``base_plane`` (a0, du, b0, dv: pixel (iv, iu) is the ray through slice
+    coordinates (a0 + iu·du, b0 + iv·dv) on the front slice) and ``warp_matrix (3, 3)`` (final
+    pixel (col, row, 1) -> intermediate pixel (iu, iv, 1), up to scale).
+    """
+    vol, op = scene.volume, scene.compositing
+    dtype = vol.data.dtype
+    device = vol.data.device
+    pl = make_plan(scene)
+    if _principal(scene.camera, vol) is None:        # the volume lies behind the camera
+        h, w = scene.camera.height, scene.camera.width
+        alpha = torch.zeros(h, w, dtype=dtype, device=device)
+        stats.counters.update({"slices": 0, "sample_planes": 0})
+        image = on_background(torch.zeros(h, w, 3, dtype=dtype, device=device), alpha, scene.background)
+        return image, alpha, None
+    fac = factorize(scene, opts)
+    for stage, on in (("gradient", pl.gradient), ("hessian", pl.hessian), ("shading", pl.shading)):
+        if on:
+            stats.ran(stage)
+    alpha_op = isinstance(op, Alpha)
+    if alpha_op:
+        kind = "rgba" if opts.classification == "pre" else ("lut" if scene.transfer.is_1d else "fields")
+    else:
+        kind = "lut" if isinstance(op, (MIP, MinIP)) else "value"
+    src = _source(scene, opts, pl, fac, kind, stats, dtype)
+    tiles = _Tiles(fac, opts.tile, device)
+    fac.au, fac.ab, fac.bv, fac.bb, fac.pix_u, fac.pix_v, fac.pix_ok, fac.spacing = (
+        x.to(device) for x in (fac.au, fac.ab, fac.bv, fac.bb, fac.pix_u, fac.pix_v, fac.pix_ok, fac.spacing))
+    if fac.eye is not None:
+        fac.eye = fac.eye.to(device)
+    iu, iv = tiles.coords()
+    rays = _make_rays(fac, src, iu, iv, dtype, device)
+    covered = tiles.to_image((rays.s_out > rays.s_in)[None].to(dtype))[0]        # (hp, wp)
+    hit, edge, edges = _silhouette(fac, opts, src, covered, dtype, device)
+    K = opts.chunk_slices
+    chunks = [(j0, min(j0 + K, fac.n_pos) - 1) for j0 in range(0, fac.n_pos, K)]
+    d_centre = _principal(scene.camera, vol)[1]
+    counters = {"principal_axis": _AXES[fac.c], "slices": fac.n_c, "sample_planes": fac.n_pos,
+                "plane_spacing": fac.dz,
+                "sample_distance": float(torch.linalg.vector_norm(d_centre * fac.spacing) / abs(float(d_centre[fac.c])))
+                * fac.dz / vol.min_spacing,
+                "intermediate_height": fac.hi, "intermediate_width": fac.wi, "tiles": tiles.n,
+                "edge_rays": 0 if edges is None else int(edges.s_in.shape[0]),
+                "face_samples": sum(len(e.ray) for e in rays.ends) +
+                (0 if edges is None else sum(len(e.ray) for e in edges.ends)),
+                "tile_chunks_sampled": 0, "tile_chunks_empty": 0, "tile_chunks_terminated": 0}
+    run = _render_alpha if alpha_op else _render_profile
+    colour, alpha, e_colour, e_alpha, samples = run(scene, opts, pl, fac, src, tiles, rays, edges, chunks,
+                                                    counters, stats, dtype, device)
+    stats.samples = int(samples)
+    stats.counters.update(counters)
+    # the warp: premultiplied colour and opacity, one grid_sample
+    inter = torch.cat([tiles.to_image(colour), tiles.to_image(alpha[None])], 0)
+    final = F.grid_sample(inter[None], fac.warp.to(device=device, dtype=dtype), mode=opts.warp,
+                          padding_mode="zeros", align_corners=True)[0]
+    c_img, a_img = final[:3].clamp_(min=0), final[3].clamp_(0, 1)
+    if edges is not None:     # silhouette pixels: their exact rays
+        c_img[:, edge] = e_colour
+        a_img[edge] = e_alpha
+    a_img = torch.where(hit, a_img, torch.zeros_like(a_img))
+    c_img = torch.where(hit, c_img, torch.zeros_like(c_img))
+    image = on_background(c_img.permute(1, 2, 0), a_img, scene.background)
+    stats.extras = _extras(fac, inter)
+    return image, a_img, None
+
+
+def _shifted(x: torch.Tensor, op, axis: int) -> torch.Tensor:
+    """``op`` (min or max) of ``x (H, W)`` and its neighbours along ``axis``, outside counting 0."""
+    pad = [0, 0, 0, 0]
+    pad[2 * (1 - axis)] = pad[2 * (1 - axis) + 1] = 1
+    p = F.pad(x, pad)
+    n = x.shape[axis]
+    return op(op(p.narrow(axis, 0, n), p.narrow(axis, 1, n)), p.narrow(axis, 2, n))
+
+
+def _silhouette(fac, opts, src, covered, dtype, device):
+    """Which final pixels' rays meet the box (``hit (H, W)``), which of them the warp would blend with
+    uncovered intermediate pixels (``edge (H, W)``: a tap of its stencil with a non-zero weight, 2x2
+    bilinear or 4x4 bicubic, is a ray that misses the box) and those edge pixels as exact rays
+    (``(R, 1, 1)``, or None).
+
+    ``covered (hp, wp)``: 1 where an intermediate ray meets the box. The rays that meet a convex
+    box form a convex set, so a pixel inside a covered stencil hits; only pixels in the band where
+    covered and uncovered stencils meet are tested exactly."""
+    cubic = opts.warp == "bicubic"
+    cov = covered
+    every, some = cov, cov
+    if cubic:   # one more tap on each side
+        every = _shifted(_shifted(cov, torch.minimum, 0), torch.minimum, 1)
+        some = _shifted(_shifted(cov, torch.maximum, 0), torch.maximum, 1)
+    warp = fac.warp.to(device=device, dtype=dtype)
+    both = F.grid_sample(torch.stack([every, some])[None], warp, mode="bilinear", padding_mode="zeros",
+                         align_corners=True)[0]
+    inside = fac.pix_ok & (both[0] >= 1 - 1e-6)
+    band = fac.pix_ok & ~inside & (both[1] > 0)
+    hit = inside.clone()
+    edge = torch.zeros_like(inside)
+    cand = band.nonzero(as_tuple=True)
+    if len(cand[0]) == 0:
+        return hit, edge, None
+    u, v = fac.pix_u[cand], fac.pix_v[cand]
+    lo_a, hi_a = _axis_range(fac, "a", u)[:2]
+    lo_b, hi_b = _axis_range(fac, "b", v)[:2]
+    meets = torch.minimum(hi_a, hi_b).clamp_(max=float(fac.last)) > torch.maximum(lo_a, lo_b).clamp_(min=0.0)
+    # the stencil's taps with non-zero weight: 1 along an axis where the coordinate is whole,
+    # else 2 (bilinear) or 4 (bicubic); any uncovered one makes the pixel an edge pixel
+    offsets = torch.arange(-1, 3, device=device) if cubic else torch.arange(0, 2, device=device)
+    hp, wp = cov.shape
+    blended = torch.zeros_like(meets)
+    whole_u, whole_v = (u - u.round()).abs() < 1e-6, (v - v.round()).abs() < 1e-6
+    u0, v0 = torch.where(whole_u, u.round(), u.floor()), torch.where(whole_v, v.round(), v.floor())
+    for dv in offsets.tolist():
+        for du in offsets.tolist():
+            if (dv, du) != (0, 0):
+                used = (~whole_u | (du == 0)) & (~whole_v | (dv == 0))
+            else:
+                used = torch.ones_like(meets)
+            uu, vv = (u0 + du).long(), (v0 + dv).long()
+            ok = (uu >= 0) & (uu < wp) & (vv >= 0) & (vv < hp)
+            tap = cov[vv.clamp(0, hp - 1), uu.clamp(0, wp - 1)] > 0
+            blended |= used & ~(ok & tap)
+    hit[cand] = meets
+    edge[cand] = meets & blended
+    if not bool(edge.any()):
+        return hit, edge, None
+    iu = fac.pix_u[edge].reshape(-1, 1, 1)
+    iv = fac.pix_v[edge].reshape(-1, 1, 1)
+    return hit, edge, _make_rays(fac, src, iu, iv, dtype, device)
+
+
+def _extras(fac: _Factor, inter: torch.Tensor) -> dict:
+    """The intermediate image and the factorization (see :func:`render`)."""
+    ortho = fac.eye is None
+    last = fac.last
+    shear = None
+    if ortho:   # slice-coordinate shift per slice (the maps are translations)
+        shear = (float(fac.ab[last] - fac.ab[0]) / (fac.n_c - 1), float(fac.bb[last] - fac.bb[0]) / (fac.n_c - 1))
+    return {"intermediate_image": inter[:3, :fac.hi, :fac.wi].permute(1, 2, 0).contiguous(),
+            "intermediate_alpha": inter[3, :fac.hi, :fac.wi].contiguous(),
+            "principal_axis": _AXES[fac.c], "front_slice": fac.front, "sample_planes": fac.n_pos,
+            "plane_spacing": fac.dz, "shear": shear,
+            "slice_scale": None if ortho else (fac.au / fac.du).cpu(),
+            "slice_maps": torch.stack([fac.au, fac.ab, fac.bv, fac.bb], -1).cpu(),
+            "base_plane": {"a0": fac.a0, "du": fac.du, "b0": fac.b0, "dv": fac.dv},
+            "warp_matrix": fac.warp_matrix.clone()}

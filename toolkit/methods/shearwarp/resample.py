@@ -1,0 +1,95 @@
+"""Resampling one chunk of sample planes along the rays: one batched bilinear 2-D ``grid_sample``."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+
+from .options import _FAR
+from .factorization import _Factor
+from .rays import _Rays
+from .slices import _Source
+
+
+def _slab(stack, fac, j0: int, j1: int, rect):
+    """Sample planes ``j0 .. j1`` ``(K, C, rows, cols)`` interpolated linearly between their
+    neighbouring slices, restricted to ``rect = (r0, r1, c0, c1)`` (when they are not cached)."""
+    r0, r1, c0, c1 = rect
+    j = torch.arange(j0, j1 + 1, dtype=torch.float64)
+    z = (j / fac.m if fac.m is not None else j * fac.dz).clamp(max=fac.n_c - 1)
+    k = z.floor().clamp(max=fac.n_c - 2)
+    f = (z - k).to(stack.dtype).to(stack.device)
+    k = k.long().to(stack.device)
+    sub = stack[:, :, r0:r1 + 1, c0:c1 + 1]
+    lo = sub.index_select(0, k)
+    return lo.lerp_(sub.index_select(0, k + 1), f[:, None, None, None])
+
+
+@dataclass
+class _Samples:
+    """One chunk's samples: ``out (K, C, *S)``, nearest ``labels (K, *S)`` and index coordinates
+    ``index (K, *S, 3)`` (None unless the TF needs them), and for per-sample classification the
+    samples that lie on the rays' segments ``valid (K, *S)`` (elsewhere the LUT and pre-classified
+    paths read their transparent sentinel; a general TF may map value 0 to colour)."""
+    out: torch.Tensor
+    labels: torch.Tensor | None
+    index: torch.Tensor | None
+    valid: torch.Tensor | None = None
+
+
+def _resample(src: _Source, fac: _Factor, rays: _Rays, j0: int, j1: int, dtype) -> _Samples:
+    """Resample planes ``j0 .. j1`` along ``rays``. A plane is sampled where its interval lies
+    inside the ray's range in the slice along both slice axes (tested per column and per row, so
+    the test costs nothing per sample), at the ray's position (clamped into the slice against
+    rounding); elsewhere the far sentinel reads 0."""
+    K = j1 - j0 + 1
+    dev = rays.iu.device
+    js = torch.arange(j0, j1 + 1, device=dev)
+    jf = js.to(torch.float64).reshape(K, 1, 1, 1)
+    ji = js.reshape(K, 1, 1, 1)
+    view = (K, 1, 1, 1)
+    pa = fac.au[js].reshape(view) * rays.iu[None] + fac.ab[js].reshape(view)     # (K, B, 1|h, w)
+    pb = fac.bv[js].reshape(view) * rays.iv[None] + fac.bb[js].reshape(view)
+    va = (ji >= rays.first_a[None]) & (ji <= rays.last_a[None])
+    vb = (ji >= rays.first_b[None]) & (ji <= rays.last_b[None])
+    pa = pa.clamp_(0, fac.n_a - 1)
+    pb = pb.clamp_(0, fac.n_b - 1)
+    if src.planes is not None:
+        rect = (0, fac.n_b - 1, 0, fac.n_a - 1)
+    else:  # interpolate only the part of the slices that these rays read
+        sa, sb = pa[va], pb[vb]
+        c0 = min(int(math.floor(float(sa.min()))), fac.n_a - 2) if sa.numel() else 0
+        c1 = max(int(math.ceil(float(sa.max()))), c0 + 1) if sa.numel() else 1
+        r0 = min(int(math.floor(float(sb.min()))), fac.n_b - 2) if sb.numel() else 0
+        r1 = max(int(math.ceil(float(sb.max()))), r0 + 1) if sb.numel() else 1
+        rect = (r0, r1, c0, c1)
+    r0, r1, c0, c1 = rect
+    # normalized for grid_sample over the rect; the far sentinel off the rays' segments
+    ga = pa.sub_(c0).mul_(2.0 / (c1 - c0)).sub_(1.0).to(dtype).masked_fill_(~va, _FAR)
+    gb = pb.sub_(r0).mul_(2.0 / (r1 - r0)).sub_(1.0).to(dtype).masked_fill_(~vb, _FAR)
+    B, h, w = ga.shape[1], max(ga.shape[2], gb.shape[2]), max(ga.shape[3], gb.shape[3])
+    shape = (K, B, h, w)
+    grid = torch.empty(*shape, 2, dtype=dtype, device=dev)
+    grid[..., 0].copy_(ga.expand(shape))
+    grid[..., 1].copy_(gb.expand(shape))
+    # single rays go in one row: grid_sample vectorizes along the output's rows
+    g2 = grid.reshape(K, 1, B, 2) if h == w == 1 else grid.reshape(K, B * h, w, 2)
+    slab = src.planes[j0:j1 + 1] if src.planes is not None else _slab(src.stack, fac, j0, j1, rect)
+    out = F.grid_sample(slab, g2, mode="bilinear", padding_mode="zeros", align_corners=True)
+    out = out.reshape(K, src.channels, B, h, w)
+    labels = index = None
+    if src.labels is not None:
+        z = (js.to(torch.float64) * fac.dz).clamp(max=fac.n_c - 1)
+        ks = torch.round(z).long()                 # nearest slice (as the reference's nearest filter)
+        lab = src.labels.index_select(0, ks)[:, :, r0:r1 + 1, c0:c1 + 1]
+        labels = F.grid_sample(lab, g2, mode="nearest", padding_mode="border",
+                               align_corners=True).reshape(K, B, h, w)
+    if "position" in src.tf_needs:   # back from the normalized coordinates
+        index = torch.zeros(*shape, 3, dtype=dtype, device=dev)
+        index[..., fac.a] = ((ga + 1) * ((c1 - c0) / 2) + c0).expand(shape)
+        index[..., fac.b] = ((gb + 1) * ((r1 - r0) / 2) + r0).expand(shape)
+        index[..., fac.c] = (jf * fac.dz).clamp(max=fac.n_c - 1).to(dtype).expand(shape)
+    valid = (va & vb).expand(shape) if src.kind == "fields" else None
+    return _Samples(out, labels, index, valid)

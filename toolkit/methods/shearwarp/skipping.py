@@ -1,0 +1,133 @@
+"""Empty-space skipping per chunk of planes and tile of the intermediate image (summed-area tables
+of non-transparent cells), and early ray termination per tile."""
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+
+from .factorization import _Factor
+from .slices import _lut_bins, _lut_table
+
+
+def _occupancy(scene, opts, fac, src, chunks, stats):
+    """Summed-area tables ``(n_chunks, n_b, n_a)`` int32 of the chunks' non-transparent cells.
+
+    A cell (the square between four neighbouring samples of a slice; between two slices, the cube
+    of eight) is non-transparent when the TF is non-zero anywhere in its value range (post, via the
+    LUT) or any corner's α > 0 (pre); bilinear and trilinear interpolation never leave that range.
+    A chunk's table ORs the cells of every slice and slice pair that its planes can read."""
+    vol, tf, kind, stack = scene.volume, scene.transfer, src.kind, src.stack
+    key = ("shearwarp", "occupancy", kind, fac.c, tuple(chunks), fac.n_pos, _lut_bins(scene, opts), tf.key,
+           stack.dtype)
+
+    def build():
+        n_c, dev = stack.shape[0], stack.device
+        if kind == "lut":
+            base = _lut_table(scene, opts, torch.float64)
+            opaque = (base[:, 3] < 0).to(torch.int32)
+            prefix = torch.cat([torch.zeros(1, dtype=torch.int32),
+                                torch.cumsum(opaque, 0, dtype=torch.int32)]).to(dev)
+            top = len(prefix) - 2
+
+            def occupied(lo, hi):           # any opaque LUT row in [row(lo), row(hi)]
+                i0 = lo.to(torch.int64).clamp_(0, top)
+                i1 = hi.to(torch.int64).clamp_(0, top)
+                return (prefix[i1 + 1] - prefix[i0]) > 0
+        else:
+            def occupied(lo, hi):
+                return hi > 0
+        # per slice: cell ranges (2-D), and between neighbouring slices (3-D)
+        occ2, occ3 = [], []
+        prev = None
+        for k0 in range(0, n_c, 32):
+            v = stack[k0:k0 + 32, 3:4] if kind == "rgba" else stack[k0:k0 + 32, :1]
+            hi = F.max_pool2d(v, 2, stride=1)[:, 0]
+            lo = -F.max_pool2d(-v, 2, stride=1)[:, 0] if kind == "lut" else hi
+            occ2.append(occupied(lo, hi))
+            if prev is not None:
+                lo = torch.cat([prev[0], lo])
+                hi = torch.cat([prev[1], hi])
+            occ3.append(occupied(torch.minimum(lo[:-1], lo[1:]), torch.maximum(hi[:-1], hi[1:])))
+            prev = (lo[-1:], hi[-1:])
+        occ2 = torch.cat(occ2)
+        occ3 = torch.cat(occ3)
+        sums = []
+        for j0, j1 in chunks:
+            k0 = int(math.floor(j0 * fac.dz + 1e-9))
+            k1 = min(int(math.ceil(j1 * fac.dz - 1e-9)), n_c - 1)
+            occ = occ2[k0:k1 + 1].any(0)
+            if k1 > k0:
+                occ |= occ3[k0:k1].any(0)
+            sat = torch.zeros(occ.shape[0] + 1, occ.shape[1] + 1, dtype=torch.int32, device=dev)
+            sat[1:, 1:] = occ.to(torch.int32).cumsum(0).cumsum(1)
+            sums.append(sat)
+        return torch.stack(sums, 0)
+
+    return stats.cached(vol, key, build)
+
+
+class _Tiles:
+    """The intermediate image in tiles: ``n = nty·ntx`` tiles of ``t × t`` pixels."""
+
+    def __init__(self, fac: _Factor, t: int, device):
+        self.t = t
+        self.ntx, self.nty = fac.wp // t, fac.hp // t
+        self.n = self.ntx * self.nty
+        ids = torch.arange(self.n, device=device)
+        self.tx, self.ty = ids % self.ntx, ids // self.ntx
+
+    def to_image(self, x: torch.Tensor) -> torch.Tensor:
+        """``(C, n, t, t)`` tile layout -> ``(C, Hp, Wp)``."""
+        ch = x.shape[0]
+        return x.reshape(ch, self.nty, self.ntx, self.t, self.t).permute(0, 1, 3, 2, 4).reshape(
+            ch, self.nty * self.t, self.ntx * self.t)
+
+    def from_image(self, x: torch.Tensor) -> torch.Tensor:
+        """``(C, Hp, Wp)`` -> ``(C, n, t, t)``."""
+        ch = x.shape[0]
+        return x.reshape(ch, self.nty, self.t, self.ntx, self.t).permute(0, 1, 3, 2, 4).reshape(
+            ch, self.n, self.t, self.t)
+
+    def coords(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Intermediate pixel coordinates of every tile's columns ``(n, 1, t)`` and rows ``(n, t, 1)``."""
+        ar = torch.arange(self.t, dtype=torch.float64, device=self.tx.device)
+        iu = (self.tx * self.t).to(torch.float64)[:, None] + ar
+        iv = (self.ty * self.t).to(torch.float64)[:, None] + ar
+        return iu[:, None, :], iv[:, :, None]
+
+
+def _tile_ranges(fac: _Factor, tiles: _Tiles, j0, j1, ids=None):
+    """Slice-coordinate ranges ``(a_lo, a_hi, b_lo, b_hi)`` that tiles ``ids`` (all by default)
+    cover on any plane ``j0 .. j1`` (the maps are affine in j: the extremes lie on the end planes).
+    ``j0``, ``j1``: ints -> ranges ``(n,)``; ``(M,)`` tensors (M chunks) -> ``(M, n)``."""
+    t = tiles.t
+    tx, ty = (tiles.tx, tiles.ty) if ids is None else (tiles.tx[ids], tiles.ty[ids])
+    u = torch.stack([tx * t, tx * t + (t - 1)]).to(torch.float64)          # (2, n) first/last column
+    v = torch.stack([ty * t, ty * t + (t - 1)]).to(torch.float64)
+    js = torch.stack([torch.as_tensor(j0), torch.as_tensor(j1)]).to(fac.au.device)  # (2,) or (2, M)
+    a = fac.au[js][..., None, None] * u + fac.ab[js][..., None, None]          # (2, [M,] 2, n)
+    b = fac.bv[js][..., None, None] * v + fac.bb[js][..., None, None]
+    dims = (0, -2)
+    return a.amin(dims), a.amax(dims), b.amin(dims), b.amax(dims)
+
+
+def _chunk_tiles(fac, tiles, chunks, sat):
+    """Per chunk of planes, the tiles to resample ``(n_chunks, n)`` bool: those the chunk's planes
+    project onto and, with ``sat``, that see a non-transparent cell."""
+    tol = 1e-9
+    dev = tiles.tx.device
+    j0 = torch.tensor([c[0] for c in chunks], device=dev)
+    j1 = torch.tensor([c[1] for c in chunks], device=dev)
+    a_lo, a_hi, b_lo, b_hi = _tile_ranges(fac, tiles, j0, j1)                 # (M, n) each
+    inside = (a_hi >= -tol) & (a_lo <= fac.n_a - 1 + tol) & (b_hi >= -tol) & (b_lo <= fac.n_b - 1 + tol)
+    if sat is not None:
+        i0 = a_lo.floor().clamp(0, fac.n_a - 2).long()
+        i1 = a_hi.floor().clamp(0, fac.n_a - 2).long()
+        k0 = b_lo.floor().clamp(0, fac.n_b - 2).long()
+        k1 = b_hi.floor().clamp(0, fac.n_b - 2).long()
+        m = torch.arange(len(chunks), device=sat.device)[:, None]
+        count = sat[m, k1 + 1, i1 + 1] - sat[m, k0, i1 + 1] - sat[m, k1 + 1, i0] + sat[m, k0, i0]
+        inside = inside & (count > 0)
+    return inside

@@ -1,0 +1,172 @@
+"""View-independent slice stacks, cached on the volume: the fields (or LUT coordinates, or pre-
+classified RGBA) as slices along the principal axis, the in-between planes, the face atlas and the
+lookup tables."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from ... import reconstruction as rec
+from ...classify import classify_grid
+from ...transfer import corrected_opacity_from_log, log_transmittance
+
+# cache the oversampled sample planes up to this many elements (1 GiB of float32)
+_PLANES_MAX = 1 << 28
+
+
+def _to_slices(fields: torch.Tensor, c: int, a: int, b: int) -> torch.Tensor:
+    """``(C, D, H, W)`` fields -> slice stack ``(n_c, C, n_b, n_a)`` (index axis i is data dim 2 - i)."""
+    return fields.permute(3 - c, 0, 3 - b, 3 - a).contiguous()
+
+
+def _lut_bins(scene, opts) -> int:
+    """Bins of the lookup table: ``opts.lut_bins``, or 4096 across the TF's domain."""
+    if opts.lut_bins is not None:
+        return opts.lut_bins
+    lo, hi = scene.volume.value_range
+    domain = getattr(scene.transfer, "domain", (lo, hi))
+    width = domain[1] - domain[0]
+    if not (hi > lo and width > 0):
+        return 4096
+    return int(min(max(math.ceil(4096 * (hi - lo) / width), 4096), 65536))
+
+
+def _lut_map(vol, bins: int) -> tuple[float, float]:
+    """``(lo, scale)``: value v -> LUT coordinate ``(v - lo)·scale + 1.5``; truncation gives the
+    nearest of ``bins`` bins over the data range, offset by 1 (index 0 is the transparent sentinel)."""
+    lo, hi = vol.value_range
+    return lo, ((bins - 1) / (hi - lo) if hi > lo else 0.0)
+
+
+@dataclass
+class _Source:
+    """What the planes are resampled from. ``kind``: "lut" (LUT coordinates, see :func:`_lut_map`),
+    "value" (raw values), "rgba" (pre-classified) or "fields" (raw value, then the gradient and
+    Hessian channels the TF or shading needs); ``ch``: channel of "gradient" (3) and "hessian" (6:
+    xx, xy, xz, yy, yz, zz) where present. ``stack (n_c, C, n_b, n_a)``; ``planes (n_pos, C, n_b,
+    n_a)`` (the stack, the stack with in-between planes, or None: interpolated per chunk);
+    ``faces``: the stack on the box's six faces, as an atlas (see :func:`_face_atlas`);
+    ``labels (n_c, 1, n_b, n_a)`` and their ``label_faces`` atlas when the TF reads labels."""
+    kind: str
+    channels: int
+    ch: dict
+    stack: torch.Tensor
+    planes: torch.Tensor | None
+    faces: tuple
+    labels: torch.Tensor | None
+    label_faces: tuple | None
+    tf_needs: frozenset
+
+
+def _face_atlas(stack: torch.Tensor):
+    """The box's six faces of a slice stack ``(n_c, C, n_b, n_a)`` side by side in one 2-D image, so
+    that one ``grid_sample`` reconstructs points on any face: ``(atlas (1, C, H, W), ox (6,), W, H)``.
+    Face ``f`` starts at column ``ox[f]`` (a 1-pixel gap between faces keeps bilinear taps apart):
+    0, 1 the faces a = 0, n_a - 1 (rows: slice, columns: b), 2, 3 the faces b = 0, n_b - 1 (slice,
+    a), 4, 5 the end slices (b, a)."""
+    faces = [stack[:, :, :, 0].permute(1, 0, 2), stack[:, :, :, -1].permute(1, 0, 2),
+             stack[:, :, 0, :].permute(1, 0, 2), stack[:, :, -1, :].permute(1, 0, 2), stack[0], stack[-1]]
+    h = max(f.shape[1] for f in faces)
+    widths = [f.shape[2] for f in faces]
+    ox = torch.tensor([sum(widths[:i]) + i for i in range(6)], dtype=torch.float64)
+    atlas = torch.zeros(1, stack.shape[1], h, sum(widths) + 5, dtype=stack.dtype, device=stack.device)
+    for f, x0 in zip(faces, ox.tolist()):
+        atlas[0, :, :f.shape[1], int(x0):int(x0) + f.shape[2]] = f
+    return atlas, ox, atlas.shape[-1], h
+
+
+def _source(scene, opts, pl, fac, kind: str, stats, dtype) -> _Source:
+    vol, tf = scene.volume, scene.transfer
+    shaded = pl.shading and kind in ("lut", "rgba")
+    with_grad = shaded or (kind == "fields" and pl.gradient)
+    with_hess = kind == "fields" and pl.hessian
+    ch = {}
+    n = 4 if kind == "rgba" else 1
+    if with_grad:
+        ch["gradient"] = n
+        n += 3
+    if with_hess:
+        ch["hessian"] = n
+        n += 6
+    key = ("shearwarp", kind, fac.c, with_grad, with_hess, dtype,
+           _lut_bins(scene, opts) if kind == "lut" else None, tf.key if kind == "rgba" else None)
+
+    def build():
+        parts = []
+        if kind == "lut":
+            lo, sc = _lut_map(vol, _lut_bins(scene, opts))
+            parts.append(vol.data.to(dtype).sub(lo).mul_(sc).add_(1.5)[None])
+        elif kind in ("value", "fields"):
+            parts.append(vol.data.to(dtype)[None])
+        else:
+            parts.append(_classify_grid(vol, tf, dtype))
+        if with_grad:
+            parts.append(stats.cached(vol, ("gradient", "central", vol.data.dtype),
+                                      lambda: rec.grid_gradient(vol)).to(dtype))
+        if with_hess:
+            hs = stats.cached(vol, ("hessian", "central", vol.data.dtype), lambda: rec.grid_hessian(vol))
+            parts.append(torch.stack([hs[0, 0], hs[0, 1], hs[0, 2], hs[1, 1], hs[1, 2], hs[2, 2]]).to(dtype))
+        stack = _to_slices(torch.cat(parts, 0), fac.c, fac.a, fac.b)
+        return stack, _face_atlas(stack)
+
+    stack, faces = stats.cached(vol, key, build)
+    planes = _planes(stack, fac, stats, vol, key)
+    labels = label_faces = None
+    if "labels" in tf.needs and kind == "fields":
+        def build_labels():
+            lab = _to_slices(vol.labels.to(dtype)[None], fac.c, fac.a, fac.b)
+            return lab, _face_atlas(lab)
+        labels, label_faces = stats.cached(vol, ("shearwarp", "labels", fac.c, dtype), build_labels)
+    return _Source(kind, n, ch, stack, planes, faces, labels, label_faces, tf.needs)
+
+
+def _planes(stack, fac, stats, vol, key):
+    """The sample planes ``(n_pos, C, n_b, n_a)``: the stack (one plane per slice), the cached stack
+    with ``m - 1`` interpolated planes between slices, or None (interpolated per chunk: planes
+    between slices, or more than ``_PLANES_MAX`` elements)."""
+    m = fac.m
+    if m == 1:
+        return stack
+    if m is None or stack.numel() * m > _PLANES_MAX:
+        return None
+
+    def planes():
+        out = torch.empty((fac.n_pos,) + tuple(stack.shape[1:]), dtype=stack.dtype, device=stack.device)
+        out[::m] = stack
+        for r in range(1, m):
+            torch.lerp(stack[:-1], stack[1:], r / m, out=out[r::m])
+        return out
+
+    return stats.cached(vol, key + ("planes", m), planes)
+
+
+def _classify_grid(vol, tf, dtype) -> torch.Tensor:
+    """Pre-classification: RGBA at every grid point, ``(4, D, H, W)`` (:func:`toolkit.classify.classify_grid`)."""
+    return classify_grid(vol, tf).movedim(-1, 0).to(dtype).contiguous()
+
+
+def _lut_table(scene, opts, dtype) -> torch.Tensor:
+    """``(bins + 2, 4)`` float64: r, g, b, ln(1 - α) per opacity unit distance at the bin centres;
+    row 0 is the transparent sentinel, the last row repeats the top bin (rounding guard)."""
+    vol, tf = scene.volume, scene.transfer
+
+    def build():
+        lo, sc = _lut_map(vol, bins)
+        j = torch.arange(bins, dtype=torch.float64)
+        values = lo + j / sc if sc > 0 else torch.full_like(j, lo)
+        rgba = tf.classify(values)
+        rows = torch.cat([rgba[:, :3], log_transmittance(rgba[:, 3:])], 1)
+        return torch.cat([torch.zeros(1, 4, dtype=torch.float64), rows, rows[-1:]], 0)
+
+    bins = _lut_bins(scene, opts)
+    return vol.cached(("shearwarp", "lut_table", tf.key, bins), build)
+
+
+def _frame_table(base: torch.Tensor, ratio: float, dtype) -> torch.Tensor:
+    """Per-frame table ``(L, 4)``: opacity-weighted colour α'·(r, g, b) and transmittance 1 - α' for
+    a step of ``ratio`` opacity unit distances (the sentinel row: 0, 0, 0, 1)."""
+    trans = torch.exp(base[:, 3] * ratio)
+    alpha = corrected_opacity_from_log(base[:, 3], ratio)
+    return torch.cat([base[:, :3] * alpha[:, None], trans[:, None]], 1).to(dtype).contiguous()
