@@ -1,0 +1,125 @@
+"""Compositing the sheet buffers front to back (alpha) and the profile reductions (mip, average,
+xray)."""
+from __future__ import annotations
+
+import math
+
+import torch
+
+from ...classify import tf_inputs
+from ...compositing import LOG_T_FLOOR
+from ...shading import normal_dot_eye
+from ...transfer import log_transmittance, TransferFunction1D
+from .voxels import _Voxels
+from .frame import _Frame, _to_image
+from .sheets import _make_sheets
+
+
+class _Compositor:
+    """Front-to-back emission–absorption over runs of classified samples on a window of pixels."""
+
+    def __init__(self, frame: _Frame, window, to_eye, *, gradient: bool = False, curvature: bool = False):
+        r0, r1, c0, c1 = window
+        self.frame, self.to_eye = frame, to_eye
+        self.has_gradient, self.has_curvature = gradient, curvature   # the layout of ``aux``
+        self.tf, self.shading = frame.scene.transfer, frame.scene.shading
+        self.ratio = 1.0 / self.tf.unit_distance(frame.vol)
+        self.origins, self.dirs = (t[r0:r1, c0:c1].to(frame.dtype) for t in frame.rays[:2])
+        self.colour = torch.zeros(3, r1 - r0, c1 - c0, dtype=frame.dtype, device=frame.device)
+        self.log_t = torch.zeros(r1 - r0, c1 - c0, dtype=frame.dtype, device=frame.device)
+
+    def segment(self, value, grad, t0, t1, t_near, t_far):
+        """One constant sample ``value (1, h, w)`` (and ``aux (C, 1, h, w)``) over the ray
+        parameters ``[t0, t1]``, clipped."""
+        lo, hi = torch.maximum(t0, t_near), torch.minimum(t1, t_far)
+        self.run(value, grad, (hi - lo).clamp_min(0)[None], ((lo + hi) / 2)[None])
+
+    def intervals(self, value, grad, t, m: int, t_near, t_far):
+        """Sheets ``value (S, h, w)`` at ray parameters ``t (S, h, w)``: ``m`` samples per interval
+        between consecutive sheets, values interpolated linearly, lengths clipped to the box."""
+        u = (torch.arange(m, dtype=value.dtype, device=value.device) + 0.5) / m          # (m,)
+        lo_u = u - 0.5 / m
+        a, b = value[:-1, None], value[1:, None]                                          # (S-1, 1, h, w)
+        ta, tb = t[:-1, None], t[1:, None]
+        v = torch.lerp(a, b, u[None, :, None, None]).flatten(0, 1)
+        t0 = ta + (tb - ta) * lo_u[None, :, None, None]
+        t1 = t0 + (tb - ta) / m
+        lo = torch.maximum(torch.minimum(t0, t1), t_near)
+        hi = torch.minimum(torch.maximum(t0, t1), t_far)
+        length = (hi - lo).clamp_min(0).flatten(0, 1)
+        g = None
+        if grad is not None:
+            g = torch.lerp(grad[:, :-1, None], grad[:, 1:, None], u[None, None, :, None, None]).flatten(1, 2)
+        self.run(v, g, length, ((lo + hi) / 2).flatten(0, 1))
+
+    def run(self, value, aux, length, t):
+        """Classify, shade and composite samples ``value (S, h, w)`` at ray parameters ``t (S, h, w)``
+        standing for ``length (S, h, w)`` of ray; ``aux (C, S, h, w)``: the gradient (3 channels) and
+        the curvatures (2), those the compositor was made with, or None."""
+        s, h, w = value.shape
+        tf = self.tf
+        grad = aux[:3] if self.has_gradient else None
+        if isinstance(tf, TransferFunction1D):
+            table = tf.lookup(value.reshape(-1))
+            rgb, lt = table[:3], table[3]
+        else:
+            fields = tf_inputs(tf.needs, gradient=grad, camera=self.frame.cam,
+                               curvature=(aux[-2], aux[-1]) if self.has_curvature else None,
+                               position=lambda: self.origins[None] + t[..., None] * self.dirs[None])
+            rgba = tf.classify(value, **fields).reshape(-1, 4)
+            rgb, lt = rgba[:, :3].T, log_transmittance(rgba[:, 3])
+        if self.shading is not None and grad is not None:
+            gv = grad.permute(1, 2, 3, 0).reshape(s, h * w, 3)
+            cos = normal_dot_eye(gv, self.to_eye.reshape(1, h * w, 3)).reshape(-1)
+            rgb = self.shading.shade_cos(rgb.T, cos).T
+        lt = lt.reshape(s, h, w) * (length * self.ratio)              # ln(1 - α') of each sample
+        cum = lt.cumsum(0)
+        before = (self.log_t[None] + cum - lt).clamp_min(LOG_T_FLOOR)
+        weight = torch.exp(before) * -torch.expm1(lt)
+        self.colour += (rgb.reshape(3, s, h, w) * weight).sum(1)   # (an einsum here is 10x slower on big runs)
+        self.log_t = (self.log_t + cum[-1]).clamp_min(LOG_T_FLOOR)
+
+
+def _mip(frame: _Frame, vox: _Voxels, idx):
+    """The maximum of each ray's profile inside the box, the profile being the sheets'
+    reconstructed values at their crossings, linear in between and held before the
+    first and after the last (as :func:`_alpha_post` composites it): the largest crossing value
+    within ``[t_near, t_far]`` or the profile at either end. Pixels no kept voxel reaches hold 0
+    (what culled voxels are worth)."""
+    r0, r1, c0, c1 = frame.window
+    dt = frame.dtype
+    best = torch.full((r1 - r0, c1 - c0), -math.inf, dtype=dt, device=frame.device)
+    if len(idx) and frame.hw:
+        t_near, t_far = (t[r0:r1, c0:c1].to(dt) for t in frame.rays[2:])
+        sheets = _make_sheets(frame, vox, idx)
+        prev = None                                                  # (value, t) of the last sheet
+        for buf, s0, s1 in sheets.chunks(vox.value[:, None], 1):
+            value = buf[0] / sheets.path(s0, s1).to(dt)
+            t = sheets.crossings(s0, s1).to(dt)
+            inside = (t >= t_near) & (t <= t_far)
+            best = torch.maximum(best, torch.where(inside, value, torch.full_like(value, -math.inf)).amax(0))
+            if prev is None:                                         # held before the first sheet
+                best = torch.where(t_near < t[0], torch.maximum(best, value[0]), best)
+            else:
+                value, t = torch.cat([prev[0], value], 0), torch.cat([prev[1], t], 0)
+            best = torch.maximum(best, _profile_at_ends(value, t, t_near, t_far))
+            prev = (value[-1:], t[-1:])
+        if prev is not None:                                         # held after the last sheet
+            best = torch.where(t_far > prev[1][0], torch.maximum(best, prev[0][0]), best)
+    return _to_image(frame, torch.where(torch.isfinite(best), best, torch.zeros_like(best)))
+
+
+def _profile_at_ends(value, t, t_near, t_far):
+    """The largest of the profile's values at ``t_near`` and ``t_far (h, w)`` where consecutive
+    sheets ``value, t (S, h, w)`` bracket them (linear in between); -inf elsewhere."""
+    out = torch.full_like(t_near, -math.inf)
+    if value.shape[0] < 2:
+        return out
+    a, b, ta, tb = value[:-1], value[1:], t[:-1], t[1:]
+    span = tb - ta
+    for end in (t_near, t_far):
+        u = (end[None] - ta) / torch.where(span.abs() > 0, span, torch.ones_like(span))
+        inside = (u >= 0) & (u <= 1) & (span.abs() > 0)
+        v = torch.where(inside, torch.lerp(a, b, u.clamp(0, 1)), torch.full_like(a, -math.inf))
+        out = torch.maximum(out, v.amax(0))
+    return out

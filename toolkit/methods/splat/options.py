@@ -1,0 +1,159 @@
+"""The splatter's knobs (:class:`SplatOptions`), its constants, and the scenes it renders
+(:func:`supports`)."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from ...compositing import Alpha, Average, MIP, XRay
+from ...footprint import DEFAULT_RADIUS, DEFAULT_SIGMA, KERNELS, prefilter
+from ...transfer import TransferFunction1D
+
+
+SHEET_MODES = ("axis_aligned", "image_aligned")
+RASTERIZERS = ("auto", "stamp", "convolve")
+CLASSIFICATIONS = ("post", "pre")
+SUPPORTED_OPERATORS = ("alpha", "mip", "average", "xray")
+_SUPPORTED_TF_FIELDS = frozenset({"value", "gradient_magnitude", "labels", "curvature", "normal_eye", "position"})
+_PRE_ONLY_FIELDS = frozenset({"labels"})   # categorical, not interpolated: classified at the voxels
+SUPERSAMPLE = 2                 # canvas cells per pixel (per axis) of the shared-footprint convolution
+# per-axis variance (px²) the quadratic B-spline splat into those cells adds: 1/4 cell²
+SPLAT_VARIANCE = 0.25 / SUPERSAMPLE ** 2
+# the EWA low-pass: a Gaussian with the pixel box's second moment (1/12 px² per axis), which is what
+# averaging over the pixel (supersampling) does to a footprint below a pixel
+PIXEL_VARIANCE = 1.0 / 12.0
+# perspective voxels nearer the eye than this many kernel depth extents get exact footprints (the
+# local affine approximation errs by about (extent / depth)², 6 % at the limit)
+EXACT_DEPTH = 4.0
+
+
+@dataclass(frozen=True)
+class SplatOptions:
+    """Knobs of the splatter.
+
+    kernel: reconstruction kernel: "gaussian" (truncated), "bspline" (radial cubic B-spline) or
+        "tent" (radial linear); all spherically symmetric, normalized to unit integral in voxel units.
+    radius: kernel support radius in voxel units (None: the kernel's default, 2 for gaussian and
+        bspline, 1.5 for tent).
+    sigma: the Gaussian's standard deviation in voxel units (gaussian only).
+    table_resolution: footprint table samples over the radius (the slice table has twice as many
+        depths); tables are built once per kernel and cached.
+    classification: "post" (splat values and gradients, classify and shade along each ray from
+        the sheets, like the ray caster's default), "pre" (classify and shade every voxel, splat
+        colour and extinction: classic splatting), or None: "post", except "pre" for transfer
+        functions over labels. Post-classified curvature TFs splat the principal curvatures taken
+        at the voxels, like the gradients. mip, average and xray always reduce values.
+    prefilter: where values are splatted (classification="post", mip, average, xray), splat
+        coefficients prefiltered so that the kernel reconstruction interpolates the voxel values
+        (exactly, in the DCT-I basis; cached per volume and kernel) instead of blurring them by the
+        kernel; the pre-classified splat of colour and opacity is never prefiltered.
+    sheet_mode: "axis_aligned" (sheet buffers perpendicular to the major viewing axis) or
+        "image_aligned" (slabs parallel to the image plane, kernels cut into footprint slices).
+    sheet_thickness: sheet thickness in units of the smallest voxel spacing; axis-aligned sheets
+        hold ``round(thickness·min_spacing/spacing_axis) >= 1`` voxel slices. None: one slice for
+        axis-aligned sheets, half a voxel for image-aligned slabs.
+    subsamples: classification="post": samples per interval between consecutive sheets along each
+        ray (values interpolated linearly between the sheets).
+    antialiasing: the EWA low-pass where a footprint is smaller than a pixel: its screen
+        variance raised to at least ``pixel_variance`` along every axis (the footprint convolved
+        with a pixel-sized Gaussian there; larger footprints are left as they are, so magnified
+        views are not blurred), each footprint normalized over the pixels it covers; False samples
+        the footprint at pixel centres as is (aliasing where footprints shrink below a pixel). The
+        convolution path's half-pixel canvas low-passes by its B-spline (1/16 px²) in any case.
+    pixel_variance: the low-pass's variance in pixels² (default 1/12, the pixel box's: a footprint
+        below a pixel is averaged over it as supersampling would; larger values blur).
+    rasterize: "auto" (convolution where the footprint is shared: orthographic cameras, for
+        image-aligned slabs when the Gaussian kernel slices separably; per-voxel stamps elsewhere),
+        "stamp", or "convolve" (orthographic only; image-aligned slabs of non-Gaussian kernels then
+        take the central line's slice fractions for the whole footprint, an approximation).
+    cull: mip / average / xray skip voxels with ``|value| <= cull·max|value|`` (0: exact zeros only).
+        Alpha compositing skips voxels whose classified opacity is zero (pre) or whose whole kernel
+        neighbourhood classifies to zero opacity (post).
+    chunk_entries: voxel-pixel contributions evaluated per batch (memory only, never the image).
+    """
+    kernel: str = "gaussian"
+    radius: float | None = None
+    sigma: float = DEFAULT_SIGMA
+    table_resolution: int = 64
+    classification: str | None = None
+    prefilter: bool = True
+    sheet_mode: str = "axis_aligned"
+    sheet_thickness: float | None = None
+    subsamples: int = 2
+    antialiasing: bool = True
+    pixel_variance: float = PIXEL_VARIANCE
+    rasterize: str = "auto"
+    cull: float = 1e-4
+    chunk_entries: int = 1 << 21
+
+    def __post_init__(self):
+        if self.kernel not in KERNELS:
+            raise ValueError(f"kernel must be one of {', '.join(KERNELS)}; got {self.kernel!r}")
+        if self.radius is not None and not (math.isfinite(float(self.radius)) and 0.5 <= float(self.radius) <= 16):
+            raise ValueError(f"radius must lie in [0.5, 16] voxels or be None, got {self.radius}")
+        if not (math.isfinite(float(self.sigma)) and float(self.sigma) > 0):
+            raise ValueError(f"sigma must be a positive number of voxels, got {self.sigma}")
+        if self.kernel == "gaussian" and float(self.sigma) > self.support:
+            raise ValueError(f"sigma ({self.sigma}) must not exceed the radius ({self.support})")
+        if isinstance(self.table_resolution, bool) or int(self.table_resolution) != self.table_resolution \
+                or not (4 <= int(self.table_resolution) <= 4096):
+            raise ValueError(f"table_resolution must be an integer in [4, 4096], got {self.table_resolution}")
+        if self.classification is not None and self.classification not in CLASSIFICATIONS:
+            raise ValueError(f"classification must be one of {', '.join(CLASSIFICATIONS)}; "
+                             f"got {self.classification!r}")
+        if self.sheet_mode not in SHEET_MODES:
+            raise ValueError(f"sheet_mode must be one of {', '.join(SHEET_MODES)}; got {self.sheet_mode!r}")
+        if self.sheet_thickness is not None and not (math.isfinite(float(self.sheet_thickness))
+                                                     and float(self.sheet_thickness) > 0):
+            raise ValueError(f"sheet_thickness must be a positive number of voxels or None, "
+                             f"got {self.sheet_thickness}")
+        if isinstance(self.subsamples, bool) or int(self.subsamples) != self.subsamples \
+                or not (1 <= int(self.subsamples) <= 64):
+            raise ValueError(f"subsamples must be an integer in [1, 64], got {self.subsamples}")
+        if not isinstance(self.prefilter, bool):
+            raise ValueError(f"prefilter must be True or False, got {self.prefilter!r}")
+        if not isinstance(self.antialiasing, bool):
+            raise ValueError(f"antialiasing must be True or False, got {self.antialiasing!r}")
+        if not (math.isfinite(float(self.pixel_variance)) and float(self.pixel_variance) >= 0):
+            raise ValueError(f"pixel_variance must be a non-negative number of pixels², got {self.pixel_variance}")
+        if self.rasterize not in RASTERIZERS:
+            raise ValueError(f"rasterize must be one of {', '.join(RASTERIZERS)}; got {self.rasterize!r}")
+        if not (math.isfinite(float(self.cull)) and 0 <= float(self.cull) < 1):
+            raise ValueError(f"cull must lie in [0, 1), got {self.cull}")
+        if int(self.chunk_entries) < 1024:
+            raise ValueError(f"chunk_entries must be at least 1024, got {self.chunk_entries}")
+
+    @property
+    def support(self) -> float:
+        """The kernel's support radius in voxel units (``radius`` or the kernel's default)."""
+        return float(self.radius) if self.radius is not None else DEFAULT_RADIUS[self.kernel]
+
+
+def classification(scene, options: SplatOptions) -> str:
+    """The classification a scene gets: the option, or for None "post" ("pre" for transfer
+    functions over labels, which are classified at the voxels)."""
+    if options.classification is not None:
+        return options.classification
+    return "pre" if _PRE_ONLY_FIELDS & scene.transfer.needs else "post"
+
+
+def supports(scene, options: SplatOptions) -> None:
+    op, tf = scene.compositing, scene.transfer
+    if not isinstance(op, (Alpha, MIP, Average, XRay)):
+        raise ValueError(f"splat supports {', '.join(SUPPORTED_OPERATORS)} compositing, not {op.name!r} "
+                         f"(a footprint cannot locate a first hit or a minimum; use method='raycast')")
+    if op.kind == "profile" and not isinstance(tf, TransferFunction1D):
+        raise ValueError(f"{op.name} compositing maps the profile through a 1-D value TF; "
+                         f"{type(tf).__name__} is supported with alpha compositing only")
+    extra = set(tf.needs) - _SUPPORTED_TF_FIELDS
+    if extra:
+        raise ValueError(f"splat classifies from {', '.join(sorted(_SUPPORTED_TF_FIELDS))}; "
+                         f"this transfer function needs {', '.join(sorted(extra))}")
+    if isinstance(op, Alpha) and classification(scene, options) == "post" and _PRE_ONLY_FIELDS & tf.needs:
+        raise ValueError("classification='post' reconstructs values and gradients along the rays; a "
+                         f"transfer function over {', '.join(sorted(_PRE_ONLY_FIELDS & tf.needs))} needs "
+                         "classification='pre' (labels cannot be interpolated)")
+    if options.rasterize == "convolve":
+        if not scene.camera.orthographic:
+            raise ValueError("rasterize='convolve' needs one shared footprint: an orthographic camera "
+                             "(perspective footprints differ per voxel; use 'stamp' or 'auto')")

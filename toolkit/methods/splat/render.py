@@ -1,0 +1,199 @@
+"""A splatting frame: voxels, footprints, sheets, compositing, the image."""
+from __future__ import annotations
+
+import torch
+
+from ... import reconstruction as rec
+from ...classify import grid_inputs
+from ...compositing import Alpha, Average, classify_profile, MIP, on_background, XRay
+from ...footprint import prefilter
+from ...plan import plan as make_plan
+from ...shading import normal_dot_eye
+from .options import classification, SplatOptions
+from .axes import major_axis
+from .voxels import _coefficients, _post_voxels, _pre_voxels, _profile_voxels, _table, _Voxels, ghost_layers
+from .ewa import project_footprints, project_slice_footprints
+from .frame import _Frame, _to_image
+from .raster import _splat
+from .sheets import _make_sheets
+from .composite import _Compositor, _mip
+
+
+def _prefilter_dims(scene, opts: SplatOptions) -> tuple[int, ...]:
+    """Data dims the prefilter deconvolves: within the slices of axis-aligned sheets (what they
+    reconstruct is the 2-D footprint of a slice) for sheet-based value splatting, else all three."""
+    if opts.sheet_mode == "axis_aligned" and isinstance(scene.compositing, (Alpha, MIP)):
+        axis, _ = major_axis(scene.camera, scene.volume)
+        return tuple(d for d in range(3) if d != 2 - axis)
+    return (0, 1, 2)
+
+
+def render(scene, opts: SplatOptions, stats):
+    vol, cam, op, tf = scene.volume, scene.camera, scene.compositing, scene.transfer
+    dtype, device = vol.data.dtype, vol.data.device
+    pl = make_plan(scene)
+    table = _table(opts, stats)
+    stats.ran("footprint")
+    pre = isinstance(op, Alpha) and classification(scene, opts) == "pre"
+    accumulate = pre or isinstance(op, (Average, XRay))      # kernels cut to the box along the rays
+    kernel = (opts.kernel, opts.support, opts.sigma if opts.kernel == "gaussian" else None)
+    dims = _prefilter_dims(scene, opts)
+    pads = ghost_layers(scene, opts, accumulate)
+    radius = opts.support
+    if pre and "normal_eye" in tf.needs:   # a view-dependent TF: classified in every frame
+        vox = _pre_voxels(vol, tf, dtype, radius, pads, cam)
+    elif pre:
+        vox = stats.cached(vol, ("splat_voxels", "pre", tf.key, radius, pads, dtype),
+                           lambda: _pre_voxels(vol, tf, dtype, radius, pads))
+    elif isinstance(op, Alpha):
+        key = ("splat_voxels", "post", tf.key, opts.prefilter and dims, kernel, pads, dtype)
+        vox = stats.cached(vol, key, lambda: _post_voxels(vol, tf, radius, dtype,
+                                                          _coefficients(vol, opts, table, dims, stats), pads))
+    else:
+        key = ("splat_voxels", "profile", float(opts.cull), opts.prefilter and dims, kernel, pads, dtype)
+        vox = stats.cached(vol, key, lambda: _profile_voxels(vol, float(opts.cull), dtype,
+                                                             _coefficients(vol, opts, table, dims, stats),
+                                                             radius, pads))
+    if pl.gradient and vox.gradient is None and isinstance(op, Alpha):
+        # the voxels' gradients, kept with the cached voxel set (built once per volume and TF);
+        # a ghost carries its image's gradient with the mirrored components negated
+        def voxel_gradients():
+            grad = rec.grid_gradient(vol)
+            if not pre and opts.prefilter:   # splatted like the values: prefiltered to interpolate
+                grad = torch.stack([prefilter(g, table, dims) for g in grad], 0)
+            return (grad.reshape(3, -1)[:, vox.src].T * vox.sign).to(dtype).contiguous()
+        vox.gradient = stats.timed(True, voxel_gradients)
+    if not pre and isinstance(op, Alpha) and "curvature" in tf.needs and vox.curvature is None:
+        # κ1, κ2 at the voxels, splatted like the values (a ghost's mirror image has the same)
+        def voxel_curvatures():
+            k = torch.stack(grid_inputs(vol, tf)["curvature"], 0).to(vol.data.dtype)
+            if opts.prefilter:
+                k = torch.stack([prefilter(c, table, dims) for c in k], 0)
+            return k.reshape(2, -1)[:, vox.src].T.to(dtype).contiguous()
+        vox.curvature = stats.timed(True, voxel_curvatures)
+    if pl.gradient:
+        stats.ran("gradient")
+    if pl.hessian:
+        stats.ran("hessian")
+    if pl.shading:
+        stats.ran("shading")
+
+    slices = opts.sheet_mode == "axis_aligned" and (isinstance(op, MIP) or (isinstance(op, Alpha) and not pre))
+    if slices:   # sheets of values reconstruct each slice where the rays cross it
+        axis, _ = major_axis(cam, vol)
+        geom = project_slice_footprints(cam, vol.spacing, vox.world, axis)
+    else:
+        geom = project_footprints(cam, vol.spacing, vox.world)
+    frame = _Frame(scene, opts, table, vox, geom, dtype, device)
+    frame.slice_axis = axis if slices else None
+    idx = frame.ahead.nonzero()[:, 0]
+    frame.set_window(idx)
+
+    if isinstance(op, Alpha):
+        colour, alpha = (_alpha_pre if pre else _alpha_post)(frame, vox, idx)
+    elif isinstance(op, MIP):
+        value = _mip(frame, vox, idx)
+        colour, alpha = classify_profile(value.reshape(-1), frame.box_length().reshape(-1) > 0, tf)
+    else:
+        integral = _accumulate(frame, idx, vox.value[:, None])[0].reshape(-1)
+        if isinstance(op, XRay):
+            alpha = -torch.expm1(-op.scale * integral.clamp_min(0))
+            colour = alpha[:, None].expand(-1, 3)
+        else:
+            length = frame.box_length().reshape(-1).to(dtype)
+            hit = length > 0
+            value = integral / torch.where(hit, length, torch.ones_like(length))
+            colour, alpha = classify_profile(value, hit, tf)
+    colour = colour.reshape(-1, 3).to(dtype)
+    alpha = alpha.reshape(-1).to(dtype)
+    image = on_background(colour, alpha, scene.background)
+
+    stats.samples = int(idx.numel())
+    ghosts = ((vox.ijk[idx] < 0) | (vox.ijk[idx] >= torch.tensor(vol.shape, device=device))).any(1)
+    stats.counters.update({"voxels_splatted": int(idx.numel()), "ghost_voxels": int(ghosts.sum()),
+                           "exact_voxels": int(frame.near[idx].sum()),
+                           "clipped_voxels": int((~frame.whole[idx]).sum()) if accumulate else 0,
+                           "sheets": int(frame.n_sheets), "footprint_entries": int(frame.entries),
+                           "slice_entries": int(frame.pairs), "convolved_sheets": int(frame.convolutions)})
+    return image.reshape(cam.height, cam.width, 3), alpha.reshape(cam.height, cam.width), None
+
+
+def _accumulate(frame: _Frame, idx, vals):
+    """Order-independent accumulation of the line integrals ``Σ vals·∫k ds`` over voxels ``idx``,
+    every kernel cut to the box -> ``(C, H, W)``."""
+    local = torch.zeros(len(idx), dtype=torch.int64, device=frame.device)
+    buf = _splat(frame, idx, local, 1, vals[idx], False, clip=True)
+    return _to_image(frame, buf[:, 0]) * frame.hits()
+
+
+def _alpha_pre(frame: _Frame, vox: _Voxels, idx):
+    """Pre-classified sheets: extinction and premultiplied colour add up within a sheet (kernels cut
+    to the box), sheets composite front to back. Returns colour ``(H·W, 3)`` and opacity ``(H·W,)``."""
+    scene, dt, dev = frame.scene, frame.dtype, frame.device
+    rgb = vox.rgb
+    if scene.shading is not None:
+        if frame.cam.orthographic:
+            to_eye = -torch.tensor(frame.cam.forward, dtype=dt, device=dev)[None]
+        else:
+            d = torch.tensor(frame.cam.eye, dtype=torch.float64, device=dev) - vox.world
+            to_eye = (d / torch.linalg.vector_norm(d, dim=-1, keepdim=True).clamp_min(1e-300)).to(dt)
+        rgb = scene.shading.shade_cos(rgb, normal_dot_eye(vox.gradient, to_eye))
+    tau = -vox.log_t / scene.transfer.unit_distance(frame.vol)          # extinction per world unit
+    vals = torch.cat([tau[:, None], tau[:, None] * rgb], 1)
+    r0, r1, c0, c1 = frame.window
+    colour = torch.zeros(3, r1 - r0, c1 - c0, dtype=dt, device=dev)
+    depth = torch.zeros(r1 - r0, c1 - c0, dtype=dt, device=dev)
+    if len(idx) and frame.hw:
+        for buf, s0, s1 in _make_sheets(frame, vox, idx).chunks(vals, 4, clip=True):
+            e = buf[0]                                                # (n, h, w) sheet optical depths
+            cum = e.cumsum(0)
+            trans = torch.exp(-(depth[None] + cum - e))               # transmittance before each sheet
+            small = e < 1e-6
+            factor = torch.where(small, 1 - e / 2, -torch.expm1(-e) / torch.where(small, torch.ones_like(e), e))
+            colour += (buf[1:4] * (trans * factor)).sum(1)
+            depth += cum[-1]
+    hits = frame.hits()
+    colour, depth = _to_image(frame, colour) * hits, _to_image(frame, depth) * hits
+    return colour.permute(1, 2, 0).reshape(-1, 3), -torch.expm1(-depth).reshape(-1)
+
+
+def _alpha_post(frame: _Frame, vox: _Voxels, idx):
+    """Post-classified sheets: every sheet holds its reconstructed value (and gradient, curvatures)
+    where each ray crosses it; along each ray the values are interpolated linearly between consecutive
+    sheets, classified at ``subsamples`` points per interval, shaded, opacity-corrected for the
+    length of the ray each point stands for (clipped to the box) and composited front to back."""
+    scene, dt, dev = frame.scene, frame.dtype, frame.device
+    pl = make_plan(scene)
+    # channels: the value, then (per the plan / TF) the gradient and the curvatures
+    vals = torch.cat([vox.value[:, None]] + ([vox.gradient] if pl.gradient else []) +
+                     ([vox.curvature] if vox.curvature is not None else []), 1)
+    chans = vals.shape[1]
+    if len(idx) == 0 or frame.hw == 0:
+        return torch.zeros(frame.h * frame.w, 3, dtype=dt, device=dev), torch.zeros(frame.h * frame.w, dtype=dt,
+                                                                                     device=dev)
+    r0, r1, c0, c1 = frame.window
+    t_near, t_far = (t[r0:r1, c0:c1].to(dt) for t in frame.rays[2:])
+    to_eye = -frame.rays[1][r0:r1, c0:c1].to(dt) if pl.shading else None
+    comp = _Compositor(frame, frame.window, to_eye, gradient=pl.gradient, curvature=vox.curvature is not None)
+    m = int(frame.opts.subsamples)
+    prev = None                                                       # (value, aux, t) of the last sheet
+    sheets = _make_sheets(frame, vox, idx)
+    for buf, s0, s1 in sheets.chunks(vals, chans):
+        inv = (1.0 / sheets.path(s0, s1)).to(dt)
+        value = buf[0] * inv
+        grad = buf[1:] * inv[None] if chans > 1 else None             # the other channels
+        t = sheets.crossings(s0, s1).to(dt)
+        if prev is None:                                              # the ray before the first sheet
+            comp.segment(value[:1], None if grad is None else grad[:, :1], t_near, t[0].clamp_min(t_near),
+                         t_near, t_far)
+        else:
+            value = torch.cat([prev[0], value], 0)
+            t = torch.cat([prev[2], t], 0)
+            grad = None if grad is None else torch.cat([prev[1], grad], 1)
+        if value.shape[0] > 1:
+            comp.intervals(value, grad, t, m, t_near, t_far)
+        prev = (value[-1:], None if grad is None else grad[:, -1:], t[-1:])
+    if prev is not None:                                              # the ray after the last sheet
+        comp.segment(prev[0], prev[1], prev[2][0].clamp_max(t_far), t_far, t_near, t_far)
+    colour, log_t = _to_image(frame, comp.colour), _to_image(frame, comp.log_t)
+    return colour.permute(1, 2, 0).reshape(-1, 3), -torch.expm1(log_t).reshape(-1)

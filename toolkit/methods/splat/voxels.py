@@ -1,0 +1,194 @@
+"""The voxels that splat, cached on the volume: pre- or post-classified, with ghost layers mirrored
+at the faces, and the footprint table."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+
+from ...classify import classify_grid
+from ...footprint import footprint_table, FootprintTable, prefilter, table_is_cached
+from ...transfer import log_transmittance, TransferFunction1D
+from .options import SplatOptions
+from .axes import _slices_per_sheet, major_axis
+
+
+def _table(opts: SplatOptions, stats) -> FootprintTable:
+    args = (opts.kernel, opts.support, opts.sigma, int(opts.table_resolution))
+    return stats.timed(not table_is_cached(*args), lambda: footprint_table(*args)[0])
+
+
+@dataclass
+class _Voxels:
+    """The voxels a frame may splat, ``N`` of them: grid voxels and mirrored ghosts beyond the faces.
+
+    ``ijk (N, 3)`` int64 lattice indices ``(i, j, k)`` = ``(z, y, x)``, outside ``[0, n)`` for ghosts;
+    ``src (N,)`` int64 flat index (into ``data.reshape(-1)``) of the grid voxel whose value a voxel
+    carries: itself, or a ghost's mirror image; ``sign (N, 3)`` ±1 per world axis (x, y, z): how the
+    mirror flips a derivative; ``world (N, 3)`` float64 positions; ``inside (N,)`` bool: the kernel lies
+    wholly inside the box; ``value (N,)``; pre-classified: ``rgb (N, 3)`` and ``log_t (N,)`` =
+    ``ln(1 - α)`` per opacity unit distance; ``gradient (N, 3)`` where the plan needs it;
+    ``curvature (N, 2)`` (κ1, κ2 at the voxels) for post-classified curvature TFs.
+    """
+    ijk: torch.Tensor
+    src: torch.Tensor
+    sign: torch.Tensor
+    world: torch.Tensor
+    inside: torch.Tensor
+    value: torch.Tensor
+    rgb: torch.Tensor | None = None
+    log_t: torch.Tensor | None = None
+    gradient: torch.Tensor | None = None
+    curvature: torch.Tensor | None = None
+
+    def __len__(self) -> int:
+        return self.src.numel()
+
+
+def mirror_index(n: int, pad: int, device=None) -> tuple[torch.Tensor, torch.Tensor]:
+    """The whole-sample mirrored extension of an axis of ``n`` samples by ``pad`` samples each side
+    (``… x2 x1 | x0 x1 … x(n-1) | x(n-2) …``, the boundary condition the prefilter assumes): the
+    source index ``(n + 2·pad,)`` of every extended position and the sign ±1 a derivative takes."""
+    src = torch.arange(-pad, n + pad, device=device)
+    sign = torch.ones_like(src)
+    if n == 1:
+        return torch.zeros_like(src), sign
+    while True:   # reflect across the faces until inside (more than once only for tiny volumes)
+        low, high = src < 0, src > n - 1
+        if not bool((low | high).any()):
+            return src, sign
+        src = torch.where(low, -src, torch.where(high, 2 * (n - 1) - src, src))
+        sign = torch.where(low | high, -sign, sign)
+
+
+def _make_voxels(volume, keep: torch.Tensor, dtype, radius: float, pads=(0, 0, 0),
+                 values: torch.Tensor | None = None) -> _Voxels:
+    """The voxels ``keep (D, H, W)`` selects, with ``pads = (z, y, x)`` layers of ghosts beyond each
+    face; a ghost is kept where its mirror image is and carries its value (``values`` or the data)."""
+    dev = keep.device
+    d, h, w = volume.shape
+    (sz, gz), (sy, gy), (sx, gx) = (mirror_index(n, p, dev) for n, p in zip(volume.shape, pads))
+    padded = keep.index_select(0, sz).index_select(1, sy).index_select(2, sx)
+    flat = padded.reshape(-1).nonzero()[:, 0]
+    hp, wp = padded.shape[1:]
+    ip, jp, kp = flat // (hp * wp), (flat // wp) % hp, flat % wp
+    src = sz[ip] * (h * w) + sy[jp] * w + sx[kp]
+    ijk = torch.stack([ip - pads[0], jp - pads[1], kp - pads[2]], 1)
+    sign = torch.stack([gx[kp], gy[jp], gz[ip]], 1)
+    sp = torch.tensor(volume.spacing, dtype=torch.float64, device=dev)
+    org = torch.tensor(volume.origin, dtype=torch.float64, device=dev)
+    world = org + ijk.flip(1).to(torch.float64) * sp
+    n = torch.tensor(volume.shape, dtype=torch.float64, device=dev)
+    inside = ((ijk >= radius) & (ijk <= n - 1 - radius)).all(1)
+    value = (volume.data if values is None else values).reshape(-1)[src].to(dtype)
+    return _Voxels(ijk, src, sign, world, inside, value)
+
+
+def _pre_voxels(volume, tf, dtype, radius: float, pads, camera=None) -> _Voxels:
+    """Pre-classified voxels with non-zero opacity, and their ghosts (which take their mirror
+    image's classification); ``camera`` for view-dependent TFs."""
+    rgba = classify_grid(volume, tf, camera=camera)                                    # (D, H, W, 4)
+    vox = _make_voxels(volume, rgba[..., 3] > 0, dtype, radius, pads)
+    flat_rgba = rgba.reshape(-1, 4)[vox.src]
+    vox.rgb = flat_rgba[:, :3].to(dtype).contiguous()
+    vox.log_t = log_transmittance(flat_rgba[:, 3]).to(dtype)
+    return vox
+
+
+def _neighbourhood_range(data: torch.Tensor, reach: int):
+    """Min and max of ``data (D, H, W)`` over the ``(2·reach + 1)³`` box around every voxel."""
+    x = data[None, None]
+    hi, lo = x, -x
+    for k in ((2 * reach + 1, 1, 1), (1, 2 * reach + 1, 1), (1, 1, 2 * reach + 1)):
+        pad = tuple(s // 2 for s in k)
+        hi = F.max_pool3d(hi, k, stride=1, padding=pad)
+        lo = F.max_pool3d(lo, k, stride=1, padding=pad)
+    return -lo[0, 0], hi[0, 0]
+
+
+def _post_voxels(volume, tf, radius: float, dtype, coeffs: torch.Tensor, pads) -> _Voxels:
+    """Voxels that can change a visible reconstructed value: their coefficient is non-zero and the
+    coefficients within twice the kernel radius (everything reconstructed wherever their kernel
+    reaches) span a range — widened to 0, which is what dropping voxels pulls towards — where the
+    transfer function has non-zero opacity. What is culled only ever lands on points that classify
+    to zero opacity (up to the kernel's partition-of-unity ripple). A ghost's neighbourhood mirrors
+    its image's, so ghosts follow their images."""
+    reach = int(math.ceil(2 * radius))
+    lo, hi = _neighbourhood_range(coeffs, reach)
+    lo, hi = lo.clamp_max(0), hi.clamp_min(0)
+    visible = _visible_in_range(tf, lo, hi)
+    zero = torch.zeros((), dtype=coeffs.dtype, device=coeffs.device)
+    zero_visible = bool(_visible_in_range(tf, zero, zero))
+    keep = visible & ((coeffs != 0) | zero_visible)
+    return _make_voxels(volume, keep, dtype, radius, pads, coeffs)
+
+
+def _visible_in_range(tf, lo: torch.Tensor, hi: torch.Tensor) -> torch.Tensor:
+    """Whether the transfer function has non-zero opacity somewhere in ``[lo, hi]`` (same shape).
+
+    A piecewise-linear 1-D TF is positive exactly on the segments next to its positive nodes (and
+    beyond its ends if those are positive), so the test is a few interval overlaps; other TFs answer
+    through their ``max_opacity_in_range``."""
+    if not isinstance(tf, TransferFunction1D):
+        out = tf.max_opacity_in_range(lo.reshape(-1).to(torch.float64), hi.reshape(-1).to(torch.float64))
+        return out.reshape(lo.shape) > 0
+    pts = tf.points.tolist()
+    xs, alphas = [p[0] for p in pts], [p[4] for p in pts]
+    segments = []
+    if alphas[0] > 0:
+        segments.append((-math.inf, xs[0]))
+    if alphas[-1] > 0:
+        segments.append((xs[-1], math.inf))
+    for i in range(len(xs) - 1):            # the TF's nodes, not voxels
+        if alphas[i] > 0 or alphas[i + 1] > 0:
+            segments.append((xs[i], xs[i + 1]))
+    for i, a in enumerate(alphas):
+        if a > 0:
+            segments.append((xs[i], xs[i]))
+    out = torch.zeros(lo.shape, dtype=torch.bool, device=lo.device)
+    for s_lo, s_hi in segments:
+        out |= (lo <= s_hi) & (hi >= s_lo)
+    return out
+
+
+def _profile_voxels(volume, cull: float, dtype, coeffs: torch.Tensor, radius: float, pads) -> _Voxels:
+    """Voxels whose coefficient is not negligible (``|c| > cull·max|c|``), and their ghosts."""
+    mag = coeffs.abs()
+    top = float(mag.max())
+    keep = mag > cull * top if top > 0 else torch.zeros_like(mag, dtype=torch.bool)
+    return _make_voxels(volume, keep, dtype, radius, pads, coeffs)
+
+
+
+def _coefficients(volume, opts: SplatOptions, table: FootprintTable, dims, stats) -> torch.Tensor:
+    """The values splatted: the data, or its prefiltered coefficients over ``dims`` (cached)."""
+    if not opts.prefilter:
+        return volume.data
+    key = ("splat_prefilter", table.kernel, table.radius, table.sigma, tuple(dims), volume.data.dtype)
+    return stats.cached(volume, key, lambda: prefilter(volume.data, table, tuple(dims)))
+
+
+def ghost_layers(scene, opts: SplatOptions, accumulate: bool) -> tuple[int, int, int]:
+    """Ghost layers ``(z, y, x)`` mirrored beyond each face of the box.
+
+    Accumulating operators cut kernels to the box, so only ghosts whose kernels reach into it count:
+    ``⌈R⌉ - 1`` layers. Sheets of values are read where rays cross them, which can lie outside the
+    box by up to the lateral shift of a ray between two sheets (at most one sheet thickness per
+    in-plane index axis, the sheet axis being the major one) — the ghosts cover that plus the kernel
+    radius; axis-aligned sheets need them in the slice plane only.
+    """
+    radius = opts.support
+    if accumulate:
+        g = max(int(math.ceil(radius)) - 1, 0)
+        return (g, g, g)
+    vol = scene.volume
+    if opts.sheet_mode == "axis_aligned":
+        axis, _ = major_axis(scene.camera, vol)
+        per = _slices_per_sheet(opts, vol, axis)
+        g = int(math.ceil(radius + per))
+        return tuple(0 if d == 2 - axis else g for d in range(3))
+    thickness = 0.5 if opts.sheet_thickness is None else float(opts.sheet_thickness)
+    g = int(math.ceil(radius + thickness))
+    return (g, g, g)
