@@ -198,3 +198,33 @@ def test_pre_classification_of_a_curvature_tf_works_in_the_ray_caster_and_matche
     pre = toolkit.render(scene, method="raycast", classification="pre")
     assert pre.alpha.max() > 0.05
     assert toolkit.metrics.ssim(pre.image, post.image) > 0.8
+
+
+# -- shear-warp: slice resampling against 3-D reconstruction -----------------------------------------------
+@pytest.mark.parametrize("oversampling", [1, 3])
+def test_shear_warp_slice_resampling_equals_trilinear_reconstruction(oversampling):
+    """A sample plane (a slice, or a plane interpolated between two) read by the bilinear 2-D
+    ``grid_sample`` shear-warp uses equals ``reconstruction.sample`` (trilinear) at that point."""
+    import torch.nn.functional as F
+    from toolkit.methods.shearwarp import ShearWarpOptions, factorize
+    from toolkit.methods.shearwarp.resample import _slab
+    from toolkit.methods.shearwarp.slices import _to_slices
+
+    scene = toolkit.scenes.load("marschner_lobb", size=13, width=24, azimuth=20, elevation=35)
+    vol = toolkit.Volume(scene.volume.data, spacing=(1.0, 0.7, 1.3), origin=(0.5, -1.0, 2.0))
+    scene = scene.replace(volume=vol, camera=toolkit.Camera.orbit(vol, 20, 35, width=24, height=24))
+    fac = factorize(scene, ShearWarpOptions(slice_oversampling=oversampling))
+    stack = _to_slices(vol.data.to(torch.float64)[None], fac.c, fac.a, fac.b)   # (n_c, 1, n_b, n_a)
+    planes = _slab(stack, fac, 0, fac.n_pos - 1, (0, fac.n_b - 1, 0, fac.n_a - 1))
+    gen = torch.Generator().manual_seed(9)
+    j = torch.randint(0, fac.n_pos, (200,), generator=gen)
+    col = torch.rand(200, dtype=torch.float64, generator=gen) * (fac.n_a - 1)
+    row = torch.rand(200, dtype=torch.float64, generator=gen) * (fac.n_b - 1)
+    grid = torch.stack([col / (fac.n_a - 1) * 2 - 1, row / (fac.n_b - 1) * 2 - 1], -1)     # (200, 2)
+    got = F.grid_sample(planes[j], grid[:, None, None, :], mode="bilinear", align_corners=True)[:, 0, 0, 0]
+    z = (j.to(torch.float64) / fac.m if fac.m is not None else j * fac.dz).clamp(max=fac.n_c - 1)
+    index = torch.zeros(200, 3, dtype=torch.float64)
+    index[:, fac.a], index[:, fac.b], index[:, fac.c] = col, row, z
+    world = torch.tensor(vol.origin, dtype=torch.float64) + index * torch.tensor(vol.spacing, dtype=torch.float64)
+    exact = rec.sample(vol, world.to(vol.data.dtype), filter="trilinear").to(torch.float64)
+    assert (got - exact).abs().max() <= 1e-5
