@@ -1,9 +1,9 @@
 """The explorer's engine, free of any web framework: what the page shows, built from its settings.
 
 ``Explorer`` turns the page's settings (a plain dict, see :data:`DEFAULTS`) into a
-:class:`~toolkit.Scene` through the public API only, renders the chosen methods on a worker
-thread and the reference on another, and hands every update to ``publish(changes)`` as a dict of
-page-state keys. The web layer (``app.py``) only forwards settings in and updates out.
+:class:`~toolkit.Scene` through the public API only (the pieces come from ``settings.py``),
+renders the chosen methods on worker threads (one per panel) and the reference on another, and
+hands every update to ``publish(changes)`` as a dict of page-state keys. The web layer (``app.py``) only forwards settings in and updates out.
 
 Responsiveness:
 
