@@ -49,12 +49,13 @@ from .derivatives import (central_differences, central_gradient_source, curvatur
                           gradient, grid_gradient, grid_hessian, hessian, principal_curvatures, sample)
 from .fast import FETCH_FILTERS, BSplineSampler, FetchSampler
 from .kernels import (BSPLINE_DEGREE, BSPLINE_FAMILY, CUBIC, FILTERS, GRADIENTS, PREFILTERED, boundary_of,
-                      check_filter, is_prefiltered)
-from .prefilters import bspline_coefficients, prefilter, source_for
+                      check_filter, halo_of, is_prefiltered)
+from .prefilters import bspline_coefficients, coefficient_volume, prefilter, source_for
 from .sampling import GridSampler, SlabSampler, make_sampler, sample_index
 
-__all__ = ["FILTERS", "GRADIENTS", "PREFILTERED", "BSPLINE_FAMILY", "BSPLINE_DEGREE", "CUBIC", "check_filter",
-           "is_prefiltered", "boundary_of", "prefilter", "bspline_coefficients", "source_for", "sample_index", "GridSampler",
-           "SlabSampler", "BSplineSampler", "FetchSampler", "FETCH_FILTERS", "make_sampler", "central_differences", "grid_gradient",
-           "grid_hessian", "central_gradient_source", "sample", "gradient", "hessian",
-           "curvatures_from_derivatives", "principal_curvatures"]
+__all__ = ["FILTERS", "GRADIENTS", "PREFILTERED", "BSPLINE_FAMILY", "BSPLINE_DEGREE", "CUBIC", "FETCH_FILTERS",
+           "check_filter", "is_prefiltered", "boundary_of", "halo_of", "prefilter", "bspline_coefficients",
+           "source_for", "coefficient_volume", "sample_index", "GridSampler", "SlabSampler", "FetchSampler",
+           "BSplineSampler", "make_sampler", "central_differences", "grid_gradient", "grid_hessian",
+           "central_gradient_source", "sample", "gradient", "hessian", "curvatures_from_derivatives",
+           "principal_curvatures"]

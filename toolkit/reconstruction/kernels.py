@@ -97,6 +97,13 @@ def taps_of(kind: str) -> tuple[int, int]:
     return -1, 4
 
 
+def halo_of(kind: str) -> int:
+    """Cells a filter's taps reach beyond the sample's own cell: 0 (nearest, trilinear), 1 (the
+    cubics), 2 (the quintic). Min/max structures widen each block by it."""
+    check_filter(kind)
+    return 0 if kind in ("nearest", "trilinear") else -taps_of(kind)[0]
+
+
 def weights(t: torch.Tensor, kind: str, order: int) -> torch.Tensor:
     """Weights of the taps for fractional offsets ``t (N,)`` -> ``(N, taps)``, the ``order``-th
     derivative of the kernel (0, 1 or 2). Cubic taps sit at floor-1 .. floor+2, quintic at

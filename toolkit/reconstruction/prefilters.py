@@ -139,6 +139,22 @@ def bspline_coefficients(volume, kind: str = "interp") -> torch.Tensor:
     return volume.cached(("bspline_coefficients", kind), lambda: prefilter(volume.data, kind))
 
 
+def coefficient_volume(volume, filter: str):
+    """The volume whose samples bound what ``filter`` reconstructs, for min/max structures (the
+    skipping pyramid, PARC's blocks): ``volume`` itself for the filters over samples; for the
+    prefiltered B-splines a :class:`~toolkit.volume.Volume` of the cached coefficients (same
+    geometry, cached on ``volume``), since their reconstruction is a convex combination of the
+    coefficients within :func:`~.kernels.halo_of` cells, not of the samples (it overshoots them)."""
+    from .kernels import check_filter
+    check_filter(filter)
+    if filter not in PREFILTERED:
+        return volume
+    from ..volume import Volume
+    kind = PREFILTERED[filter]
+    return volume.cached(("bspline_coefficients", kind, "volume"), lambda: Volume(
+        bspline_coefficients(volume, kind), spacing=volume.spacing, origin=volume.origin))
+
+
 def source_for(volume, filter: str) -> torch.Tensor:
     """The ``(D, H, W)`` tensor a method stacks (and samples with ``filter``): the raw data for the
     filters over samples, the cached coefficients for the prefiltered B-splines (sample it with
