@@ -275,3 +275,30 @@ def test_prefiltered_filters_refuse_raw_data():
         rec.source_for(toolkit.Volume(data), "lanczos")
     with pytest.raises(ValueError, match="BSplineSampler"):
         rec.BSplineSampler(data, filter="catmull_rom")
+
+
+# -- what bounds a prefiltered spline (for min/max structures) -------------------------------------------
+def test_coefficient_volume_bounds_the_prefiltered_spline_where_the_samples_do_not():
+    vol = toolkit.scenes.load("marschner_lobb", size=16).volume
+    torch.manual_seed(3)
+    lo, hi = (torch.as_tensor(b, dtype=torch.float64) for b in vol.bounds)
+    pts = (lo + (hi - lo) * torch.rand(20000, 3, dtype=torch.float64)).to(torch.float32)
+    assert rec.coefficient_volume(vol, "trilinear") is vol
+    for filt in rec.PREFILTERED:
+        cvol = rec.coefficient_volume(vol, filt)
+        assert cvol is rec.coefficient_volume(vol, filt)                       # cached
+        assert cvol.spacing == vol.spacing and cvol.origin == vol.origin
+        assert torch.equal(cvol.data, rec.bspline_coefficients(vol, filt))
+        v = rec.sample(vol, pts, filter=filt)
+        # the spline is a convex combination of coefficients (all B-spline weights >= 0) ...
+        assert float(v.min()) >= float(cvol.data.min()) - 1e-5 and float(v.max()) <= float(cvol.data.max()) + 1e-5
+    # ... but the interpolating one overshoots the samples' range
+    v = rec.sample(vol, pts, filter="cubic_bspline_interp")
+    assert float(v.max()) > float(vol.data.max()) + 1e-3 or float(v.min()) < float(vol.data.min()) - 1e-3
+
+
+def test_halo_is_the_taps_reach_beyond_the_cell():
+    assert [rec.halo_of(f) for f in ("nearest", "trilinear", "cubic_bspline", "catmull_rom", "cubic_bspline_interp",
+                                     "cubic_bspline_quasi", "quintic_bspline_interp")] == [0, 0, 1, 1, 1, 1, 2]
+    with pytest.raises(ValueError, match="filter must be one of"):
+        rec.halo_of("lanczos")
