@@ -34,7 +34,7 @@ QUICK_MAX_WIDTH = 48
 # side; image sheets enlarge their cells (nearest neighbour) to at least MIN_CELL_PX.
 DPI = 110
 MIN_FIGURE_PX = 720
-MIN_CELL_PX = 160
+MIN_CELL_PX = 200
 # U+2212 for negative tick labels (DejaVu Sans has it); the ASCII hyphen fallback is easy to lose
 matplotlib.rcParams["axes.unicode_minus"] = True
 
