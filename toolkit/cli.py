@@ -277,7 +277,16 @@ def _cmd_render(args) -> int:
     toolkit.methods.get(args.method)  # an unknown method fails before the scene is built
     camera = dict(azimuth=args.azimuth, elevation=args.elevation, fov=args.fov)
     scene = _scene_from_args(args, width=args.width, camera=camera, compositing=args.compositing)
-    res = toolkit.render(scene, args.method, **_parse_options(args.option))
+    options = _parse_options(args.option)
+    if args.method == "reference":  # the oracle takes long: say so once the arguments are known good
+        from .render import make_options
+
+        spec = toolkit.methods.get(args.method)
+        spec.supports(scene, make_options(spec, options))
+        print(f"dvr render: {scene.name} {'x'.join(map(str, scene.volume.dims))} -> {scene.camera.width}x"
+              f"{scene.camera.height} with the float64 reference (slow: minutes for large images)...",
+              file=sys.stderr, flush=True)
+    res = toolkit.render(scene, args.method, **options)
     save_png(res.image, target)
     print(f"{scene.name} / {args.method}: {res.stats.seconds:.3f} s, {res.stats.samples} samples, "
           f"stages {res.stats.stages or '-'} -> {target}")
