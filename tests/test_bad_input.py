@@ -297,3 +297,17 @@ def test_bench_and_compare_receive_the_users_volume(capfd, monkeypatch, files, t
     assert kw["out"] == str(tmp_path / "c") and kw["width"] == 16
     one_line_error(capfd, "bench", "--volume", files / "nope.nii", "--out", tmp_path / "b", word="--volume")
     one_line_error(capfd, "bench", "--tf", "viridis", "--out", tmp_path / "b", word="--tf")
+
+
+def test_nifti_header_claiming_huge_dims_is_refused(tmp_path):
+    nib = pytest.importorskip("nibabel")
+    import struct
+
+    import numpy as np
+
+    nib.save(nib.Nifti1Image(np.zeros((2, 2, 2), np.float32), np.eye(4)), str(tmp_path / "big.nii"))
+    raw = bytearray((tmp_path / "big.nii").read_bytes())
+    struct.pack_into("<8h", raw, 40, 3, 30000, 30000, 30000, 1, 1, 1, 1)  # dim[0..7]
+    (tmp_path / "big.nii").write_bytes(bytes(raw))
+    with pytest.raises(ValueError, match="big.nii.*max_voxels"):
+        tio.load(tmp_path / "big.nii")
