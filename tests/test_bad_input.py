@@ -262,6 +262,7 @@ def test_explore_without_its_extra(capfd, monkeypatch):
     import sys
 
     monkeypatch.setitem(sys.modules, "toolkit.explore", None)  # import fails with ImportError
+    monkeypatch.delattr(toolkit, "explore", raising=False)
     line = one_line_error(capfd, "explore", "--no-browser", word="explore")
     assert 'pip install -e ".[explore]"' in line
 
@@ -274,6 +275,7 @@ def test_explore_arguments_reach_serve(capfd, monkeypatch):
     fake = types.ModuleType("toolkit.explore")
     fake.serve = lambda **kw: seen.update(kw)
     monkeypatch.setitem(sys.modules, "toolkit.explore", fake)
+    monkeypatch.setattr(toolkit, "explore", fake, raising=False)  # an earlier import bound the real one
     rc, _, err = dvr(capfd, "explore", "--scene", "sphere", "--tf", "viridis", "--port", 9000, "--no-browser")
     assert rc == 0, err
     assert seen == {"scene": "sphere", "volume": None, "tf": "viridis", "port": 9000, "open_browser": False}

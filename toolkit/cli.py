@@ -164,8 +164,10 @@ def main(argv=None) -> int:
     except ValueError as exc:
         print(f"dvr: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("dvr: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as exc:
+        # the bench says where its finished rows are; a bare Ctrl-C has no text
+        detail = " ".join(str(exc).split())
+        print(f"dvr: {detail}" if detail else "dvr: interrupted", file=sys.stderr)
         return 130
 
 
@@ -354,11 +356,12 @@ def _cmd_explore(args) -> int:
         raise ValueError(f"--port must lie in 0..65535, got {args.port}")
     try:
         import toolkit.explore as explore
+        # the web framework is imported inside serve(): a missing extra shows up there
+        explore.serve(scene=args.scene, volume=args.volume, tf=args.tf, port=args.port,
+                      open_browser=not args.no_browser)
     except ImportError:
         print('dvr: error: dvr explore needs the explore extra: pip install -e ".[explore]"', file=sys.stderr)
         return 2
-    explore.serve(scene=args.scene, volume=args.volume, tf=args.tf, port=args.port,
-                  open_browser=not args.no_browser)
     return 0
 
 
