@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+import operator
 
 
 def as_triple(value, name: str) -> tuple[float, float, float]:
@@ -57,24 +58,99 @@ def as_unit_float(value, name: str) -> float:
 
 def one_of(value, choices, name: str):
     """``value`` if it is one of ``choices``, else a ValueError naming ``name`` and the choices."""
-    if value not in choices:
+    try:
+        known = any(value == c and type(value) is type(c) for c in choices)
+    except Exception:  # a value that cannot be compared (an array) is not a choice
+        known = False
+    if not known:
         raise ValueError(f"{name} must be one of {', '.join(str(c) for c in choices)}; got {value!r}")
     return value
 
 
 def opacity_threshold(value, name: str = "early_termination"):
     """An accumulated-opacity threshold in (0, 1], or None (off)."""
-    if value is not None and not (0 < float(value) <= 1):
-        raise ValueError(f"{name} must lie in (0, 1] or be None, got {value}")
-    return value
+    return number(value, name, lo=0.0, hi=1.0, open_lo=True, allow_none=True)
 
 
 def step_voxels(value, name: str = "step") -> float:
     """A sample distance in units of the smallest voxel spacing: a positive finite number."""
+    if isinstance(value, (bool, str)):
+        raise ValueError(f"{name} must be a positive number of voxels, got {value!r}")
     try:
         step = float(value)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise ValueError(f"{name} must be a positive number of voxels, got {value!r}") from None
     if not (step > 0 and math.isfinite(step)):
         raise ValueError(f"{name} must be a positive number of voxels, got {value}")
     return step
+
+
+#: the default work budget of a method's ``max_samples`` option: the samples (ray samples, resampled
+#: plane pixels, splatted sheet cells) a frame may take; estimated before any work starts
+DEFAULT_MAX_SAMPLES = 1 << 32
+#: one ray (one plane loop, one voxel's slab pieces) may take at most ``max_samples // RAY_SHARE``:
+#: the work along a ray is sequential, so a single endless ray would hang a frame of few pixels
+RAY_SHARE = 4096
+#: the largest budget an option may set (int64 counters stay exact below it)
+MAX_BUDGET = 1 << 62
+
+
+def integer(value, name: str, *, lo: int = 1, hi: int | None = None, allow_none: bool = False):
+    """An integer in ``[lo, hi]`` (an integral float is read as one; bools and strings are not
+    numbers here), or None where ``allow_none``; else a ValueError naming ``name``."""
+    if value is None and allow_none:
+        return None
+    what = f"an integer in [{lo}, {hi}]" if hi is not None else f"an integer >= {lo}"
+    what += " or None" if allow_none else ""
+    if isinstance(value, (bool, str)):
+        raise ValueError(f"{name} must be {what}, got {value!r}")
+    try:
+        iv = operator.index(value)
+    except TypeError:
+        if not (isinstance(value, float) and math.isfinite(value) and value == int(value)):
+            raise ValueError(f"{name} must be {what}, got {value!r}") from None
+        iv = int(value)
+    if iv < lo or (hi is not None and iv > hi):
+        raise ValueError(f"{name} must be {what}, got {iv}")
+    return iv
+
+
+def number(value, name: str, *, lo: float | None = None, hi: float | None = None, open_lo: bool = False,
+           allow_none: bool = False):
+    """A finite real number in ``[lo, hi]`` (``(lo, hi]`` with ``open_lo``), or None where
+    ``allow_none``; bools and strings are refused. Else a ValueError naming ``name``."""
+    if value is None and allow_none:
+        return None
+    rng = f"{'(' if open_lo else '['}{'-inf' if lo is None else f'{lo:g}'}, {'inf' if hi is None else f'{hi:g}'}]"
+    what = f"a finite number in {rng}" + (" or None" if allow_none else "")
+    if isinstance(value, (bool, str)):
+        raise ValueError(f"{name} must be {what}, got {value!r}")
+    try:
+        v = float(value)
+    except (TypeError, ValueError, OverflowError):
+        raise ValueError(f"{name} must be {what}, got {value!r}") from None
+    if not math.isfinite(v) or (lo is not None and (v <= lo if open_lo else v < lo)) or (hi is not None and v > hi):
+        raise ValueError(f"{name} must be {what}, got {value!r}")
+    return v
+
+
+def boolean(value, name: str) -> bool:
+    """``value`` if it is True or False (not 0, 1 or a string), else a ValueError naming ``name``."""
+    if not isinstance(value, bool):
+        raise ValueError(f"{name} must be True or False, got {value!r}")
+    return value
+
+
+def budget(value, name: str = "max_samples") -> int:
+    """A work budget: a positive integer up to :data:`MAX_BUDGET`."""
+    return integer(value, name, lo=1, hi=MAX_BUDGET)
+
+
+def within_budget(estimate: float, limit: int, *, what: str, method: str, knobs: str,
+                  name: str = "max_samples") -> None:
+    """Refuse a frame whose estimated work ``estimate`` exceeds ``limit`` (the method's
+    ``max_samples``) before it starts: a ValueError with the estimate, the knobs that lower it and
+    the option that raises the limit. NaN and inf estimates are refused too."""
+    if not float(estimate) <= float(limit):
+        raise ValueError(f"{method}: this frame needs about {float(estimate):.3g} {what}, beyond "
+                         f"{name}={int(limit):,} (the work budget); {knobs}, or raise {name}")

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import torch
 
-from .._validate import step_voxels
+from .._validate import RAY_SHARE, step_voxels, within_budget
 from ..camera import ray_box
 
 
@@ -80,6 +80,7 @@ def cast_rays(camera, volume, step_world: float, dtype=torch.float64, device=Non
     hit = t0 <= t1
     pixel = hit.nonzero()[:, 0]
     t0, t1 = t0[pixel], t1[pixel]
+    check_resolution(t0, t1, step_world, volume.min_spacing)
     k_first = torch.floor(t0 / step_world + 0.5)
     k_last = torch.floor(t1 / step_world + 0.5)
     count = (k_last - k_first + 1).clamp_min(1).to(torch.int64)
@@ -90,3 +91,32 @@ def cast_rays(camera, volume, step_world: float, dtype=torch.float64, device=Non
 def check_step(step) -> float:
     """A step in units of the smallest voxel spacing (:func:`toolkit._validate.step_voxels`)."""
     return step_voxels(step)
+
+
+#: lattice indices ``t / Δ`` stay exact integers in float64 below this (and fit int64 counts)
+_MAX_LATTICE_INDEX = float(1 << 52)
+
+
+def check_resolution(t_near: torch.Tensor, t_far: torch.Tensor, step_world: float, min_spacing: float) -> None:
+    """Refuse a step the rays cannot resolve: lattice positions ``t / Δ`` beyond 2^52 (the step is
+    below float64 resolution of the ray parameter, or the sample count overflows), which would
+    give garbage counts or no samples at all. ``t_near``, ``t_far`` ``(N,)``: the rays' segments."""
+    if len(t_near) == 0:
+        return
+    reach = max(float(t_near.abs().max()), float(t_far.abs().max()))
+    if not reach / step_world < _MAX_LATTICE_INDEX:
+        raise ValueError(f"step={step_world / min_spacing:.3g} voxels is below the float64 resolution of the "
+                         f"ray parameter (rays reach t = {reach:.3g}, the sample index {reach / step_world:.3g} "
+                         f"overflows): use a larger step")
+
+
+def check_ray_work(rays: RaySet, max_samples: int, method: str) -> None:
+    """The work budget of a ray-marching frame, from the lattice before any sample is taken: all
+    rays' samples at most ``max_samples``, one ray's at most ``max_samples // RAY_SHARE``."""
+    if len(rays) == 0:
+        return
+    knobs = "raise step, lower the image size"
+    within_budget(float(rays.count.sum()), max_samples, what="ray samples", method=method, knobs=knobs)
+    within_budget(float(rays.count.max()), max_samples // RAY_SHARE,
+                  what=f"samples along one ray (a ray may take max_samples // {RAY_SHARE})", method=method,
+                  knobs=knobs + " or make the spacing less anisotropic")

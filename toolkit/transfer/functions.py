@@ -115,6 +115,19 @@ class TransferFunction1D(TransferFunction):
     def domain(self) -> tuple[float, float]:
         return float(self.points[0, 0]), float(self.points[-1, 0])
 
+    @property
+    def table_domain(self) -> tuple[float, float]:
+        """The value range the lookup tables span (:class:`ValueTable`, :meth:`lut`, the
+        pre-integration table): :attr:`domain`, widened where it collapses (one point, or ends
+        float arithmetic cannot tell apart: ``lo + 1.0 == lo`` near 1e20) to a width well above the
+        float32 resolution of its ends, so table scale factors stay finite and nonzero. Over a
+        collapsed domain the TF is constant (or a step no table resolves), so nothing is lost."""
+        lo, hi = self.domain
+        width = max(abs(lo), abs(hi)) * 2.0 ** -16
+        if not hi - lo > width:
+            hi = lo + max(width, 1.0)
+        return lo, hi
+
     def classify(self, value: torch.Tensor, **fields) -> torch.Tensor:
         pts = self.points.to(dtype=value.dtype if value.is_floating_point() else torch.float64,
                              device=value.device)
@@ -126,9 +139,7 @@ class TransferFunction1D(TransferFunction):
         rows, so any row coordinate in [-1, 1] reads the same values)."""
         key = (dtype, device, float(log_scale))
         if key not in self._luts:
-            lo, hi = self.domain
-            if hi <= lo:
-                hi = lo + 1.0
+            lo, hi = self.table_domain
             # built in float64 on the target device (classify moves the nodes there)
             xs = torch.linspace(lo, hi, self.lut_size, dtype=torch.float64, device=device)
             rgba = self.classify(xs)

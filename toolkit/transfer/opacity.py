@@ -45,8 +45,7 @@ class ValueTable:
     """
 
     def __init__(self, tf, log_scale: float, dtype, device, bins: int = 65536):
-        lo, hi = tf.domain
-        hi = hi if hi > lo else lo + 1.0
+        lo, hi = tf.table_domain      # never collapsed: (bins - 1) / (hi - lo) stays finite
         xs = torch.linspace(lo, hi, bins, dtype=torch.float64, device=device)
         rgba = tf.classify(xs)
         self.table = torch.cat([rgba[:, :3].T, log_scale * log_transmittance(rgba[:, 3])[None]], 0) \

@@ -22,9 +22,7 @@ def preintegration_table(tf: TransferFunction1D, length: float, unit: float, *, 
     the segment's mean colour ``C/α`` (RGB, the TF colour where α = 0) and ``ln(1 - α)/length``
     (so a partial segment of length L gets ``exp(L·that)`` transmittance), on ``device``.
     """
-    lo, hi = tf.domain
-    if hi <= lo:
-        hi = lo + 1.0
+    lo, hi = tf.table_domain
     xs = torch.linspace(lo, hi, size, dtype=torch.float64, device=device)
     front, back = xs[None, :], xs[:, None]                          # [b, f]
     u = (torch.arange(substeps, dtype=torch.float64, device=device) + 0.5) / substeps

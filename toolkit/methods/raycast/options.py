@@ -5,7 +5,7 @@ from dataclasses import dataclass
 
 from ... import reconstruction as rec
 from ...compositing import Alpha
-from ..._validate import one_of, opacity_threshold
+from ..._validate import DEFAULT_MAX_SAMPLES, budget, integer, one_of, opacity_threshold
 from ...transfer import TransferFunction1D
 from .._rays import check_step
 
@@ -41,6 +41,10 @@ class RaycastOptions:
     workers: chunks rendered concurrently, each on one thread (None: ``torch.get_num_threads()``).
         Whole chunks in parallel scale better than splitting each small tensor op over the
         threads; every chunk is computed the same way whatever the count, so the image is too.
+    max_samples: the work budget: a frame whose rays would take more samples than this (counted
+        from the rays' lattice before any work starts, skipping and early termination not
+        discounted), or a ray more than ``max_samples // 4096``, is refused with the estimate in a
+        ValueError (default 2^32, minutes of work; raise it for larger frames).
     """
     step: float = 0.5
     filter: str = "trilinear"
@@ -53,6 +57,7 @@ class RaycastOptions:
     chunk_rays: int = 8192
     chunk_samples: int = 48
     workers: int | None = None
+    max_samples: int = DEFAULT_MAX_SAMPLES
 
     def __post_init__(self):
         check_step(self.step)
@@ -61,13 +66,13 @@ class RaycastOptions:
         one_of(self.classification, CLASSIFICATIONS, "classification")
         one_of(self.order, ORDERS, "order")
         opacity_threshold(self.early_termination)
-        if self.skipping not in SKIPPING:
-            raise ValueError(f"skipping must be one of None, 'octree', 'distance'; got {self.skipping!r}")
-        if self.workers is not None and int(self.workers) < 1:
-            raise ValueError(f"workers must be a positive integer or None, got {self.workers}")
-        for name in ("chunk_rays", "chunk_samples", "block"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"{name} must be a positive integer")
+        one_of(self.skipping, SKIPPING, "skipping")
+        integer(self.workers, "workers", hi=1024, allow_none=True)
+        # upper bounds: beyond them a working set (a chunk, a block) stops being a chunk
+        integer(self.chunk_rays, "chunk_rays", hi=1 << 24)
+        integer(self.chunk_samples, "chunk_samples", hi=1 << 16)
+        integer(self.block, "block", hi=1 << 10)
+        budget(self.max_samples)
 
 
 def supports(scene, options: RaycastOptions) -> None:

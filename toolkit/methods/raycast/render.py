@@ -7,7 +7,7 @@ import torch
 
 from ...compositing import FirstHit, on_background
 from ...plan import plan as make_plan
-from .._rays import RaySet, cast_rays
+from .._rays import RaySet, cast_rays, check_ray_work
 from .frame import Frame
 from .march import march_chunk
 from .options import RaycastOptions
@@ -23,6 +23,7 @@ def render_rays(scene, opts: RaycastOptions, stats, rays: RaySet):
     """Ray cast the given rays (hybrid methods pass rays already clipped by an object-order pass)."""
     vol, cam, op = scene.volume, scene.camera, scene.compositing
     dtype, device = vol.data.dtype, vol.data.device
+    check_ray_work(rays, opts.max_samples, stats.method or "raycast")   # before any table or sampler
     frame = Frame.build(scene, opts, make_plan(scene), stats, rays)
     n_pix = cam.height * cam.width
     colour = torch.zeros(n_pix, 3, dtype=dtype, device=device)

@@ -14,8 +14,8 @@ def classify_run(frame, f, idx, length):
     tf, opts = frame.scene.transfer, frame.opts
     if frame.preintegration is not None:
         v = f["value"]
-        lo, hi = tf.domain
-        k = 2.0 / ((hi - lo) if hi > lo else 1.0)
+        lo, hi = tf.table_domain     # the pre-integration table's (never collapsed)
+        k = 2.0 / (hi - lo)
         front, back = v[:, :-1], v[:, 1:]
         grid = torch.stack([(front - lo) * k - 1, (back - lo) * k - 1], -1).reshape(1, 1, -1, 2)
         out = torch.nn.functional.grid_sample(frame.preintegration, grid, mode="bilinear", padding_mode="border",
