@@ -14,9 +14,11 @@ from dataclasses import dataclass
 import torch
 
 from .. import acceleration
+from .. import reconstruction as rec
 from . import MethodSpec, register
 from ._rays import cast_rays
 from .raycast import RaycastOptions, render_rays, supports as raycast_supports
+from .raycast.sources import bounding_scene
 
 
 @dataclass(frozen=True)
@@ -31,6 +33,10 @@ def supports(scene, options: ParcOptions) -> None:
     if scene.compositing.name not in ("alpha", "first_hit"):
         raise ValueError(f"parc bounds rays by non-empty blocks: alpha and first_hit compositing only, "
                          f"not {scene.compositing.name}")
+    if options.classification in ("pre", "pre_weighted") and rec.is_prefiltered(options.filter):
+        # the prefiltered RGBA rings into empty blocks (see raycast's skipping)
+        raise ValueError(f"parc with classification={options.classification!r} supports the filters over "
+                         f"samples only (not {options.filter!r}); use classification='post'")
 
 
 def depth_bounds(scene, block: int, halo: int, chunk: int = 512) -> tuple[torch.Tensor, torch.Tensor, int]:
@@ -87,11 +93,13 @@ def render(scene, opts: ParcOptions, stats):
     vol = scene.volume
     step = opts.step * vol.min_spacing
     stats.ran("skipping")
-    halo = acceleration.filter_halo(opts.filter)
+    # blocks bound what the filter interpolates: the samples, or the prefiltered coefficients
+    halo = rec.halo_of(opts.filter)
+    bounds = bounding_scene(scene, opts.filter)
     key = acceleration.occupancy_key(scene.transfer, scene.compositing, opts.block, halo)
-    stats.timed_build(vol, key, lambda: acceleration.occupancy(vol, scene.transfer, scene.compositing,
-                                                               opts.block, halo))
-    near, far, blocks = depth_bounds(scene, opts.block, halo)
+    stats.timed_build(bounds.volume, key, lambda: acceleration.occupancy(bounds.volume, scene.transfer,
+                                                                         scene.compositing, opts.block, halo))
+    near, far, blocks = depth_bounds(bounds, opts.block, halo)
     rays = cast_rays(scene.camera, vol, step, dtype=torch.float64, device=vol.data.device)
     n_box = len(rays)
     nb, fb = near[rays.pixel], far[rays.pixel]
@@ -111,9 +119,11 @@ def render(scene, opts: ParcOptions, stats):
 
 register(MethodSpec("parc", ParcOptions, render, supports, "hybrid",
                     "PARC: projected non-empty blocks bound the rays in near/far depth buffers",
-    sweeps={"step": (1.0, 0.25, 0.125), "filter": ("nearest", "cubic_bspline"),
+    sweeps={"step": (1.0, 0.25, 0.125), "filter": ("nearest", "cubic_bspline", "cubic_bspline_interp",
+                                                   "quintic_bspline_interp"),
             "classification": ("post", "pre", "pre_weighted"), "early_termination": (0.99,),
             "skipping": ("octree", "distance"), "block": (2, 8)},
-    combos=({"step": 0.25, "early_termination": 0.99, "skipping": "distance"},),
+    combos=({"step": 0.25, "early_termination": 0.99, "skipping": "distance"},
+            {"step": 0.25, "filter": "cubic_bspline_interp", "gradient": "filter", "early_termination": 0.99}),
     quick_sweeps={"step": (1.0, 0.25), "skipping": ("distance",)},
 ))

@@ -16,7 +16,8 @@ from ... import reconstruction as rec
 from ...transfer import TransferFunction1D, ValueTable
 from .._rays import RaySet
 from .options import RaycastOptions
-from .sources import field_sampler, gradient_sampler, make_skipper, preintegration, shades_visible_only
+from .sources import derivative_sampler, field_sampler, gradient_sampler, make_skipper, preintegration, \
+    shades_visible_only
 
 
 @dataclass(frozen=True, eq=False)
@@ -35,6 +36,8 @@ class Frame:
     value_table: the post-classification table of a 1-D TF or None; visible_only: gradients are
     sampled at visible samples only (see :func:`shades_visible_only`), through gradient_sampler
     (central differences) or the filter's derivative (None); skipper: ``.leap(...)`` or None.
+    derivative_sampler: the value-only fetch sampler of the cubic filters (their kernel gradients
+    and, for the prefiltered filters, Hessians), or None.
     """
     scene: object
     opts: RaycastOptions
@@ -64,6 +67,7 @@ class Frame:
     visible_only: bool
     gradient_sampler: object
     skipper: object
+    derivative_sampler: object = None
 
     @classmethod
     def build(cls, scene, opts: RaycastOptions, plan, stats, rays: RaySet) -> "Frame":
@@ -110,7 +114,10 @@ class Frame:
             preintegration=preint, value_table=table, visible_only=visible_only,
             gradient_sampler=gradient_sampler(scene, opts, stats, dtype)
             if visible_only and opts.gradient == "central" else None,
-            skipper=make_skipper(scene, opts, rays, stats) if opts.skipping is not None else None)
+            skipper=make_skipper(scene, opts, rays, stats) if opts.skipping is not None else None,
+            derivative_sampler=derivative_sampler(scene, opts, stats, dtype)
+            if (plan.gradient and opts.gradient == "filter") or (plan.hessian and rec.is_prefiltered(opts.filter)
+                                                                 and opts.classification == "post") else None)
 
     def run_length(self) -> int:
         """Samples per run: ``chunk_samples``, fewer with skipping (rays get back to leaping) or
@@ -189,10 +196,11 @@ class Frame:
     def fields_at(self, idx, g):
         """Sample every planned field at sampler coordinates given as planes ``g (3, R, S)``
         (consumed: the sampler uses it as scratch space)."""
+        kernel_hessian = self.plan.hessian and "hxx" not in self.channels and self.opts.classification == "post"
         need_index = self.label_sampler is not None or ("gx" not in self.channels and self.plan.gradient
                                                         and self.opts.gradient == "filter"
                                                         and not self.visible_only) \
-            or "position" in self.scene.transfer.needs
+            or "position" in self.scene.transfer.needs or kernel_hessian
         index = self.sampler.to_index(g.movedim(0, -1)) if need_index else None
         coords = g.clone() if self.visible_only else None  # the sampler overwrites g
         out = self.sampler.sample_planes(g)
@@ -204,6 +212,8 @@ class Frame:
             f["gradient"] = out[ch["gx"]:ch["gx"] + 3]
         elif self.plan.gradient and self.opts.gradient == "filter":
             f["gradient"] = self.filter_gradient(index)
+        if kernel_hessian:
+            f.update(self.filter_hessian(index))
         if self.label_sampler is not None:
             ls = self.label_sampler  # its own coordinate convention
             f["labels"] = ls(index * ls.scale - ls.shift)[0]
@@ -212,9 +222,25 @@ class Frame:
         return f
 
     def filter_gradient(self, index):
+        """The filter's own gradient ``(3, ...)`` (world units) at index coordinates ``(..., 3)``:
+        trilinear fetches of the kernel derivative for the cubic filters, the exact gather for
+        trilinear (nearest: zero)."""
         vol = self.scene.volume
-        data = vol.data.to(self.dtype)
-        parts = [rec.sample_index(data, index, filter=self.opts.filter,
-                                  derivative=tuple(int(a == b) for b in range(3))) for a in range(3)]
         sp = torch.tensor(vol.spacing, dtype=self.dtype, device=index.device)
-        return torch.stack(parts, 0) / sp[:, None, None]
+        if self.derivative_sampler is not None:
+            g = self.derivative_sampler.derivatives_index(index, ((1, 0, 0), (0, 1, 0), (0, 0, 1)))[:, 0]
+        else:
+            data = vol.data.to(self.dtype)
+            g = torch.stack([rec.sample_index(data, index, filter=self.opts.filter,
+                                              derivative=tuple(int(a == b) for b in range(3))) for a in range(3)], 0)
+        return g / sp.reshape(3, *([1] * (g.dim() - 1)))
+
+    def filter_hessian(self, index):
+        """The prefiltered filters' Hessian entries at index coordinates ``(..., 3)`` (world units),
+        as the fields ``hxx, hxy, hxz, hyy, hyz, hzz`` ``(...)``: the kernel's second derivatives
+        over the coefficients (``rec.hessian``'s)."""
+        pairs = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+        orders = [tuple(int(a == k) + int(b == k) for k in range(3)) for a, b in pairs]
+        h = self.derivative_sampler.derivatives_index(index, orders)[:, 0]
+        sp = self.scene.volume.spacing
+        return {"h" + "xyz"[a] + "xyz"[b]: h[i] / (sp[a] * sp[b]) for i, (a, b) in enumerate(pairs)}

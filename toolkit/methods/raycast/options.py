@@ -93,6 +93,12 @@ def supports(scene, options: RaycastOptions) -> None:
         raise ValueError(f"{op.name} compositing maps the profile through a 1-D value TF; "
                          f"{type(tf).__name__} is supported with alpha compositing only")
     if options.skipping is not None:
+        if options.classification in ("pre", "pre_weighted") and rec.is_prefiltered(options.filter):
+            # the prefiltered RGBA rings into empty blocks (the prefilter's support is the whole
+            # grid), so leaping over them would change the image
+            raise ValueError(f"skipping={options.skipping!r} with classification={options.classification!r} "
+                             f"supports the filters over samples only (not {options.filter!r}); use "
+                             f"classification='post' with {options.filter!r}")
         if op.name not in ("alpha", "first_hit"):
             raise ValueError(f"skipping={options.skipping!r} applies to alpha and first_hit compositing "
                              f"(every sample counts for {op.name})")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import torch
 
 from ...classify import hessian_from_planes, tf_inputs
+from ...reconstruction import CUBIC
 from ...shading import headlight_cos
 from ...transfer import TransferFunction1D, log_transmittance
 
@@ -23,9 +24,12 @@ def classify_run(frame, f, idx, length):
         return out[:3], out[3] * length
     if opts.classification == "pre":
         rgb = torch.stack([f["r"], f["g"], f["b"]], 0)
-        sigma = log_transmittance(f["a"])
-    elif opts.classification == "pre_weighted":
         a = f["a"]
+        if opts.filter in CUBIC:  # negative lobes or prefiltered coefficients overshoot [0, 1]
+            rgb, a = rgb.clamp(0, 1), a.clamp(0, 1)
+        sigma = log_transmittance(a)
+    elif opts.classification == "pre_weighted":
+        a = f["a"].clamp(0, 1) if opts.filter in CUBIC else f["a"]
         safe = torch.where(a > 1e-12, a, torch.ones_like(a))
         rgb = torch.stack([f["rw"], f["gw"], f["bw"]], 0) / safe
         rgb = torch.where(a > 1e-12, rgb, torch.zeros_like(rgb)).clamp(0, 1)

@@ -17,11 +17,16 @@ def field_sampler(scene, opts, pl, stats, dtype):
     vol, tf = scene.volume, scene.transfer
     names: list[str] = []
     parts = []
-    data = vol.data.to(dtype)
+    # what the filter samples: the raw data, or the prefiltered filters' cached coefficients
+    prefiltered = rec.is_prefiltered(opts.filter)
     per_sample = scene.compositing.kind == "per_sample"
     if per_sample and opts.classification in ("pre", "pre_weighted"):
         rgba = stats.cached(vol, ("classified", tf.key, dtype),
                              lambda: classify_grid_planes(vol, tf, dtype))
+        if prefiltered:  # the classified grid's coefficients (its samples may overshoot [0, 1]: clamped after)
+            kind = rec.PREFILTERED[opts.filter]
+            rgba = stats.cached(vol, ("classified", tf.key, dtype, "bspline_coefficients", kind),
+                                lambda: rec.prefilter(rgba, kind))
         if opts.classification == "pre_weighted":
             names += ["rw", "gw", "bw", "a"]
             parts.append(torch.cat([rgba[:3] * rgba[3:], rgba[3:]], 0))
@@ -32,24 +37,25 @@ def field_sampler(scene, opts, pl, stats, dtype):
         # a label-only TF still gets the value channel: the sampler carries the ray coordinates
         if "value" in pl.fields or not per_sample or needs_labels_only(tf, opts):
             names.append("value")
-            parts.append(data[None])
+            parts.append(value_source(vol, opts, stats).to(dtype)[None])
     needs_grad = pl.gradient and not (per_sample and opts.classification in ("pre", "pre_weighted")
                                       and not pl.shading)
     if needs_grad and opts.gradient == "central" and not shades_visible_only(scene, opts, pl):
-        grad = stats.cached(vol, ("gradient", "central", vol.data.dtype), lambda: rec.grid_gradient(vol))
         names += ["gx", "gy", "gz"]
-        parts.append(grad.to(dtype))
-    if pl.hessian:
+        parts.append(central_gradients(vol, opts, stats).to(dtype))
+    if pl.hessian and not prefiltered:  # (the prefiltered filters differentiate their kernel twice)
         hess = stats.cached(vol, ("hessian", "central", vol.data.dtype), lambda: rec.grid_hessian(vol))
         names += ["hxx", "hxy", "hxz", "hyy", "hyz", "hzz"]
         parts.append(torch.stack([hess[0, 0], hess[0, 1], hess[0, 2], hess[1, 1], hess[1, 2], hess[2, 2]]).to(dtype))
+    if pl.hessian:
         stats.ran("hessian")
     if pl.gradient:
         stats.ran("gradient")
     pre = opts.classification in ("pre", "pre_weighted")
     key = ("sampler", tuple(names), opts.filter, opts.classification if pre else "post", tf.key if pre else None,
            dtype)
-    sampler = stats.cached(vol, key, lambda: rec.make_sampler(torch.cat(parts, 0), opts.filter))
+    sampler = stats.cached(vol, key, lambda: rec.make_sampler(torch.cat(parts, 0), opts.filter,
+                                                              coefficients=prefiltered))
     label_sampler = None
     if ("labels" in tf.needs and opts.classification == "post" and per_sample) or scene.compositing.name == "two_level":
         label_sampler = stats.cached(vol, ("sampler", "labels", dtype), lambda: rec.GridSampler(
@@ -67,12 +73,51 @@ def shades_visible_only(scene, opts, pl) -> bool:
             and isinstance(scene.transfer, TransferFunction1D))
 
 
+def value_source(vol, opts, stats):
+    """The ``(D, H, W)`` tensor ``opts.filter`` samples for the value: the data, or the cached
+    B-spline coefficients of the prefiltered filters (``rec.source_for``; build time reported)."""
+    if not rec.is_prefiltered(opts.filter):
+        return vol.data
+    key = ("bspline_coefficients", rec.PREFILTERED[opts.filter])
+    return stats.timed_build(vol, key, lambda: rec.source_for(vol, opts.filter))
+
+
+def central_gradients(vol, opts, stats):
+    """The ``(3, D, H, W)`` stack of central-difference gradients ``opts.filter`` samples (for the
+    prefiltered filters: their coefficients, see ``rec.central_gradient_source``), cached."""
+    if not rec.is_prefiltered(opts.filter):
+        return stats.cached(vol, ("gradient", "central", vol.data.dtype), lambda: rec.grid_gradient(vol))
+    key = ("bspline_coefficients", rec.PREFILTERED[opts.filter], "central_gradient")
+    return stats.timed_build(vol, key, lambda: rec.central_gradient_source(vol, opts.filter))
+
+
 def gradient_sampler(scene, opts, stats, dtype):
     """The sampler of the grid's central-difference gradients alone ``(3, D, H, W)``."""
     vol = scene.volume
-    grad = stats.cached(vol, ("gradient", "central", vol.data.dtype), lambda: rec.grid_gradient(vol))
+    grad = central_gradients(vol, opts, stats)
     return stats.cached(vol, ("sampler", ("gx", "gy", "gz"), opts.filter, "post", None, dtype),
-                        lambda: rec.make_sampler(grad.to(dtype), opts.filter))
+                        lambda: rec.make_sampler(grad.to(dtype), opts.filter,
+                                                 coefficients=rec.is_prefiltered(opts.filter)))
+
+
+def derivative_sampler(scene, opts, stats, dtype):
+    """The value-only trilinear-fetch sampler whose kernel derivatives give ``gradient="filter"``
+    and the prefiltered filters' Hessians (``FetchSampler.derivatives_index``); None for nearest and
+    trilinear (their derivatives are the exact gather's, ``Frame.filter_gradient``)."""
+    if opts.filter not in rec.FETCH_FILTERS:
+        return None
+    vol = scene.volume
+    prefiltered = rec.is_prefiltered(opts.filter)
+    src = value_source(vol, opts, stats)   # (cached: timed apart, not inside the sampler's build)
+    return stats.cached(vol, ("sampler", ("value",), opts.filter, "post", None, dtype), lambda: rec.make_sampler(
+        src.to(dtype)[None], opts.filter, coefficients=prefiltered))
+
+
+def bounding_scene(scene, filter: str):
+    """``scene`` whose volume's samples bound ``filter``'s reconstruction (for the skipping
+    structures): itself, or over the prefiltered filters' coefficients (``rec.coefficient_volume``)."""
+    vol = rec.coefficient_volume(scene.volume, filter)
+    return scene if vol is scene.volume else scene.replace(volume=vol)
 
 
 def needs_labels_only(tf, opts) -> bool:
@@ -96,7 +141,9 @@ def preintegration(scene, step, stats, dtype):
 def make_skipper(scene, opts, rays, stats):
     """The skipping structure for ``opts.skipping`` (its view-independent parts cached and timed)."""
     stats.ran("skipping")
-    halo = acceleration.filter_halo(opts.filter)
+    halo = rec.halo_of(opts.filter)
+    # min/max over what the filter interpolates (the coefficients of the prefiltered filters)
+    scene = bounding_scene(scene, opts.filter)
     tf, op = scene.transfer, scene.compositing
     if opts.skipping == "distance":
         cls, key = DistanceSkipper, acceleration.distance_field_key(tf, op, 1, halo)
