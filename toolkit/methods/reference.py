@@ -65,6 +65,10 @@ class _Field:
         self.opts = opts
         self.analytic = volume.field is not None and opts.use_field
         self.data = volume.data.to(torch.float64)
+        # a float64 copy, cached on the volume, so the prefiltered filters' coefficients (and the
+        # central-difference gradients) are computed once, in float64, and cached on the copy
+        self.grid = volume if volume.data.dtype == torch.float64 else volume.cached(
+            ("float64_copy",), lambda: volume.to(torch.float64))
         self.spacing = torch.tensor(volume.spacing, dtype=torch.float64)
         self.origin = torch.tensor(volume.origin, dtype=torch.float64)
 
@@ -74,7 +78,7 @@ class _Field:
     def value(self, p):
         if self.analytic:
             return self.volume.field(p).to(torch.float64)
-        return rec.sample_index(self.data, self.index(p), filter=self.opts.filter)
+        return rec.sample(self.grid, p, filter=self.opts.filter)
 
     def gradient(self, p):
         if self.analytic:
@@ -85,12 +89,8 @@ class _Field:
                 e[a] = h
                 parts.append((self.volume.field(p + e) - self.volume.field(p - e)).to(torch.float64) / (2 * h))
             return torch.stack(parts, -1)
-        if self.opts.gradient == "central":
-            g = rec.central_differences(self.data, self.volume.spacing)
-            return rec.sample_index(g, self.index(p), filter=self.opts.filter).movedim(0, -1)
-        parts = [rec.sample_index(self.data, self.index(p), filter=self.opts.filter,
-                                  derivative=tuple(int(a == b) for b in range(3))) for a in range(3)]
-        return torch.stack(parts, -1) / self.spacing
+        # the exact gathers over the samples or (prefiltered filters) their coefficients
+        return rec.gradient(self.grid, p, filter=self.opts.filter, estimator=self.opts.gradient)
 
     def hessian(self, p):
         """``(N, 3, 3)``: the analytic field's by central differences, else the grid's (interpolated)."""
@@ -100,7 +100,7 @@ class _Field:
             rows = [(self.gradient(p + eye[a]) - self.gradient(p - eye[a])) / (2 * h) for a in range(3)]
             out = torch.stack(rows, -2)
             return (out + out.transpose(-1, -2)) / 2
-        return rec.hessian(self.volume.to(torch.float64), p, filter=self.opts.filter)
+        return rec.hessian(self.grid, p, filter=self.opts.filter)
 
     def labels(self, p):
         return rec.sample_index(self.volume.labels.to(torch.float64), self.index(p), filter="nearest")

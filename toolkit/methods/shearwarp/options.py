@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import torch
 
+from ... import reconstruction as rec
 from ..._validate import one_of, opacity_threshold, step_voxels
 from ...compositing import Alpha, Average, MinIP, MIP, XRay
 from ...transfer import TransferFunction1D
@@ -64,6 +65,9 @@ class ShearWarpOptions:
     lut_bins: bins of the post-classification lookup table (nearest bin; value-only TFs) over the
         volume's value range; None: 4096 bins across the TF's domain (4096 to 65536 in all). A
         small table stays in cache: the lookup is a large part of the frame.
+    filter: the reconstruction, "trilinear" only: the slices are resampled bilinearly and the
+        planes between them interpolated linearly. The other filters (cubic, prefiltered
+        B-splines) are refused with a ValueError; raycast, parc and reference take them.
     """
     step: float = 0.7
     slice_oversampling: int | None = None
@@ -75,9 +79,15 @@ class ShearWarpOptions:
     chunk_slices: int = 16
     tile: int = 16
     lut_bins: int | None = None
+    filter: str = "trilinear"
 
     def __post_init__(self):
         step_voxels(self.step)
+        rec.check_filter(self.filter)
+        if self.filter != "trilinear":
+            raise ValueError(f"shearwarp supports filter='trilinear' only (bilinear slices, linear between "
+                             f"them), got {self.filter!r}; raycast, parc and reference take "
+                             f"{', '.join(f for f in rec.FILTERS if f != 'trilinear')}")
         s = float(self.intermediate_scale)
         if not (math.isfinite(s) and 0.05 <= s <= 8):
             raise ValueError(f"intermediate_scale must lie in [0.05, 8], got {self.intermediate_scale}")
