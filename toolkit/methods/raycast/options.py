@@ -19,9 +19,16 @@ class RaycastOptions:
     """Knobs of the ray caster.
 
     step: sample distance in units of the smallest voxel spacing.
-    filter: reconstruction filter: "nearest", "trilinear", "cubic_bspline", "catmull_rom".
-    gradient: "central" (grid central differences, interpolated) or "filter" (the filter's own
-        derivative).
+    filter: reconstruction filter (``toolkit.reconstruction.FILTERS``): "nearest", "trilinear",
+        "cubic_bspline", "catmull_rom", and the prefiltered B-splines "cubic_bspline_interp",
+        "cubic_bspline_quasi", "quintic_bspline_interp" (they sample coefficients cached on the
+        volume; pre-classified with them, colour and opacity are prefiltered too and clamped to
+        [0, 1], and skipping is refused). The cubics sample by trilinear fetches (8 per value for
+        the cubic B-splines, 27 for Catmull-Rom and the quintic).
+    gradient: "central" (grid central differences, interpolated; for the prefiltered filters the
+        differences' own coefficients) or "filter" (the filter's own derivative). Curvature TFs
+        take the prefiltered filters' second kernel derivatives, the other filters' interpolated
+        central-difference Hessian.
     classification: "post" (classify the reconstructed value), "pre" (classify the grid, interpolate
         colour and opacity), "pre_weighted" (interpolate opacity-weighted colours: no colour bleeding),
         "preintegrated" (Engel et al. 2001: each sample's cell is classified from the values at its
