@@ -110,13 +110,14 @@ def check_resolution(t_near: torch.Tensor, t_far: torch.Tensor, step_world: floa
                          f"overflows): use a larger step")
 
 
-def check_ray_work(rays: RaySet, max_samples: int, method: str) -> None:
+def check_ray_work(rays: RaySet, max_samples: int, method: str, *, used: int = 0) -> None:
     """The work budget of a ray-marching frame, from the lattice before any sample is taken: all
-    rays' samples at most ``max_samples``, one ray's at most ``max_samples // RAY_SHARE``."""
+    rays' samples at most ``max_samples`` (less the ``used`` samples of earlier renders of the same
+    frame), one ray's at most ``max_samples // RAY_SHARE``."""
     if len(rays) == 0:
         return
     knobs = "raise step, lower the image size"
-    within_budget(float(rays.count.sum()), max_samples, what="ray samples", method=method, knobs=knobs)
+    within_budget(float(rays.count.sum()) + used, max_samples, what="ray samples", method=method, knobs=knobs)
     within_budget(float(rays.count.max()), max_samples // RAY_SHARE,
                   what=f"samples along one ray (a ray may take max_samples // {RAY_SHARE})", method=method,
                   knobs=knobs + " or make the spacing less anisotropic")

@@ -19,33 +19,62 @@ from dataclasses import dataclass
 import torch
 
 from .. import reconstruction as rec
-from .._validate import one_of
+from .._validate import boolean, budget, integer, number, one_of
 from ..classify import classify
 from ..compositing import Alpha, Average, FirstHit, MinIP, MIP, XRay, on_background
 from ..plan import plan as make_plan
 from ..shading import normal_dot_eye
 from ..transfer import TransferFunction1D, correct_opacity
 from . import MethodSpec, register
-from ._rays import cast_rays, check_step, lattice_samples
+from ._rays import cast_rays, check_ray_work, check_step, lattice_samples
+
+
+#: the adaptive mode's first step (units of the smallest spacing); each refinement halves it
+ADAPTIVE_START = 0.2
+#: the reference's default work budget: its samples are float64 and exact, a few minutes' worth
+REFERENCE_MAX_SAMPLES = 1 << 28
 
 
 @dataclass(frozen=True)
 class ReferenceOptions:
-    """step: sample distance in units of the smallest spacing (default 0.1, i.e. tiny).
+    """step: sample distance in units of the smallest spacing, used exactly as given (no
+    refinement). None (the default): adaptive: the frame is rendered at step 0.2, then at half
+    the step, and so on until two successive images agree to ``tolerance`` (max abs difference
+    of any pixel's colour or opacity) or ``max_refinements`` halvings are done; the image is the
+    finest one. A narrow TF peak needs fine steps where a smooth scene stops at the first halving
+    (0.1). ``stats.counters`` then holds "step" (the step of the image), "error_estimate" (the
+    last halving's difference: the sum converges to first order in the step, so it estimates the
+    image's own error), "refinements" and "converged" (1 or 0); with a fixed step, "step" only.
+    tolerance: the adaptive mode's agreement, max abs pixel difference (default 1e-3).
+    max_refinements: halvings at most in the adaptive mode (default 5: step 0.2 down to 0.00625).
     filter: reconstruction filter when the grid is sampled. use_field: sample the volume's analytic
-    field when it has one. gradient: "central" or "filter" (as in raycast); with an analytic field
-    the gradient is the field's central difference at 1e-4 of a voxel. order: alpha recursion."""
-    step: float = 0.1
+    field when it has one (True or False). gradient: "central" or "filter" (as in raycast); with an
+    analytic field the gradient is the field's central difference at 1e-4 of a voxel. order: alpha
+    recursion.
+    max_samples: the work budget: the samples of all the renders of a frame together (default
+    2^28), estimated from the rays' lattice before each; one ray may take ``max_samples // 4096``.
+    A fixed step or the adaptive mode's first two steps beyond it is refused with the estimate in
+    a ValueError; a later refinement beyond it is not taken (the image stays at the last step,
+    "converged" 0)."""
+    step: float | None = None
+    tolerance: float = 1e-3
+    max_refinements: int = 5
     filter: str = "trilinear"
     use_field: bool = True
     gradient: str = "central"
     order: str = "front_to_back"
+    max_samples: int = REFERENCE_MAX_SAMPLES
 
     def __post_init__(self):
-        check_step(self.step)
+        if self.step is not None:
+            check_step(self.step)
+        number(self.tolerance, "tolerance", lo=0, open_lo=True, hi=1)
+        integer(self.max_refinements, "max_refinements", lo=1, hi=12)
         rec.check_filter(self.filter)
+        boolean(self.use_field, "use_field")
         one_of(self.gradient, rec.GRADIENTS, "gradient")
         one_of(self.order, ("front_to_back", "back_to_front"), "order")
+        budget(self.max_samples)
 
 
 def supports(scene, options: ReferenceOptions) -> None:
@@ -116,13 +145,51 @@ def _classify(scene, field, p, v, need):
 
 
 def render(scene, opts: ReferenceOptions, stats):
+    """The frame at ``opts.step``, or (step None) refined by halving until two successive images
+    agree (see :class:`ReferenceOptions`); ``stats.samples`` counts every render's samples."""
+    if opts.step is not None:
+        out = _render_at(scene, opts, stats, float(opts.step))
+        stats.counters["step"] = float(opts.step)
+        return out
+    step = ADAPTIVE_START
+    prev = _render_at(scene, opts, stats, step)
+    error, done = math.inf, 0
+    while done < opts.max_refinements:
+        try:
+            cur = _render_at(scene, opts, stats, step / 2)
+        except _OverBudget:
+            if done == 0:       # not even one halving: no error estimate, so no oracle
+                raise
+            break
+        step, done = step / 2, done + 1
+        error = max(float((cur[0] - prev[0]).abs().max()), float((cur[1] - prev[1]).abs().max()))
+        prev = cur
+        if error <= opts.tolerance:
+            break
+    stats.counters.update({"step": step, "error_estimate": error, "refinements": done,
+                           "converged": int(error <= opts.tolerance)})
+    return prev
+
+
+class _OverBudget(ValueError):
+    """A render of the reference that would exceed what is left of its work budget."""
+
+
+def _render_at(scene, opts: ReferenceOptions, stats, step_voxels: float):
+    """One brute-force render at ``step_voxels``, refused (:class:`_OverBudget`) where it would take
+    the frame's samples (``stats.samples`` so far, to which it adds its own) beyond
+    ``opts.max_samples``. Returns ``(image, alpha, depth or None)``."""
     vol, cam, op = scene.volume, scene.camera, scene.compositing
     pl = make_plan(scene)
     for stage in pl.stages:
         stats.ran(stage)
     field = _Field(vol, opts)
-    step = opts.step * vol.min_spacing
+    step = step_voxels * vol.min_spacing
     rays = cast_rays(cam, vol, step, dtype=torch.float64)
+    try:
+        check_ray_work(rays, opts.max_samples, "reference", used=stats.samples)
+    except ValueError as exc:
+        raise _OverBudget(str(exc)) from None
     n = len(rays)
     unit = scene.transfer.unit_distance(vol)
     need = set()
@@ -182,7 +249,7 @@ def render(scene, opts: ReferenceOptions, stats):
                 depth[h] = t_hit
                 found[h] = True
             prev_t[live] = t
-    stats.samples = samples
+    stats.samples += samples
     return _finish(scene, pl, field, rays, colour, acc, depth, found, profile, integral, total_length)
 
 def _finish(scene, pl, field, rays, colour, acc, depth, found, profile, integral, total_length):

@@ -265,11 +265,11 @@ class LabelTransferFunction(TransferFunction):
             raise ValueError("labels must be non-negative integers")
         self.colors = items
         self.default = tuple(map(float, default))
-        size = max(items) + 1
-        table = torch.tensor([self.default] * size, dtype=torch.float64)
-        for k, v in items.items():
-            table[k] = torch.tensor(v, dtype=torch.float64)
-        self.table = table
+        # a sparse map: the listed ids sorted, their RGBA, and the default as the last row (a dense
+        # table indexed by id would hold max(id) + 1 rows: 600 MB for an id of 10^7)
+        ids = sorted(items)
+        self.ids = torch.tensor(ids, dtype=torch.int64)                                  # (n,)
+        self.rgba = torch.tensor([items[k] for k in ids] + [self.default], dtype=torch.float64)  # (n + 1, 4)
         self.opacity_unit_distance = _check_unit_distance(opacity_unit_distance)
 
     @property
@@ -282,10 +282,12 @@ class LabelTransferFunction(TransferFunction):
             raise ValueError("LabelTransferFunction needs labels")
         lab = labels.round().to(torch.int64) if labels.is_floating_point() else labels.to(torch.int64)
         dtype = value.dtype if value is not None and value.is_floating_point() else torch.float64
-        table = self.table.to(dtype=dtype, device=lab.device)
-        inside = (lab >= 0) & (lab < table.shape[0])
-        out = table[lab.clamp(0, table.shape[0] - 1)]
-        return torch.where(inside[..., None], out, torch.tensor(self.default, dtype=dtype, device=lab.device))
+        ids = self.ids.to(lab.device)
+        n = ids.numel()
+        # the row of each label: its position among the sorted ids where it is listed, else the default's
+        pos = torch.searchsorted(ids, lab.contiguous()).clamp_(max=n - 1)
+        row = torch.where(ids[pos] == lab, pos, torch.full_like(pos, n))
+        return self.rgba.to(dtype=dtype, device=lab.device)[row]
 
     def __repr__(self) -> str:
         return f"LabelTransferFunction({len(self.colors)} labels)"

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import torch
 
+from ..._validate import RAY_SHARE, within_budget
 from .options import _FAR, _principal, ShearWarpOptions
 
 # intermediate pixels kept around the volume's footprint: the bicubic warp's stencil reaches 2
@@ -102,6 +103,9 @@ def _plane_spacing(scene, opts, c: int, d: torch.Tensor) -> tuple[float, int | N
     # world length of the central ray between two slices, in units of the smallest spacing
     per_slice = float(torch.linalg.vector_norm(d * s) / abs(float(d[c]))) / vol.min_spacing
     ratio = per_slice / float(opts.step)
+    if not ratio < 2.0 ** 52:   # planes per slice no float64 plane coordinate resolves (or inf)
+        raise ValueError(f"step={opts.step:.3g} voxels is below the float64 resolution of the slice "
+                         f"coordinate ({ratio:.3g} planes per slice): use a larger step")
     if ratio > 1 + 1e-9:
         m = math.ceil(ratio - 1e-9)
         return 1.0 / m, m, (n_c - 1) * m + 1
@@ -203,17 +207,29 @@ def _resolution(cam, base: _BasePlane, extent, scale: float):
 
 
 def _image_origin(cam, base: _BasePlane, extent, du: float, dv: float):
-    """``(a0, b0)``: the base-plane point of intermediate pixel (0, 0). Phase: the central final
-    pixel's ray hits an intermediate pixel centre, so views whose warp is a translation
-    (axis-parallel views) resample nothing in the warp; a margin of whole pixels keeps the warp's
-    stencil inside the image."""
+    """``(a0, b0)``: the base-plane point of intermediate pixel (0, 0). Phase: anchored where the
+    ray through the image centre meets the base plane, so mirroring the scene mirrors the
+    intermediate grid (an anchor at pixel ``(w//2, h//2)`` is off-centre at even sizes). The
+    anchor is an intermediate pixel centre, or a boundary between two where the central pixel's
+    ray lies half an intermediate pixel from it (even sizes of axis-parallel views): then every
+    final pixel's ray hits an intermediate centre, and views whose warp is a translation resample
+    nothing in the warp. A margin of whole pixels keeps the warp's stencil inside the image."""
     a_lo, _, b_lo, _ = extent
     w, h = cam.width, cam.height
-    mid_a, mid_b, mid_ok = base.meet(*_pixel_rays(cam, torch.tensor(float(w // 2), dtype=torch.float64),
+    centre = _pixel_rays(cam, torch.tensor((w - 1) / 2, dtype=torch.float64),
+                         torch.tensor((h - 1) / 2, dtype=torch.float64))
+    mid_a, mid_b, mid_ok = base.meet(*centre)
+    pix_a, pix_b, pix_ok = base.meet(*_pixel_rays(cam, torch.tensor(float(w // 2), dtype=torch.float64),
                                                   torch.tensor(float(h // 2), dtype=torch.float64)))
     if bool(mid_ok):
-        a0 = float(mid_a) - (math.ceil((float(mid_a) - a_lo) / du - 1e-9) + _MARGIN) * du
-        b0 = float(mid_b) - (math.ceil((float(mid_b) - b_lo) / dv - 1e-9) + _MARGIN) * dv
+        def anchor(mid, pix, size):
+            # 0 or 1/2 of a pixel, from |offset| (mirror-invariant) rounded to halves
+            half = 0.5 * (round(2 * abs(pix - mid) / size) % 2) if bool(pix_ok) else 0.0
+            return mid + half * size
+        ma = anchor(float(mid_a), float(pix_a), du)
+        mb = anchor(float(mid_b), float(pix_b), dv)
+        a0 = ma - (math.ceil((ma - a_lo) / du - 1e-9) + _MARGIN) * du
+        b0 = mb - (math.ceil((mb - b_lo) / dv - 1e-9) + _MARGIN) * dv
         return a0, b0
     return a_lo - _MARGIN * du, b_lo - _MARGIN * dv
 
@@ -237,7 +253,10 @@ def _warp(cam, base: _BasePlane, a0, du, b0, dv, hp, wp):
     else:                   # perspective: projective, per pixel
         pa, pb, pok = base.meet(*_pixel_rays(cam, cols[None, :].expand(h, w), rows[:, None].expand(h, w)))
         pix_u, pix_v = (pa - a0) / du, (pb - b0) / dv
-        corners = torch.tensor([[0.0, 0.0], [w - 1.0, 0.0], [0.0, h - 1.0], [w - 1.0, h - 1.0]], dtype=torch.float64)
+        # the image's corners, not its corner pixels' centres: those coincide in an image one
+        # pixel wide or tall (a singular system); a projective map is fixed by any four points
+        corners = torch.tensor([[-0.5, -0.5], [w - 0.5, -0.5], [-0.5, h - 0.5], [w - 0.5, h - 0.5]],
+                               dtype=torch.float64)
         ca_, cb_, _ = base.meet(*_pixel_rays(cam, corners[:, 0], corners[:, 1]))
         matrix = _homography(corners, torch.stack([(ca_ - a0) / du, (cb_ - b0) / dv], -1))
     gx = torch.where(pok, pix_u * (2.0 / (wp - 1)) - 1.0, torch.full_like(pix_u, _FAR))
@@ -254,6 +273,9 @@ def factorize(scene, opts: ShearWarpOptions) -> _Factor:
     s = torch.tensor(vol.spacing, dtype=torch.float64)
     o = torch.tensor(vol.origin, dtype=torch.float64)
     dz, m, n_pos = _plane_spacing(scene, opts, c, d)
+    knobs = "raise step (or lower slice_oversampling), lower the image size or intermediate_scale"
+    within_budget(n_pos, opts.max_samples // RAY_SHARE, method="shearwarp", knobs=knobs,
+                  what=f"sample planes (at most max_samples // {RAY_SHARE})")
     j = torch.arange(n_pos, dtype=torch.float64)
     k = (j / m if m is not None else j * dz).clamp_(max=n_c - 1)   # slice coordinate of each plane
     front, p, qa, qb = _shear(k, c, a, b, n_c, d, eye)
@@ -269,6 +291,9 @@ def factorize(scene, opts: ShearWarpOptions) -> _Factor:
                          f"{hi}x{wi}: lower intermediate_scale (now {scale}) or frame the volume")
     t = opts.tile
     wp, hp = -(-wi // t) * t, -(-hi // t) * t
+    # every plane is resampled over the padded intermediate image, and cached at the slice size
+    within_budget(n_pos * max(hp * wp, n_a * n_b), opts.max_samples, method="shearwarp", knobs=knobs,
+                  what="resampled plane pixels")
     step_world = None
     if eye is None:   # world distance between planes along every ray
         step_world = float(torch.linalg.vector_norm(d * s) / abs(float(d[c]))) * dz

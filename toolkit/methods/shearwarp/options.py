@@ -2,13 +2,13 @@
 renders (:func:`supports`) and the principal axis."""
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
 
 from ... import reconstruction as rec
-from ..._validate import one_of, opacity_threshold, step_voxels
+from ..._validate import (DEFAULT_MAX_SAMPLES, boolean, budget, integer, number, one_of, opacity_threshold,
+                          step_voxels)
 from ...compositing import Alpha, Average, MinIP, MIP, XRay
 from ...transfer import TransferFunction1D
 
@@ -65,6 +65,10 @@ class ShearWarpOptions:
     lut_bins: bins of the post-classification lookup table (nearest bin; value-only TFs) over the
         volume's value range; None: 4096 bins across the TF's domain (4096 to 65536 in all). A
         small table stays in cache: the lookup is a large part of the frame.
+    max_samples: the work budget: a frame whose planes would resample more intermediate pixels
+        (planes × padded intermediate image, or × slice size for the planes' cache) than this, or
+        with more than ``max_samples // 4096`` planes, is refused with the estimate in a ValueError
+        before any plane is resampled (default 2^32; raise it for larger frames).
     filter: the reconstruction, "trilinear" only: the slices are resampled bilinearly and the
         planes between them interpolated linearly. The other filters (cubic, prefiltered
         B-splines) are refused with a ValueError; raycast, parc and reference take them.
@@ -79,29 +83,27 @@ class ShearWarpOptions:
     chunk_slices: int = 16
     tile: int = 16
     lut_bins: int | None = None
+    max_samples: int = DEFAULT_MAX_SAMPLES
     filter: str = "trilinear"
 
     def __post_init__(self):
         step_voxels(self.step)
+        number(self.intermediate_scale, "intermediate_scale", lo=0.05, hi=8)
+        one_of(self.warp, WARPS, "warp")
+        one_of(self.classification, CLASSIFICATIONS, "classification")
+        opacity_threshold(self.early_termination)
+        boolean(self.skip_empty, "skip_empty")
+        # upper bounds: a chunk, a tile or a table beyond them is no longer a working set
+        integer(self.chunk_slices, "chunk_slices", hi=4096)
+        integer(self.tile, "tile", lo=2, hi=1024)
+        integer(self.lut_bins, "lut_bins", lo=2, hi=1 << 24, allow_none=True)
+        integer(self.slice_oversampling, "slice_oversampling", hi=256, allow_none=True)
+        budget(self.max_samples)
         rec.check_filter(self.filter)
         if self.filter != "trilinear":
             raise ValueError(f"shearwarp supports filter='trilinear' only (bilinear slices, linear between "
                              f"them), got {self.filter!r}; raycast, parc and reference take "
                              f"{', '.join(f for f in rec.FILTERS if f != 'trilinear')}")
-        s = float(self.intermediate_scale)
-        if not (math.isfinite(s) and 0.05 <= s <= 8):
-            raise ValueError(f"intermediate_scale must lie in [0.05, 8], got {self.intermediate_scale}")
-        one_of(self.warp, WARPS, "warp")
-        one_of(self.classification, CLASSIFICATIONS, "classification")
-        opacity_threshold(self.early_termination)
-        if not isinstance(self.skip_empty, bool):
-            raise ValueError(f"skip_empty must be True or False, got {self.skip_empty!r}")
-        for name, lo in (("chunk_slices", 1), ("tile", 2), ("lut_bins", 2), ("slice_oversampling", 1)):
-            v = getattr(self, name)
-            if name in ("lut_bins", "slice_oversampling") and v is None:
-                continue
-            if isinstance(v, bool) or not isinstance(v, int) or v < lo:
-                raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
 
 
 # -- what is supported ------------------------------------------------------------------------------

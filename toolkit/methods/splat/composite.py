@@ -32,7 +32,7 @@ class _Compositor:
         """One constant sample ``value (1, h, w)`` (and ``aux (C, 1, h, w)``) over the ray
         parameters ``[t0, t1]``, clipped."""
         lo, hi = torch.maximum(t0, t_near), torch.minimum(t1, t_far)
-        self.run(value, grad, (hi - lo).clamp_min(0)[None], ((lo + hi) / 2)[None])
+        self.run(value, grad, (hi - lo).clamp_min(0)[None], _midpoint(lo, hi)[None])
 
     def intervals(self, value, grad, t, m: int, t_near, t_far):
         """Sheets ``value (S, h, w)`` at ray parameters ``t (S, h, w)``: ``m`` samples per interval
@@ -50,7 +50,7 @@ class _Compositor:
         g = None
         if grad is not None:
             g = torch.lerp(grad[:, :-1, None], grad[:, 1:, None], u[None, None, :, None, None]).flatten(1, 2)
-        self.run(v, g, length, ((lo + hi) / 2).flatten(0, 1))
+        self.run(v, g, length, _midpoint(lo, hi).flatten(0, 1))
 
     def run(self, value, aux, length, t):
         """Classify, shade and composite samples ``value (S, h, w)`` at ray parameters ``t (S, h, w)``
@@ -78,6 +78,15 @@ class _Compositor:
         weight = torch.exp(before) * -torch.expm1(lt)
         self.colour += (rgb.reshape(3, s, h, w) * weight).sum(1)   # (an einsum here is 10x slower on big runs)
         self.log_t = (self.log_t + cum[-1]).clamp_min(LOG_T_FLOOR)
+
+
+def _midpoint(lo: torch.Tensor, hi: torch.Tensor) -> torch.Tensor:
+    """The ray parameter a sample over ``[lo, hi]`` is classified at (same shapes): the middle,
+    or 0 where the interval is empty. A ray that misses the box (axis-parallel rays beside it) has
+    ``t_near = +inf``, ``t_far = -inf``, and ``(inf + -inf) / 2`` is NaN: its zero-length samples
+    would carry a NaN position into a position-dependent TF (a region of interest), and
+    ``NaN · 0`` would reach the image."""
+    return torch.where(hi > lo, (lo + hi) / 2, torch.zeros_like(lo))
 
 
 def _mip(frame: _Frame, vox: _Voxels, idx):

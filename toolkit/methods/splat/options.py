@@ -2,9 +2,9 @@
 (:func:`supports`)."""
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
+from ..._validate import DEFAULT_MAX_SAMPLES, boolean, budget, integer, number, one_of
 from ...compositing import Alpha, Average, MIP, XRay
 from ...footprint import DEFAULT_RADIUS, DEFAULT_SIGMA, KERNELS, prefilter
 from ...transfer import TransferFunction1D
@@ -70,6 +70,10 @@ class SplatOptions:
         Alpha compositing skips voxels whose classified opacity is zero (pre) or whose whole kernel
         neighbourhood classifies to zero opacity (post).
     chunk_entries: voxel-pixel contributions evaluated per batch (memory only, never the image).
+    max_samples: the work budget: a frame whose sheets would hold more buffer cells (sheets ×
+        window pixels) plus voxel pieces (voxels × the slabs each kernel is cut into) than this,
+        or more than ``max_samples // 4096`` sheets, is refused with the estimate in a ValueError
+        before anything is splatted (default 2^32; raise it for larger frames).
     """
     kernel: str = "gaussian"
     radius: float | None = None
@@ -85,43 +89,28 @@ class SplatOptions:
     rasterize: str = "auto"
     cull: float = 1e-4
     chunk_entries: int = 1 << 21
+    max_samples: int = DEFAULT_MAX_SAMPLES
 
     def __post_init__(self):
-        if self.kernel not in KERNELS:
-            raise ValueError(f"kernel must be one of {', '.join(KERNELS)}; got {self.kernel!r}")
-        if self.radius is not None and not (math.isfinite(float(self.radius)) and 0.5 <= float(self.radius) <= 16):
-            raise ValueError(f"radius must lie in [0.5, 16] voxels or be None, got {self.radius}")
-        if not (math.isfinite(float(self.sigma)) and float(self.sigma) > 0):
-            raise ValueError(f"sigma must be a positive number of voxels, got {self.sigma}")
+        one_of(self.kernel, KERNELS, "kernel")
+        number(self.radius, "radius", lo=0.5, hi=16, allow_none=True)
+        number(self.sigma, "sigma", lo=0, open_lo=True, hi=16)
         if self.kernel == "gaussian" and float(self.sigma) > self.support:
             raise ValueError(f"sigma ({self.sigma}) must not exceed the radius ({self.support})")
-        if isinstance(self.table_resolution, bool) or int(self.table_resolution) != self.table_resolution \
-                or not (4 <= int(self.table_resolution) <= 4096):
-            raise ValueError(f"table_resolution must be an integer in [4, 4096], got {self.table_resolution}")
-        if self.classification is not None and self.classification not in CLASSIFICATIONS:
-            raise ValueError(f"classification must be one of {', '.join(CLASSIFICATIONS)}; "
-                             f"got {self.classification!r}")
-        if self.sheet_mode not in SHEET_MODES:
-            raise ValueError(f"sheet_mode must be one of {', '.join(SHEET_MODES)}; got {self.sheet_mode!r}")
-        if self.sheet_thickness is not None and not (math.isfinite(float(self.sheet_thickness))
-                                                     and float(self.sheet_thickness) > 0):
-            raise ValueError(f"sheet_thickness must be a positive number of voxels or None, "
-                             f"got {self.sheet_thickness}")
-        if isinstance(self.subsamples, bool) or int(self.subsamples) != self.subsamples \
-                or not (1 <= int(self.subsamples) <= 64):
-            raise ValueError(f"subsamples must be an integer in [1, 64], got {self.subsamples}")
-        if not isinstance(self.prefilter, bool):
-            raise ValueError(f"prefilter must be True or False, got {self.prefilter!r}")
-        if not isinstance(self.antialiasing, bool):
-            raise ValueError(f"antialiasing must be True or False, got {self.antialiasing!r}")
-        if not (math.isfinite(float(self.pixel_variance)) and float(self.pixel_variance) >= 0):
-            raise ValueError(f"pixel_variance must be a non-negative number of pixels², got {self.pixel_variance}")
-        if self.rasterize not in RASTERIZERS:
-            raise ValueError(f"rasterize must be one of {', '.join(RASTERIZERS)}; got {self.rasterize!r}")
-        if not (math.isfinite(float(self.cull)) and 0 <= float(self.cull) < 1):
+        integer(self.table_resolution, "table_resolution", lo=4, hi=4096)
+        one_of(self.classification, (None,) + CLASSIFICATIONS, "classification")
+        one_of(self.sheet_mode, SHEET_MODES, "sheet_mode")
+        # thicker than any volume: one sheet either way (a bound keeps slab arithmetic in range)
+        number(self.sheet_thickness, "sheet_thickness", lo=0, open_lo=True, hi=1e6, allow_none=True)
+        integer(self.subsamples, "subsamples", lo=1, hi=64)
+        boolean(self.prefilter, "prefilter")
+        boolean(self.antialiasing, "antialiasing")
+        number(self.pixel_variance, "pixel_variance", lo=0, hi=1e6)
+        one_of(self.rasterize, RASTERIZERS, "rasterize")
+        if not number(self.cull, "cull", lo=0, hi=1) < 1:
             raise ValueError(f"cull must lie in [0, 1), got {self.cull}")
-        if int(self.chunk_entries) < 1024:
-            raise ValueError(f"chunk_entries must be at least 1024, got {self.chunk_entries}")
+        integer(self.chunk_entries, "chunk_entries", lo=1024, hi=1 << 28)
+        budget(self.max_samples)
 
     @property
     def support(self) -> float:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import torch
 
+from ..._validate import RAY_SHARE, within_budget
 from .options import SUPERSAMPLE
 from .axes import _slices_per_sheet, major_axis
 from .voxels import _Voxels
@@ -200,8 +201,24 @@ def _sheets_per_chunk(frame: _Frame, chans: int) -> int:
 def _make_sheets(frame: _Frame, vox: _Voxels, idx):
     sheets = _AxisSheets(frame, vox, idx) if frame.opts.sheet_mode == "axis_aligned" \
         else _ImageSheets(frame, vox, idx)
+    _check_work(frame, sheets, len(idx))
     frame.n_sheets = sheets.count
     return sheets
+
+
+def _check_work(frame: _Frame, sheets, voxels: int) -> None:
+    """The work budget (``max_samples``), before anything is splatted: the sheets' buffer cells
+    (sheets × window pixels, × the half-pixel canvas's cells where footprints are convolved) plus
+    the voxels' pieces (each kernel cut into ``span`` image-aligned slabs), and the sheets, which
+    are composited one after another, at most ``max_samples // RAY_SHARE``."""
+    cells = SUPERSAMPLE ** 2 if frame.use_convolution(True) else 1
+    pieces = voxels * getattr(sheets, "span", 1)
+    knobs = "raise sheet_thickness, lower the image size, use sheet_mode='axis_aligned'"
+    limit = frame.opts.max_samples
+    within_budget(float(sheets.count), limit // RAY_SHARE, method="splat", knobs=knobs,
+                  what=f"sheets (at most max_samples // {RAY_SHARE})")
+    within_budget(float(sheets.count) * max(frame.hw, 1) * cells + pieces, limit, method="splat", knobs=knobs,
+                  what="sheet cells and voxel pieces")
 
 
 # -- the frame --------------------------------------------------------------------------------------
