@@ -8,6 +8,12 @@ samples of each labelled region to that region's operator and composites the reg
 Samples arrive as ``(R, S)`` tensors: ``value``, ``length`` (the world length each sample stands
 for; 0 marks padding), and for alpha compositing ``rgb (3, R, S)`` (channel first, as the samplers return it) and ``log_t (R, S)`` = the
 sample's ``ln(1 - α')`` after opacity correction (≤ 0).
+
+Object-order methods composite whole planes of pixels at once (a splat's sheets, shear-warp's
+slices): :func:`alpha_planes` (log transmittance, as the rays) and :func:`over_planes`
+(transmittance and premultiplied colour, as a table gives them) are the alpha step for a stack of
+planes ``(K, *P)``, and :func:`reduce_planes` folds planes into a mip / minip / average / xray
+accumulator through the operators' own ``accumulate``.
 """
 from __future__ import annotations
 
@@ -34,6 +40,68 @@ def on_background(colour: torch.Tensor, alpha: torch.Tensor, background) -> torc
     """``C + (1 - A)·background``, clamped to [0, 1]: ``(..., 3)``, ``(...)`` -> ``(..., 3)``."""
     bg = torch.as_tensor(background, dtype=colour.dtype, device=colour.device)
     return (colour + (1 - alpha)[..., None] * bg).clamp(0, 1)
+
+
+def floor_transmittance(trans: torch.Tensor) -> torch.Tensor:
+    """Set transmittance below :data:`T_FLOOR` to zero, in place: ``(...)``."""
+    return trans.masked_fill_(trans < T_FLOOR, 0.0)
+
+
+def _front_to_back_weights(log_t_before: torch.Tensor, log_t: torch.Tensor, dim: int):
+    """The weights ``-T_before·α'`` (≤ 0, shaped like ``log_t``) of a run of samples ``log_t`` along
+    ``dim`` behind ``log_t_before`` (``log_t`` without ``dim``), and the log transmittance after the
+    run; both floored at :data:`LOG_T_FLOOR`. Transmittance in log space: exact for nearly
+    transparent media, and ``expm1`` keeps small opacities exact."""
+    inclusive = torch.cumsum(log_t, dim=dim).add_(log_t_before.unsqueeze(dim))
+    weight = torch.sub(inclusive, log_t).clamp_min_(LOG_T_FLOOR).exp_().mul_(torch.expm1(log_t))
+    return weight, inclusive.select(dim, -1).clamp_min(LOG_T_FLOOR)
+
+
+def alpha_planes(colour: torch.Tensor, log_t: torch.Tensor, rgb: torch.Tensor, sample_log_t: torch.Tensor):
+    """Front-to-back emission–absorption of a stack of planes (sheets, slices) behind what the
+    pixels hold: the :class:`Alpha` step for whole planes.
+
+    Shape:
+        colour ``(3, *P)`` premultiplied and ``log_t (*P)`` so far; ``rgb (3, K, *P)`` and
+        ``sample_log_t (K, *P)`` (``ln(1 - α')``) of the K planes, nearest first. Returns the new
+        ``(colour (3, *P), log_t (*P))``.
+    """
+    weight, after = _front_to_back_weights(log_t, sample_log_t, 0)
+    # a multiply-and-sum: over large planes it is much faster than the einsum the rays use
+    return colour - (rgb * weight).sum(1), after
+
+
+def over_planes(colour: torch.Tensor, trans: torch.Tensor, premultiplied: torch.Tensor,
+                transmittance: torch.Tensor, *, reverse: bool = False) -> None:
+    """Front to back, in place: ``C += T·c̃ₖ, T *= τₖ`` for each plane k, then the transmittance
+    floor. The form for methods whose table gives each sample's premultiplied (possibly
+    opacity-weighted) colour and transmittance ``τ = 1 - α'`` directly; plane by plane keeps the
+    working set to one plane.
+
+    Shape:
+        colour ``(3, *P)``, trans ``(*P)``; premultiplied ``(3, K, *P)``, transmittance ``(K, *P)``,
+        nearest first (``reverse``: nearest last).
+    """
+    k = transmittance.shape[0]
+    for p in (range(k - 1, -1, -1) if reverse else range(k)):
+        colour.addcmul_(trans[None], premultiplied[:, p])
+        trans.mul_(transmittance[p])
+    floor_transmittance(trans)
+
+
+def reduce_planes(op, acc: torch.Tensor, value: torch.Tensor, weight: torch.Tensor) -> None:
+    """Fold a stack of planes into a profile accumulator, in place, through ``op.accumulate``:
+    mip / minip keep the running max / min of the samples with ``weight > 0``; average and xray
+    add ``Σ weight·value`` (the average's length is the method's: it knows the ray's extent).
+
+    Shape:
+        acc ``(*P)``; value and weight ``(K, *P)`` (weight broadcastable).
+    """
+    key = "value" if isinstance(op, _Extremum) else "integral"
+    k = value.shape[0]
+    state = {key: acc.reshape(-1), "length": acc.new_zeros(acc.numel())}
+    op.accumulate(state, value=value.reshape(k, -1).T, length=weight.expand_as(value).reshape(k, -1).T)
+    acc.copy_(state[key].view_as(acc))
 
 
 class Compositing:
@@ -75,10 +143,8 @@ class Alpha(Compositing):
 
     def accumulate(self, state, *, rgb, log_t, **_):
         """Front to back: transmittance in log space (exact for nearly transparent media)."""
-        inclusive = torch.cumsum(log_t, dim=1).add_(state["log_t"][:, None])
-        weight = torch.sub(inclusive, log_t).clamp_min_(LOG_T_FLOOR).exp_().mul_(torch.expm1(log_t))
+        weight, state["log_t"] = _front_to_back_weights(state["log_t"], log_t, 1)
         state["colour"] -= torch.einsum("rs,crs->rc", weight, rgb)  # weight = -T_before·α'
-        state["log_t"] = inclusive[:, -1].clamp_min(LOG_T_FLOOR)
 
     def accumulate_back_to_front(self, state, *, rgb, log_t, **_):
         """Back to front: a chunk further back has already been folded in; this chunk goes over it

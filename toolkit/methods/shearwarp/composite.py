@@ -6,7 +6,7 @@ import math
 
 import torch
 
-from ...compositing import Average, classify_profile, MinIP, MIP, T_FLOOR, XRay
+from ...compositing import Average, classify_profile, MinIP, MIP, over_planes, reduce_planes, XRay
 from .rays import _End, _plane_weight, _Rays
 from .slices import _lut_bins, _lut_map
 from .skipping import _chunk_tiles, _occupancy
@@ -60,9 +60,9 @@ def _render_alpha(scene, opts, pl, fac, src, tiles, rays, edges, chunks, counter
     t_alive = None if thr is None or thr >= 1 else 1.0 - float(thr)
     order = range(len(chunks)) if fac.front == 0 else range(len(chunks) - 1, -1, -1)
     near, far = (0, 1) if fac.front == 0 else (1, 0)        # the ends' order along the view
-    samples = _composite_ends(cls, rays, rays.ends[near], trans, colour, True)
+    samples = _composite_ends(cls, rays, rays.ends[near], trans, colour)
     if R:
-        samples += _composite_ends(cls, edges, edges.ends[near], e_trans, e_colour, True)
+        samples += _composite_ends(cls, edges, edges.ends[near], e_trans, e_colour)
     for i in order:
         j0, j1 = chunks[i]
         active = todo[i]
@@ -85,30 +85,26 @@ def _render_alpha(scene, opts, pl, fac, src, tiles, rays, edges, chunks, counter
             tr_e, c_e = e_trans[idx], e_colour[:, idx]
             samples += _composite_chunk(src, cls, fac, edges, idx, j0, j1, tr_e, c_e, dtype)
             e_trans[idx], e_colour[:, idx] = tr_e, c_e
-    samples += _composite_ends(cls, rays, rays.ends[far], trans, colour, False)
+    samples += _composite_ends(cls, rays, rays.ends[far], trans, colour)
     if R:
-        samples += _composite_ends(cls, edges, edges.ends[far], e_trans, e_colour, False)
+        samples += _composite_ends(cls, edges, edges.ends[far], e_trans, e_colour)
     return colour, 1.0 - trans, e_colour.reshape(3, R), 1.0 - e_trans.reshape(R), samples
 
 
 def _composite_chunk(src, cls, fac, rays: _Rays, group, j0, j1, trans, colour, dtype) -> int:
     """Composite planes ``j0 .. j1`` of the batch entries ``group (G,)`` of ``rays`` front to back into
-    ``trans (G, h, w)`` and ``colour (3, G, h, w)`` (in place): ``C += T·α'c, T *= 1 - α'``.
+    ``trans (G, h, w)`` and ``colour (3, G, h, w)`` (in place, :func:`toolkit.compositing.over_planes`).
     Returns the samples taken."""
     part = rays.take(group)
     smp = _resample(src, fac, part, j0, j1, dtype)
     prem, tr = cls.full(smp, part, j0)                              # (3, K, G, h, w), (K, G, h, w)
-    K = j1 - j0 + 1
-    for p in (range(K) if fac.front == 0 else range(K - 1, -1, -1)):
-        colour.addcmul_(trans[None], prem[:, p])
-        trans.mul_(tr[p])
-    trans.masked_fill_(trans < T_FLOOR, 0.0)  # the shared floor: no denormals
+    over_planes(colour, trans, prem, tr, reverse=fac.front != 0)
     return smp.out.shape[0] * smp.out[0, 0].numel()
 
 
-def _composite_ends(cls, rays: _Rays, end: _End, trans, colour, first: bool) -> int:
-    """Composite the rays' first (``first``: into empty ``trans``, ``colour``) or last samples, all
-    at once; ``trans (*S)`` and ``colour (3, *S)`` are updated in place. Returns the samples."""
+def _composite_ends(cls, rays: _Rays, end: _End, trans, colour) -> int:
+    """Composite the rays' first or last samples, all at once, behind what ``trans (*S)`` and
+    ``colour (3, *S)`` hold (in place). Returns the samples."""
     if len(end.ray) == 0:
         return 0
     flat = end.ray
@@ -116,12 +112,9 @@ def _composite_ends(cls, rays: _Rays, end: _End, trans, colour, first: bool) -> 
     to_eye = None if rays.to_eye is None else rays.to_eye.reshape(3, -1)[:, flat]
     prem, tr = cls.weighted(end.vals, end.labels, end.index, end.w, step, to_eye)
     t_flat, c_flat = trans.view(-1), colour.view(3, -1)
-    if first:
-        t_flat[flat] = tr.to(trans.dtype)
-        c_flat[:, flat] = prem.to(colour.dtype)
-    else:
-        c_flat[:, flat] += t_flat[flat][None] * prem.to(colour.dtype)
-        t_flat[flat] *= tr.to(trans.dtype)
+    t_end, c_end = t_flat[flat], c_flat[:, flat]
+    over_planes(c_end, t_end, prem.to(colour.dtype)[:, None], tr.to(trans.dtype)[None])
+    t_flat[flat], c_flat[:, flat] = t_end, c_end
     return len(flat)
 
 
@@ -187,19 +180,14 @@ def _render_profile(scene, opts, pl, fac, src, tiles, rays, edges, chunks, count
 
 def _reduce_chunk(src, fac, rays: _Rays, group, j0, j1, op, acc, dtype) -> int:
     """Reduce planes ``j0 .. j1`` of the batch entries ``group`` of ``rays`` into ``acc (G, h, w)``
-    (in place): max / min of the LUT coordinate (0: no sample) or the sum of values weighted by
-    their plane steps."""
+    (in place, :func:`toolkit.compositing.reduce_planes`): max / min of the LUT coordinate (0: no
+    sample) or the sum of values weighted by their plane steps."""
     smp = _resample(src, fac, rays.take(group), j0, j1, dtype)
     v = smp.out[:, 0]                                                  # (K, G, h, w)
-    if isinstance(op, MIP):
-        acc.copy_(torch.maximum(acc, v.amax(0)))
-    elif isinstance(op, MinIP):
-        acc.copy_(torch.minimum(acc, v.masked_fill(v == 0, math.inf).amin(0)))
-    else:
-        for p in range(v.shape[0]):
-            if _plane_weight(j0 + p, fac.last) != 1.0:
-                v[p] *= 0.5
-        acc.add_(v.sum(0))
+    plane_w = torch.tensor([_plane_weight(j, fac.last) for j in range(j0, j0 + v.shape[0])],
+                           dtype=v.dtype, device=v.device)
+    # LUT coordinate 0 (the zero padding outside the box) is no sample; a zero value adds nothing
+    reduce_planes(op, acc, v, (v != 0) * plane_w[:, None, None, None])
     return v.numel()
 
 
@@ -208,10 +196,7 @@ def _reduce_ends(end: _End, op, acc) -> int:
     if len(end.ray) == 0:
         return 0
     a_flat, v = acc.view(-1), end.vals[0].to(acc.dtype)
-    if isinstance(op, MIP):
-        a_flat[end.ray] = torch.maximum(a_flat[end.ray], v)
-    elif isinstance(op, MinIP):
-        a_flat[end.ray] = torch.minimum(a_flat[end.ray], v)
-    else:
-        a_flat[end.ray] += end.w.to(acc.dtype) * v
+    a_end = a_flat[end.ray]
+    reduce_planes(op, a_end, v[None], end.w.to(acc.dtype)[None])
+    a_flat[end.ray] = a_end
     return len(end.ray)

@@ -1,5 +1,5 @@
-"""Compositing the sheet buffers front to back (alpha) and the profile reductions (mip, average,
-xray)."""
+"""Compositing the sheet buffers front to back (alpha, post-classified) and the profile maximum (mip),
+through :mod:`toolkit.compositing`'s plane steps."""
 from __future__ import annotations
 
 import math
@@ -7,16 +7,19 @@ import math
 import torch
 
 from ...classify import tf_inputs
-from ...compositing import LOG_T_FLOOR
+from ...compositing import alpha_planes, MIP, reduce_planes
 from ...shading import normal_dot_eye
 from ...transfer import log_transmittance, TransferFunction1D
 from .voxels import _Voxels
 from .frame import _Frame, _to_image
 from .sheets import _make_sheets
 
+_MAX = MIP()
+
 
 class _Compositor:
-    """Front-to-back emission–absorption over runs of classified samples on a window of pixels."""
+    """Front-to-back emission–absorption over runs of classified samples on a window of pixels:
+    classified and shaded here, composited by :func:`toolkit.compositing.alpha_planes`."""
 
     def __init__(self, frame: _Frame, window, to_eye, *, gradient: bool = False, curvature: bool = False):
         r0, r1, c0, c1 = window
@@ -73,11 +76,7 @@ class _Compositor:
             cos = normal_dot_eye(gv, self.to_eye.reshape(1, h * w, 3)).reshape(-1)
             rgb = self.shading.shade_cos(rgb.T, cos).T
         lt = lt.reshape(s, h, w) * (length * self.ratio)              # ln(1 - α') of each sample
-        cum = lt.cumsum(0)
-        before = (self.log_t[None] + cum - lt).clamp_min(LOG_T_FLOOR)
-        weight = torch.exp(before) * -torch.expm1(lt)
-        self.colour += (rgb.reshape(3, s, h, w) * weight).sum(1)   # (an einsum here is 10x slower on big runs)
-        self.log_t = (self.log_t + cum[-1]).clamp_min(LOG_T_FLOOR)
+        self.colour, self.log_t = alpha_planes(self.colour, self.log_t, rgb.reshape(3, s, h, w), lt)
 
 
 def _midpoint(lo: torch.Tensor, hi: torch.Tensor) -> torch.Tensor:
@@ -106,7 +105,7 @@ def _mip(frame: _Frame, vox: _Voxels, idx):
             value = buf[0] / sheets.path(s0, s1).to(dt)
             t = sheets.crossings(s0, s1).to(dt)
             inside = (t >= t_near) & (t <= t_far)
-            best = torch.maximum(best, torch.where(inside, value, torch.full_like(value, -math.inf)).amax(0))
+            reduce_planes(_MAX, best, value, inside.to(dt))          # the crossings inside the box
             if prev is None:                                         # held before the first sheet
                 best = torch.where(t_near < t[0], torch.maximum(best, value[0]), best)
             else:
