@@ -23,16 +23,12 @@ def march_chunk(frame, idx):
     dev = idx.device
     count = frame.rays.count[idx]
     state = op.start(len(idx), frame.dtype, dev)
-    out_c = torch.zeros(len(idx), 3, dtype=frame.dtype, device=dev)
-    out_a = torch.zeros(len(idx), dtype=frame.dtype, device=dev)
-    out_d = torch.full((len(idx),), math.inf, dtype=frame.dtype, device=dev)
     pos = torch.arange(len(idx), device=dev)  # positions of the live rays within this chunk
     live = idx
     live_count = count
     S = frame.run_length()
     b2f = opts.order == "back_to_front"
     cursor = count.clone() if b2f else torch.zeros_like(count)  # B2F: exclusive end of what is left
-    surface = isinstance(op, FirstHit)
     samples = terminated = 0
     work = {"sample_runs": 0}  # this chunk's work counters (chunks may run on several threads)
     finished = []
@@ -57,23 +53,8 @@ def march_chunk(frame, idx):
             first, end = torch.div(cursor - 1, S, rounding_mode="floor") * S, cursor
         else:
             first, end = cursor, live_count
-        g, length, t = frame.run(live, first, end, S, need_t=surface)
-        samples += int((end - first).clamp(0, S).sum())
-        if frame.preintegration is not None:  # the cells' end points instead of their centres
-            g = frame.cell_ends(live, first)
-            samples += int((end - first).clamp(0, S).sum()) + len(live)
-        f = frame.fields_at(live, g)
+        samples += _composite_run(frame, state, live, first, end, S, b2f)
         work["sample_runs"] += 1
-        if op.kind == "per_sample":
-            rgb, log_t = classify_run(frame, f, live, length)
-            if b2f:
-                op.accumulate_back_to_front(state, rgb=rgb, log_t=log_t)
-            else:
-                op.accumulate(state, rgb=rgb, log_t=log_t, value=f.get("value"), length=length,
-                              labels=f.get("labels"), transfer=frame.scene.transfer)
-        else:
-            valid = torch.arange(S, device=dev)[None, :] < (end - first)[:, None]
-            op.accumulate(state, value=f["value"], length=length, t=t[0], t_prev=t[1], valid=valid)
         cursor = first if b2f else first + S
         alive = op.alive(state, opts.early_termination if op.kind == "per_sample" else 0.0)
         if alive is not None and not bool(alive.all()):
@@ -81,17 +62,52 @@ def march_chunk(frame, idx):
                 terminated += int(((cursor < live_count) & ~alive).sum())
             compact(alive)
     finished.append((pos, state))
+    out_c, out_a, out_d = _finish(frame, idx, finished)
+    return out_c, out_a, out_d, samples, terminated, work
+
+
+def _composite_run(frame, state, live, first, end, S: int, b2f: bool) -> int:
+    """Take the run of samples ``first .. end`` (at most ``S``) of the rays ``live (R,)``, classify
+    and shade it and fold it into the operator's ``state`` (back to front: ``b2f``). Returns the
+    samples taken."""
+    op = frame.scene.compositing
+    g, length, t = frame.run(live, first, end, S, need_t=isinstance(op, FirstHit))
+    samples = int((end - first).clamp(0, S).sum())
+    if frame.preintegration is not None:  # the cells' end points instead of their centres
+        g = frame.cell_ends(live, first)
+        samples += int((end - first).clamp(0, S).sum()) + len(live)
+    f = frame.fields_at(live, g)
+    if op.kind == "per_sample":
+        rgb, log_t = classify_run(frame, f, live, length)
+        if b2f:
+            op.accumulate_back_to_front(state, rgb=rgb, log_t=log_t)
+        else:
+            op.accumulate(state, rgb=rgb, log_t=log_t, value=f.get("value"), length=length,
+                          labels=f.get("labels"), transfer=frame.scene.transfer)
+    else:
+        valid = torch.arange(S, device=live.device)[None, :] < (end - first)[:, None]
+        op.accumulate(state, value=f["value"], length=length, t=t[0], t_prev=t[1], valid=valid)
+    return samples
+
+
+def _finish(frame, idx, finished):
+    """Colour ``(R, 3)``, alpha and depth ``(R,)`` of the rays ``idx`` from the states of the
+    groups ``finished`` (positions within ``idx``, operator state) the march left."""
+    op, dt, dev = frame.scene.compositing, frame.dtype, idx.device
+    out_c = torch.zeros(len(idx), 3, dtype=dt, device=dev)
+    out_a = torch.zeros(len(idx), dtype=dt, device=dev)
+    out_d = torch.full((len(idx),), math.inf, dtype=dt, device=dev)
     for where, st in finished:
         if len(where) == 0:
             continue
-        if surface:
+        if isinstance(op, FirstHit):
             c, a_, d_ = finish_first_hit(frame, st, idx[where])
             out_d[where] = d_
         else:
             c, a_ = op.finish(st, frame.scene.transfer)
-        out_c[where] = c.to(frame.dtype)
-        out_a[where] = a_.to(frame.dtype)
-    return out_c, out_a, out_d, samples, terminated, work
+        out_c[where] = c.to(dt)
+        out_a[where] = a_.to(dt)
+    return out_c, out_a, out_d
 
 
 def finish_first_hit(frame, state, idx, iterations: int = 12):

@@ -68,34 +68,47 @@ def render(scene, opts: ShearWarpOptions, stats):
     hit, edge, edges = _silhouette(fac, opts, src, covered, dtype, device)
     K = opts.chunk_slices
     chunks = [(j0, min(j0 + K, fac.n_pos) - 1) for j0 in range(0, fac.n_pos, K)]
-    d_centre = _principal(scene.camera, vol)[1]
-    counters = {"principal_axis": _AXES[fac.c], "slices": fac.n_c, "sample_planes": fac.n_pos,
-                "plane_spacing": fac.dz,
-                "sample_distance": float(torch.linalg.vector_norm(d_centre * fac.spacing) / abs(float(d_centre[fac.c])))
-                * fac.dz / vol.min_spacing,
-                "intermediate_height": fac.hi, "intermediate_width": fac.wi, "tiles": tiles.n,
-                "edge_rays": 0 if edges is None else int(edges.s_in.shape[0]),
-                "face_samples": sum(len(e.ray) for e in rays.ends) +
-                (0 if edges is None else sum(len(e.ray) for e in edges.ends)),
-                "tile_chunks_sampled": 0, "tile_chunks_empty": 0, "tile_chunks_terminated": 0}
+    counters = _counters(scene, fac, tiles, rays, edges)
     run = _render_alpha if alpha_op else _render_profile
     colour, alpha, e_colour, e_alpha, samples = run(scene, opts, pl, fac, src, tiles, rays, edges, chunks,
                                                     counters, stats, dtype, device)
     stats.samples = int(samples)
     stats.counters.update(counters)
-    # the warp: premultiplied colour and opacity, one grid_sample
     inter = torch.cat([tiles.to_image(colour), tiles.to_image(alpha[None])], 0)
-    final = F.grid_sample(inter[None], fac.warp.to(device=device, dtype=dtype), mode=opts.warp,
+    c_img, a_img = _warp(fac, opts, inter, hit, edge, e_colour, e_alpha)
+    image = on_background(c_img.permute(1, 2, 0), a_img, scene.background)
+    stats.extras = _extras(fac, inter)
+    return image, a_img, None
+
+
+def _counters(scene, fac, tiles, rays, edges) -> dict:
+    """The frame's work counters (see :func:`render`), the per-chunk ones at 0."""
+    d_centre = _principal(scene.camera, scene.volume)[1]
+    return {"principal_axis": _AXES[fac.c], "slices": fac.n_c, "sample_planes": fac.n_pos,
+            "plane_spacing": fac.dz,
+            "sample_distance": float(torch.linalg.vector_norm(d_centre * fac.spacing) / abs(float(d_centre[fac.c])))
+            * fac.dz / scene.volume.min_spacing,
+            "intermediate_height": fac.hi, "intermediate_width": fac.wi, "tiles": tiles.n,
+            "edge_rays": 0 if edges is None else int(edges.s_in.shape[0]),
+            "face_samples": sum(len(e.ray) for e in rays.ends) +
+            (0 if edges is None else sum(len(e.ray) for e in edges.ends)),
+            "tile_chunks_sampled": 0, "tile_chunks_empty": 0, "tile_chunks_terminated": 0}
+
+
+def _warp(fac, opts, inter, hit, edge, e_colour, e_alpha):
+    """The warp of the intermediate image ``inter (4, hp, wp)`` (premultiplied colour and opacity,
+    one grid_sample) to the final ``colour (3, H, W)`` and ``alpha (H, W)``; the silhouette pixels
+    ``edge`` take their exact rays' ``e_colour (3, R)``, ``e_alpha (R,)`` (None: no edge rays),
+    pixels whose rays miss the box (``~hit``) are empty."""
+    final = F.grid_sample(inter[None], fac.warp.to(device=inter.device, dtype=inter.dtype), mode=opts.warp,
                           padding_mode="zeros", align_corners=True)[0]
     c_img, a_img = final[:3].clamp_(min=0), final[3].clamp_(0, 1)
-    if edges is not None:     # silhouette pixels: their exact rays
+    if e_alpha is not None and e_alpha.numel():     # silhouette pixels: their exact rays
         c_img[:, edge] = e_colour
         a_img[edge] = e_alpha
     a_img = torch.where(hit, a_img, torch.zeros_like(a_img))
     c_img = torch.where(hit, c_img, torch.zeros_like(c_img))
-    image = on_background(c_img.permute(1, 2, 0), a_img, scene.background)
-    stats.extras = _extras(fac, inter)
-    return image, a_img, None
+    return c_img, a_img
 
 
 def _shifted(x: torch.Tensor, op, axis: int) -> torch.Tensor:

@@ -5,7 +5,7 @@ import torch
 
 from ... import reconstruction as rec
 from ...classify import grid_inputs
-from ...compositing import Alpha, Average, classify_profile, MIP, on_background, XRay
+from ...compositing import Alpha, alpha_planes, Average, classify_profile, MIP, on_background, XRay
 from ...footprint import prefilter
 from ...plan import plan as make_plan
 from ...shading import normal_dot_eye
@@ -36,41 +36,9 @@ def render(scene, opts: SplatOptions, stats):
     stats.ran("footprint")
     pre = isinstance(op, Alpha) and classification(scene, opts) == "pre"
     accumulate = pre or isinstance(op, (Average, XRay))      # kernels cut to the box along the rays
-    kernel = (opts.kernel, opts.support, opts.sigma if opts.kernel == "gaussian" else None)
     dims = _prefilter_dims(scene, opts)
     pads = ghost_layers(scene, opts, accumulate)
-    radius = opts.support
-    if pre and "normal_eye" in tf.needs:   # a view-dependent TF: classified in every frame
-        vox = _pre_voxels(vol, tf, dtype, radius, pads, cam)
-    elif pre:
-        vox = stats.cached(vol, ("splat_voxels", "pre", tf.key, radius, pads, dtype),
-                           lambda: _pre_voxels(vol, tf, dtype, radius, pads))
-    elif isinstance(op, Alpha):
-        key = ("splat_voxels", "post", tf.key, opts.prefilter and dims, kernel, pads, dtype)
-        vox = stats.cached(vol, key, lambda: _post_voxels(vol, tf, radius, dtype,
-                                                          _coefficients(vol, opts, table, dims, stats), pads))
-    else:
-        key = ("splat_voxels", "profile", float(opts.cull), opts.prefilter and dims, kernel, pads, dtype)
-        vox = stats.cached(vol, key, lambda: _profile_voxels(vol, float(opts.cull), dtype,
-                                                             _coefficients(vol, opts, table, dims, stats),
-                                                             radius, pads))
-    if pl.gradient and vox.gradient is None and isinstance(op, Alpha):
-        # the voxels' gradients, kept with the cached voxel set (built once per volume and TF);
-        # a ghost carries its image's gradient with the mirrored components negated
-        def voxel_gradients():
-            grad = rec.grid_gradient(vol)
-            if not pre and opts.prefilter:   # splatted like the values: prefiltered to interpolate
-                grad = torch.stack([prefilter(g, table, dims) for g in grad], 0)
-            return (grad.reshape(3, -1)[:, vox.src].T * vox.sign).to(dtype).contiguous()
-        vox.gradient = stats.timed(True, voxel_gradients)
-    if not pre and isinstance(op, Alpha) and "curvature" in tf.needs and vox.curvature is None:
-        # κ1, κ2 at the voxels, splatted like the values (a ghost's mirror image has the same)
-        def voxel_curvatures():
-            k = torch.stack(grid_inputs(vol, tf)["curvature"], 0).to(vol.data.dtype)
-            if opts.prefilter:
-                k = torch.stack([prefilter(c, table, dims) for c in k], 0)
-            return k.reshape(2, -1)[:, vox.src].T.to(dtype).contiguous()
-        vox.curvature = stats.timed(True, voxel_curvatures)
+    vox = _voxels(scene, opts, pl, table, pre, dims, pads, stats)
     if pl.gradient:
         stats.ran("gradient")
     if pl.hessian:
@@ -118,6 +86,46 @@ def render(scene, opts: SplatOptions, stats):
     return image.reshape(cam.height, cam.width, 3), alpha.reshape(cam.height, cam.width), None
 
 
+def _voxels(scene, opts: SplatOptions, pl, table, pre: bool, dims, pads, stats) -> _Voxels:
+    """The frame's voxel set: pre-classified (``pre``), post-classified (alpha) or profile values,
+    cached on the volume, with the gradients and curvatures the plan and the TF call for."""
+    vol, cam, op, tf = scene.volume, scene.camera, scene.compositing, scene.transfer
+    dtype, radius = vol.data.dtype, opts.support
+    kernel = (opts.kernel, opts.support, opts.sigma if opts.kernel == "gaussian" else None)
+    if pre and "normal_eye" in tf.needs:   # a view-dependent TF: classified in every frame
+        vox = _pre_voxels(vol, tf, dtype, radius, pads, cam)
+    elif pre:
+        vox = stats.cached(vol, ("splat_voxels", "pre", tf.key, radius, pads, dtype),
+                           lambda: _pre_voxels(vol, tf, dtype, radius, pads))
+    elif isinstance(op, Alpha):
+        key = ("splat_voxels", "post", tf.key, opts.prefilter and dims, kernel, pads, dtype)
+        vox = stats.cached(vol, key, lambda: _post_voxels(vol, tf, radius, dtype,
+                                                          _coefficients(vol, opts, table, dims, stats), pads))
+    else:
+        key = ("splat_voxels", "profile", float(opts.cull), opts.prefilter and dims, kernel, pads, dtype)
+        vox = stats.cached(vol, key, lambda: _profile_voxels(vol, float(opts.cull), dtype,
+                                                             _coefficients(vol, opts, table, dims, stats),
+                                                             radius, pads))
+    if pl.gradient and vox.gradient is None and isinstance(op, Alpha):
+        # the voxels' gradients, kept with the cached voxel set (built once per volume and TF);
+        # a ghost carries its image's gradient with the mirrored components negated
+        def voxel_gradients():
+            grad = rec.grid_gradient(vol)
+            if not pre and opts.prefilter:   # splatted like the values: prefiltered to interpolate
+                grad = torch.stack([prefilter(g, table, dims) for g in grad], 0)
+            return (grad.reshape(3, -1)[:, vox.src].T * vox.sign).to(dtype).contiguous()
+        vox.gradient = stats.timed(True, voxel_gradients)
+    if not pre and isinstance(op, Alpha) and "curvature" in tf.needs and vox.curvature is None:
+        # κ1, κ2 at the voxels, splatted like the values (a ghost's mirror image has the same)
+        def voxel_curvatures():
+            k = torch.stack(grid_inputs(vol, tf)["curvature"], 0).to(vol.data.dtype)
+            if opts.prefilter:
+                k = torch.stack([prefilter(c, table, dims) for c in k], 0)
+            return k.reshape(2, -1)[:, vox.src].T.to(dtype).contiguous()
+        vox.curvature = stats.timed(True, voxel_curvatures)
+    return vox
+
+
 def _accumulate(frame: _Frame, idx, vals):
     """Order-independent accumulation of the line integrals ``Σ vals·∫k ds`` over voxels ``idx``,
     every kernel cut to the box -> ``(C, H, W)``."""
@@ -142,19 +150,16 @@ def _alpha_pre(frame: _Frame, vox: _Voxels, idx):
     vals = torch.cat([tau[:, None], tau[:, None] * rgb], 1)
     r0, r1, c0, c1 = frame.window
     colour = torch.zeros(3, r1 - r0, c1 - c0, dtype=dt, device=dev)
-    depth = torch.zeros(r1 - r0, c1 - c0, dtype=dt, device=dev)
+    log_t = torch.zeros(r1 - r0, c1 - c0, dtype=dt, device=dev)
     if len(idx) and frame.hw:
         for buf, s0, s1 in _make_sheets(frame, vox, idx).chunks(vals, 4, clip=True):
             e = buf[0]                                                # (n, h, w) sheet optical depths
-            cum = e.cumsum(0)
-            trans = torch.exp(-(depth[None] + cum - e))               # transmittance before each sheet
-            small = e < 1e-6
-            factor = torch.where(small, 1 - e / 2, -torch.expm1(-e) / torch.where(small, torch.ones_like(e), e))
-            colour += (buf[1:4] * (trans * factor)).sum(1)
-            depth += cum[-1]
+            # a sheet is a homogeneous slab: its colour is the extinction-weighted mean ∫τc / ∫τ
+            rgb = buf[1:4] / torch.where(e > 0, e, torch.ones_like(e))
+            colour, log_t = alpha_planes(colour, log_t, rgb, -e)
     hits = frame.hits()
-    colour, depth = _to_image(frame, colour) * hits, _to_image(frame, depth) * hits
-    return colour.permute(1, 2, 0).reshape(-1, 3), -torch.expm1(-depth).reshape(-1)
+    colour, log_t = _to_image(frame, colour) * hits, _to_image(frame, log_t) * hits
+    return colour.permute(1, 2, 0).reshape(-1, 3), -torch.expm1(log_t).reshape(-1)
 
 
 def _alpha_post(frame: _Frame, vox: _Voxels, idx):
