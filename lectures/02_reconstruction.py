@@ -112,8 +112,8 @@ L.savefig(fig, "filters_on_a_slice")
 # `|H(f)|` is its cosine transform over
 # 0..3 cycles/sample. Beside it: the Marschner–Lobb slice `z = 0` (a 41³ sampling: its rings sit
 # at up to 0.3 cycles/sample, near the pass band's edge) reconstructed with that filter, and the
-# error against the analytic field. (Rendered images come when the methods take the new filters; the
-# slice is the reconstruction alone, free of classification and compositing.)
+# error against the analytic field (the slice is the reconstruction alone, free of classification
+# and compositing); the next figure renders the same volume with each filter through the ray caster.
 
 # %%
 N_IMP, HALF, PER = 65, 12, L.pick(64, 16)   # impulse in the middle of 65 samples, window ±12, 64 points/sample
@@ -170,6 +170,41 @@ _lecture.layout(fig, "frequency response (pass band shaded); the Marschner–Lob
                 f"{ML_SIZE}³ samples; its |error| (black 0, white ≥ 0.1)")
 L.savefig(fig, "filters_frequency_response")
 L.note("\n".join(lines), "filters_frequency_response")
+
+# %% [markdown]
+# ### The same filters in the ray caster
+#
+# The shaded Marschner–Lobb scene (its narrow opacity peak at 0.5 makes the rings a stack of thin
+# shells), ray cast from the `ML_SIZE`³ samples with each filter (`toolkit.render(...,
+# method="raycast", filter=f)`; the smooth filters shade with their own gradient,
+# `gradient="filter"`), against the float64 reference over the analytic field, with the error map
+# and SSIM. The prefiltered filters sample their cached coefficients; the blurring plain B-spline
+# loses the rings' contrast that the interpolating ones keep.
+
+# %%
+ml_scene = toolkit.scenes.load("marschner_lobb", size=ML_SIZE, width=L.width(128, 40))
+ml_truth = toolkit.render(ml_scene, method="reference", step=L.pick(0.1, 0.25))   # a fixed step: bounded work
+STEP_ML = L.pick(0.25, 0.5)
+fig, axes = plt.subplots(2, len(FILTERS) + 1, figsize=(2.3 * (len(FILTERS) + 1), 5.0))
+_lecture.show(axes[0, 0], ml_truth.image, "reference\n(analytic field)")
+axes[1, 0].axis("off")
+render_lines = [f"ray caster, {ML_SIZE}³ -> {ml_scene.camera.width}², step {STEP_ML}: SSIM against the analytic "
+                "reference, frame seconds (precompute apart)"]
+for c, f in enumerate(FILTERS, start=1):
+    est = "filter" if f in rec.CUBIC else "central"
+    res = toolkit.render(ml_scene, method="raycast", filter=f, step=STEP_ML, gradient=est)
+    score = toolkit.metrics.ssim(res.image, ml_truth.image)
+    _lecture.show(axes[0, c], res.image, f"{f}\nSSIM {score:.3f}")
+    err = (res.image - ml_truth.image).abs().amax(-1)
+    axes[1, c].imshow(err.numpy(), cmap="inferno", vmin=0, vmax=0.2, interpolation="nearest")
+    axes[1, c].set_title(f"|error| (max {float(err.max()):.2f})", fontsize=7)
+    axes[1, c].axis("off")
+    render_lines.append(f"  {f:22s} gradient={est:8s} SSIM {score:.4f}  {res.stats.seconds:.2f} s "
+                        f"(+{res.stats.precompute_seconds:.2f} s precompute)")
+_lecture.layout(fig, f"Marschner–Lobb {ML_SIZE}³ ray cast with each filter; |error| against the analytic "
+                "reference (black 0, white ≥ 0.2)")
+L.savefig(fig, "filters_rendered")
+L.note("\n".join(render_lines), "filters_rendered")
 
 # %% [markdown]
 # ## Estimated normals (slide 3)

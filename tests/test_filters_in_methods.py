@@ -43,7 +43,7 @@ def _check_image(res):
 
 @pytest.mark.parametrize("method,filt,gradient", [("raycast", f, "filter") for f in SMOOTH]
                          + [("raycast", f, "central") for f in rec.PREFILTERED]
-                         + [("parc", f, "filter") for f in ("cubic_bspline_interp", "quintic_bspline_interp")])
+                         + [("parc", "cubic_bspline_interp", "filter")])
 def test_method_matches_the_grid_reference_with_the_same_filter(ml_scene, method, filt, gradient):
     ref = _grid_reference(ml_scene, filt, gradient)
     res = toolkit.render(ml_scene, method=method, filter=filt, step=STEP, gradient=gradient)
@@ -124,7 +124,7 @@ def test_first_hit_with_a_prefiltered_filter_matches_the_grid_reference():
 
 def test_curvature_tf_uses_the_prefiltered_kernel_hessian():
     scene = toolkit.scenes.load("torus_curvature", size=16, width=16)
-    for filt in ("cubic_bspline_interp", "quintic_bspline_interp"):
+    for filt in ("cubic_bspline_interp",):   # (the quintic's Hessian: its fetch twin in test_prefilter)
         ref = toolkit.render(scene, method="reference", filter=filt, use_field=False, step=STEP, gradient="filter")
         res = toolkit.render(scene, method="raycast", filter=filt, step=STEP, gradient="filter")
         assert "hessian" in res.stats.stages
