@@ -9,7 +9,7 @@ import torch
 from ...classify import tf_inputs
 from ...compositing import alpha_planes, MIP, reduce_planes
 from ...shading import normal_dot_eye
-from ...transfer import log_transmittance, TransferFunction1D
+from ...transfer import log_transmittance, ValueTable
 from .voxels import _Voxels
 from .frame import _Frame, _to_image
 from .sheets import _make_sheets
@@ -21,11 +21,13 @@ class _Compositor:
     """Front-to-back emission–absorption over runs of classified samples on a window of pixels:
     classified and shaded here, composited by :func:`toolkit.compositing.alpha_planes`."""
 
-    def __init__(self, frame: _Frame, window, to_eye, *, gradient: bool = False, curvature: bool = False):
+    def __init__(self, frame: _Frame, window, to_eye, *, gradient: bool = False, curvature: bool = False,
+                 table: ValueTable | None = None):
         r0, r1, c0, c1 = window
         self.frame, self.to_eye = frame, to_eye
         self.has_gradient, self.has_curvature = gradient, curvature   # the layout of ``aux``
         self.tf, self.shading = frame.scene.transfer, frame.scene.shading
+        self.table = table      # a 1-D TF's post-classification table (``ln(1 - α)`` per world unit)
         self.ratio = 1.0 / self.tf.unit_distance(frame.vol)
         self.origins, self.dirs = (t[r0:r1, c0:c1].to(frame.dtype) for t in frame.rays[:2])
         self.colour = torch.zeros(3, r1 - r0, c1 - c0, dtype=frame.dtype, device=frame.device)
@@ -62,20 +64,20 @@ class _Compositor:
         s, h, w = value.shape
         tf = self.tf
         grad = aux[:3] if self.has_gradient else None
-        if isinstance(tf, TransferFunction1D):
-            table = tf.lookup(value.reshape(-1))
-            rgb, lt = table[:3], table[3]
+        if self.table is not None:
+            looked_up = self.table.lookup(value.reshape(-1))
+            rgb, lt = looked_up[:3], looked_up[3]
         else:
             fields = tf_inputs(tf.needs, gradient=grad, camera=self.frame.cam,
                                curvature=(aux[-2], aux[-1]) if self.has_curvature else None,
                                position=lambda: self.origins[None] + t[..., None] * self.dirs[None])
             rgba = tf.classify(value, **fields).reshape(-1, 4)
-            rgb, lt = rgba[:, :3].T, log_transmittance(rgba[:, 3])
+            rgb, lt = rgba[:, :3].T, log_transmittance(rgba[:, 3]) * self.ratio
         if self.shading is not None and grad is not None:
             gv = grad.permute(1, 2, 3, 0).reshape(s, h * w, 3)
             cos = normal_dot_eye(gv, self.to_eye.reshape(1, h * w, 3)).reshape(-1)
             rgb = self.shading.shade_cos(rgb.T, cos).T
-        lt = lt.reshape(s, h, w) * (length * self.ratio)              # ln(1 - α') of each sample
+        lt = lt.reshape(s, h, w) * length                             # ln(1 - α') of each sample
         self.colour, self.log_t = alpha_planes(self.colour, self.log_t, rgb.reshape(3, s, h, w), lt)
 
 

@@ -8,6 +8,7 @@ from ...classify import grid_inputs
 from ...compositing import Alpha, alpha_planes, Average, classify_profile, MIP, on_background, XRay
 from ...footprint import prefilter
 from ...plan import plan as make_plan
+from ...transfer import TransferFunction1D, ValueTable
 from ...shading import normal_dot_eye
 from .options import classification, SplatOptions
 from .axes import major_axis
@@ -58,7 +59,10 @@ def render(scene, opts: SplatOptions, stats):
     frame.set_window(idx)
 
     if isinstance(op, Alpha):
-        colour, alpha = (_alpha_pre if pre else _alpha_post)(frame, vox, idx)
+        if pre:
+            colour, alpha = _alpha_pre(frame, vox, idx)
+        else:
+            colour, alpha = _alpha_post(frame, vox, idx, _value_table(scene, stats))
     elif isinstance(op, MIP):
         value = _mip(frame, vox, idx)
         colour, alpha = classify_profile(value.reshape(-1), frame.box_length().reshape(-1) > 0, tf)
@@ -162,7 +166,17 @@ def _alpha_pre(frame: _Frame, vox: _Voxels, idx):
     return colour.permute(1, 2, 0).reshape(-1, 3), -torch.expm1(log_t).reshape(-1)
 
 
-def _alpha_post(frame: _Frame, vox: _Voxels, idx):
+def _value_table(scene, stats) -> ValueTable | None:
+    """A 1-D TF's post-classification table, the ray caster's (the same cache entry), or None."""
+    vol, tf = scene.volume, scene.transfer
+    if not isinstance(tf, TransferFunction1D):
+        return None
+    unit, dtype, device = tf.unit_distance(vol), vol.data.dtype, vol.data.device
+    return stats.cached(vol, ("value_table", tf.key, unit, dtype, str(device)),
+                        lambda: ValueTable(tf, 1.0 / unit, dtype, device))
+
+
+def _alpha_post(frame: _Frame, vox: _Voxels, idx, table: ValueTable | None = None):
     """Post-classified sheets: every sheet holds its reconstructed value (and gradient, curvatures)
     where each ray crosses it; along each ray the values are interpolated linearly between consecutive
     sheets, classified at ``subsamples`` points per interval, shaded, opacity-corrected for the
@@ -179,7 +193,8 @@ def _alpha_post(frame: _Frame, vox: _Voxels, idx):
     r0, r1, c0, c1 = frame.window
     t_near, t_far = (t[r0:r1, c0:c1].to(dt) for t in frame.rays[2:])
     to_eye = -frame.rays[1][r0:r1, c0:c1].to(dt) if pl.shading else None
-    comp = _Compositor(frame, frame.window, to_eye, gradient=pl.gradient, curvature=vox.curvature is not None)
+    comp = _Compositor(frame, frame.window, to_eye, gradient=pl.gradient, curvature=vox.curvature is not None,
+                       table=table)
     m = int(frame.opts.subsamples)
     prev = None                                                       # (value, aux, t) of the last sheet
     sheets = _make_sheets(frame, vox, idx)
