@@ -110,7 +110,8 @@ def _scaling_jobs(bases: dict[str, dict], config: BenchConfig) -> list[Job]:
 
 def plan_scene(scene, methods: list[str], config: BenchConfig) -> tuple[list[Job], list[dict]]:
     """The jobs for one scene and the rows of what cannot run (unsupported methods / options)."""
-    jobs = [Job("reference", "reference", {"step": config.reference_step}, scene=scene)]
+    ref = {} if config.reference_step is None else {"step": config.reference_step}   # None: adaptive
+    jobs = [Job("reference", "reference", ref, scene=scene)]
     unsupported, bases = [], {}
     for m in methods:
         base, reason = base_options(m, scene, config)

@@ -69,7 +69,8 @@ class BenchConfig:
     methods: registered method names, plus ``"vtk_fixed_point"`` for the VTK peer (None: every
         registered method but the reference, and VTK when ``vtk`` and pyvista are available).
     size, width: volume samples per axis (real data and own volumes: of the largest axis) and image
-        side of the sweeps. reference_step: the reference's step (smallest-spacing units).
+        side of the sweeps. reference_step: the reference's step (smallest-spacing units); None: its
+        adaptive default (halved until two images agree; its error estimate goes into the report).
     repeats: timed runs after the warm-up; a configuration whose warm-up frame takes longer than
         ``slow_seconds`` gets ``slow_repeats`` instead (the spread is then from fewer runs; with 0,
         the warm-up's frame time, without its precomputation, is the measurement and the row says
@@ -87,7 +88,7 @@ class BenchConfig:
     transfer: object = None
     size: int = 64
     width: int = 128
-    reference_step: float = 0.1
+    reference_step: float | None = None
     repeats: int = 3
     slow_seconds: float = 3.0
     slow_repeats: int = 1
@@ -109,7 +110,7 @@ class BenchConfig:
     @classmethod
     def quick(cls, **changes) -> "BenchConfig":
         """Volumes 32³ and images 48² (scaling 16³–32³, 24²–48²), fewer knob values: a few minutes."""
-        base = dict(size=32, width=48, reference_step=0.2, repeats=2, slow_seconds=1.0, slow_repeats=0,
+        base = dict(size=32, width=48, reference_step=None, repeats=2, slow_seconds=1.0, slow_repeats=0,
                     scaling_sizes=(16, 24, 32), scaling_widths=(24, 36, 48), scaling_repeats=1, thumbnail=48,
                     label="quick")
         base.update(changes)
