@@ -458,7 +458,9 @@ def test_every_kernel_renders_smooth_scenes():
 
 # -- the box and the eye ----------------------------------------------------------------------------
 def _hard(name, compositing, width=24):
-    return toolkit.scenes.load(name, width=width, compositing=compositing)
+    # the case's own TF, as the tolerances were measured with it (scenes.load(compositing=...) would
+    # swap in a profile TF for mip / minip / average)
+    return toolkit.scenes.load(name, width=width).replace(compositing=compositing)
 
 
 def _grid_reference(scene, step=0.5):

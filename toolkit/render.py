@@ -30,8 +30,7 @@ def _coerce(method: str, name: str, value, annotation):
             return None
         raise ValueError(f"{what} must be {' or '.join(sorted(kinds))}, not None")
     if "bool" in kinds and not kinds & {"int", "float"}:
-        if isinstance(value, str) and value.strip().lower() in ("true", "false", "1", "0", "yes", "no"):
-            return value.strip().lower() in ("true", "1", "yes")
+        # only a real bool: the CLI reads True/False as Python literals, and "yes" or 1 may be a typo
         if not isinstance(value, bool):
             raise ValueError(f"{what} must be True or False, got {value!r}")
         return value
