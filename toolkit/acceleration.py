@@ -84,8 +84,9 @@ def block_occupancy(pyr: MinMaxPyramid, transfer, compositing) -> list:
 def filter_halo(filter: str) -> int:
     """Cells a reconstruction filter reaches beyond its sample's own cell: a block is empty for
     a filter only if its min/max range, widened by this halo, is transparent (cubic filters reach
-    one cell further than trilinear and nearest)."""
-    return 1 if filter in ("cubic_bspline", "catmull_rom") else 0
+    one cell further than trilinear and nearest, the quintic two)."""
+    from .reconstruction import halo_of  # the filters' own table: one place to add a filter
+    return halo_of(filter)
 
 
 def occupancy_key(transfer, compositing, block: int, halo: int) -> tuple:

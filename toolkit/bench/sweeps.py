@@ -14,7 +14,7 @@ import dataclasses
 from dataclasses import dataclass, field
 
 #: SSIM levels the headline reports the fastest configuration for
-SSIM_TARGETS = (0.95, 0.99)
+SSIM_TARGETS = (0.95, 0.98, 0.99)
 #: the method name of VTK's fixed-point CPU ray caster in the rows
 VTK_METHOD = "vtk_fixed_point"
 #: VTK's "default options": its sample distance (in units of the smallest spacing, like ``step``)
