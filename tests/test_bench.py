@@ -246,20 +246,7 @@ def test_compare_writes_png_summary_and_json(tmp_path):
     assert 0 < rows[0]["ssim"] <= 1
 
 
-def test_a_method_that_crashes_is_recorded_not_fatal(tmp_path, monkeypatch):
-    from dataclasses import dataclass
-
-    from toolkit.methods import MethodSpec
-
-    @dataclass(frozen=True)
-    class Opts:
-        step: float = 0.5
-
-    def boom(scene, opts, stats):
-        raise TypeError("boom")
-
-    monkeypatch.setitem(toolkit.methods._REGISTRY, "broken_fake",
-                        MethodSpec("broken_fake", Opts, boom, lambda scene, opts: None, "image-order"))
+def test_a_method_that_crashes_is_recorded_not_fatal(tmp_path, broken_method):
     rows = bench.run_bench(quick=True, out=tmp_path, scenes=["gaussian_blob"], methods=["broken_fake"],
                            progress=False, effects=False, **TINY)
     failed = [r for r in rows if r.get("failed")]

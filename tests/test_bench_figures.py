@@ -67,20 +67,7 @@ def test_log_ticks_do_not_crowd():
         plt.close(fig)
 
 
-def test_a_method_that_crashes_in_compare_is_a_panel_with_its_reason(tmp_path, monkeypatch):
-    from dataclasses import dataclass
-
-    from toolkit.methods import MethodSpec
-
-    @dataclass(frozen=True)
-    class Opts:
-        step: float = 0.5
-
-    def boom(scene, opts, stats):
-        raise TypeError("boom")
-
-    monkeypatch.setitem(toolkit.methods._REGISTRY, "broken_fake",
-                        MethodSpec("broken_fake", Opts, boom, lambda scene, opts: None, "image-order"))
+def test_a_method_that_crashes_in_compare_is_a_panel_with_its_reason(tmp_path, broken_method):
     rows = bench.compare("gaussian_blob", size=8, width=10, out=tmp_path, vtk=False, repeats=1,
                          methods=["broken_fake", "raycast"], progress=False)
     assert [r["method"] for r in rows] == ["broken_fake", "raycast", "reference"]
