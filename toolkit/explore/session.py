@@ -117,7 +117,11 @@ class _Latest:
 def _reference_work(scene: Scene, ref_options: dict) -> float:
     """Rays times samples along the volume's diagonal at the reference's step: what its time scales
     with, to turn the last reference's pace into a progress estimate for the next."""
-    step = float(ref_options.get("step", getattr(get_method(REFERENCE).options(), "step", 0.1)))
+    step = ref_options.get("step", getattr(get_method(REFERENCE).options(), "step", None))
+    if step is None:  # the reference's adaptive default: at least its first step and one halving
+        from ..methods.reference import ADAPTIVE_START
+        step = ADAPTIVE_START / 3.0  # 1/0.2 + 1/0.1 samples per unit length = 1/(0.2/3)
+    step = float(step)
     diag = 2.0 * scene.volume.radius / (scene.volume.min_spacing * step)
     return scene.camera.width * scene.camera.height * max(diag, 1.0)
 
