@@ -307,8 +307,10 @@ def test_page_in_chromium(server, tmp_path):
             wait_new_image("splat", splat_after_drag)
 
             # the error map of an image, once the reference is in; the renders so far as CSV
+            # the adaptive reference refines ML 20³ down to step 0.0125 (~7.5 s a view alone), and the
+            # references of views a drag left behind finish first: give it time under a loaded suite
             page.wait_for_function("() => document.getElementById('score_raycast').textContent.includes('PSNR')",
-                                   timeout=30000)
+                                   timeout=120000)
             page.click("#showerr_raycast")
             page.wait_for_function("() => { const e = document.getElementById('emap_img_raycast');"
                                    " return e && e.offsetParent !== null && e.naturalWidth === 96; }")
