@@ -74,15 +74,7 @@ def opacity_threshold(value, name: str = "early_termination"):
 
 def step_voxels(value, name: str = "step") -> float:
     """A sample distance in units of the smallest voxel spacing: a positive finite number."""
-    if isinstance(value, (bool, str)):
-        raise ValueError(f"{name} must be a positive number of voxels, got {value!r}")
-    try:
-        step = float(value)
-    except (TypeError, ValueError, OverflowError):
-        raise ValueError(f"{name} must be a positive number of voxels, got {value!r}") from None
-    if not (step > 0 and math.isfinite(step)):
-        raise ValueError(f"{name} must be a positive number of voxels, got {value}")
-    return step
+    return number(value, name, lo=0.0, open_lo=True)
 
 
 #: the default work budget of a method's ``max_samples`` option: the samples (ray samples, resampled
@@ -121,7 +113,7 @@ def number(value, name: str, *, lo: float | None = None, hi: float | None = None
     ``allow_none``; bools and strings are refused. Else a ValueError naming ``name``."""
     if value is None and allow_none:
         return None
-    rng = f"{'(' if open_lo else '['}{'-inf' if lo is None else f'{lo:g}'}, {'inf' if hi is None else f'{hi:g}'}]"
+    rng = f"{'(' if open_lo or lo is None else '['}{'-inf' if lo is None else f'{lo:g}'}, {'inf)' if hi is None else f'{hi:g}]'}"
     what = f"a finite number in {rng}" + (" or None" if allow_none else "")
     if isinstance(value, (bool, str)):
         raise ValueError(f"{name} must be {what}, got {value!r}")

@@ -85,6 +85,7 @@ import time
 import numpy as np
 import torch
 
+from ._validate import step_voxels
 from .compositing import Alpha, Average, MIP, MinIP
 from .scene import RenderResult, RenderStats, Scene
 from .transfer import TransferFunction1D
@@ -222,9 +223,7 @@ def render_vtk(scene: Scene, mapper: str = "fixed_point", sample_distance: float
 def _check_options(scene: Scene, mapper: str, sample_distance, threads, readback: str) -> tuple[float, int | None]:
     """Validate :func:`render_vtk`'s arguments; returns ``(sample_distance, threads)`` as numbers."""
     check_supported(scene, mapper)
-    sample_distance = float(sample_distance)
-    if not (sample_distance > 0 and math.isfinite(sample_distance)):
-        raise ValueError(f"sample_distance must be a positive number of voxels, got {sample_distance}")
+    sample_distance = step_voxels(sample_distance, "sample_distance")
     if readback not in READBACKS:
         raise ValueError(f"unknown readback {readback!r}; supported: {', '.join(READBACKS)}")
     if readback == "ray_image" and mapper != "fixed_point":

@@ -182,31 +182,33 @@ def build(server, explorer: S.Explorer, *, panels: list[str], initial: dict | No
             return
         request(full=True)
 
-    @ctrl.set("open_path")
-    def _open_path():
+    def open_volume(load, what: str):
+        """Adopt the user's volume that ``load()`` reads, or show why it cannot be read."""
         try:
-            adopt(explorer.load_file(state.volume_path))
+            adopt(load())
             state.scene_name = None
         except Exception as exc:  # noqa: BLE001 - any unreadable file is the user's message
-            state.source_error = f"cannot open {state.volume_path!r}: {exc}"
+            state.source_error = f"cannot open {what}: {exc}"
             return
         request(full=True)
+
+    @ctrl.set("open_path")
+    def _open_path():
+        open_volume(lambda: explorer.load_file(state.volume_path), repr(state.volume_path))
 
     @state.change("upload")
     def _upload(upload, **_):
         if not upload:
             return
         f = upload[0] if isinstance(upload, list) else upload
-        try:
+
+        def load():
             content = f.get("content")
             if isinstance(content, list):
                 content = b"".join(content)
-            adopt(explorer.load_upload(f.get("name", "upload"), bytes(content or b"")))
-            state.scene_name = None
-        except Exception as exc:  # noqa: BLE001
-            state.source_error = f"cannot open the upload {f.get('name')!r}: {exc}"
-            return
-        request(full=True)
+            return explorer.load_upload(f.get("name", "upload"), bytes(content or b""))
+
+        open_volume(load, f"the upload {f.get('name')!r}")
 
     @state.change("tf_preset")
     def _preset(tf_preset, **_):
