@@ -1,0 +1,131 @@
+"""Peak memory of one frame per method, each in a fresh process.
+
+    python benchmarks/memory.py                                   # every method, 512³ -> 512²
+    python benchmarks/memory.py --methods raycast splat --size 32 --width 4096
+    python benchmarks/memory.py --methods raycast --shaded -o skipping=octree
+
+The scene is ``frame_speed.py``'s Gaussian blob (30°/20°, its narrow opacity ramp). Each method runs
+in a child process that builds the volume, resets the kernel's peak-RSS mark
+(``/proc/self/clear_refs``, Linux), renders one frame and reads the peak back (``VmHWM``), so the
+figure is the frame's own peak and not the volume's construction. The table gives that peak, the
+process's resident size before the frame (interpreter, torch and the volume), what the frame added
+on top, and the budget ``3 × (volume + image buffers)`` the toolkit aims for (image buffers: colour
+and alpha per pixel in the volume's dtype).
+
+Children run one at a time under an exclusive lock file (``--lock``; default
+``$DVR_BIGMEM_LOCK`` or ``<tmp>/dvr_bigmem.lock``), so concurrent measurements on one machine do not
+add their peaks together and run it out of memory.
+"""
+from __future__ import annotations
+
+import argparse
+import fcntl
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+METHODS = ["raycast", "parc", "shearwarp", "splat", "reference"]
+
+
+def _status_kib(field: str) -> int:
+    """A ``/proc/self/status`` entry (``VmRSS``, ``VmHWM``) in KiB."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith(field + ":"):
+            return int(line.split()[1])
+    raise RuntimeError(f"/proc/self/status has no {field}")
+
+
+def child(args) -> dict:
+    """Build the scene, render one frame, return the memory figures (bytes) and the frame time."""
+    os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+    sys.path.insert(0, str(Path(__file__).parent))
+    import torch
+    import toolkit
+    from frame_speed import blob_scene
+
+    torch.set_num_threads(args.threads)
+    scene = blob_scene(args.size, args.width, args.shaded)
+    options = dict(kv.split("=", 1) for kv in args.option)
+    vol = scene.volume
+    vol_bytes = vol.data.numel() * vol.data.element_size()
+    image_bytes = args.width * args.width * 4 * vol.data.element_size()
+    before = _status_kib("VmRSS") * 1024
+    Path("/proc/self/clear_refs").write_text("5")  # reset VmHWM to the current RSS
+    t0 = time.perf_counter()
+    res = toolkit.render(scene, args.method, **options)
+    seconds = time.perf_counter() - t0
+    peak = _status_kib("VmHWM") * 1024
+    return {"method": args.method, "size": args.size, "width": args.width, "shaded": args.shaded,
+            "options": options, "peak": peak, "before": before, "added": peak - before,
+            "volume": vol_bytes, "image": image_bytes, "budget": 3 * (vol_bytes + image_bytes),
+            "seconds": seconds, "samples": res.stats.samples, "threads": args.threads}
+
+
+def measure(method: str, args) -> dict:
+    """One child process for ``method``, under the lock; its JSON line, or the error it printed."""
+    cmd = [sys.executable, __file__, "--child", "--methods", method, "--size", str(args.size),
+           "--width", str(args.width), "--threads", str(args.threads)]
+    cmd += ["--shaded"] if args.shaded else []
+    for kv in args.option:
+        cmd += ["-o", kv]
+    with open(args.lock, "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        tail = (proc.stderr or proc.stdout).strip().splitlines()[-1:] or [f"exit {proc.returncode}"]
+        return {"method": method, "error": tail[0]}
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def _mib(n: int) -> str:
+    return f"{n / 2**20:,.0f}"
+
+
+def table(rows: list[dict]) -> str:
+    lines = ["| method | peak MiB | before frame MiB | frame added MiB | budget MiB | added / budget | s |",
+             "|---|---:|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        if "error" in r:
+            lines.append(f"| {r['method']} | failed: {r['error']} | | | | | |")
+            continue
+        lines.append(f"| {r['method']} | {_mib(r['peak'])} | {_mib(r['before'])} | {_mib(r['added'])} | "
+                     f"{_mib(r['budget'])} | {r['added'] / r['budget']:.2f} | {r['seconds']:.1f} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--methods", nargs="+", default=METHODS, help="methods to measure (default: all)")
+    parser.add_argument("--size", type=int, default=512, help="volume side in voxels (default 512)")
+    parser.add_argument("--width", type=int, default=512, help="image side in pixels (default 512)")
+    parser.add_argument("--shaded", action="store_true", help="Blinn-Phong shading")
+    parser.add_argument("-o", "--option", action="append", default=[], metavar="KEY=VALUE",
+                        help="a method option, as `dvr render -o` takes it (repeatable)")
+    parser.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
+    parser.add_argument("--lock", default=os.environ.get("DVR_BIGMEM_LOCK",
+                                                         os.path.join(tempfile.gettempdir(), "dvr_bigmem.lock")),
+                        help="lock file serialising measurements on this machine")
+    parser.add_argument("--json", action="store_true", help="print one JSON line per method instead of a table")
+    parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.child:
+        args.method = args.methods[0]
+        print(json.dumps(child(args)))
+        return
+    print(f"{args.size}³ → {args.width}², {'shaded' if args.shaded else 'unshaded'}, options {args.option or 'defaults'}, "
+          f"{args.threads} threads\n")
+    rows = []
+    for method in args.methods:
+        rows.append(measure(method, args))
+        if args.json:
+            print(json.dumps(rows[-1]), flush=True)
+    if not args.json:
+        print(table(rows))
+
+
+if __name__ == "__main__":
+    main()
