@@ -101,3 +101,27 @@ def test_nan_written_after_construction_is_refused_at_render(method, how):
         toolkit.render(scene, method)
     with pytest.raises(ValueError, match="NaN or inf"):
         toolkit.render(scene, "raycast", classification="pre")
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("shape", [(5, 7, 9), (32, 32, 32), (40, 64, 64)])
+def test_numpy_writes_that_move_values_are_detected(dtype, shape):
+    # flips and swaps keep the multiset of values: a plain sum of the words would miss them
+    import numpy as np
+
+    vol = toolkit.Volume(torch.rand(*shape, dtype=dtype, generator=torch.Generator().manual_seed(1)))
+    arr = vol.data.numpy()
+    before = arr.copy()
+    far = min(1024, arr.size - 1)
+    edits = [lambda: arr.__setitem__(slice(None), arr[:, :, ::-1].copy()),
+             lambda: arr.__setitem__(slice(None), arr[::-1].copy()),
+             lambda: arr.__setitem__(slice(None), arr[:, ::-1].copy()),
+             lambda: arr.flat.__setitem__([3, far], arr.flat[[far, 3]]),
+             lambda: arr.flat.__setitem__(-1, np.nextafter(arr.flat[-1], 2))]
+    for edit in edits:
+        version = vol._version()
+        edit()
+        vol.check_data()
+        assert vol._version() != version
+        arr[:] = before
+        vol.check_data()

@@ -1,7 +1,6 @@
 """The sampled scalar field, its world coordinates, and a cache of derived fields."""
 from __future__ import annotations
 
-import zlib
 from typing import Callable, Hashable
 
 import torch
@@ -41,10 +40,10 @@ class Volume:
     or float64 tensor), and in-place tensor edits (``vol.data += 1``, ``vol.data[0] = 0``, also on
     the caller's tensor) bump its version counter, which drops the cache at the next lookup. Writes
     through a NumPy view of a CPU tensor (``vol.data.numpy()[...] = ...``) bypass that counter:
-    :meth:`check_data`, which :func:`toolkit.render` calls before every frame, compares a CRC-32 of
-    the bytes (about 20 ms per 256³ float32 volume here, outside the frame time) and drops the cache
-    when they changed. It also refuses data that has turned NaN or inf since construction (checked
-    once per data version).
+    :meth:`check_data`, which :func:`toolkit.render` calls before every frame, compares a
+    fingerprint of the bytes (:func:`fingerprint`: row and column sums of the words, outside the
+    frame time) and drops the cache when they changed. It also refuses data that has turned NaN or
+    inf since construction (checked once per data version).
     """
 
     def __init__(self, data, spacing=(1.0, 1.0, 1.0), origin=(0.0, 0.0, 0.0), *,
@@ -157,23 +156,20 @@ class Volume:
         lv = (id(labels), labels._version) if labels is not None else (0, -1)
         return (id(self.data), self.data._version, *lv, self._edits)
 
-    def _checksum(self) -> int | None:
-        """CRC-32 of the CPU bytes of ``data`` and ``labels`` (None for other devices, where no NumPy
-        view can write behind the version counter)."""
-        crc = None
-        for t in (self.data, self.labels):
-            if t is None or t.device.type != "cpu" or not t.is_contiguous():
-                continue
-            crc = zlib.crc32(memoryview(t.detach().numpy()).cast("B"), crc or 0)
-        return crc
+    def _checksum(self) -> tuple | None:
+        """:func:`fingerprint` of the CPU bytes of ``data`` and ``labels`` (None for other devices,
+        where no NumPy view can write behind the version counter)."""
+        parts = tuple(fingerprint(t) for t in (self.data, self.labels)
+                      if t is not None and t.device.type == "cpu" and t.is_contiguous())
+        return parts or None
 
     def check_data(self) -> None:
         """Call before rendering: drop the cache if ``data``/``labels`` were changed behind torch's
         version counter (NumPy writes), and raise ValueError when ``data`` holds NaN or inf (the
         finiteness test is cached per data version, so repeated frames skip it)."""
-        crc = self._checksum()
-        if crc != self._fingerprint:
-            self._fingerprint = crc
+        now = self._checksum()
+        if not _same_fingerprint(now, self._fingerprint):
+            self._fingerprint = now
             self._edits += 1
         if not self.cached(("finite",), lambda: bool(torch.isfinite(self.data).all())):
             raise ValueError(f"volume data of {self.name!r} contains NaN or inf values (written after the "
@@ -218,3 +214,45 @@ class Volume:
         return (f"Volume(name={self.name!r}, shape={self.shape}, spacing={self.spacing}, "
                 f"origin={self.origin}, field={'yes' if self.field else 'no'}, "
                 f"labels={'yes' if self.labels is not None else 'no'})")
+
+
+#: the layout :func:`fingerprint` sums: rows of 512 words, blocks of 64 rows (256 KiB of int64 words)
+_ROW, _BLOCK = 512, 64
+
+
+def fingerprint(t: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    """A fingerprint of the bytes of a contiguous tensor ``t``: its words (int64, or int32 where the
+    size or alignment does not allow 8 bytes) in rows of 512, the sum of every row, the sums of
+    every column within each block of 64 rows (wrapping integer sums), and a copy of the words after
+    the last whole block (less than a block).
+
+    A change of one word changes its row's sum; a word moved within a row changes its block's
+    column sums, one moved within a column its row sums, one moved to another block both; so a write
+    is missed only where it keeps every row and block-column sum (at least four words changed in
+    equal and opposite pairs on the corners of a rectangle). Integer reductions at memory speed
+    (threaded by torch): about half the single-core time of a CRC-32 of the same bytes. The sums take
+    1/64 of the tensor's memory.
+    """
+    flat = t.detach().reshape(-1)
+    if flat.dtype == torch.bool:
+        flat = flat.view(torch.uint8)
+    nbytes = flat.numel() * flat.element_size()
+    wide = nbytes % 8 == 0 and flat.data_ptr() % 8 == 0
+    if not wide and (nbytes % 4 or flat.data_ptr() % 4):       # odd byte counts: the bytes as they are
+        words, acc = flat.view(torch.uint8), torch.int64
+    else:
+        words = flat.view(torch.int64 if wide else torch.int32)
+        acc = words.dtype
+    n = words.numel()
+    whole = n // (_ROW * _BLOCK) * (_ROW * _BLOCK)
+    rows = words[:whole].view(-1, _ROW).sum(1, dtype=acc)
+    columns = words[:whole].view(-1, _BLOCK, _ROW).sum(1, dtype=acc)
+    return rows, columns, words[whole:].clone()
+
+
+def _same_fingerprint(a, b) -> bool:
+    if a is None or b is None:
+        return a is b
+    return len(a) == len(b) and all(len(x) == len(y) and all(u.shape == v.shape and torch.equal(u, v)
+                                                            for u, v in zip(x, y))
+                                    for x, y in zip(a, b))
