@@ -87,9 +87,10 @@ L.savefig(fig, "angles")
 # %%
 fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
 for az, fac in zip(azimuths, facs):
-    k = np.arange(len(fac.ab)) / fac.m
-    axes[0].plot(k, fac.ab.numpy() - fac.ab.numpy()[fac.front], label=f"{az}° (axis {AXES[fac.c]})")
-    axes[1].plot(k, fac.bb.numpy() - fac.bb.numpy()[fac.front], label=f"{az}° (axis {AXES[fac.c]})")
+    k = np.arange(len(fac.column_offset)) / fac.planes_per_slice
+    label = f"{az}° (axis {AXES[fac.slice_axis]})"
+    axes[0].plot(k, fac.column_offset.numpy() - fac.column_offset.numpy()[fac.front_slice], label=label)
+    axes[1].plot(k, fac.row_offset.numpy() - fac.row_offset.numpy()[fac.front_slice], label=label)
 for ax, name in zip(axes, ("column shift (voxels along a)", "row shift (voxels along b)")):
     ax.set_xlabel("slice index along the principal axis")
     ax.set_ylabel(name)
@@ -101,7 +102,7 @@ L.savefig(fig, "shear_offsets")
 # %% [markdown]
 # ## The warp: where the final pixels land in the intermediate image
 #
-# The warp is one 2-D resampling; `fac.warp` holds, for every final pixel, its position in the
+# The warp is one 2-D resampling; `fac.warp_grid` holds, for every final pixel, its position in the
 # (padded) intermediate image. Drawn as the final image's pixel grid (every few rows and
 # columns) over the intermediate image's rectangle: an affine map (a rotation, scale and shear
 # for orthographic views; projective for perspective ones).
@@ -109,10 +110,11 @@ L.savefig(fig, "shear_offsets")
 # %%
 fig, axes = plt.subplots(1, len(azimuths), figsize=(2.6 * len(azimuths), 2.9))
 for ax, az, fac in zip(axes, azimuths, facs):
-    g = fac.warp[0]
-    u = (g[..., 0] + 1) / 2 * (fac.wp - 1)
-    v = (g[..., 1] + 1) / 2 * (fac.hp - 1)
-    ax.add_patch(plt.Rectangle((0, 0), fac.wi - 1, fac.hi - 1, fill=False, color="k", lw=1))
+    g = fac.warp_grid[0]
+    u = (g[..., 0] + 1) / 2 * (fac.padded_width - 1)
+    v = (g[..., 1] + 1) / 2 * (fac.padded_height - 1)
+    ax.add_patch(plt.Rectangle((0, 0), fac.intermediate_width - 1, fac.intermediate_height - 1, fill=False,
+                               color="k", lw=1))
     every = max(1, WIDTH // 10)
     for r in range(0, WIDTH, every):
         ax.plot(u[r], v[r], color="C0", lw=0.6)
@@ -120,7 +122,7 @@ for ax, az, fac in zip(axes, azimuths, facs):
         ax.plot(u[:, c_], v[:, c_], color="C3", lw=0.6)
     ax.set_aspect("equal")
     ax.invert_yaxis()
-    ax.set_title(f"{az}°: intermediate {fac.hi}×{fac.wi}", fontsize=8)
+    ax.set_title(f"{az}°: intermediate {fac.intermediate_height}×{fac.intermediate_width}", fontsize=8)
     ax.tick_params(labelsize=6)
 _lecture.layout(fig, "the warp: final image rows (blue) and columns (red) in intermediate-image pixels")
 L.savefig(fig, "warp_grids")

@@ -214,17 +214,18 @@ def test_shear_warp_slice_resampling_equals_trilinear_reconstruction(oversamplin
     vol = toolkit.Volume(scene.volume.data, spacing=(1.0, 0.7, 1.3), origin=(0.5, -1.0, 2.0))
     scene = scene.replace(volume=vol, camera=toolkit.Camera.orbit(vol, 20, 35, width=24, height=24))
     fac = factorize(scene, ShearWarpOptions(slice_oversampling=oversampling))
-    stack = _to_slices(vol.data.to(torch.float64)[None], fac.c, fac.a, fac.b)   # (n_c, 1, n_b, n_a)
-    planes = _slab(stack, fac, 0, fac.n_pos - 1, (0, fac.n_b - 1, 0, fac.n_a - 1))
+    # (slices, 1, slice_rows, slice_columns)
+    stack = _to_slices(vol.data.to(torch.float64)[None], fac.slice_axis, fac.column_axis, fac.row_axis)
+    planes = _slab(stack, fac, 0, fac.planes - 1, (0, fac.slice_rows - 1, 0, fac.slice_columns - 1))
     gen = torch.Generator().manual_seed(9)
-    j = torch.randint(0, fac.n_pos, (200,), generator=gen)
-    col = torch.rand(200, dtype=torch.float64, generator=gen) * (fac.n_a - 1)
-    row = torch.rand(200, dtype=torch.float64, generator=gen) * (fac.n_b - 1)
-    grid = torch.stack([col / (fac.n_a - 1) * 2 - 1, row / (fac.n_b - 1) * 2 - 1], -1)     # (200, 2)
+    j = torch.randint(0, fac.planes, (200,), generator=gen)
+    col = torch.rand(200, dtype=torch.float64, generator=gen) * (fac.slice_columns - 1)
+    row = torch.rand(200, dtype=torch.float64, generator=gen) * (fac.slice_rows - 1)
+    grid = torch.stack([col / (fac.slice_columns - 1) * 2 - 1, row / (fac.slice_rows - 1) * 2 - 1], -1)     # (200, 2)
     got = F.grid_sample(planes[j], grid[:, None, None, :], mode="bilinear", align_corners=True)[:, 0, 0, 0]
-    z = (j.to(torch.float64) / fac.m if fac.m is not None else j * fac.dz).clamp(max=fac.n_c - 1)
+    z = fac.plane_slice(j.to(torch.float64))
     index = torch.zeros(200, 3, dtype=torch.float64)
-    index[:, fac.a], index[:, fac.b], index[:, fac.c] = col, row, z
+    index[:, fac.column_axis], index[:, fac.row_axis], index[:, fac.slice_axis] = col, row, z
     world = torch.tensor(vol.origin, dtype=torch.float64) + index * torch.tensor(vol.spacing, dtype=torch.float64)
     exact = rec.sample(vol, world.to(vol.data.dtype), filter="trilinear").to(torch.float64)
     assert (got - exact).abs().max() <= 1e-5

@@ -7,7 +7,8 @@ The viewing transform is factored into a *shear* of the volume's slices and a 2-
    one voxel apart sideways. The slices' own axes ``a`` (columns) and ``b`` (rows) span the
    *intermediate image*, which lies on the front slice (the base plane).
 2. Shear: every intermediate pixel is one viewing ray; it meets sample plane ``j`` at
-   ``(a, b) = (au[j]·iu + ab[j], bv[j]·iv + bb[j])`` — a per-plane translation (orthographic) or a
+   ``(a, b) = (column_scale[j]·iu + column_offset[j], row_scale[j]·iv + row_offset[j])`` (the
+   fields of :class:`.factorization._Factor`) — a per-plane translation (orthographic) or a
    translation and scale (perspective). All planes of a chunk are resampled by ONE batched bilinear
    2-D ``grid_sample`` (input ``(K, C, n_b, n_a)``, grid ``(K, rows, cols, 2)``): the vectorized,
    threaded fast path in torch.

@@ -29,7 +29,7 @@ def _edge_windows(fac, opts, count: int) -> list[tuple[int, int]]:
     if count == 0:
         return []
     k = 4 * opts.chunk_slices
-    return [(j0, min(j0 + k, fac.n_pos) - 1) for j0 in range(0, fac.n_pos, k)]
+    return [(j0, min(j0 + k, fac.planes) - 1) for j0 in range(0, fac.planes, k)]
 
 
 def _edge_batch(edges: _Rays, j0: int, j1: int, alive=None):
@@ -58,8 +58,8 @@ def _render_alpha(scene, opts, pl, fac, src, tiles, rays, edges, chunks, counter
     e_colour = torch.zeros(3, R, 1, 1, dtype=dtype, device=device)
     thr = opts.early_termination
     t_alive = None if thr is None or thr >= 1 else 1.0 - float(thr)
-    order = range(len(chunks)) if fac.front == 0 else range(len(chunks) - 1, -1, -1)
-    near, far = (0, 1) if fac.front == 0 else (1, 0)        # the ends' order along the view
+    order = range(len(chunks)) if fac.front_slice == 0 else range(len(chunks) - 1, -1, -1)
+    near, far = (0, 1) if fac.front_slice == 0 else (1, 0)        # the ends' order along the view
     samples = _composite_ends(cls, rays, rays.ends[near], trans, colour)
     if R:
         samples += _composite_ends(cls, edges, edges.ends[near], e_trans, e_colour)
@@ -79,7 +79,7 @@ def _render_alpha(scene, opts, pl, fac, src, tiles, rays, edges, chunks, counter
             trans[act], colour[:, act] = tr_a, c_a
     # the silhouette's exact rays: few, with short segments; wider windows of planes save calls
     windows = _edge_windows(fac, opts, R)
-    for j0, j1 in (windows if fac.front == 0 else windows[::-1]):
+    for j0, j1 in (windows if fac.front_slice == 0 else windows[::-1]):
         idx = _edge_batch(edges, j0, j1, None if t_alive is None else e_trans[:, 0, 0] > t_alive)
         if len(idx):
             tr_e, c_e = e_trans[idx], e_colour[:, idx]
@@ -98,7 +98,7 @@ def _composite_chunk(src, cls, fac, rays: _Rays, group, j0, j1, trans, colour, d
     part = rays.take(group)
     smp = _resample(src, fac, part, j0, j1, dtype)
     prem, tr = cls.full(smp, part, j0)                              # (3, K, G, h, w), (K, G, h, w)
-    over_planes(colour, trans, prem, tr, reverse=fac.front != 0)
+    over_planes(colour, trans, prem, tr, reverse=fac.front_slice != 0)
     return smp.out.shape[0] * smp.out[0, 0].numel()
 
 
@@ -161,7 +161,7 @@ def _render_profile(scene, opts, pl, fac, src, tiles, rays, edges, chunks, count
             if isinstance(op, Average):
                 value = acc / torch.where(hit, length, torch.ones_like(length)).to(dtype)
             else:
-                step = fac.step_world if rays.step_world is None else rays.step_world
+                step = fac.world_step if rays.step_world is None else rays.step_world
                 value = acc * step
         if isinstance(op, XRay):
             c, a_ = op.finish({"integral": value.reshape(-1)})
@@ -184,7 +184,7 @@ def _reduce_chunk(src, fac, rays: _Rays, group, j0, j1, op, acc, dtype) -> int:
     sample) or the sum of values weighted by their plane steps."""
     smp = _resample(src, fac, rays.take(group), j0, j1, dtype)
     v = smp.out[:, 0]                                                  # (K, G, h, w)
-    plane_w = torch.tensor([_plane_weight(j, fac.last) for j in range(j0, j0 + v.shape[0])],
+    plane_w = torch.tensor([_plane_weight(j, fac.last_plane) for j in range(j0, j0 + v.shape[0])],
                            dtype=v.dtype, device=v.device)
     # LUT coordinate 0 (the zero padding outside the box) is no sample; a zero value adds nothing
     reduce_planes(op, acc, v, (v != 0) * plane_w[:, None, None, None])

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 
@@ -14,59 +14,113 @@ from .options import _FAR, _principal, ShearWarpOptions
 _MARGIN = 2
 
 
-@dataclass
+@dataclass(frozen=True, eq=False)
 class _Factor:
-    """Geometry of one frame's factorization (all index-space, float64).
+    """Geometry of one frame's factorization, built complete by :func:`factorize` (index space;
+    tensors float64 except ``final_meets_base``; :meth:`to` moves them to a device).
 
-    Sample planes sit at slice coordinate ``z_j = j·dz`` along the principal axis ``c`` (``j = 0 ..
-    n_pos - 1``; the first and last plane are the volume's end slices; ``m`` planes per slice when
-    ``dz = 1/m``, else None; ``front`` is the slice nearest the eye, the base plane). Plane ``j`` is
-    sampled at column ``a = au[j]·iu + ab[j]`` and row ``b = bv[j]·iv + bb[j]`` for intermediate
-    pixel ``(iv, iu)``, all ``(n_pos,)``; both are affine in ``j`` along a ray. The intermediate
-    image is ``hi × wi`` pixels, padded to ``hp × wp`` (whole tiles); pixel ``(iv, iu)`` is the ray
-    through base-plane point ``(a0 + iu·du, b0 + iv·dv)``.
-    ``step_world``: the world distance between planes along the rays (float, orthographic; per
-    ray for perspective, see :func:`_ray_steps`). ``pix_u``, ``pix_v`` ``(H, W)``: the final
-    pixel centres in intermediate pixel coordinates, ``pix_ok`` whether the pixel's ray meets the
-    base plane going forward; ``warp`` ``(1, H, W, 2)`` the same, normalized for ``grid_sample``
-    (align_corners=True); ``warp_matrix`` ``(3, 3)``: ``(iu, iv, 1) ~ M·(col, row, 1)`` (affine or
-    projective).
+    Sample planes sit at slice coordinate ``z_j = j·plane_spacing`` along the slice axis (``j = 0
+    .. planes - 1``; the first and last plane are the volume's end slices). Plane ``j`` is sampled
+    at slice column ``column_scale[j]·iu + column_offset[j]`` and slice row ``row_scale[j]·iv +
+    row_offset[j]`` for intermediate pixel ``(iv, iu)``: both affine in ``j`` along a ray.
+    Intermediate pixel ``(iv, iu)`` is the ray through the base-plane point ``(base_column0 +
+    iu·column_step, base_row0 + iv·row_step)`` (slice coordinates on the front slice).
+
+    Shape:
+        column_scale, column_offset, row_scale, row_offset: ``(planes,)``.
+        spacing: ``(3,)``; eye_index: ``(3,)`` or None.
+        final_iu, final_iv, final_meets_base: ``(H, W)`` of the final image.
+        warp_grid: ``(1, H, W, 2)``; warp_matrix: ``(3, 3)``.
+
+    Fields:
+        slice_axis: the principal axis (index axis 0, 1, 2 = x, y, z) the slices are perpendicular to.
+        column_axis, row_axis: the index axes along a slice's columns and rows (the intermediate
+            image's ``iu`` and ``iv`` directions).
+        slices, slice_columns, slice_rows: the volume's samples along those three axes.
+        plane_spacing: slices between consecutive sample planes (``1 / planes_per_slice``, or > 1
+            for steps longer than a slice).
+        planes_per_slice: ``m`` when ``plane_spacing = 1/m`` (the in-between planes interpolated
+            between two slices), else None.
+        planes: number of sample planes.
+        front_slice: the end slice nearest the eye (0 or ``slices - 1``): the base plane.
+        column_scale, column_offset, row_scale, row_offset: the per-plane maps from intermediate
+            pixel coordinates to slice coordinates (the shear; perspective also scales).
+        base_column0, base_row0: the base-plane point of intermediate pixel (0, 0).
+        column_step, row_step: an intermediate pixel's size along the slice's columns and rows, in
+            index units.
+        intermediate_height, intermediate_width: the intermediate image's pixels (the volume's
+            footprint and the warp's margin).
+        padded_height, padded_width: the same rounded up to whole tiles (the planes are composited
+            over the padded image).
+        opacity_unit: the TF's opacity unit distance (world units).
+        world_step: world distance between planes along every ray (orthographic), None for
+            perspective (per ray: :func:`_ray_steps`).
+        eye_index: the eye in index space (perspective), None for orthographic cameras.
+        spacing: the volume's spacing per index axis.
+        final_iu, final_iv: each final pixel's centre in intermediate pixel coordinates (where its
+            ray meets the base plane).
+        final_meets_base: whether the final pixel's ray meets the base plane going forward.
+        warp_grid: ``final_iu, final_iv`` normalized for ``grid_sample`` over the padded image
+            (align_corners=True), far outside where the ray does not meet the base plane.
+        warp_matrix: ``(iu, iv, 1) ~ M·(col, row, 1)``, affine or projective.
     """
-    c: int
-    a: int
-    b: int
-    n_c: int
-    n_a: int
-    n_b: int
-    dz: float
-    m: int | None
-    n_pos: int
-    front: int
-    au: torch.Tensor
-    ab: torch.Tensor
-    bv: torch.Tensor
-    bb: torch.Tensor
-    a0: float
-    du: float
-    b0: float
-    dv: float
-    hi: int
-    wi: int
-    hp: int
-    wp: int
-    unit: float
-    step_world: object
-    eye: torch.Tensor | None
+    slice_axis: int
+    column_axis: int
+    row_axis: int
+    slices: int
+    slice_columns: int
+    slice_rows: int
+    plane_spacing: float
+    planes_per_slice: int | None
+    planes: int
+    front_slice: int
+    column_scale: torch.Tensor
+    column_offset: torch.Tensor
+    row_scale: torch.Tensor
+    row_offset: torch.Tensor
+    base_column0: float
+    column_step: float
+    base_row0: float
+    row_step: float
+    intermediate_height: int
+    intermediate_width: int
+    padded_height: int
+    padded_width: int
+    opacity_unit: float
+    world_step: float | None
+    eye_index: torch.Tensor | None
     spacing: torch.Tensor
-    pix_u: torch.Tensor
-    pix_v: torch.Tensor
-    pix_ok: torch.Tensor
-    warp: torch.Tensor
+    final_iu: torch.Tensor
+    final_iv: torch.Tensor
+    final_meets_base: torch.Tensor
+    warp_grid: torch.Tensor
     warp_matrix: torch.Tensor
 
     @property
-    def last(self) -> int:
-        return self.n_pos - 1
+    def last_plane(self) -> int:
+        """Index of the last sample plane."""
+        return self.planes - 1
+
+    def plane_slice(self, j: torch.Tensor) -> torch.Tensor:
+        """Slice coordinate of planes ``j`` (float64, any shape): ``j·plane_spacing``, computed as
+        ``j / planes_per_slice`` where that is whole, clamped to the last slice against rounding."""
+        return _plane_slice(j, self.planes_per_slice, self.plane_spacing, self.slices)
+
+    def to(self, device) -> "_Factor":
+        """A copy whose per-plane maps, per-pixel warp and index-space vectors live on ``device``
+        (``warp_matrix`` stays where it is: it is only reported)."""
+        moved = ("column_scale", "column_offset", "row_scale", "row_offset", "spacing", "final_iu", "final_iv",
+                 "final_meets_base", "warp_grid")
+        changes = {name: getattr(self, name).to(device) for name in moved}
+        if self.eye_index is not None:
+            changes["eye_index"] = self.eye_index.to(device)
+        return replace(self, **changes)
+
+
+def _plane_slice(j: torch.Tensor, m: int | None, dz: float, n_c: int) -> torch.Tensor:
+    """Slice coordinate of planes ``j`` (float64): ``j / m`` (m planes per slice) or ``j·dz``,
+    clamped to the last slice ``n_c - 1``."""
+    return (j / m if m is not None else j * dz).clamp(max=n_c - 1)
 
 
 def _slice_axes(c: int) -> tuple[int, int]:
@@ -277,7 +331,7 @@ def factorize(scene, opts: ShearWarpOptions) -> _Factor:
     within_budget(n_pos, opts.max_samples // RAY_SHARE, method="shearwarp", knobs=knobs,
                   what=f"sample planes (at most max_samples // {RAY_SHARE})")
     j = torch.arange(n_pos, dtype=torch.float64)
-    k = (j / m if m is not None else j * dz).clamp_(max=n_c - 1)   # slice coordinate of each plane
+    k = _plane_slice(j, m, dz, n_c)                # slice coordinate of each plane
     front, p, qa, qb = _shear(k, c, a, b, n_c, d, eye)
     base = _BasePlane(c, a, b, front, o, s, eye)
     extent = _extent(cam, base, p, qa, qb, n_a, n_b)
@@ -299,24 +353,29 @@ def factorize(scene, opts: ShearWarpOptions) -> _Factor:
         step_world = float(torch.linalg.vector_norm(d * s) / abs(float(d[c]))) * dz
     pix_u, pix_v, pok, warp, matrix = _warp(cam, base, a0, du, b0, dv, hp, wp)
     # per-plane maps from intermediate pixels to slice coordinates
-    return _Factor(c, a, b, n_c, n_a, n_b, dz, m, n_pos, front, p * du, p * a0 + qa, p * dv, p * b0 + qb,
-                   a0, du, b0, dv, hi, wi, hp, wp, scene.transfer.unit_distance(vol), step_world, eye, s,
-                   pix_u, pix_v, pok, warp, matrix)
+    return _Factor(slice_axis=c, column_axis=a, row_axis=b, slices=n_c, slice_columns=n_a, slice_rows=n_b,
+                   plane_spacing=dz, planes_per_slice=m, planes=n_pos, front_slice=front,
+                   column_scale=p * du, column_offset=p * a0 + qa, row_scale=p * dv, row_offset=p * b0 + qb,
+                   base_column0=a0, column_step=du, base_row0=b0, row_step=dv,
+                   intermediate_height=hi, intermediate_width=wi, padded_height=hp, padded_width=wp,
+                   opacity_unit=scene.transfer.unit_distance(vol), world_step=step_world, eye_index=eye,
+                   spacing=s, final_iu=pix_u, final_iv=pix_v, final_meets_base=pok, warp_grid=warp,
+                   warp_matrix=matrix)
 
 
 def _ray_steps(fac: _Factor, iu: torch.Tensor, iv: torch.Tensor):
     """World distance between planes and the unit direction to the eye of the rays at intermediate
     coordinates ``iu``, ``iv`` (broadcasting to a shape ``S``): ``(float, (3,))`` orthographic,
     ``((S), (3, *S))`` perspective (float64)."""
-    if fac.eye is None:
+    if fac.eye_index is None:
         return None
-    eye = fac.eye
-    da = fac.a0 + iu * fac.du - eye[fac.a]
-    db = fac.b0 + iv * fac.dv - eye[fac.b]
+    eye = fac.eye_index
+    da = fac.base_column0 + iu * fac.column_step - eye[fac.column_axis]
+    db = fac.base_row0 + iv * fac.row_step - eye[fac.row_axis]
     da, db = torch.broadcast_tensors(da, db)
     dirn = torch.zeros(3, *da.shape, dtype=torch.float64, device=da.device)
-    dirn[fac.a], dirn[fac.b] = da, db
-    dirn[fac.c] = float(fac.front - eye[fac.c])
+    dirn[fac.column_axis], dirn[fac.row_axis] = da, db
+    dirn[fac.slice_axis] = float(fac.front_slice - eye[fac.slice_axis])
     dw = dirn * fac.spacing.reshape(3, *([1] * da.dim()))
     norm = torch.sqrt((dw * dw).sum(0))
-    return norm / abs(float(fac.front - eye[fac.c])) * fac.dz, -dw / norm
+    return norm / abs(float(fac.front_slice - eye[fac.slice_axis])) * fac.plane_spacing, -dw / norm

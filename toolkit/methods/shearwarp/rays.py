@@ -19,8 +19,11 @@ def _axis_range(fac: _Factor, axis: str, pix: torch.Tensor):
     ``(lo, hi)`` (float64), the first and last plane ``(first, last)`` (int64) whose interval
     ``[j - 1/2, j + 1/2] ∩ [0, L]`` lies within it, and the ray's slice coordinate at plane 0
     and per plane (``pos(j) = p0 + slope·j``)."""
-    sc, sh, n = (fac.au, fac.ab, fac.n_a) if axis == "a" else (fac.bv, fac.bb, fac.n_b)
-    last = fac.last
+    if axis == "a":
+        sc, sh, n = fac.column_scale, fac.column_offset, fac.slice_columns
+    else:
+        sc, sh, n = fac.row_scale, fac.row_offset, fac.slice_rows
+    last = fac.last_plane
     p0 = sc[0] * pix + sh[0]
     slope = (sc[last] * pix + sh[last] - p0) / last
     flat = slope.abs() < 1e-12
@@ -111,7 +114,7 @@ def _make_rays(fac: _Factor, src, iu: torch.Tensor, iv: torch.Tensor, dtype, dev
     weights add up to ``s_out - s_in`` exactly."""
     lo_a, hi_a, first_a, last_a, pa0, sa = _axis_range(fac, "a", iu)
     lo_b, hi_b, first_b, last_b, pb0, sb = _axis_range(fac, "b", iv)
-    last = fac.last
+    last = fac.last_plane
     s_in = torch.maximum(lo_a, lo_b).clamp_(min=0.0)
     s_out = torch.minimum(hi_a, hi_b).clamp_(max=float(last))
     shape = s_in.shape
@@ -126,16 +129,16 @@ def _make_rays(fac: _Factor, src, iu: torch.Tensor, iv: torch.Tensor, dtype, dev
         idx = (w_ > 0).reshape(-1).nonzero()[:, 0]
         pick = _picker(idx, shape)
         z, slope_a, slope_b = pick(s), pick(sa), pick(sb)
-        pa = (pick(pa0) + slope_a * z).clamp_(0, fac.n_a - 1)
-        pb = (pick(pb0) + slope_b * z).clamp_(0, fac.n_b - 1)
+        pa = (pick(pa0) + slope_a * z).clamp_(0, fac.slice_columns - 1)
+        pb = (pick(pb0) + slope_b * z).clamp_(0, fac.slice_rows - 1)
         # the face the point lies on: the bound of the segment (an end slice, or a side face)
         la, lb = (pick(lo_a), pick(lo_b)) if entering else (pick(hi_a), pick(hi_b))
         on_c = (z <= 0) if entering else (z >= last)
         on_a = ~on_c & ((la >= lb) if entering else (la <= lb))
         on_b = ~on_c & ~on_a
-        pa = torch.where(on_a, torch.where((slope_a > 0) == entering, 0.0, fac.n_a - 1.0), pa)
-        pb = torch.where(on_b, torch.where((slope_b > 0) == entering, 0.0, fac.n_b - 1.0), pb)
-        zs = (z * fac.dz).clamp_(0, fac.n_c - 1)                      # slice coordinate
+        pa = torch.where(on_a, torch.where((slope_a > 0) == entering, 0.0, fac.slice_columns - 1.0), pa)
+        pb = torch.where(on_b, torch.where((slope_b > 0) == entering, 0.0, fac.slice_rows - 1.0), pb)
+        zs = (z * fac.plane_spacing).clamp_(0, fac.slices - 1)                      # slice coordinate
         # the point on its face's own grid, placed in the atlas of faces (see _face_atlas)
         face = torch.where(on_c, 4 + int(not entering), torch.where(on_a, (pa > 0).long(), 2 + (pb > 0).long()))
         x = torch.where(on_a, pb, pa)
@@ -151,7 +154,8 @@ def _make_rays(fac: _Factor, src, iu: torch.Tensor, iv: torch.Tensor, dtype, dev
         index = None
         if "position" in src.tf_needs:
             index = torch.zeros(len(idx), 3, dtype=dtype, device=device)
-            index[:, fac.a], index[:, fac.b], index[:, fac.c] = pa.to(dtype), pb.to(dtype), zs.to(dtype)
+            index[:, fac.column_axis], index[:, fac.row_axis] = pa.to(dtype), pb.to(dtype)
+            index[:, fac.slice_axis] = zs.to(dtype)
         ends.append(_End(idx, pick(w_).to(dtype), vals, labels, index))
     steps = _ray_steps(fac, iu, iv)
     step_world, to_eye = (None, None) if steps is None else (steps[0].expand(shape).to(dtype),

@@ -47,7 +47,7 @@ def render(scene, opts: ShearWarpOptions, stats):
         stats.counters.update({"slices": 0, "sample_planes": 0})
         image = on_background(torch.zeros(h, w, 3, dtype=dtype, device=device), alpha, scene.background)
         return image, alpha, None
-    fac = factorize(scene, opts)
+    fac = factorize(scene, opts).to(device)
     for stage, on in (("gradient", pl.gradient), ("hessian", pl.hessian), ("shading", pl.shading)):
         if on:
             stats.ran(stage)
@@ -58,16 +58,12 @@ def render(scene, opts: ShearWarpOptions, stats):
         kind = "lut" if isinstance(op, (MIP, MinIP)) else "value"
     src = _source(scene, opts, pl, fac, kind, stats, dtype)
     tiles = _Tiles(fac, opts.tile, device)
-    fac.au, fac.ab, fac.bv, fac.bb, fac.pix_u, fac.pix_v, fac.pix_ok, fac.spacing = (
-        x.to(device) for x in (fac.au, fac.ab, fac.bv, fac.bb, fac.pix_u, fac.pix_v, fac.pix_ok, fac.spacing))
-    if fac.eye is not None:
-        fac.eye = fac.eye.to(device)
     iu, iv = tiles.coords()
     rays = _make_rays(fac, src, iu, iv, dtype, device)
     covered = tiles.to_image((rays.s_out > rays.s_in)[None].to(dtype))[0]        # (hp, wp)
     hit, edge, edges = _silhouette(fac, opts, src, covered, dtype, device)
     K = opts.chunk_slices
-    chunks = [(j0, min(j0 + K, fac.n_pos) - 1) for j0 in range(0, fac.n_pos, K)]
+    chunks = [(j0, min(j0 + K, fac.planes) - 1) for j0 in range(0, fac.planes, K)]
     counters = _counters(scene, fac, tiles, rays, edges)
     run = _render_alpha if alpha_op else _render_profile
     colour, alpha, e_colour, e_alpha, samples = run(scene, opts, pl, fac, src, tiles, rays, edges, chunks,
@@ -84,11 +80,13 @@ def render(scene, opts: ShearWarpOptions, stats):
 def _counters(scene, fac, tiles, rays, edges) -> dict:
     """The frame's work counters (see :func:`render`), the per-chunk ones at 0."""
     d_centre = _principal(scene.camera, scene.volume)[1]
-    return {"principal_axis": _AXES[fac.c], "slices": fac.n_c, "sample_planes": fac.n_pos,
-            "plane_spacing": fac.dz,
-            "sample_distance": float(torch.linalg.vector_norm(d_centre * fac.spacing) / abs(float(d_centre[fac.c])))
-            * fac.dz / scene.volume.min_spacing,
-            "intermediate_height": fac.hi, "intermediate_width": fac.wi, "tiles": tiles.n,
+    return {"principal_axis": _AXES[fac.slice_axis], "slices": fac.slices, "sample_planes": fac.planes,
+            "plane_spacing": fac.plane_spacing,
+            "sample_distance": float(torch.linalg.vector_norm(d_centre * fac.spacing)
+                                     / abs(float(d_centre[fac.slice_axis]))) * fac.plane_spacing
+            / scene.volume.min_spacing,
+            "intermediate_height": fac.intermediate_height, "intermediate_width": fac.intermediate_width,
+            "tiles": tiles.n,
             "edge_rays": 0 if edges is None else int(edges.s_in.shape[0]),
             "face_samples": sum(len(e.ray) for e in rays.ends) +
             (0 if edges is None else sum(len(e.ray) for e in edges.ends)),
@@ -100,7 +98,7 @@ def _warp(fac, opts, inter, hit, edge, e_colour, e_alpha):
     one grid_sample) to the final ``colour (3, H, W)`` and ``alpha (H, W)``; the silhouette pixels
     ``edge`` take their exact rays' ``e_colour (3, R)``, ``e_alpha (R,)`` (None: no edge rays),
     pixels whose rays miss the box (``~hit``) are empty."""
-    final = F.grid_sample(inter[None], fac.warp.to(device=inter.device, dtype=inter.dtype), mode=opts.warp,
+    final = F.grid_sample(inter[None], fac.warp_grid.to(device=inter.device, dtype=inter.dtype), mode=opts.warp,
                           padding_mode="zeros", align_corners=True)[0]
     c_img, a_img = final[:3].clamp_(min=0), final[3].clamp_(0, 1)
     if e_alpha is not None and e_alpha.numel():     # silhouette pixels: their exact rays
@@ -135,20 +133,20 @@ def _silhouette(fac, opts, src, covered, dtype, device):
     if cubic:   # one more tap on each side
         every = _shifted(_shifted(cov, torch.minimum, 0), torch.minimum, 1)
         some = _shifted(_shifted(cov, torch.maximum, 0), torch.maximum, 1)
-    warp = fac.warp.to(device=device, dtype=dtype)
+    warp = fac.warp_grid.to(device=device, dtype=dtype)
     both = F.grid_sample(torch.stack([every, some])[None], warp, mode="bilinear", padding_mode="zeros",
                          align_corners=True)[0]
-    inside = fac.pix_ok & (both[0] >= 1 - 1e-6)
-    band = fac.pix_ok & ~inside & (both[1] > 0)
+    inside = fac.final_meets_base & (both[0] >= 1 - 1e-6)
+    band = fac.final_meets_base & ~inside & (both[1] > 0)
     hit = inside.clone()
     edge = torch.zeros_like(inside)
     cand = band.nonzero(as_tuple=True)
     if len(cand[0]) == 0:
         return hit, edge, None
-    u, v = fac.pix_u[cand], fac.pix_v[cand]
+    u, v = fac.final_iu[cand], fac.final_iv[cand]
     lo_a, hi_a = _axis_range(fac, "a", u)[:2]
     lo_b, hi_b = _axis_range(fac, "b", v)[:2]
-    meets = torch.minimum(hi_a, hi_b).clamp_(max=float(fac.last)) > torch.maximum(lo_a, lo_b).clamp_(min=0.0)
+    meets = torch.minimum(hi_a, hi_b).clamp_(max=float(fac.last_plane)) > torch.maximum(lo_a, lo_b).clamp_(min=0.0)
     # the stencil's taps with non-zero weight: 1 along an axis where the coordinate is whole,
     # else 2 (bilinear) or 4 (bicubic); any uncovered one makes the pixel an edge pixel
     offsets = torch.arange(-1, 3, device=device) if cubic else torch.arange(0, 2, device=device)
@@ -170,23 +168,25 @@ def _silhouette(fac, opts, src, covered, dtype, device):
     edge[cand] = meets & blended
     if not bool(edge.any()):
         return hit, edge, None
-    iu = fac.pix_u[edge].reshape(-1, 1, 1)
-    iv = fac.pix_v[edge].reshape(-1, 1, 1)
+    iu = fac.final_iu[edge].reshape(-1, 1, 1)
+    iv = fac.final_iv[edge].reshape(-1, 1, 1)
     return hit, edge, _make_rays(fac, src, iu, iv, dtype, device)
 
 
 def _extras(fac: _Factor, inter: torch.Tensor) -> dict:
     """The intermediate image and the factorization (see :func:`render`)."""
-    ortho = fac.eye is None
-    last = fac.last
+    ortho = fac.eye_index is None
+    last = fac.last_plane
     shear = None
     if ortho:   # slice-coordinate shift per slice (the maps are translations)
-        shear = (float(fac.ab[last] - fac.ab[0]) / (fac.n_c - 1), float(fac.bb[last] - fac.bb[0]) / (fac.n_c - 1))
-    return {"intermediate_image": inter[:3, :fac.hi, :fac.wi].permute(1, 2, 0).contiguous(),
-            "intermediate_alpha": inter[3, :fac.hi, :fac.wi].contiguous(),
-            "principal_axis": _AXES[fac.c], "front_slice": fac.front, "sample_planes": fac.n_pos,
-            "plane_spacing": fac.dz, "shear": shear,
-            "slice_scale": None if ortho else (fac.au / fac.du).cpu(),
-            "slice_maps": torch.stack([fac.au, fac.ab, fac.bv, fac.bb], -1).cpu(),
-            "base_plane": {"a0": fac.a0, "du": fac.du, "b0": fac.b0, "dv": fac.dv},
+        shear = (float(fac.column_offset[last] - fac.column_offset[0]) / (fac.slices - 1),
+                 float(fac.row_offset[last] - fac.row_offset[0]) / (fac.slices - 1))
+    hi, wi = fac.intermediate_height, fac.intermediate_width
+    return {"intermediate_image": inter[:3, :hi, :wi].permute(1, 2, 0).contiguous(),
+            "intermediate_alpha": inter[3, :hi, :wi].contiguous(),
+            "principal_axis": _AXES[fac.slice_axis], "front_slice": fac.front_slice, "sample_planes": fac.planes,
+            "plane_spacing": fac.plane_spacing, "shear": shear,
+            "slice_scale": None if ortho else (fac.column_scale / fac.column_step).cpu(),
+            "slice_maps": torch.stack([fac.column_scale, fac.column_offset, fac.row_scale, fac.row_offset], -1).cpu(),
+            "base_plane": {"a0": fac.base_column0, "du": fac.column_step, "b0": fac.base_row0, "dv": fac.row_step},
             "warp_matrix": fac.warp_matrix.clone()}

@@ -18,8 +18,8 @@ def _slab(stack, fac, j0: int, j1: int, rect):
     neighbouring slices, restricted to ``rect = (r0, r1, c0, c1)`` (when they are not cached)."""
     r0, r1, c0, c1 = rect
     j = torch.arange(j0, j1 + 1, dtype=torch.float64)
-    z = (j / fac.m if fac.m is not None else j * fac.dz).clamp(max=fac.n_c - 1)
-    k = z.floor().clamp(max=fac.n_c - 2)
+    z = fac.plane_slice(j)
+    k = z.floor().clamp(max=fac.slices - 2)
     f = (z - k).to(stack.dtype).to(stack.device)
     k = k.long().to(stack.device)
     sub = stack[:, :, r0:r1 + 1, c0:c1 + 1]
@@ -50,19 +50,19 @@ def _resample(src: _Source, fac: _Factor, rays: _Rays, j0: int, j1: int, dtype) 
     jf = js.to(torch.float64).reshape(K, 1, 1, 1)
     ji = js.reshape(K, 1, 1, 1)
     view = (K, 1, 1, 1)
-    pa = fac.au[js].reshape(view) * rays.iu[None] + fac.ab[js].reshape(view)     # (K, B, 1|h, w)
-    pb = fac.bv[js].reshape(view) * rays.iv[None] + fac.bb[js].reshape(view)
+    pa = fac.column_scale[js].reshape(view) * rays.iu[None] + fac.column_offset[js].reshape(view)     # (K, B, 1|h, w)
+    pb = fac.row_scale[js].reshape(view) * rays.iv[None] + fac.row_offset[js].reshape(view)
     va = (ji >= rays.first_a[None]) & (ji <= rays.last_a[None])
     vb = (ji >= rays.first_b[None]) & (ji <= rays.last_b[None])
-    pa = pa.clamp_(0, fac.n_a - 1)
-    pb = pb.clamp_(0, fac.n_b - 1)
+    pa = pa.clamp_(0, fac.slice_columns - 1)
+    pb = pb.clamp_(0, fac.slice_rows - 1)
     if src.planes is not None:
-        rect = (0, fac.n_b - 1, 0, fac.n_a - 1)
+        rect = (0, fac.slice_rows - 1, 0, fac.slice_columns - 1)
     else:  # interpolate only the part of the slices that these rays read
         sa, sb = pa[va], pb[vb]
-        c0 = min(int(math.floor(float(sa.min()))), fac.n_a - 2) if sa.numel() else 0
+        c0 = min(int(math.floor(float(sa.min()))), fac.slice_columns - 2) if sa.numel() else 0
         c1 = max(int(math.ceil(float(sa.max()))), c0 + 1) if sa.numel() else 1
-        r0 = min(int(math.floor(float(sb.min()))), fac.n_b - 2) if sb.numel() else 0
+        r0 = min(int(math.floor(float(sb.min()))), fac.slice_rows - 2) if sb.numel() else 0
         r1 = max(int(math.ceil(float(sb.max()))), r0 + 1) if sb.numel() else 1
         rect = (r0, r1, c0, c1)
     r0, r1, c0, c1 = rect
@@ -81,15 +81,15 @@ def _resample(src: _Source, fac: _Factor, rays: _Rays, j0: int, j1: int, dtype) 
     out = out.reshape(K, src.channels, B, h, w)
     labels = index = None
     if src.labels is not None:
-        z = (js.to(torch.float64) * fac.dz).clamp(max=fac.n_c - 1)
+        z = (js.to(torch.float64) * fac.plane_spacing).clamp(max=fac.slices - 1)
         ks = torch.round(z).long()                 # nearest slice (as the reference's nearest filter)
         lab = src.labels.index_select(0, ks)[:, :, r0:r1 + 1, c0:c1 + 1]
         labels = F.grid_sample(lab, g2, mode="nearest", padding_mode="border",
                                align_corners=True).reshape(K, B, h, w)
     if "position" in src.tf_needs:   # back from the normalized coordinates
         index = torch.zeros(*shape, 3, dtype=dtype, device=dev)
-        index[..., fac.a] = ((ga + 1) * ((c1 - c0) / 2) + c0).expand(shape)
-        index[..., fac.b] = ((gb + 1) * ((r1 - r0) / 2) + r0).expand(shape)
-        index[..., fac.c] = (jf * fac.dz).clamp(max=fac.n_c - 1).to(dtype).expand(shape)
+        index[..., fac.column_axis] = ((ga + 1) * ((c1 - c0) / 2) + c0).expand(shape)
+        index[..., fac.row_axis] = ((gb + 1) * ((r1 - r0) / 2) + r0).expand(shape)
+        index[..., fac.slice_axis] = (jf * fac.plane_spacing).clamp(max=fac.slices - 1).to(dtype).expand(shape)
     valid = (va & vb).expand(shape) if src.kind == "fields" else None
     return _Samples(out, labels, index, valid)

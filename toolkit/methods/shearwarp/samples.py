@@ -22,20 +22,20 @@ class _Classifier:
         self.scene, self.tf, self.src, self.fac = scene, scene.transfer, src, fac
         self.shading = scene.shading if pl.shading else None
         self.dtype = dtype
-        self.ortho = fac.eye is None
+        self.ortho = fac.eye_index is None
         self.fast = None
         if src.kind == "lut":
             lut = _lut_table(scene, opts, torch.float64)
             self.base = lut.T.to(device=device, dtype=dtype).contiguous()            # (4, L)
             if self.ortho:    # the frame's step folded in: α'·rgb and 1 - α' per LUT row
-                ratio = fac.step_world / fac.unit
+                ratio = fac.world_step / fac.opacity_unit
                 self.fast = _frame_table(lut, ratio, dtype).T.contiguous().to(device)
                 self.half = _frame_table(lut, 0.5 * ratio, dtype).T.contiguous().to(device)
         if self.ortho:
             self.to_eye = -torch.tensor(scene.camera.forward, dtype=dtype, device=device)
 
     def _ratio(self, step_world):
-        return self.fac.step_world / self.fac.unit if step_world is None else step_world / self.fac.unit
+        return self.fac.world_step / self.fac.opacity_unit if step_world is None else step_world / self.fac.opacity_unit
 
     def _rgb_log_t(self, x: torch.Tensor, labels, index):
         """Fields ``x (C, ...)`` -> RGB ``(3, ...)`` and ``ln(1 - α)`` per opacity unit distance ``(...)``."""
@@ -66,7 +66,7 @@ class _Classifier:
         x = smp.out.movedim(1, 0)                                                 # (C, K, *S)
         K = x.shape[1]
         to_eye = None if rays.to_eye is None else rays.to_eye[:, None]
-        ends = [p for p in range(K) if _plane_weight(j0 + p, self.fac.last) != 1.0]
+        ends = [p for p in range(K) if _plane_weight(j0 + p, self.fac.last_plane) != 1.0]
         if self.fast is not None:   # orthographic LUT: one gather per sample
             g = _rows(self.fast, x[0])
             for p in ends:

@@ -19,7 +19,7 @@ def _occupancy(scene, opts, fac, src, chunks, stats):
     LUT) or any corner's α > 0 (pre); bilinear and trilinear interpolation never leave that range.
     A chunk's table ORs the cells of every slice and slice pair that its planes can read."""
     vol, tf, kind, stack = scene.volume, scene.transfer, src.kind, src.stack
-    key = ("shearwarp", "occupancy", kind, fac.c, tuple(chunks), fac.n_pos, _lut_bins(scene, opts), tf.key,
+    key = ("shearwarp", "occupancy", kind, fac.slice_axis, tuple(chunks), fac.planes, _lut_bins(scene, opts), tf.key,
            stack.dtype)
 
     def build():
@@ -55,8 +55,8 @@ def _occupancy(scene, opts, fac, src, chunks, stats):
         occ3 = torch.cat(occ3)
         sums = []
         for j0, j1 in chunks:
-            k0 = int(math.floor(j0 * fac.dz + 1e-9))
-            k1 = min(int(math.ceil(j1 * fac.dz - 1e-9)), n_c - 1)
+            k0 = int(math.floor(j0 * fac.plane_spacing + 1e-9))
+            k1 = min(int(math.ceil(j1 * fac.plane_spacing - 1e-9)), n_c - 1)
             occ = occ2[k0:k1 + 1].any(0)
             if k1 > k0:
                 occ |= occ3[k0:k1].any(0)
@@ -73,7 +73,7 @@ class _Tiles:
 
     def __init__(self, fac: _Factor, t: int, device):
         self.t = t
-        self.ntx, self.nty = fac.wp // t, fac.hp // t
+        self.ntx, self.nty = fac.padded_width // t, fac.padded_height // t
         self.n = self.ntx * self.nty
         ids = torch.arange(self.n, device=device)
         self.tx, self.ty = ids % self.ntx, ids // self.ntx
@@ -106,9 +106,9 @@ def _tile_ranges(fac: _Factor, tiles: _Tiles, j0, j1, ids=None):
     tx, ty = (tiles.tx, tiles.ty) if ids is None else (tiles.tx[ids], tiles.ty[ids])
     u = torch.stack([tx * t, tx * t + (t - 1)]).to(torch.float64)          # (2, n) first/last column
     v = torch.stack([ty * t, ty * t + (t - 1)]).to(torch.float64)
-    js = torch.stack([torch.as_tensor(j0), torch.as_tensor(j1)]).to(fac.au.device)  # (2,) or (2, M)
-    a = fac.au[js][..., None, None] * u + fac.ab[js][..., None, None]          # (2, [M,] 2, n)
-    b = fac.bv[js][..., None, None] * v + fac.bb[js][..., None, None]
+    js = torch.stack([torch.as_tensor(j0), torch.as_tensor(j1)]).to(fac.column_scale.device)  # (2,) or (2, M)
+    a = fac.column_scale[js][..., None, None] * u + fac.column_offset[js][..., None, None]          # (2, [M,] 2, n)
+    b = fac.row_scale[js][..., None, None] * v + fac.row_offset[js][..., None, None]
     dims = (0, -2)
     return a.amin(dims), a.amax(dims), b.amin(dims), b.amax(dims)
 
@@ -121,12 +121,13 @@ def _chunk_tiles(fac, tiles, chunks, sat):
     j0 = torch.tensor([c[0] for c in chunks], device=dev)
     j1 = torch.tensor([c[1] for c in chunks], device=dev)
     a_lo, a_hi, b_lo, b_hi = _tile_ranges(fac, tiles, j0, j1)                 # (M, n) each
-    inside = (a_hi >= -tol) & (a_lo <= fac.n_a - 1 + tol) & (b_hi >= -tol) & (b_lo <= fac.n_b - 1 + tol)
+    inside = ((a_hi >= -tol) & (a_lo <= fac.slice_columns - 1 + tol)
+              & (b_hi >= -tol) & (b_lo <= fac.slice_rows - 1 + tol))
     if sat is not None:
-        i0 = a_lo.floor().clamp(0, fac.n_a - 2).long()
-        i1 = a_hi.floor().clamp(0, fac.n_a - 2).long()
-        k0 = b_lo.floor().clamp(0, fac.n_b - 2).long()
-        k1 = b_hi.floor().clamp(0, fac.n_b - 2).long()
+        i0 = a_lo.floor().clamp(0, fac.slice_columns - 2).long()
+        i1 = a_hi.floor().clamp(0, fac.slice_columns - 2).long()
+        k0 = b_lo.floor().clamp(0, fac.slice_rows - 2).long()
+        k1 = b_hi.floor().clamp(0, fac.slice_rows - 2).long()
         m = torch.arange(len(chunks), device=sat.device)[:, None]
         count = sat[m, k1 + 1, i1 + 1] - sat[m, k0, i1 + 1] - sat[m, k1 + 1, i0] + sat[m, k0, i0]
         inside = inside & (count > 0)

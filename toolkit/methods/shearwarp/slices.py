@@ -90,7 +90,7 @@ def _source(scene, opts, pl, fac, kind: str, stats, dtype) -> _Source:
     if with_hess:
         ch["hessian"] = n
         n += 6
-    key = ("shearwarp", kind, fac.c, with_grad, with_hess, dtype,
+    key = ("shearwarp", kind, fac.slice_axis, with_grad, with_hess, dtype,
            _lut_bins(scene, opts) if kind == "lut" else None, tf.key if kind == "rgba" else None)
 
     def build():
@@ -108,7 +108,7 @@ def _source(scene, opts, pl, fac, kind: str, stats, dtype) -> _Source:
         if with_hess:
             hs = stats.cached(vol, ("hessian", "central", vol.data.dtype), lambda: rec.grid_hessian(vol))
             parts.append(torch.stack([hs[0, 0], hs[0, 1], hs[0, 2], hs[1, 1], hs[1, 2], hs[2, 2]]).to(dtype))
-        stack = _to_slices(torch.cat(parts, 0), fac.c, fac.a, fac.b)
+        stack = _to_slices(torch.cat(parts, 0), fac.slice_axis, fac.column_axis, fac.row_axis)
         return stack, _face_atlas(stack)
 
     stack, faces = stats.cached(vol, key, build)
@@ -116,9 +116,9 @@ def _source(scene, opts, pl, fac, kind: str, stats, dtype) -> _Source:
     labels = label_faces = None
     if "labels" in tf.needs and kind == "fields":
         def build_labels():
-            lab = _to_slices(vol.labels.to(dtype)[None], fac.c, fac.a, fac.b)
+            lab = _to_slices(vol.labels.to(dtype)[None], fac.slice_axis, fac.column_axis, fac.row_axis)
             return lab, _face_atlas(lab)
-        labels, label_faces = stats.cached(vol, ("shearwarp", "labels", fac.c, dtype), build_labels)
+        labels, label_faces = stats.cached(vol, ("shearwarp", "labels", fac.slice_axis, dtype), build_labels)
     return _Source(kind, n, ch, stack, planes, faces, labels, label_faces, tf.needs)
 
 
@@ -126,14 +126,14 @@ def _planes(stack, fac, stats, vol, key):
     """The sample planes ``(n_pos, C, n_b, n_a)``: the stack (one plane per slice), the cached stack
     with ``m - 1`` interpolated planes between slices, or None (interpolated per chunk: planes
     between slices, or more than ``_PLANES_MAX`` elements)."""
-    m = fac.m
+    m = fac.planes_per_slice
     if m == 1:
         return stack
     if m is None or stack.numel() * m > _PLANES_MAX:
         return None
 
     def planes():
-        out = torch.empty((fac.n_pos,) + tuple(stack.shape[1:]), dtype=stack.dtype, device=stack.device)
+        out = torch.empty((fac.planes,) + tuple(stack.shape[1:]), dtype=stack.dtype, device=stack.device)
         out[::m] = stack
         for r in range(1, m):
             torch.lerp(stack[:-1], stack[1:], r / m, out=out[r::m])
