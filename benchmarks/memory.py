@@ -8,9 +8,11 @@ The scene is ``frame_speed.py``'s Gaussian blob (30°/20°, its narrow opacity r
 in a child process that builds the volume, resets the kernel's peak-RSS mark
 (``/proc/self/clear_refs``, Linux), renders one frame and reads the peak back (``VmHWM``), so the
 figure is the frame's own peak and not the volume's construction. The table gives that peak, the
-process's resident size before the frame (interpreter, torch and the volume), what the frame added
-on top, and the budget ``3 × (volume + image buffers)`` the toolkit aims for (image buffers: colour
-and alpha per pixel in the volume's dtype).
+resident size of the interpreter with torch and the toolkit imported and one 8³ frame of the method
+rendered (lazy imports done; before the volume exists),
+the peak above that, and the budget the toolkit aims for: ``3 × volume + image buffers`` (image
+buffers: colour and alpha per pixel in the volume's dtype), so a frame may hold the volume and two
+more volume-sized arrays at once, and no more.
 
 Children run one at a time under an exclusive lock file (``--lock``; default
 ``$DVR_BIGMEM_LOCK`` or ``<tmp>/dvr_bigmem.lock``), so concurrent measurements on one machine do not
@@ -48,8 +50,10 @@ def child(args) -> dict:
     from frame_speed import blob_scene
 
     torch.set_num_threads(args.threads)
-    scene = blob_scene(args.size, args.width, args.shaded)
     options = dict(kv.split("=", 1) for kv in args.option)
+    toolkit.render(blob_scene(8, 8, args.shaded), args.method, **options)  # lazy imports and kernel set-up
+    interpreter = _status_kib("VmRSS") * 1024
+    scene = blob_scene(args.size, args.width, args.shaded)
     vol = scene.volume
     vol_bytes = vol.data.numel() * vol.data.element_size()
     image_bytes = args.width * args.width * 4 * vol.data.element_size()
@@ -60,8 +64,9 @@ def child(args) -> dict:
     seconds = time.perf_counter() - t0
     peak = _status_kib("VmHWM") * 1024
     return {"method": args.method, "size": args.size, "width": args.width, "shaded": args.shaded,
-            "options": options, "peak": peak, "before": before, "added": peak - before,
-            "volume": vol_bytes, "image": image_bytes, "budget": 3 * (vol_bytes + image_bytes),
+            "options": options, "peak": peak, "interpreter": interpreter, "before": before,
+            "above_interpreter": peak - interpreter, "volume": vol_bytes, "image": image_bytes,
+            "budget": 3 * vol_bytes + image_bytes,
             "seconds": seconds, "samples": res.stats.samples, "threads": args.threads}
 
 
@@ -86,14 +91,15 @@ def _mib(n: int) -> str:
 
 
 def table(rows: list[dict]) -> str:
-    lines = ["| method | peak MiB | before frame MiB | frame added MiB | budget MiB | added / budget | s |",
+    lines = ["| method | peak MiB | interpreter MiB | peak above interpreter MiB | budget MiB | ÷ budget | s |",
              "|---|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
         if "error" in r:
             lines.append(f"| {r['method']} | failed: {r['error']} | | | | | |")
             continue
-        lines.append(f"| {r['method']} | {_mib(r['peak'])} | {_mib(r['before'])} | {_mib(r['added'])} | "
-                     f"{_mib(r['budget'])} | {r['added'] / r['budget']:.2f} | {r['seconds']:.1f} |")
+        lines.append(f"| {r['method']} | {_mib(r['peak'])} | {_mib(r['interpreter'])} | "
+                     f"{_mib(r['above_interpreter'])} | {_mib(r['budget'])} | "
+                     f"{r['above_interpreter'] / r['budget']:.2f} | {r['seconds']:.1f} |")
     return "\n".join(lines)
 
 
