@@ -148,10 +148,12 @@ def _requester(state, explorer: S.Explorer, all_panels: list[str]):
 def _connect_handlers(state, ctrl, explorer: S.Explorer, all_panels: list[str], request) -> None:
     """What the page's changes do: new settings, panels or knobs ask for frames; a new scene, file
     or upload is loaded; a preset fills the TF editor; the CSV export returns the history."""
-    def adopt(changes: dict):
-        state.update({k: v for k, v in changes.items()})
-        state.source_error = ""
+    _request_on_changes(state, explorer, all_panels, request)
+    _load_on_changes(state, ctrl, explorer, request)
 
+
+def _request_on_changes(state, explorer: S.Explorer, all_panels: list[str], request) -> None:
+    """New settings, panel choices or knob values ask for frames (reduced size while dragging)."""
     @state.change(*RENDER_KEYS)
     def _settings_changed(**_):
         request(full=not state.dragging)
@@ -170,6 +172,14 @@ def _connect_handlers(state, ctrl, explorer: S.Explorer, all_panels: list[str], 
     def _drag_end(dragging, **_):
         if not dragging:
             request(full=True)
+
+
+def _load_on_changes(state, ctrl, explorer: S.Explorer, request) -> None:
+    """A catalogue scene, a file path or an upload is loaded (or its error shown), a TF preset fills
+    the editor, and the CSV export returns the history."""
+    def adopt(changes: dict):
+        state.update({k: v for k, v in changes.items()})
+        state.source_error = ""
 
     @state.change("scene_name", "scene_size")
     def _scene(scene_name, scene_size, **_):
