@@ -107,7 +107,8 @@ def frog_density_volume(vol: Volume, *, core: float = 0.1) -> Volume:
         if not inside.any():
             continue
         # the distance transform on the tissue's bounding box (one voxel of margin, so every outside
-        # voxel nearest to a tissue voxel is in it) instead of the whole grid: about 6x faster here
+        # voxel nearest to a tissue voxel is in it) instead of the whole grid, most of which is other
+        # tissue or background
         box = tuple(slice(max(int(i.min()) - 1, 0), int(i.max()) + 2) for i in inside.nonzero())
         d = torch.from_numpy(ndimage.distance_transform_edt(inside[box], sampling=sampling))
         region = value[box]
