@@ -9,9 +9,10 @@ same weight; pixels no block covers are not cast at all.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
+import torch.nn.functional as F
 
 from .. import acceleration
 from .. import reconstruction as rec
@@ -39,31 +40,64 @@ def supports(scene, options: ParcOptions) -> None:
                          f"samples only (not {options.filter!r}); use classification='post'")
 
 
-def depth_bounds(scene, block: int, halo: int, chunk: int = 512) -> tuple[torch.Tensor, torch.Tensor, int]:
+def shell_blocks(occ: torch.Tensor) -> torch.Tensor:
+    """The occupied blocks with an empty face neighbour (outside the grid counts as empty), bool
+    ``(nz, ny, nx)`` like ``occ``.
+
+    A ray that starts outside the volume meets the occupied blocks first and last at points of the
+    union's boundary; the blocks around such a point are not all occupied, and since they are
+    face-connected one occupied block among them has an empty face neighbour: a shell block holds
+    every ray's first and last occupied point, so the interior blocks need not be projected."""
+    p = F.pad(occ, [1] * 6, value=False)
+    inner = (p[2:, 1:-1, 1:-1] & p[:-2, 1:-1, 1:-1] & p[1:-1, 2:, 1:-1] & p[1:-1, :-2, 1:-1]
+             & p[1:-1, 1:-1, 2:] & p[1:-1, 1:-1, :-2])
+    return occ & ~inner
+
+
+def block_corners(vol, blocks: torch.Tensor, block: int) -> torch.Tensor:
+    """World corners ``(N, 8, 3)`` float64 of the blocks ``blocks (N, 3)`` (z, y, x block indices),
+    clipped to the grid; corner ``c`` takes the high end along x, y, z where bit 0, 1, 2 is set."""
+    lo = blocks.flip(1).to(torch.float64) * block                     # x, y, z index coords
+    hi = torch.minimum(lo + block, torch.tensor(vol.dims, dtype=torch.float64) - 1)
+    high = torch.tensor([[bool((c >> a) & 1) for a in range(3)] for c in range(8)])  # (8, 3)
+    return vol.index_to_world(torch.where(high, hi[:, None, :], lo[:, None, :]))
+
+
+def _in_front(scene) -> bool:
+    """Whether the whole volume box lies beyond the near plane (so every ray starts outside it)."""
+    vol, cam = scene.volume, scene.camera
+    box = block_corners(vol, torch.zeros(1, 3, dtype=torch.int64), max(vol.dims))[0]
+    return bool(cam.project(box)[:, 2].min() > max(cam.near, 1e-9))
+
+
+def depth_bounds(scene, block: int, halo: int, chunk: int = 4096) -> tuple[torch.Tensor, torch.Tensor, int]:
     """Near and far depth buffers ``(H·W,)`` (float64, +inf / -inf where no block projects) and the
     number of projected blocks. Near is a lower bound on the ray parameter ``t`` (camera depth of the
-    nearest corner); far an upper bound (farthest corner distance from the eye)."""
+    nearest corner); far an upper bound (farthest corner distance from the eye).
+
+    When the volume lies wholly beyond the near plane only the shell blocks are projected
+    (:func:`shell_blocks`, cached with their corners per TF and operator); otherwise every occupied
+    block is (a ray may then start inside the occupied region)."""
     vol, cam = scene.volume, scene.camera
-    occ = acceleration.occupancy(vol, scene.transfer, scene.compositing, block, halo)[0]
-    nz = occ.nonzero()  # (N, 3) z, y, x block indices
     h, w = cam.height, cam.width
     near = torch.full((h * w,), float("inf"), dtype=torch.float64)
     far = torch.full((h * w,), float("-inf"), dtype=torch.float64)
-    if len(nz) == 0:
+    shell = _in_front(scene)
+    key = acceleration.occupancy_key(scene.transfer, scene.compositing, block, halo) + ("parc_corners", shell)
+
+    def corners_of_blocks():
+        occ = acceleration.occupancy(vol, scene.transfer, scene.compositing, block, halo)[0]
+        return block_corners(vol, (shell_blocks(occ) if shell else occ).nonzero(), block)
+    corners = vol.cached(key, corners_of_blocks)                        # (N, 8, 3)
+    if len(corners) == 0:
         return near, far, 0
-    lo_idx = nz.flip(1).to(torch.float64) * block                    # x, y, z index coords
-    dims = torch.tensor(vol.dims, dtype=torch.float64)
-    hi_idx = torch.minimum(lo_idx + block, dims - 1)
-    corners = torch.stack([torch.stack([torch.where(torch.tensor(bool(c & 1)), hi_idx[:, 0], lo_idx[:, 0]),
-                                        torch.where(torch.tensor(bool(c & 2)), hi_idx[:, 1], lo_idx[:, 1]),
-                                        torch.where(torch.tensor(bool(c & 4)), hi_idx[:, 2], lo_idx[:, 2])], -1)
-                           for c in range(8)], 1)                     # (N, 8, 3)
-    world = vol.index_to_world(corners)
-    pix = cam.project(world)                                          # col, row, depth
-    eye = torch.tensor(cam.eye, dtype=torch.float64)
-    dist = torch.linalg.vector_norm(world - eye, dim=-1)
+    pix = cam.project(corners)                                        # col, row, depth
     z_near = pix[..., 2].amin(1).clamp_min(0)
-    t_far = pix[..., 2].amax(1) if cam.orthographic else dist.amax(1)
+    if cam.orthographic:
+        t_far = pix[..., 2].amax(1)
+    else:
+        eye = torch.tensor(cam.eye, dtype=torch.float64)
+        t_far = torch.linalg.vector_norm(corners - eye, dim=-1).amax(1)
     if not cam.orthographic and bool((pix[..., 2] <= 1e-9).any()):
         # a block reaching behind the eye has no bounded footprint: it covers the whole image
         behind = (pix[..., 2] <= 1e-9).any(1)
@@ -74,7 +108,7 @@ def depth_bounds(scene, block: int, halo: int, chunk: int = 512) -> tuple[torch.
     r0 = pix[..., 1].amin(1).floor().clamp(0, h - 1).long()
     r1 = pix[..., 1].amax(1).ceil().clamp(0, h - 1).long()
     # one padded rectangle per block, chunked by block count
-    for s in range(0, len(nz), chunk):
+    for s in range(0, len(corners), chunk):
         sl = slice(s, s + chunk)
         bw = int((c1[sl] - c0[sl]).max()) + 1
         bh = int((r1[sl] - r0[sl]).max()) + 1
@@ -86,11 +120,37 @@ def depth_bounds(scene, block: int, halo: int, chunk: int = 512) -> tuple[torch.
         tf_ = t_far[sl, None, None].expand(-1, bh, bw)[inside]
         near.scatter_reduce_(0, flat, zn, reduce="amin")
         far.scatter_reduce_(0, flat, tf_, reduce="amax")
-    return near, far, len(nz)
+    return near, far, len(corners)
+
+
+class _CoveredPixels:
+    """The camera's rays through the flat pixel indices ``pixels (M,)`` only, as the one-row image
+    :func:`cast_rays` reads (``rays()``, ``near``): PARC casts just the pixels a block covers."""
+
+    def __init__(self, camera, pixels: torch.Tensor):
+        self.camera, self.pixels, self.near = camera, pixels, camera.near
+
+    def rays(self, dtype=torch.float64, device=None):
+        o, d = self.camera.rays(dtype=dtype, device=device)
+        take = self.pixels.to(o.device)
+        return o.reshape(-1, 3)[take][None], d.reshape(-1, 3)[take][None]
+
+
+PER_WORKER = 2
+
+
+def balanced_chunk(n_rays: int, opts: ParcOptions) -> int:
+    """Rays per chunk: ``chunk_rays`` at most, and small enough that each worker gets several
+    chunks (PARC's rays are few and of unequal length: three chunks on two workers leave one idle
+    a third of the time)."""
+    workers = torch.get_num_threads() if opts.workers is None else int(opts.workers)
+    if workers <= 1:
+        return opts.chunk_rays
+    return max(1, min(opts.chunk_rays, -(-n_rays // (PER_WORKER * workers))))
 
 
 def render(scene, opts: ParcOptions, stats):
-    vol = scene.volume
+    vol, cam = scene.volume, scene.camera
     step = opts.step * vol.min_spacing
     stats.ran("skipping")
     # blocks bound what the filter interpolates: the samples, or the prefiltered coefficients
@@ -100,20 +160,24 @@ def render(scene, opts: ParcOptions, stats):
     stats.timed_build(bounds.volume, key, lambda: acceleration.occupancy(bounds.volume, scene.transfer,
                                                                          scene.compositing, opts.block, halo))
     near, far, blocks = depth_bounds(bounds, opts.block, halo)
-    rays = cast_rays(scene.camera, vol, step, dtype=torch.float64, device=vol.data.device)
-    n_box = len(rays)
+    covered = torch.isfinite(near).nonzero()[:, 0]
+    rays = cast_rays(_CoveredPixels(cam, covered), vol, step, dtype=torch.float64, device=vol.data.device)
+    rays.pixel, rays.height, rays.width = covered[rays.pixel], cam.height, cam.width
     nb, fb = near[rays.pixel], far[rays.pixel]
     # snap outward to lattice cell boundaries so the samples kept have brute force's weights
     lo = (torch.floor(nb / step + 0.5) - 0.5) * step
     hi = (torch.floor(fb / step + 0.5) + 0.5) * step
     t0_, t1_ = torch.maximum(rays.t_near, lo), torch.minimum(rays.t_far, hi)
-    keep = (t0_ <= t1_) & torch.isfinite(nb)
+    keep = (t0_ <= t1_).nonzero()[:, 0]
     rays.pixel, rays.origin, rays.direction = rays.pixel[keep], rays.origin[keep], rays.direction[keep]
     rays.t_near, rays.t_far = t0_[keep], t1_[keep]
     rays.k_first = torch.floor(rays.t_near / step + 0.5).to(torch.int64)
     rays.count = (torch.floor(rays.t_far / step + 0.5).to(torch.int64) - rays.k_first + 1).clamp_min(1)
-    image, alpha, depth = render_rays(scene, opts, stats, rays)
-    stats.counters.update({"blocks_projected": blocks, "rays_in_box": n_box, "rays_bounded_out": n_box - len(rays)})
+    chunk = balanced_chunk(len(rays), opts)
+    image, alpha, depth = render_rays(scene, opts if chunk == opts.chunk_rays else replace(opts, chunk_rays=chunk),
+                                      stats, rays)
+    stats.counters.update({"blocks_projected": blocks, "pixels_covered": len(covered),
+                           "rays_bounded_out": cam.height * cam.width - len(rays)})
     return image, alpha, depth
 
 
