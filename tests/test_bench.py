@@ -10,12 +10,13 @@ import torch
 
 import toolkit
 from toolkit import bench
+from toolkit.bench.fmt import sig
 
 # a number as the report writes it (row ids like "r12" and names like "float64" are not numbers)
 NUMBER = re.compile(r"(?<![\w.])\d+(?:\.\d+)?(?:e[-+]?\d+)?(?![\w])")
 
 TINY = dict(size=12, width=20, reference_step=0.5, repeats=1, slow_repeats=1, thumbnail=24,
-            sweeps={"raycast": {"step": (1.0,), "classification": ("pre",)},
+            sweeps={"raycast": {"step": (1.0,), "classification": ("pre",), "early_termination": (0.95,)},
                     "splat": {"kernel": ("tent",), "classification": ("post",)},
                     bench.VTK_METHOD: {"sample_distance": (1.0,)}},
             combos={"raycast": ({"step": 1.0, "early_termination": 0.99},)},
@@ -136,6 +137,28 @@ def test_every_number_in_the_report_comes_from_a_row(tiny_run):
     assert len(table_numbers) > 50
     strays = sorted({n for n in NUMBER.findall(report) if n not in allowed})
     assert not strays, f"numbers in report.md that no row holds: {strays[:20]}"
+
+
+def test_early_termination_defaults_beside_vtks_and_what_each_threshold_saves(tiny_run):
+    out, rows = tiny_run
+    report = (out / "report.md").read_text()
+    sections = _sections(report)
+    head = sections["Early ray termination"]
+    assert "| raycast | off |" in head
+    if toolkit.peers.available():
+        vtk = next(r for r in rows if r["method"] == bench.VTK_METHOD and r["kind"] == "sweep")
+        assert vtk["resolved_options"]["early_termination"] == pytest.approx(1 - 255 / 32767)
+        assert f"| {bench.VTK_METHOD} | 0.9922 |" in head
+    for s in ("gaussian_blob",):
+        assert "### Early ray termination: what each threshold saves and costs" in sections[s]
+        study = [r for r in rows if r.get("scene") == s and r["method"] == "raycast" and r["kind"] == "sweep"
+                 and r.get("knob") in ("default", "early_termination")]
+        off, on = sorted(study, key=lambda r: r["knob"])   # "default" (off), then 0.95
+        assert on["resolved_options"]["early_termination"] == 0.95 and off["termination_time"] == 1
+        assert on["termination_baseline"] == off["id"] == off["termination_baseline"]
+        assert on["termination_samples"] == pytest.approx(on["samples"] / off["samples"]) and on["samples"] <= off["samples"]
+        assert on["termination_ssim_change"] == pytest.approx(on["ssim"] - off["ssim"])
+        assert f"| raycast | 0.95 | {sig(on['seconds'])} |" in sections[s]
 
 
 def test_report_is_a_function_of_the_rows(tiny_run):

@@ -21,7 +21,8 @@ size. It writes, to ``out``, replacing an earlier run's files only once it has c
   written from the rows alone (regenerate it with ``write_report(load_rows(out / "results.jsonl"), out)``).
 
 Modules: timing, progress, sweeps (what is measured), sources (where scenes come from), jobs (the
-work list), runner (``run_bench``), compare (``compare``), derive, store, fmt, report, figures.
+work list), runner (``run_bench``), compare (``compare``), derive, termination (the early-termination
+study), store, fmt, report, figures.
 """
 from .compare import compare, compare_panels, resolve_scene
 from .derive import derive

@@ -1,5 +1,6 @@
 """Derived fields: a pure function of the measured rows (times relative to the defaults and to VTK,
-the Pareto front, what each effect costs, the scaling exponents), so the report can be rebuilt from
+the Pareto front, what each effect costs, what each early-termination threshold saves and costs,
+the scaling exponents), so the report can be rebuilt from
 ``results.jsonl`` alone."""
 from __future__ import annotations
 
@@ -106,13 +107,16 @@ def _fits(rows, scenes, defaults, next_id: int) -> list[dict]:
 
 
 def derive(rows: list[dict]) -> list[dict]:
-    """Add the derived fields (``vs_default``, ``vs_vtk``, ``pareto``, ``cost``) to the measured rows
+    """Add the derived fields (``vs_default``, ``vs_vtk``, ``pareto``, ``cost``, the early-termination
+    study's ``termination_*``) to the measured rows
     and append one ``kind="fit"`` row per scene, method and scaling axis (old derived rows are
     replaced, so this is idempotent; a ``kind="total"`` row stays last). Returns the new list."""
+    from . import termination  # (it reads ok() from here)
+
     totals = [dict(r) for r in rows if r.get("kind") == "total"]
     rows = [dict(r) for r in rows if r.get("kind") not in ("fit", "total")]
     for r in rows:
-        for k in ("vs_default", "vs_vtk", "pareto", "cost"):
+        for k in ("vs_default", "vs_vtk", "pareto", "cost") + termination.FIELDS:
             r.pop(k, None)
         if r.get("kind") == "sweep":
             r.pop("pair", None)
@@ -123,4 +127,5 @@ def derive(rows: list[dict]) -> list[dict]:
     _ratios(rows, defaults)
     _pareto(rows, scenes)
     _costs(rows, defaults)
+    termination.derive(rows, scenes)
     return rows + _fits(rows, scenes, defaults, next_id) + totals

@@ -20,6 +20,7 @@ from .report import write_report
 from .sources import resampled_from, scene_sources, with_width
 from .store import PARTIAL_ROWS, RowLog, Staging, jsonable, prepare_out, write_rows, write_summary_csv
 from .sweeps import VTK_DEFAULT_SAMPLE_DISTANCE, VTK_METHOD, BenchConfig, benchmarked_methods, label
+from .termination import VTK_EARLY_TERMINATION
 from .timing import clear_caches, machine_info, one_thread, timed_runs
 
 _MACHINE_KEYS = ("cpu", "cores", "torch", "python", "platform")
@@ -104,6 +105,8 @@ class Runner:
         row = {**base, "supported": True, **timing, "samples": res.stats.samples,
                "threads": res.stats.threads, "stages": list(res.stats.stages),
                "counters": dict(res.stats.counters), "resolved_options": dict(res.stats.options)}
+        if job.method == VTK_METHOD:  # what VTK's caster does without an option for it
+            row["resolved_options"].setdefault("early_termination", VTK_EARLY_TERMINATION)
         if ref is not None:
             with one_thread():
                 err = metrics.error_map(res.image, ref.image)

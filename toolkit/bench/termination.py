@@ -1,0 +1,134 @@
+"""The early-termination study: each method's default threshold beside VTK's, and what each
+threshold saves (frame time, samples) and costs (SSIM against the reference) on every scene.
+
+The rows are the sweeps' own: a method's defaults and its ``knob="early_termination"`` sweep rows
+(declared on its :class:`toolkit.methods.MethodSpec`, the defaults but for the threshold).
+:func:`derive` adds the ratios to them, so the report's numbers are fields of rows.
+
+VTK's fixed-point caster (:data:`VTK_EARLY_TERMINATION`) always terminates: its composite loops end
+a ray once the remaining transparency, kept in 15-bit fixed point (``VTKKW_FP_SHIFT`` 15, 1.0 =
+``0x7fff``, ``vtkFixedPointVolumeRayCastMapper.h``), falls below ``0xff``
+(``VTKKWRCHelper_CompositeColorAndCheckEarlyTermination`` in ``vtkFixedPointVolumeRayCastHelper.h``):
+an opacity threshold of ``1 - 255/32767`` ≈ 0.9922, with no option to change it.
+"""
+from __future__ import annotations
+
+from .fmt import f4, sig, table
+from .sweeps import VTK_METHOD
+
+#: VTK's fixed-point caster's opacity threshold (see the module docstring)
+VTK_EARLY_TERMINATION = 1 - 255 / 32767
+#: the fields :func:`derive` adds to the study's rows
+FIELDS = ("termination_baseline", "termination_time", "termination_samples", "termination_ssim_change")
+
+
+def threshold(row):
+    """The early-termination threshold a row ran with (``resolved_options``); None when off, also
+    for thresholds of 1 or more, which no ray reaches."""
+    v = (row.get("resolved_options") or {}).get("early_termination")
+    return None if v is None or float(v) >= 1 else float(v)
+
+
+def _label(row) -> str:
+    v = (row.get("resolved_options") or {}).get("early_termination")
+    return "off" if v is None else str(v) if len(str(v)) <= 6 else f4(v)
+
+
+def _change(x) -> str:
+    """An SSIM change to four decimals, without the sign of a change that rounds to zero."""
+    return f4(x) if x is None or round(x, 4) != 0 else f4(abs(x))
+
+
+def study_rows(rows, scene: str, method: str) -> list[dict]:
+    """A method's study on a scene: its defaults' row and its early-termination sweep rows that
+    ran, by threshold (off first, then falling)."""
+    from .derive import ok
+
+    mine = [r for r in rows if r.get("scene") == scene and r["kind"] == "sweep" and r["method"] == method
+            and r.get("knob") in ("default", "early_termination") and ok(r)]
+    return sorted(mine, key=lambda r: -(threshold(r) or 2.0))
+
+
+def studied(rows, scene: str) -> list[str]:
+    """The methods with early-termination sweep rows on ``scene`` that ran."""
+    from .derive import ok
+
+    return list(dict.fromkeys(r["method"] for r in rows if r.get("scene") == scene and r["kind"] == "sweep"
+                              and r.get("knob") == "early_termination" and ok(r)))
+
+
+def derive(rows, scenes) -> None:
+    """On each study's rows: ``termination_baseline`` (the id of the run without termination, else
+    the defaults'), ``termination_time`` and ``termination_samples`` (frame time and samples over
+    the baseline's) and ``termination_ssim_change`` (SSIM minus the baseline's)."""
+    for s in scenes:
+        for m in studied(rows, s):
+            study = study_rows(rows, s, m)
+            base = next((r for r in study if threshold(r) is None),
+                        next((r for r in study if r.get("knob") == "default"), None))
+            if base is None:
+                continue
+            for r in study:
+                r["termination_baseline"] = base["id"]
+                if base["seconds"] > 0:
+                    r["termination_time"] = r["seconds"] / base["seconds"]
+                if r.get("samples") and base.get("samples"):
+                    r["termination_samples"] = r["samples"] / base["samples"]
+                if r.get("ssim") is not None and base.get("ssim") is not None:
+                    r["termination_ssim_change"] = r["ssim"] - base["ssim"]
+
+
+def defaults_section(rows, methods: list[str]) -> list[str]:
+    """``## Early ray termination``: every method's default threshold, VTK's beside them."""
+    from .derive import ok
+
+    lines = []
+    for m in methods:
+        d = next((r for r in rows if r["kind"] == "sweep" and r["method"] == m and r.get("knob") == "default"
+                  and ok(r)), None)
+        if d is None:
+            continue
+        opts = d.get("resolved_options") or {}
+        if "early_termination" not in opts:
+            what = "no early termination (the method has no such option)"
+        elif threshold(d) is None:
+            what = "off: rays composite to the end of the volume"
+        else:
+            what = f"stops once the opacity reaches {_label(d)}"
+        if m == VTK_METHOD:
+            what += "; always on in the fixed-point caster (no option)"
+        lines.append([m, _label(d) if "early_termination" in opts else "–", what, d["id"]])
+    if not lines:
+        return []
+    out = ["## Early ray termination", "",
+           "Each method's default early-termination threshold (the opacity at which a ray, or for "
+           "shear-warp a tile of the intermediate image, stops) beside VTK's fixed-point caster, which "
+           "always stops a ray once its remaining transparency falls below its fixed-point "
+           "threshold (see `toolkit.bench.termination`). What each threshold saves and costs is in "
+           "each scene's section.", ""]
+    return out + table(["method", "default threshold", "what it does", "row"], lines) + [""]
+
+
+def scene_section(rows, methods: list[str]) -> list[str]:
+    """One scene's study: per method and threshold, time and samples against the run without
+    termination, and the SSIM it costs."""
+    scene = next((r["scene"] for r in rows if r.get("scene")), None)
+    names = [m for m in methods if m in studied(rows, scene)]
+    L = ["### Early ray termination: what each threshold saves and costs", ""]
+    if not names:
+        return L + ["(no early-termination sweep on this scene)", ""]
+    L += ["Each method's defaults with the early-termination threshold changed; × off: frame time or "
+          "samples over the run without termination (or the defaults' where that was not run); SSIM "
+          "change: SSIM against the reference minus that run's.", ""]
+    lines = []
+    for m in names:
+        for r in study_rows(rows, scene, m):
+            stopped = (r.get("counters") or {}).get("rays_terminated_early")
+            lines.append([m, _label(r) + (" (default)" if r.get("knob") == "default" else ""),
+                          sig(r["seconds"]), sig(r.get("termination_time")) + "×",
+                          str(r.get("samples", "–")), sig(r.get("termination_samples")) + "×"
+                          if r.get("termination_samples") is not None else "–",
+                          "–" if stopped is None else str(stopped), f4(r.get("ssim")),
+                          _change(r.get("termination_ssim_change")), r["id"]])
+    return L + table(["method", "threshold", "frame (s)", "time × off", "samples", "samples × off",
+                      "rays stopped early", "SSIM", "SSIM change", "row"], lines) + [""]
