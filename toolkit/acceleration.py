@@ -26,26 +26,40 @@ class MinMaxPyramid:
         return len(self.mins)
 
 
-def _pad_to_blocks(data: torch.Tensor, block: int) -> torch.Tensor:
-    """Replicate-pad ``(D, H, W)`` so each axis has ``nb·block + 1`` points (nb ≥ 1)."""
-    pads = []
-    for n in reversed(data.shape):
-        nb = max(1, math.ceil((n - 1) / block))
-        pads += [0, nb * block + 1 - n]
-    return F.pad(data[None, None], pads, mode="replicate")[0, 0] if any(pads) else data
+def _block_axis(n: int, block: int, halo: int) -> torch.Tensor:
+    """Grid indices ``(nb·block + 1 + 2·halo,)`` of one axis's blocks, from ``-halo`` to
+    ``nb·block + halo`` (nb ≥ 1 blocks), clamped into ``0 .. n-1``: replicate padding, so a block
+    past the grid's end, or a halo beyond it, repeats the edge sample."""
+    nb = max(1, math.ceil((n - 1) / block))
+    return torch.arange(-halo, nb * block + halo + 1).clamp(0, n - 1)
+
+
+#: grid samples per slab of level-0 blocks (the pooling's working set: a few slabs of the volume,
+#: not float64 copies of all of it)
+SLAB_SAMPLES = 1 << 23
 
 
 def build_pyramid(volume, block: int = 8, *, halo: int = 0) -> MinMaxPyramid:
     """Min/max pyramid of ``volume.data``; ``halo`` widens every block by that many samples (for
-    filters whose support reaches beyond the cell, e.g. 1 for cubic filters)."""
-    data = volume.data.to(torch.float64)
-    padded = _pad_to_blocks(data, block)[None, None]
+    filters whose support reaches beyond the cell, e.g. 1 for cubic filters).
+
+    Level 0 is pooled slab by slab (whole blocks along z) in the data's own dtype, whose min and
+    max are exact, and stored as float64."""
+    data = volume.data
+    if not data.is_floating_point():
+        data = data.to(torch.float32)
+    zi, yi, xi = (_block_axis(n, block, halo).to(data.device) for n in data.shape)
     k = block + 1 + 2 * halo
-    if halo:
-        padded = F.pad(padded, [halo] * 6, mode="replicate")
-    mx = F.max_pool3d(padded, kernel_size=k, stride=block)[0, 0]
-    mn = -F.max_pool3d(-padded, kernel_size=k, stride=block)[0, 0]
-    mins, maxs = [mn], [mx]
+    per_slab = max(1, SLAB_SAMPLES // (block * len(yi) * len(xi)))
+    n_blocks = (len(zi) - 1 - 2 * halo) // block
+    mns, mxs = [], []
+    for b0 in range(0, n_blocks, per_slab):
+        b1 = min(n_blocks, b0 + per_slab)
+        slab = data.index_select(0, zi[b0 * block:b1 * block + 1 + 2 * halo])
+        slab = slab.index_select(1, yi).index_select(2, xi)[None, None]
+        mxs.append(F.max_pool3d(slab, kernel_size=k, stride=block)[0, 0])
+        mns.append(-F.max_pool3d(slab.neg_(), kernel_size=k, stride=block)[0, 0])
+    mins, maxs = [torch.cat(mns).to(torch.float64)], [torch.cat(mxs).to(torch.float64)]
     while max(mins[-1].shape) > 1:
         mins.append(-F.max_pool3d(-mins[-1][None, None], 2, 2, ceil_mode=True)[0, 0])
         maxs.append(F.max_pool3d(maxs[-1][None, None], 2, 2, ceil_mode=True)[0, 0])
