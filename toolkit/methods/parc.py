@@ -80,8 +80,9 @@ def depth_bounds(scene, block: int, halo: int, chunk: int = 4096) -> tuple[torch
     block is (a ray may then start inside the occupied region)."""
     vol, cam = scene.volume, scene.camera
     h, w = cam.height, cam.width
-    near = torch.full((h * w,), float("inf"), dtype=torch.float64)
-    far = torch.full((h * w,), float("-inf"), dtype=torch.float64)
+    # one spare pixel past the end takes the padding of the blocks' rectangles (no masking)
+    near = torch.full((h * w + 1,), float("inf"), dtype=torch.float64)
+    far = torch.full((h * w + 1,), float("-inf"), dtype=torch.float64)
     shell = _in_front(scene)
     key = acceleration.occupancy_key(scene.transfer, scene.compositing, block, halo) + ("parc_corners", shell)
 
@@ -90,7 +91,7 @@ def depth_bounds(scene, block: int, halo: int, chunk: int = 4096) -> tuple[torch
         return block_corners(vol, (shell_blocks(occ) if shell else occ).nonzero(), block)
     corners = vol.cached(key, corners_of_blocks)                        # (N, 8, 3)
     if len(corners) == 0:
-        return near, far, 0
+        return near[:-1], far[:-1], 0
     pix = cam.project(corners)                                        # col, row, depth
     z_near = pix[..., 2].amin(1).clamp_min(0)
     if cam.orthographic:
@@ -107,7 +108,7 @@ def depth_bounds(scene, block: int, halo: int, chunk: int = 4096) -> tuple[torch
     c1 = pix[..., 0].amax(1).ceil().clamp(0, w - 1).long()
     r0 = pix[..., 1].amin(1).floor().clamp(0, h - 1).long()
     r1 = pix[..., 1].amax(1).ceil().clamp(0, h - 1).long()
-    # one padded rectangle per block, chunked by block count
+    # one rectangle per block, padded to the chunk's largest (the padding lands on the spare pixel)
     for s in range(0, len(corners), chunk):
         sl = slice(s, s + chunk)
         bw = int((c1[sl] - c0[sl]).max()) + 1
@@ -115,12 +116,10 @@ def depth_bounds(scene, block: int, halo: int, chunk: int = 4096) -> tuple[torch
         cols = c0[sl, None, None] + torch.arange(bw)[None, None, :]
         rows = r0[sl, None, None] + torch.arange(bh)[None, :, None]
         inside = (cols <= c1[sl, None, None]) & (rows <= r1[sl, None, None])
-        flat = (rows * w + cols).expand(-1, bh, bw)[inside]
-        zn = z_near[sl, None, None].expand(-1, bh, bw)[inside]
-        tf_ = t_far[sl, None, None].expand(-1, bh, bw)[inside]
-        near.scatter_reduce_(0, flat, zn, reduce="amin")
-        far.scatter_reduce_(0, flat, tf_, reduce="amax")
-    return near, far, len(corners)
+        flat = torch.where(inside, rows * w + cols, h * w).reshape(-1)
+        near.scatter_reduce_(0, flat, z_near[sl, None].expand(-1, bh * bw).reshape(-1), reduce="amin")
+        far.scatter_reduce_(0, flat, t_far[sl, None].expand(-1, bh * bw).reshape(-1), reduce="amax")
+    return near[:-1], far[:-1], len(corners)
 
 
 class _CoveredPixels:
