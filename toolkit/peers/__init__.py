@@ -25,19 +25,8 @@ What is matched, and how:
   scales the ambient term by the light's ambient colour, black by default), two-sided lighting,
   no other lights.
 
-Measured agreement with ``toolkit.render(scene, "raycast", step=0.5)`` (SSIM, 64³ -> 128²,
-``sample_distance=0.5``, orthographic orbit views; "gpu" was Mesa's llvmpipe here):
-
-======================  ==================  =====================  ==========
-scene, operator         fixed_point screen  fixed_point ray_image  gpu screen
-======================  ==================  =====================  ==========
-gaussian_blob, alpha    0.9995              1.0000                 0.9999
-nested_shells, alpha    0.984               0.9999                 0.994
-gaussian_blob, mip      0.9999              1.0000                 0.9999
-nested_shells, mip      0.989               1.0000                 0.980
-sphere, Blinn-Phong     0.989               0.991                  0.997
-marschner_lobb, shaded  0.895               0.92                   0.94
-======================  ==================  =====================  ==========
+How closely the two agree, scene by scene, is measured in ``benchmarks/`` (see its README,
+"Agreement with the VTK peer").
 
 What still differs, and why:
 
