@@ -58,8 +58,8 @@ def block_corners(vol, blocks: torch.Tensor, block: int) -> torch.Tensor:
     """World corners ``(N, 8, 3)`` float64 of the blocks ``blocks (N, 3)`` (z, y, x block indices),
     clipped to the grid; corner ``c`` takes the high end along x, y, z where bit 0, 1, 2 is set."""
     lo = blocks.flip(1).to(torch.float64) * block                     # x, y, z index coords
-    hi = torch.minimum(lo + block, torch.tensor(vol.dims, dtype=torch.float64) - 1)
-    high = torch.tensor([[bool((c >> a) & 1) for a in range(3)] for c in range(8)])  # (8, 3)
+    hi = torch.minimum(lo + block, torch.tensor(vol.dims, dtype=torch.float64, device=lo.device) - 1)
+    high = torch.tensor([[bool((c >> a) & 1) for a in range(3)] for c in range(8)], device=lo.device)  # (8, 3)
     return vol.index_to_world(torch.where(high, hi[:, None, :], lo[:, None, :]))
 
 
@@ -81,8 +81,9 @@ def depth_bounds(scene, block: int, halo: int, chunk: int = 4096) -> tuple[torch
     vol, cam = scene.volume, scene.camera
     h, w = cam.height, cam.width
     # one spare pixel past the end takes the padding of the blocks' rectangles (no masking)
-    near = torch.full((h * w + 1,), float("inf"), dtype=torch.float64)
-    far = torch.full((h * w + 1,), float("-inf"), dtype=torch.float64)
+    dev = vol.data.device
+    near = torch.full((h * w + 1,), float("inf"), dtype=torch.float64, device=dev)
+    far = torch.full((h * w + 1,), float("-inf"), dtype=torch.float64, device=dev)
     shell = _in_front(scene)
     key = acceleration.occupancy_key(scene.transfer, scene.compositing, block, halo) + ("parc_corners", shell)
 
@@ -97,13 +98,14 @@ def depth_bounds(scene, block: int, halo: int, chunk: int = 4096) -> tuple[torch
     if cam.orthographic:
         t_far = pix[..., 2].amax(1)
     else:
-        eye = torch.tensor(cam.eye, dtype=torch.float64)
+        eye = torch.tensor(cam.eye, dtype=torch.float64, device=dev)
         t_far = torch.linalg.vector_norm(corners - eye, dim=-1).amax(1)
     if not cam.orthographic and bool((pix[..., 2] <= 1e-9).any()):
         # a block reaching behind the eye has no bounded footprint: it covers the whole image
         behind = (pix[..., 2] <= 1e-9).any(1)
-        pix[..., 0] = torch.where(behind[:, None], torch.where(torch.arange(8) % 2 == 0, -1e9, 1e9).double(), pix[..., 0])
-        pix[..., 1] = torch.where(behind[:, None], torch.where(torch.arange(8) < 4, -1e9, 1e9).double(), pix[..., 1])
+        corner = torch.arange(8, device=dev)
+        pix[..., 0] = torch.where(behind[:, None], torch.where(corner % 2 == 0, -1e9, 1e9).double(), pix[..., 0])
+        pix[..., 1] = torch.where(behind[:, None], torch.where(corner < 4, -1e9, 1e9).double(), pix[..., 1])
     c0 = pix[..., 0].amin(1).floor().clamp(0, w - 1).long()
     c1 = pix[..., 0].amax(1).ceil().clamp(0, w - 1).long()
     r0 = pix[..., 1].amin(1).floor().clamp(0, h - 1).long()
@@ -113,8 +115,8 @@ def depth_bounds(scene, block: int, halo: int, chunk: int = 4096) -> tuple[torch
         sl = slice(s, s + chunk)
         bw = int((c1[sl] - c0[sl]).max()) + 1
         bh = int((r1[sl] - r0[sl]).max()) + 1
-        cols = c0[sl, None, None] + torch.arange(bw)[None, None, :]
-        rows = r0[sl, None, None] + torch.arange(bh)[None, :, None]
+        cols = c0[sl, None, None] + torch.arange(bw, device=dev)[None, None, :]
+        rows = r0[sl, None, None] + torch.arange(bh, device=dev)[None, :, None]
         inside = (cols <= c1[sl, None, None]) & (rows <= r1[sl, None, None])
         flat = torch.where(inside, rows * w + cols, h * w).reshape(-1)
         near.scatter_reduce_(0, flat, z_near[sl, None].expand(-1, bh * bw).reshape(-1), reduce="amin")
