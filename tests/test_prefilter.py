@@ -119,8 +119,7 @@ def test_eight_fetch_equals_64_tap_values_gradients_hessians(filt, dtype):
     data = torch.rand(9, 10, 11, dtype=dtype)
     co = rec.is_prefiltered(filt)
     src = rec.prefilter(data, rec.PREFILTERED[filt]) if co else data
-    sampler = rec.make_sampler(src, filt, coefficients=co)
-    assert isinstance(sampler, rec.FetchSampler)
+    sampler = rec.FetchSampler(src, filter=filt, coefficients=co)
     size = torch.tensor([10.0, 9.0, 8.0], dtype=dtype)
     idx = torch.rand(1200, 3, dtype=dtype) * size
     idx[:200, 0] = 0                                     # on faces
@@ -136,7 +135,7 @@ def test_eight_fetch_equals_64_tap_values_gradients_hessians(filt, dtype):
     # (the quintic's twin has 216 taps: 27 fetches per value)
     # the sampler interface (normalized coordinates, channels) agrees with the same numbers
     two = torch.stack([src, -src])
-    s2 = rec.make_sampler(two, filt, coefficients=co)
+    s2 = rec.FetchSampler(two, filter=filt, coefficients=co)
     grid = (idx * s2.scale - s2.shift).reshape(40, 30, 3)
     vals, grad = s2.value_and_gradient(grid)
     assert vals.shape == (2, 40, 30) and grad.shape == (3, 2, 40, 30)
@@ -156,10 +155,92 @@ def test_eight_fetch_on_one_and_two_sample_axes():
         co = rec.is_prefiltered(filt)
         src = rec.prefilter(data, rec.PREFILTERED[filt]) if co else data
         idx = torch.rand(300, 3, dtype=torch.float64) * torch.tensor([4.0, 1.0, 0.0])
-        fast = rec.make_sampler(src, filt, coefficients=co).derivatives_index(idx, ORDERS)[:, 0]
+        fast = rec.FetchSampler(src, filter=filt, coefficients=co).derivatives_index(idx, ORDERS)[:, 0]
         for k, order in enumerate(ORDERS):
             exact = rec.sample_index(src, idx, filter=filt, derivative=order, coefficients=co)
             assert torch.allclose(fast[k], exact, atol=1e-12), (filt, order)
+
+
+# -- the same fetch plans as 2-D fetches of the slices (what make_sampler returns) -----------------------
+@pytest.mark.parametrize("filt", rec.CUBIC)
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_slice_fetches_equal_the_64_tap_gather(filt, dtype):
+    # 16 bilinear fetches per cubic B-spline (and paired Catmull-Rom) value, 54 per quintic value
+    # (float64 only here: make_sampler keeps the quintic on FetchSampler, whose float32 rounding
+    # stays within 1e-5 of the gather where the mosaic's does not: its coefficients reach ~50 on
+    # random data)
+    if filt == "quintic_bspline_interp" and dtype == torch.float32:
+        pytest.skip("the quintic's float32 fast path is FetchSampler (tested above)")
+    torch.manual_seed(1)
+    data = torch.rand(9, 10, 11, dtype=dtype)
+    co = rec.is_prefiltered(filt)
+    src = rec.prefilter(data, rec.PREFILTERED[filt]) if co else data
+    sampler = rec.SliceFetchSampler(src, filter=filt, coefficients=co)
+    assert isinstance(rec.make_sampler(src, filt, coefficients=co),
+                      rec.FetchSampler if filt == "quintic_bspline_interp" else rec.SliceFetchSampler)
+    assert (sampler.pairs is not None) == (filt == "catmull_rom")
+    size = torch.tensor([10.0, 9.0, 8.0], dtype=dtype)
+    idx = torch.rand(1200, 3, dtype=dtype) * size
+    idx[:200, 0] = 0                                     # on faces
+    idx[200:400, 1] = 9
+    idx[400:500, 2] = idx[400:500, 2] * 0.01             # a hair inside a face
+    idx[500:600] = idx[500:600] * 1.2 - 0.1 * size       # beyond the faces: clamped
+    idx[600:700] = idx[600:700].round()                  # on samples (t = 0: Catmull-Rom's outer pair vanishes)
+    sampler.chunk = 500                                  # several chunks, a short last one
+    for orders in (ORDERS, [(0, 0, 0)], [(1, 0, 0), (0, 1, 0), (0, 0, 1)]):
+        fast = sampler.derivatives_index(idx, orders)[:, 0]
+        for k, order in enumerate(orders):
+            exact = rec.sample_index(src, idx, filter=filt, derivative=order, coefficients=co)
+            scale = max(1.0, float(exact.abs().max()), float(src.abs().max()))
+            assert (fast[k] - exact).abs().max() <= (1e-5 if dtype == torch.float32 else 1e-12) * scale, order
+    # the sampler interface, channels included
+    two = torch.stack([src, -src])
+    s2 = rec.SliceFetchSampler(two, filter=filt, coefficients=co)
+    grid = (idx * s2.scale - s2.shift).reshape(40, 30, 3)
+    vals, grad = s2.value_and_gradient(grid)
+    ref = rec.FetchSampler(two, filter=filt, coefficients=co)
+    rv, rg = ref.value_and_gradient(grid)
+    assert vals.shape == (2, 40, 30) and grad.shape == (3, 2, 40, 30)
+    assert torch.allclose(vals, rv, atol=1e-5) and torch.allclose(vals[1], -vals[0])
+    assert torch.allclose(grad, rg, atol=1e-5 * max(1.0, float(rg.abs().max())))
+    assert torch.allclose(s2.sample_planes(grid.movedim(-1, 0)), vals)
+
+
+@pytest.mark.parametrize("shape", [(1, 2, 5), (2, 1, 1), (1, 1, 1), (3, 1, 2), (2, 2, 2), (4, 3, 2)])
+def test_slice_fetches_on_one_and_two_sample_axes(shape):
+    torch.manual_seed(2)
+    data = torch.rand(*shape, dtype=torch.float64)
+    hi = torch.tensor([shape[2] - 1.0, shape[1] - 1.0, shape[0] - 1.0], dtype=torch.float64)
+    idx = torch.rand(300, 3, dtype=torch.float64) * hi * 1.2 - 0.1
+    idx[:20] = idx[:20].round()
+    for filt in rec.FETCH_FILTERS:
+        co = rec.is_prefiltered(filt)
+        src = rec.prefilter(data, rec.PREFILTERED[filt]) if co else data
+        fast = rec.SliceFetchSampler(src, filter=filt, coefficients=co).derivatives_index(idx, ORDERS)[:, 0]
+        for k, order in enumerate(ORDERS):
+            exact = rec.sample_index(src, idx, filter=filt, derivative=order, coefficients=co)
+            assert torch.allclose(fast[k], exact, atol=1e-12), (filt, order)
+
+
+def test_slice_fetch_position_rounding_stays_within_its_bound():
+    """The mosaic's float32 coordinates land within about 6e-8 of the image side (in pixels) of the
+    exact position: on the 64³ Marschner-Lobb coefficients (a 603-pixel-wide mosaic) values and
+    gradients stay within twice that times the coefficients' largest step, plus float32 sums.
+    Measured: 1.2e-5 (values), 2.0e-5 (gradients) against the float64 gather; FetchSampler 1.2e-6."""
+    vol = toolkit.scenes.load("marschner_lobb", size=64).volume
+    src = rec.source_for(vol, "cubic_bspline_interp")
+    torch.manual_seed(4)
+    idx = torch.rand(20000, 3) * 63
+    orders = [(0, 0, 0), (1, 0, 0), (0, 1, 0), (0, 0, 1)]
+    sampler = rec.make_sampler(src, "cubic_bspline_interp", coefficients=True)
+    fast = sampler.derivatives_index(idx, orders)[:, 0].double()
+    side = max(sampler.image.shape[-2:])
+    step = max(float(src.diff(dim=a).abs().max()) for a in range(3))
+    bound = 2 * 6e-8 * side * step + 2e-6
+    for k, order in enumerate(orders):
+        exact = rec.sample_index(src.double(), idx.double(), filter="cubic_bspline_interp", derivative=order,
+                                 coefficients=True)
+        assert float((fast[k] - exact).abs().max()) <= bound * (1 if k == 0 else 2), order
 
 
 # -- gradients of a smooth field -----------------------------------------------------------------------

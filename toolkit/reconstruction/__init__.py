@@ -15,7 +15,9 @@ Modules:
   :class:`SlabSampler`, :func:`make_sampler`.
 - :mod:`.fast`: :class:`FetchSampler` (and :class:`BSplineSampler`, its B-spline-only form), the
   cubic filters as trilinear fetches (8 per cubic B-spline value, 27 per quintic or Catmull-Rom
-  value; gradients, Hessians), the fast twin of :func:`sample_index`.
+  value; gradients, Hessians), the fast twin of :func:`sample_index`; :class:`SliceFetchSampler`,
+  the same plans as 2-D bilinear fetches of the slices (16 per cubic value, Catmull-Rom's included:
+  its outer taps paired in extra mosaics), what :func:`make_sampler` returns.
 - :mod:`.derivatives`: grid gradients / Hessians, and :func:`sample`, :func:`gradient`,
   :func:`hessian`, :func:`principal_curvatures` at world points.
 
@@ -47,7 +49,7 @@ from __future__ import annotations
 
 from .derivatives import (central_differences, central_gradient_source, curvatures_from_derivatives,
                           gradient, grid_gradient, grid_hessian, hessian, principal_curvatures, sample)
-from .fast import FETCH_FILTERS, BSplineSampler, FetchSampler
+from .fast import FETCH_FILTERS, BSplineSampler, FetchSampler, SliceFetchSampler
 from .kernels import (BSPLINE_DEGREE, BSPLINE_FAMILY, CUBIC, FILTERS, GRADIENTS, PREFILTERED, boundary_of,
                       check_filter, halo_of, is_prefiltered)
 from .prefilters import bspline_coefficients, coefficient_volume, prefilter, source_for
@@ -56,6 +58,7 @@ from .sampling import GridSampler, SlabSampler, make_sampler, sample_index
 __all__ = ["FILTERS", "GRADIENTS", "PREFILTERED", "BSPLINE_FAMILY", "BSPLINE_DEGREE", "CUBIC", "FETCH_FILTERS",
            "check_filter", "is_prefiltered", "boundary_of", "halo_of", "prefilter", "bspline_coefficients",
            "source_for", "coefficient_volume", "sample_index", "GridSampler", "SlabSampler", "FetchSampler",
+           "SliceFetchSampler",
            "BSplineSampler", "make_sampler", "central_differences", "grid_gradient", "grid_hessian",
            "central_gradient_source", "sample", "gradient", "hessian", "curvatures_from_derivatives",
            "principal_curvatures"]

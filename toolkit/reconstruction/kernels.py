@@ -52,18 +52,21 @@ def check_source(name: str, coefficients: bool) -> str:
 def bspline_weights(t: torch.Tensor, order: int) -> torch.Tensor:
     """Cubic B-spline tap weights at fractional offsets ``t (N,)`` -> ``(N, 4)`` for the taps at
     ``floor - 1 .. floor + 2``; ``order`` 0, 1 or 2 is the derivative."""
+    return torch.stack(bspline_columns(t, order), dim=-1)
+
+
+def bspline_columns(t: torch.Tensor, order: int) -> tuple:
+    """:func:`bspline_weights` as a tuple of 4 tensors shaped like ``t``, one per tap."""
     t2 = t * t
     if order == 0:
         s = 1 - t
-        w = (s * s * s / 6, (3 * t2 * t - 6 * t2 + 4) / 6, (-3 * t2 * t + 3 * t2 + 3 * t + 1) / 6, t2 * t / 6)
-    elif order == 1:
+        return (s * s * s / 6, (3 * t2 * t - 6 * t2 + 4) / 6, (-3 * t2 * t + 3 * t2 + 3 * t + 1) / 6, t2 * t / 6)
+    if order == 1:
         s = 1 - t
-        w = (-s * s / 2, 1.5 * t2 - 2 * t, -1.5 * t2 + t + 0.5, t2 / 2)
-    elif order == 2:
-        w = (1 - t, 3 * t - 2, 1 - 3 * t, t)
-    else:
-        raise ValueError(f"derivative order must be 0, 1 or 2; got {order}")
-    return torch.stack(w, dim=-1)
+        return (-s * s / 2, 1.5 * t2 - 2 * t, -1.5 * t2 + t + 0.5, t2 / 2)
+    if order == 2:
+        return (1 - t, 3 * t - 2, 1 - 3 * t, t)
+    raise ValueError(f"derivative order must be 0, 1 or 2; got {order}")
 
 
 def quintic_weights(t: torch.Tensor, order: int) -> torch.Tensor:
@@ -71,6 +74,11 @@ def quintic_weights(t: torch.Tensor, order: int) -> torch.Tensor:
 
     ``β5^(d)(x) = (-sign x)^d / (5-d)! · Σ_k (-1)^k C(6, k) (3 - |x| - k)_+^(5-d)``: in the
     variable ``3 - |x|`` the terms stay small near the support's ends (float32-safe)."""
+    return torch.stack(quintic_columns(t, order), dim=-1)
+
+
+def quintic_columns(t: torch.Tensor, order: int) -> tuple:
+    """:func:`quintic_weights` as a tuple of 6 tensors shaped like ``t``, one per tap."""
     if order not in (0, 1, 2):
         raise ValueError(f"derivative order must be 0, 1 or 2; got {order}")
     binom = (1.0, -6.0, 15.0, -20.0)
@@ -85,7 +93,7 @@ def quintic_weights(t: torch.Tensor, order: int) -> torch.Tensor:
         if order == 1:
             acc = -torch.sign(x) * acc
         cols.append(acc / fact)
-    return torch.stack(cols, dim=-1)
+    return tuple(cols)
 
 
 def taps_of(kind: str) -> tuple[int, int]:
@@ -110,18 +118,30 @@ def weights(t: torch.Tensor, kind: str, order: int) -> torch.Tensor:
     floor-2 .. floor+3, linear at floor, floor+1 (:func:`taps_of`)."""
     if kind in BSPLINE_DEGREE:
         return quintic_weights(t, order) if BSPLINE_DEGREE[kind] == 5 else bspline_weights(t, order)
-    t2, t3 = t * t, t * t * t
-    one = torch.ones_like(t)
-    zero = torch.zeros_like(t)
+    return torch.stack(weight_columns(t, kind, order), dim=-1)
+
+
+def weight_columns(t: torch.Tensor, kind: str, order: int) -> tuple:
+    """:func:`weights` as a tuple of tensors shaped like ``t`` (any shape), one per tap (no stacking:
+    the fast samplers combine taps column by column)."""
+    if BSPLINE_DEGREE.get(kind) == 3:
+        return bspline_columns(t, order)
+    if kind in BSPLINE_DEGREE:
+        return quintic_columns(t, order)
+    if order not in (0, 1, 2):
+        raise ValueError(f"derivative order must be 0, 1 or 2; got {order}")
     if kind == "trilinear":
-        w = [(1 - t, t), (-one, one), (zero, zero)][order]
-    elif kind == "catmull_rom":
-        w = [((-t3 + 2 * t2 - t) / 2, (3 * t3 - 5 * t2 + 2) / 2, (-3 * t3 + 4 * t2 + t) / 2, (t3 - t2) / 2),
-             ((-3 * t2 + 4 * t - 1) / 2, (9 * t2 - 10 * t) / 2, (-9 * t2 + 8 * t + 1) / 2, (3 * t2 - 2 * t) / 2),
-             (2 - 3 * t, 9 * t - 5, 4 - 9 * t, 3 * t - 1)][order]
-    else:
+        one = torch.ones_like(t)
+        return [(1 - t, t), (-one, one), (0 * one, 0 * one)][order]
+    if kind != "catmull_rom":
         raise ValueError(kind)
-    return torch.stack(w, dim=-1)
+    t2 = t * t
+    if order == 0:
+        t3 = t2 * t
+        return (-t3 + 2 * t2 - t) / 2, (3 * t3 - 5 * t2 + 2) / 2, (-3 * t3 + 4 * t2 + t) / 2, (t3 - t2) / 2
+    if order == 1:
+        return (-3 * t2 + 4 * t - 1) / 2, (9 * t2 - 10 * t) / 2, (-9 * t2 + 8 * t + 1) / 2, (3 * t2 - 2 * t) / 2
+    return 2 - 3 * t, 9 * t - 5, 4 - 9 * t, 3 * t - 1
 
 
 def mirror_index(i: torch.Tensor, n: int) -> torch.Tensor:

@@ -15,7 +15,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-from .fast import FETCH_FILTERS, FetchSampler
+from .fast import FETCH_FILTERS, FetchSampler, SliceFetchSampler
 from .kernels import PREFILTERED, check_source, mirror_index
 from .kernels import taps_of
 from .kernels import weights as kernel_weights
@@ -192,16 +192,21 @@ class SlabSampler:
 
 def make_sampler(stack: torch.Tensor, filter: str, *, coefficients: bool = False):
     """The fastest sampler for ``filter``: :class:`SlabSampler` for trilinear,
-    :class:`~.fast.FetchSampler` for the cubics (8 fetches for the cubic B-splines, 27 for the
-    quintic and Catmull-Rom), else :class:`GridSampler` (nearest).
+    :class:`~.fast.SliceFetchSampler` for the cubics (the trilinear-fetch plans of
+    :class:`~.fast.FetchSampler` as 2-D bilinear fetches of the slices), :class:`~.fast.FetchSampler`
+    for the quintic (27 trilinear fetches per value), else :class:`GridSampler` (nearest).
 
     ``stack`` ``(C, D, H, W)`` or ``(D, H, W)``; for the prefiltered filters it must hold their
     coefficients (:func:`~.prefilters.source_for`) and ``coefficients=True``."""
     check_source(filter, coefficients)
     if filter == "trilinear":
         return SlabSampler(stack)
-    if filter in FETCH_FILTERS:
+    if filter == "quintic_bspline_interp":
+        # its coefficients grow large (the two-pole prefilter): the mosaic's float32 coordinate
+        # rounding would cost it the 1e-5 agreement with the gather that the trilinear form keeps
         return FetchSampler(stack, filter=filter, coefficients=coefficients)
+    if filter in FETCH_FILTERS:
+        return SliceFetchSampler(stack, filter=filter, coefficients=coefficients)
     return GridSampler(stack, filter=filter)
 
 
