@@ -36,7 +36,7 @@ def _block_axis(n: int, block: int, halo: int) -> torch.Tensor:
 
 #: grid samples per slab of level-0 blocks (the pooling's working set: a few slabs of the volume,
 #: not float64 copies of all of it)
-SLAB_SAMPLES = 1 << 23
+SLAB_SAMPLES = 1 << 21
 
 
 def build_pyramid(volume, block: int = 8, *, halo: int = 0) -> MinMaxPyramid:
@@ -85,7 +85,9 @@ def block_occupancy(pyr: MinMaxPyramid, transfer, compositing) -> list:
         if hasattr(transfer, "domain"):
             d0, d1 = transfer.domain
             pad = (d1 - d0) / max(getattr(transfer, "lut_size", 1) - 1, 1)
-        amax = transfer.max_opacity_in_range(lo.reshape(-1) - pad, hi.reshape(-1) + pad)
+        # in chunks: a TF's bound may build (blocks, nodes) tables, too big at once for millions of blocks
+        amax = torch.cat([transfer.max_opacity_in_range(a - pad, b + pad)
+                          for a, b in zip(lo.reshape(-1).split(1 << 16), hi.reshape(-1).split(1 << 16))])
         occ = (amax > 0).reshape(shape)
     else:
         raise ValueError(f"empty-space skipping applies to alpha and first_hit compositing, not {compositing.name}")
