@@ -3,9 +3,12 @@
 The non-empty blocks of the occupancy pyramid (see :mod:`toolkit.acceleration`) are projected into
 two depth buffers: per pixel, the nearest and farthest depth of any non-empty block whose screen
 footprint covers it (``scatter_reduce`` with amin / amax over each block's projected bounding
-rectangle). Rays are then cast only between the two buffers, with the bounds snapped outward to
-the sample lattice's cell boundaries, so every sample taken is a sample brute force takes, with the
-same weight; pixels no block covers are not cast at all.
+rectangle). Only the shell of the occupied blocks is projected (:func:`shell_blocks`: a ray's first
+and last occupied points lie in it), unless the near plane cuts the volume. Rays are then cast
+only through the pixels some block covers and only between the two buffers, with the bounds
+snapped outward to the sample lattice's cell boundaries, so every sample taken is a sample brute
+force takes, with the same weight. Counters: ``blocks_projected``, ``pixels_covered``,
+``rays_bounded_out`` (pixels whose ray is not cast).
 """
 from __future__ import annotations
 
