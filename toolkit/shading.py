@@ -61,20 +61,24 @@ class BlinnPhong:
             lit = lit + (self.specular * cos.pow(self.shininess))[None]
         return lit
 
-    def shade_premultiplied(self, prem: torch.Tensor, transmittance: torch.Tensor,
-                            cos: torch.Tensor) -> torch.Tensor:
+    def shade_premultiplied(self, prem: torch.Tensor, transmittance: torch.Tensor | None,
+                            cos: torch.Tensor, *, opacity: torch.Tensor | None = None) -> torch.Tensor:
         """Shading of opacity-weighted colours: ``a·shade(c)`` from ``prem = a·c`` and
         ``transmittance = 1 - a`` (``a`` the corrected opacity); ``cos`` is overwritten.
 
         Equal to ``a · shade_planes(c, cos)`` without dividing by ``a`` (a table may hold ``a·c`` only).
+        ``opacity``: ``a`` itself, where the caller has it (then ``transmittance`` may be None):
+        ``1 - transmittance`` loses the digits of small opacities in float32.
 
         Shape:
-            prem ``(3, *S)``, transmittance ``(*S)``, cos ``(*S)`` -> ``(3, *S)``.
+            prem ``(3, *S)``, transmittance ``(*S)``, cos ``(*S)``, opacity ``(*S)`` -> ``(3, *S)``.
         """
         lit_factor = cos.mul(self.diffuse).add_(self.ambient)
         if self.specular <= 0:
             return prem * lit_factor[None]
-        spec = pow_(cos, self.shininess).mul_(torch.sub(self.specular, transmittance, alpha=self.specular))
+        weight = opacity * self.specular if opacity is not None else \
+            torch.sub(self.specular, transmittance, alpha=self.specular)
+        spec = pow_(cos, self.shininess).mul_(weight)
         return torch.addcmul(spec[None], prem, lit_factor[None])
 
 

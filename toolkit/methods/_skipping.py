@@ -17,6 +17,7 @@ import math
 import torch
 
 from .. import acceleration
+from ..camera import ray_box
 
 
 class _Skipper:
@@ -45,15 +46,86 @@ class _Skipper:
         nz, ny, nx = self.occ[0].shape
         self.n_blocks = torch.tensor([nx, ny, nz])
         self.strides = torch.tensor([1, nx, nx * ny])
+        # index-space box (x, y, z) around the occupied level-0 blocks: no ray sees anything outside it
+        self.box = vol.cached(("occupied_box", block, halo, scene.transfer.key, scene.compositing.key),
+                              lambda: occupied_box(self.occ[0], block, self.dims))
 
-    def position(self, ray, cursor):
-        """The cursor sample's ``t`` and a probe point just past it: the block the ray moves into
-        there is the one whose emptiness decides the leap (the sample itself lies in its closure)."""
+    def position(self, ray, cursor, sign: float = 1.0):
+        """The cursor sample's ``t`` and a probe point just past it (``sign`` -1: just before it,
+        for leaps backward): the block the ray moves into there is the one whose emptiness decides
+        the leap (the sample itself lies in its closure)."""
         take = torch.index_select
         t = ((take(self.k_first, 0, ray) + cursor).to(torch.float64) * self.step)
         t = torch.minimum(torch.maximum(t, take(self.t_near, 0, ray)), take(self.t_far, 0, ray))
-        probe = t + 1e-6 * self.step
+        probe = t + sign * 1e-6 * self.step
         return t, torch.addcmul(take(self.o, 0, ray), probe[:, None], take(self.d, 0, ray))
+
+    def interval(self, ray: torch.Tensor, count: torch.Tensor, counters: dict, max_leaps: int = 8):
+        """The stretch ``[k0, k1)`` ``(R,)`` of each ray's lattice (``ray (R,)``, ``count (R,)``
+        samples) from its first to its last sample outside empty blocks: leaps forward from the
+        first sample and backward from the last, up to ``max_leaps`` each (fewer leave more
+        samples, never fewer). An empty ray gets ``k0 == k1``; counts the work saved."""
+        take = torch.index_select
+        k0, last = self.box_interval(ray, count)
+        leaps = 0
+        idx = (k0 < count).nonzero()[:, 0]
+        for _ in range(max_leaps):        # forward: k0 moves to the first sample that may be seen
+            if len(idx) == 0:
+                break
+            r, c = take(ray, 0, idx), take(k0, 0, idx)
+            t, p = self.position(r, c)
+            t_exit = self.exit(r, t, p)
+            if t_exit is None:
+                break
+            k_new = torch.floor(t_exit / self.step - 1e-9).to(torch.int64) + 1 - take(self.k_first, 0, r)
+            k_new = torch.minimum(k_new, take(count, 0, idx))
+            moved = (t_exit > t) & (k_new > c)
+            idx, k_new = idx[moved], k_new[moved]
+            leaps += len(idx)
+            k0[idx] = k_new
+            idx = idx[k_new < take(count, 0, idx)]
+        last = torch.maximum(last, k0)
+        idx = (k0 < count).nonzero()[:, 0]
+        for _ in range(max_leaps):        # backward: last moves to the last sample that may be seen
+            if len(idx) == 0:
+                break
+            r, c = take(ray, 0, idx), take(last, 0, idx)
+            t, p = self.position(r, c, -1.0)
+            t_back = self.exit(r, t, p, -1.0)
+            if t_back is None:
+                break
+            # every lattice sample after t_back lies in the closed empty block
+            k_new = torch.floor(t_back / self.step + 1e-9).to(torch.int64) - take(self.k_first, 0, r)
+            k_new = torch.maximum(k_new, take(k0, 0, idx))
+            moved = (t_back < t) & (k_new < c)
+            idx, k_new = idx[moved], k_new[moved]
+            leaps += len(idx)
+            last[idx] = k_new
+            idx = idx[k_new > take(k0, 0, idx)]
+        k1 = torch.maximum(last + 1, k0)
+        counters["samples_skipped"] = counters.get("samples_skipped", 0) + int((count - (k1 - k0)).sum())
+        counters["leaps"] = counters.get("leaps", 0) + leaps
+        return k0, k1
+
+    def box_interval(self, ray: torch.Tensor, count: torch.Tensor):
+        """Per ray ``(R,)``: the first sample ``k0`` and the last one ``last`` inside the box around
+        the occupied blocks (``k0 = count`` for a ray that misses it): the samples before and
+        after lie in empty space. Sample ``k`` sits at ``clamp((k_first + k)·Δ, t_near, t_far)``."""
+        take = torch.index_select
+        if self.box is None:
+            return count.clone(), count - 1
+        tn, tf = take(self.t_near, 0, ray), take(self.t_far, 0, ray)
+        t_in, t_out = ray_box(take(self.o, 0, ray), take(self.d, 0, ray), *self.box)
+        t_in, t_out = t_in - 1e-6 * self.step, t_out + 1e-6 * self.step   # rounding: keep the boundary
+        kf = take(self.k_first, 0, ray).to(torch.float64)
+        miss = (t_in > t_out) | (t_in > tf) | (t_out < tn)
+        k0 = torch.ceil(t_in / self.step - kf).clamp(0, None)
+        k0 = torch.where(tn >= t_in, 0, k0)
+        last = torch.floor(t_out / self.step - kf)
+        last = torch.where(tf <= t_out, (count - 1).to(torch.float64), last)
+        k0 = torch.minimum(k0.to(torch.int64), count)
+        last = torch.minimum(last.clamp(-1, None).to(torch.int64), count - 1)
+        return torch.where(miss, count, k0), torch.where(miss, count - 1, last)
 
     def leap(self, ray: torch.Tensor, cursor: torch.Tensor, counters: dict) -> torch.Tensor:
         """New cursors ``(R,)`` for rays ``ray (R,)`` at ``cursor (R,)``; counts the work saved."""
@@ -89,6 +161,17 @@ class _Skipper:
         return (torch.minimum(b.clamp_min(0), self.n_blocks - 1) * self.strides).sum(1)
 
 
+def occupied_box(occ: torch.Tensor, block: int, dims: torch.Tensor):
+    """Index-space corners ``(lo, hi)`` ``(3,)`` (x, y, z) of the box around the occupied blocks of
+    ``occ (nz, ny, nx)`` (blocks of ``block`` cells, clamped to ``dims - 1``), or None if none is."""
+    axes = [occ.any(dim=d) for d in ((0, 1), (0, 2), (1, 2))]   # x, y, z: any occupied block per index
+    if not bool(axes[0].any()):
+        return None
+    first = torch.tensor([float(a.nonzero()[0, 0]) for a in axes], dtype=torch.float64)
+    last = torch.tensor([float(a.nonzero()[-1, 0]) for a in axes], dtype=torch.float64)
+    return first * block, torch.minimum((last + 1) * block, dims - 1)
+
+
 class OctreeSkipper(_Skipper):
     """Per level-0 block, the coarsest pyramid level whose block around it is empty (-1: the
     block is occupied), so a leap costs one lookup instead of a walk down the levels."""
@@ -99,8 +182,9 @@ class OctreeSkipper(_Skipper):
                                              scene.compositing.key),
                                             lambda: coarsest_empty_level(self.occ)).reshape(-1)
 
-    def exit(self, ray, t, p):
-        """Exit ``t`` of the coarsest empty block holding each point (``t`` itself where none is empty)."""
+    def exit(self, ray, t, p, sign: float = 1.0):
+        """Exit ``t`` of the coarsest empty block holding each point (``t`` itself where none is
+        empty), moving along the ray (``sign`` -1: against it, the block's entry)."""
         level = self.coarsest.take(self.flat_block(p))
         empty = level >= 0
         if not bool(empty.any()):
@@ -108,11 +192,11 @@ class OctreeSkipper(_Skipper):
         size = (self.block * torch.pow(2.0, level.clamp_min(0).to(torch.float64)))[:, None]  # (R, 1)
         lo = torch.floor(p / size) * size
         hi = torch.minimum(lo + size, self.dims - 1)
-        d = torch.index_select(self.d, 0, ray)
+        d = torch.index_select(self.d, 0, ray) * sign
         far = torch.where(d > 0, hi, lo)
         dt = ((far - p) / d).nan_to_num_(nan=math.inf, posinf=math.inf, neginf=math.inf)  # d = 0: never
         dt = torch.where(d == 0, math.inf, dt).amin(1).clamp_min(0)
-        return torch.where(empty, t + dt, t)
+        return torch.where(empty, t + sign * dt, t)
 
 
 def coarsest_empty_level(occ: list) -> torch.Tensor:
@@ -138,9 +222,10 @@ class DistanceSkipper(_Skipper):
         super().__init__(scene, rays, halo, 1, max_leaps)
         self.dist = acceleration.distance_field(scene.volume, scene.transfer, scene.compositing, 1, halo).reshape(-1)
 
-    def exit(self, ray, t, p):
-        """``t`` plus the distance field's safe leap at each point (world units; directions are unit)."""
+    def exit(self, ray, t, p, sign: float = 1.0):
+        """``t`` plus (``sign`` -1: minus) the distance field's safe leap at each point (world
+        units; directions are unit)."""
         leap = self.dist.take(self.flat_block(p))
         if not bool((leap > 0).any()):
             return None
-        return t + leap.clamp_max(1e30)
+        return t + sign * leap.clamp_max(1e30)

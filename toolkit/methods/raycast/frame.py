@@ -13,11 +13,12 @@ from dataclasses import dataclass
 import torch
 
 from ... import reconstruction as rec
+from ...compositing import Alpha
 from ...transfer import TransferFunction1D, ValueTable
 from .._rays import RaySet
 from .options import RaycastOptions
 from .sources import derivative_sampler, field_sampler, gradient_sampler, make_skipper, preintegration, \
-    shades_visible_only
+    shades_visible_only, step_table
 
 
 @dataclass(frozen=True, eq=False)
@@ -38,6 +39,11 @@ class Frame:
     (central differences) or the filter's derivative (None); skipper: ``.leap(...)`` or None.
     derivative_sampler: the value-only fetch sampler of the cubic filters (their kernel gradients
     and, for the prefiltered filters, Hessians), or None.
+    step_table: the premultiplied per-step table of the alpha fast path (front-to-back alpha
+    compositing of a post-classified 1-D TF, :func:`.sources.step_table`), or None.
+    span: with skipping on the fast path, ``(k0, k1)`` ``(N,)``: the stretch of each ray's lattice
+    between its first and last sample outside empty space (the skipper's ``interval``, found for
+    all rays at once), and span_work its work counters; else None.
     """
     scene: object
     opts: RaycastOptions
@@ -68,6 +74,9 @@ class Frame:
     gradient_sampler: object
     skipper: object
     derivative_sampler: object = None
+    step_table: ValueTable | None = None
+    span: tuple | None = None
+    span_work: dict | None = None
 
     @classmethod
     def build(cls, scene, opts: RaycastOptions, plan, stats, rays: RaySet) -> "Frame":
@@ -99,6 +108,13 @@ class Frame:
         t_in = torch.minimum(torch.maximum(t_first, rays.t_near), rays.t_far)
         t_out = torch.minimum(torch.maximum(t_last, rays.t_near), rays.t_far)
         len_first, len_last = rays.end_lengths()
+        fast = table is not None and opts.classification == "post" and isinstance(op, Alpha) \
+            and opts.order == "front_to_back"
+        skipper = make_skipper(scene, opts, rays, stats) if opts.skipping is not None else None
+        span = span_work = None
+        if fast and skipper is not None:
+            span_work = {}
+            span = skipper.interval(torch.arange(len(rays), device=device), rays.count, span_work)
         return cls(
             scene=scene, opts=opts, plan=plan, sampler=sampler, channels=channels,
             label_sampler=label_sampler, rays=rays, ratio=1.0 / unit, dtype=dtype,
@@ -114,10 +130,11 @@ class Frame:
             preintegration=preint, value_table=table, visible_only=visible_only,
             gradient_sampler=gradient_sampler(scene, opts, stats, dtype)
             if visible_only and opts.gradient == "central" else None,
-            skipper=make_skipper(scene, opts, rays, stats) if opts.skipping is not None else None,
+            skipper=skipper, span=span, span_work=span_work,
             derivative_sampler=derivative_sampler(scene, opts, stats, dtype)
             if (plan.gradient and opts.gradient == "filter") or (plan.hessian and rec.is_prefiltered(opts.filter)
-                                                                 and opts.classification == "post") else None)
+                                                                 and opts.classification == "post") else None,
+            step_table=step_table(scene, rays.step, stats, dtype, device) if fast else None)
 
     def run_length(self) -> int:
         """Samples per run: ``chunk_samples``, fewer with skipping (rays get back to leaping) or

@@ -7,9 +7,9 @@ import math
 
 import torch
 
-from ...compositing import FirstHit
+from ...compositing import LOG_T_FLOOR, FirstHit
 from ...shading import normal_dot_eye
-from .samples import classify_run
+from .samples import classify_premultiplied, classify_run
 
 
 def march_chunk(frame, idx):
@@ -19,6 +19,8 @@ def march_chunk(frame, idx):
     Each live ray keeps a cursor on its lattice; a run of ``chunk_samples`` samples is taken
     from every live ray's cursor at once. Skipping moves cursors over empty space first; rays
     that finish or terminate early leave the working set (compaction)."""
+    if frame.step_table is not None:
+        return march_dense(frame, idx)
     op, opts = frame.scene.compositing, frame.opts
     dev = idx.device
     count = frame.rays.count[idx]
@@ -71,8 +73,8 @@ def _composite_run(frame, state, live, first, end, S: int, b2f: bool) -> int:
     and shade it and fold it into the operator's ``state`` (back to front: ``b2f``). Returns the
     samples taken."""
     op = frame.scene.compositing
-    g, length, t = frame.run(live, first, end, S, need_t=isinstance(op, FirstHit))
     samples = int((end - first).clamp(0, S).sum())
+    g, length, t = frame.run(live, first, end, S, need_t=isinstance(op, FirstHit))
     if frame.preintegration is not None:  # the cells' end points instead of their centres
         g = frame.cell_ends(live, first)
         samples += int((end - first).clamp(0, S).sum()) + len(live)
@@ -88,6 +90,104 @@ def _composite_run(frame, state, live, first, end, S: int, b2f: bool) -> int:
         valid = torch.arange(S, device=live.device)[None, :] < (end - first)[:, None]
         op.accumulate(state, value=f["value"], length=length, t=t[0], t_prev=t[1], valid=valid)
     return samples
+
+
+def march_dense(frame, idx):
+    """The alpha fast path of :func:`march_chunk` (front-to-back alpha, a post-classified 1-D TF:
+    ``frame.step_table``): each ray ``idx (R,)`` takes the samples ``k0 .. k1-1`` of its lattice
+    densely, all of them (brute force) or the stretch between its first and last occupied sample
+    (``frame.span``, from the skipper). Same outputs as :func:`march_chunk`.
+
+    The rays are sorted by their number of samples (longest first), so that as the runs go on,
+    the live rays are a prefix of the working set and those that end within a run a block at its
+    end: no compaction and no masking beyond that block (early termination still compacts).
+    Interior samples are whole steps, read premultiplied from the step table."""
+    opts, rays = frame.opts, frame.rays
+    dev, dt = idx.device, frame.dtype
+    take = torch.index_select
+    count = take(rays.count, 0, idx)
+    work = {"sample_runs": 0}
+    if frame.span is not None:
+        k0, k1 = take(frame.span[0], 0, idx), take(frame.span[1], 0, idx)
+    else:
+        k0, k1 = torch.zeros_like(count), count
+    n, order = torch.sort((k1 - k0).clamp_min(0), descending=True, stable=True)
+    r_all = len(idx)
+    out_colour = torch.zeros(r_all, 3, dtype=dt, device=dev)
+    out_log_t = torch.zeros(r_all, dtype=dt, device=dev)
+    # the working set, in sorted order: home row, ray, lattice start, sample count, samples to take
+    home = order
+    ray = take(idx, 0, order)
+    k0, count = take(k0, 0, order), take(count, 0, order)
+    step_grid = take(frame.step_grid, 0, ray)
+    first_grid = take(frame.first_sample_grid, 0, ray)
+    colour, log_t_acc = out_colour.clone(), out_log_t.clone()
+    live = int((n > 0).sum())
+    S = opts.chunk_samples if opts.early_termination is None else min(opts.chunk_samples, 16)
+    ramp = torch.stack([torch.ones(S, dtype=dt, device=dev), torch.arange(S, device=dev).to(dt)])  # (2, S)
+    cols = torch.arange(S, device=dev)
+    threshold = None if opts.early_termination is None or opts.early_termination >= 1 else \
+        math.log1p(-opts.early_termination)
+    samples = torch.zeros((), dtype=torch.int64, device=dev)
+    terminated = 0
+    off = 0  # samples taken so far by every live ray
+    while live > 0:
+        L = live
+        rem = n[:L] - off                                            # (L,) > 0, descending
+        first = k0[:L] + off
+        a = torch.addcmul(first_grid[:L], first[:, None].to(dt), step_grid[:L])
+        g = torch.stack([a.T, step_grid[:L].T], -1) @ ramp                     # (3, L, S)
+        nxt = int((rem > S).sum())       # rows [nxt, L) reach their end within the run,
+        full = int((rem >= S).sum())     # rows [full, L) before it
+        partial = []
+        if off == 0:  # the rays' first samples: clamped to the entry, a partial cell
+            starts = ((k0[:L] == 0) & (count[:L] > 1)).nonzero()[:, 0]
+            if len(starts):
+                r_ = take(ray, 0, starts)
+                g[:, starts, 0] = take(frame.entry_grid, 0, r_).T
+                partial.append((starts, torch.zeros_like(starts), take(frame.first_length, 0, r_) / rays.step))
+        if nxt < L:
+            # the rays' last samples, where the stretch reaches them: clamped to the exit
+            ends = ((k0[nxt:L] + n[nxt:L]) == count[nxt:L]).nonzero()[:, 0] + nxt
+            if len(ends):
+                li = take(rem, 0, ends) - 1
+                r_ = take(ray, 0, ends)
+                g[:, ends, li] = take(frame.exit_grid, 0, r_).T
+                partial.append((ends, li, take(frame.last_length, 0, r_) / rays.step))
+        masked = (full, (cols[None, :] < rem[full:, None]).to(dt)) if full < L else None
+        f = frame.fields_at(ray[:L], g)
+        prem, log_t = classify_premultiplied(frame, f, ray[:L], partial, masked)
+        accumulate_premultiplied(colour[:L], log_t_acc[:L], prem, log_t)
+        samples += rem.clamp_max(S).sum()
+        work["sample_runs"] += 1
+        off += S
+        live = nxt
+        if threshold is not None:
+            alive = log_t_acc[:live] > threshold
+            if not bool(alive.all()):
+                terminated += int((~alive).sum())
+                keep = alive.nonzero()[:, 0]
+                # rays that left the working set: their state goes home
+                out_colour[home] = colour
+                out_log_t[home] = log_t_acc
+                home, ray, k0, count, n, step_grid, first_grid, colour, log_t_acc = (
+                    take(x, 0, keep) for x in (home, ray, k0, count, n, step_grid, first_grid, colour, log_t_acc))
+                live = len(keep)
+    out_colour[home] = colour
+    out_log_t[home] = log_t_acc
+    out_d = torch.full((r_all,), math.inf, dtype=dt, device=dev)
+    return out_colour, -torch.expm1(out_log_t), out_d, int(samples), terminated, work
+
+
+def accumulate_premultiplied(colour, log_t_acc, prem, log_t):
+    """:meth:`toolkit.compositing.Alpha.accumulate` (front to back) for premultiplied colours, in
+    place: ``C += Σ T_before·(α'·c)``, ``ln T += Σ ln(1 - α')``, with Alpha's transmittance in
+    log space and its floor. ``colour (R, 3)``, ``log_t_acc (R,)`` so far; ``prem (3, R, S)``
+    (overwritten) and ``log_t (R, S)`` of the run."""
+    inclusive = torch.cumsum(log_t, dim=1).add_(log_t_acc[:, None])
+    before = torch.sub(inclusive, log_t).clamp_min_(LOG_T_FLOOR).exp_()       # T before each sample
+    colour += prem.mul_(before).sum(2).T   # a multiply-and-sum: faster than einsum here
+    log_t_acc.copy_(inclusive[:, -1].clamp_min(LOG_T_FLOOR))
 
 
 def _finish(frame, idx, finished):

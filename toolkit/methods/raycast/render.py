@@ -29,7 +29,7 @@ def render_rays(scene, opts: RaycastOptions, stats, rays: RaySet):
     colour = torch.zeros(n_pix, 3, dtype=dtype, device=device)
     alpha = torch.zeros(n_pix, dtype=dtype, device=device)
     depth = torch.full((n_pix,), math.inf, dtype=dtype, device=device) if isinstance(op, FirstHit) else None
-    counters = {"rays": len(rays), "rays_terminated_early": 0}
+    counters = {"rays": len(rays), "rays_terminated_early": 0, **(frame.span_work or {})}
     samples = 0
     chunks = [torch.arange(start, min(start + opts.chunk_rays, len(rays)), device=device)
               for start in range(0, len(rays), opts.chunk_rays)]

@@ -47,6 +47,54 @@ def classify_run(frame, f, idx, length):
     return shade(frame, rgb, f, idx), sigma * (length * frame.ratio)
 
 
+def classify_premultiplied(frame, f, idx, partial, masked):
+    """The alpha fast path's classification of a run: premultiplied RGB ``α'·c`` ``(3, R, S)``
+    (shaded: ``α'·shade(c)``) and ``ln(1 - α')`` ``(R, S)`` of the rays ``idx (R,)``, read from
+    the step table (:func:`.sources.step_table`) and corrected where a sample is not one whole
+    step Δ. ``partial``: ``(rows, cols, rel)`` triples, samples of length ``rel·Δ`` (the rays'
+    first and last samples, partial cells at the box faces); ``masked``: ``(i0, keep)``, rows
+    ``i0 ..`` weighted by ``keep (R - i0, S)`` (0 past a ray's end), or None. Equal to
+    :func:`classify_run`'s colours times the samples' opacities."""
+    out = frame.step_table.lookup(f["value"])                     # (4, R, S)
+    prem, log_t = out[:3], out[3]
+    for rows, cols, rel in partial:
+        lt = log_t[rows, cols]
+        new = lt * rel
+        den = torch.expm1(lt)
+        # α'(rel·Δ) / α'(Δ); its limit rel where the sample is transparent
+        ratio = torch.where(den < 0, torch.expm1(new) / torch.where(den < 0, den, torch.ones_like(den)), rel)
+        prem[:, rows, cols] *= ratio
+        log_t[rows, cols] = new
+    if masked is not None:
+        i0, keep = masked
+        log_t[i0:].mul_(keep)
+        prem[:, i0:].mul_(keep)
+    if frame.visible_only:
+        shade_visible_premultiplied(frame, prem, log_t, f["coords"], idx)
+    return prem, log_t
+
+
+def shade_visible_premultiplied(frame, prem, log_t, coords, idx):
+    """:func:`shade_visible` for premultiplied colours ``prem (3, R, S)`` (in place): the visible
+    samples get ``α'·shade(c)`` from ``α'·c`` (:meth:`BlinnPhong.shade_premultiplied`)."""
+    s_ = log_t.shape[1]
+    visible = (log_t.reshape(-1) < 0).nonzero()[:, 0]
+    if len(visible) == 0:
+        return prem
+    pts = coords.reshape(3, -1).index_select(1, visible)[:, None, :]          # (3, 1, M)
+    if frame.gradient_sampler is not None:
+        grad = frame.gradient_sampler.sample_planes(pts)[:, 0]                  # (3, M)
+    else:
+        grad = frame.filter_gradient(frame.sampler.to_index(pts.movedim(0, -1)))[:, 0]
+    ray = torch.div(visible, s_, rounding_mode="floor")
+    to_eye = -frame.rays.direction.index_select(0, idx.index_select(0, ray)).to(frame.dtype)  # (M, 3)
+    flat = prem.reshape(3, -1)
+    opacity = torch.expm1(log_t.reshape(-1).index_select(0, visible)).neg_()
+    flat[:, visible] = frame.scene.shading.shade_premultiplied(flat.index_select(1, visible), None,
+                                                               headlight_cos(grad, to_eye.T), opacity=opacity)
+    return prem
+
+
 def extra_fields(frame, f, idx) -> dict:
     """The TF inputs beyond the value, each ``(R, S)`` (curvature: a pair), from sampled fields."""
     hess = ("hxx", "hxy", "hxz", "hyy", "hyz", "hzz")

@@ -3,12 +3,14 @@ the sampler of the planned fields, the gradient sampler, the pre-classified grid
 pre-integration table, and the skipping structure."""
 from __future__ import annotations
 
+import copy
+
 import torch
 
 from ... import acceleration
 from ... import reconstruction as rec
 from ...classify import classify_grid
-from ...transfer import TransferFunction1D, preintegration_table
+from ...transfer import TransferFunction1D, ValueTable, corrected_opacity_from_log, preintegration_table
 from .._skipping import DistanceSkipper, OctreeSkipper
 
 
@@ -150,3 +152,25 @@ def make_skipper(scene, opts, rays, stats):
     else:
         cls, key = OctreeSkipper, acceleration.occupancy_key(tf, op, opts.block, halo)
     return stats.timed_build(scene.volume, key, lambda: cls(scene, rays, halo, opts.block))
+
+
+def step_table(scene, step: float, stats, dtype, device) -> ValueTable:
+    """The post-classification table of a 1-D TF for samples that stand for one whole lattice step
+    ``step`` (world units), premultiplied: rows ``α'·r, α'·g, α'·b, ln(1 - α')`` with
+    ``α' = 1 - (1 - α)^(step/unit)`` the corrected opacity; same bins and lookup as the
+    :class:`ValueTable` it is derived from (cached per TF, unit distance and step).
+
+    Interior samples (all but a ray's first and last) read their premultiplied colour and log
+    transmittance straight from it: no per-sample opacity correction."""
+    vol, tf = scene.volume, scene.transfer
+    unit = tf.unit_distance(vol)
+    base = stats.cached(vol, ("value_table", tf.key, unit, dtype, str(device)),
+                        lambda: ValueTable(tf, 1.0 / unit, dtype, device))
+
+    def build():
+        log_t = base.table[3].to(torch.float64) * step                   # ln(1 - α') per step
+        alpha = corrected_opacity_from_log(log_t, 1.0)
+        table = copy.copy(base)
+        table.table = torch.cat([base.table[:3].to(torch.float64) * alpha, log_t[None]], 0).to(dtype).contiguous()
+        return table
+    return stats.cached(vol, ("value_table_step", tf.key, unit, step, dtype, str(device)), build)
