@@ -62,14 +62,18 @@ def block_corners(vol, blocks: torch.Tensor, block: int) -> torch.Tensor:
     clipped to the grid; corner ``c`` takes the high end along x, y, z where bit 0, 1, 2 is set."""
     lo = blocks.flip(1).to(torch.float64) * block                     # x, y, z index coords
     hi = torch.minimum(lo + block, torch.tensor(vol.dims, dtype=torch.float64, device=lo.device) - 1)
-    high = torch.tensor([[bool((c >> a) & 1) for a in range(3)] for c in range(8)], device=lo.device)  # (8, 3)
-    return vol.index_to_world(torch.where(high, hi[:, None, :], lo[:, None, :]))
+    return vol.index_to_world(torch.where(_HIGH.to(lo.device), hi[:, None, :], lo[:, None, :]))
+
+
+#: ``(8, 3)``: corner ``c`` takes the high end along axis ``a`` where bit ``a`` of ``c`` is set
+_HIGH = torch.tensor([[bool((c >> a) & 1) for a in range(3)] for c in range(8)])
 
 
 def _in_front(scene) -> bool:
     """Whether the whole volume box lies beyond the near plane (so every ray starts outside it)."""
-    vol, cam = scene.volume, scene.camera
-    box = block_corners(vol, torch.zeros(1, 3, dtype=torch.int64), max(vol.dims))[0]
+    cam = scene.camera
+    lo, hi = scene.volume.bounds
+    box = torch.where(_HIGH, hi, lo)                                  # (8, 3) world corners
     return bool(cam.project(box)[:, 2].min() > max(cam.near, 1e-9))
 
 
