@@ -27,13 +27,15 @@ value), so only its middle pair collapses: 3 fetches per axis, 27 per value inst
 derivative weights change sign inside every pair and are fetched tap by tap (4 per axis). Its
 boundary is the clamped one of the gather (the edge sample repeated).
 
-:class:`SliceFetchSampler` (what :func:`~.sampling.make_sampler` returns) evaluates the same fetch
-plans with 2-D bilinear fetches instead: the padded z-slices are tiles of one 2-D image, the x and y
-fetch groups are bilinear fetches inside a tile and the z taps are whole slices (tiles), weighted by
-the kernel's z weights. That is twice the fetches of the trilinear form (16 per cubic B-spline value,
-36 per Catmull-Rom value, 54 per quintic value), but the 2-D kernel of ``grid_sample`` is vectorized
-where the 3-D one is a scalar loop: about 9x the fetch rate on one thread here. :class:`FetchSampler`
-stays as the trilinear form and its twin.
+:class:`SliceFetchSampler` (what :func:`~.sampling.make_sampler` returns for the cubic filters)
+evaluates the same fetch plans with 2-D bilinear fetches instead: the padded z-slices are tiles of
+one 2-D image, the x and y fetch groups are bilinear fetches inside a tile and the z taps are whole
+slices (tiles), weighted by the kernel's z weights. That is twice the fetches of the trilinear form
+(16 per cubic B-spline value, 54 per quintic value; Catmull-Rom: 16 with its outer taps paired, see
+the class), but the 2-D kernel of ``grid_sample`` is vectorized where the 3-D one is a scalar loop:
+about 9x the fetch rate on one thread here. The price is float32 coordinate rounding over a larger
+image (see the class). :class:`FetchSampler` stays as the trilinear form and its twin, and serves
+the quintic (whose large coefficients would turn the mosaic's rounding into errors above 1e-5).
 """
 from __future__ import annotations
 
