@@ -28,7 +28,9 @@ from .raycast.sources import bounding_scene
 @dataclass(frozen=True)
 class ParcOptions(RaycastOptions):
     """The ray caster's knobs; ``block`` sets the granularity of the projected blocks (default 4
-    cells). ``skipping`` may be combined (octree or distance leaps between the PARC bounds)."""
+    cells). ``skipping`` may be combined (octree or distance leaps between the PARC bounds).
+    ``chunk_rays`` is an upper bound: with several workers each gets two chunks of the bounded
+    rays (:func:`balanced_chunk`)."""
     block: int = 4
 
 
