@@ -313,7 +313,9 @@ class SliceFetchSampler(FetchSampler):
     Catmull-Rom's value also pairs its two negative outer taps (``w0, w3 <= 0``), in three more
     mosaics that hold them side by side (:func:`_outer_pairs`: along x, along y, along both): 2
     fetches per axis as for the B-spline, 16 per value instead of 36, for about 8x the stack's memory
-    more; above :attr:`pair_limit` elements (about 256³ float32) it keeps 36 fetches instead.
+    more (a one-channel 256³ float32 stack: about 550 MB); where the four mosaics would exceed
+    :attr:`pair_limit` elements (2^28: a one-channel 512³ stack, a four-channel 256³ one) it keeps
+    36 fetches instead.
 
     Args: as :class:`FetchSampler`.
     """
