@@ -756,3 +756,39 @@ def test_registered_as_object_order():
     assert "splat" in toolkit.methods()
     spec = toolkit.methods.get("splat")
     assert spec.family == "object-order" and spec.options is splat.SplatOptions
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("shape", [(3, 50, 61, 13, 13), (2, 31, 30, 5, 7), (1, 181, 163, 121, 97)])
+@pytest.mark.parametrize("stride", [1, 2, 3])
+def test_fft_footprint_convolution_equals_the_direct_one(dtype, shape, stride):
+    # the FFT route (large stamps, float64 canvases) against its exact twin, the direct conv2d: a
+    # sparse canvas of large values under a stamp of small weights (a magnified view) is its hard case
+    from toolkit.methods.splat.raster import convolve_canvases
+
+    p, hc, wc, kh, kw = shape
+    g = torch.Generator().manual_seed(3)
+    canvas = torch.zeros(p, hc, wc, dtype=dtype)
+    spots = torch.randint(0, canvas.numel(), (max(canvas.numel() // 200, 4),), generator=g)
+    canvas.view(-1)[spots] = torch.rand(spots.numel(), generator=g, dtype=dtype) * 1e3
+    canvas[:, : hc // 3] = 0                                  # a band no footprint reaches
+    kernel = torch.rand(kh, kw, generator=g, dtype=dtype)
+    kernel /= kernel.sum()
+    fast = convolve_canvases(canvas, kernel, stride, fft=True)
+    exact = convolve_canvases(canvas, kernel, stride, fft=False)
+    assert fast.shape == exact.shape and fast.dtype == exact.dtype
+    assert float((fast - exact).abs().max()) <= (2e-6 if dtype == torch.float32 else 1e-12) * float(exact.abs().max())
+    assert torch.equal(fast == 0, exact == 0)                 # untouched cells stay exactly 0
+
+
+def test_neighbourhood_range_equals_max_pooling():
+    import torch.nn.functional as F
+    from toolkit.methods.splat.voxels import _neighbourhood_range
+
+    data = torch.randn(9, 14, 11, generator=torch.Generator().manual_seed(4))
+    for reach in (1, 3):
+        k = 2 * reach + 1
+        hi = F.max_pool3d(data[None, None], k, stride=1, padding=reach)[0, 0]
+        lo = -F.max_pool3d(-data[None, None], k, stride=1, padding=reach)[0, 0]
+        assert torch.equal(_neighbourhood_range(data, reach)[0], lo)
+        assert torch.equal(_neighbourhood_range(data, reach)[1], hi)

@@ -247,6 +247,23 @@ def _dct1(x: torch.Tensor, dim: int) -> torch.Tensor:
     return torch.fft.rfft(mirrored, dim=dim).real.narrow(dim, 0, n)
 
 
+#: samples per piece of :func:`_dct1_` (its temporaries are a few times this many)
+_DCT_CHUNK = 1 << 21
+
+
+def _dct1_(x: torch.Tensor, dim: int) -> torch.Tensor:
+    """:func:`_dct1` of a 3-D ``x`` in place, a slab of lines at a time (the slabs cut across
+    another axis), so the mirrored copy and its spectrum never exceed a few slabs' memory."""
+    if x.shape[dim] == 1:
+        return x
+    across = max((d for d in range(x.dim()) if d != dim), key=lambda d: x.shape[d])
+    per = max(1, _DCT_CHUNK * x.shape[across] // max(x.numel(), 1))
+    for i in range(0, x.shape[across], per):
+        piece = x.narrow(across, i, min(per, x.shape[across] - i))
+        piece.copy_(_dct1(piece, dim))
+    return x
+
+
 def prefilter(data: torch.Tensor, table: FootprintTable, dims: tuple[int, ...] = (0, 1, 2)) -> torch.Tensor:
     """Splat coefficients ``c (D, H, W)`` whose reconstruction interpolates ``data`` at the voxels
     (as B-spline prefiltering does for cubic B-splines), with whole-sample mirrored boundaries. The
@@ -263,10 +280,11 @@ def prefilter(data: torch.Tensor, table: FootprintTable, dims: tuple[int, ...] =
     dims = tuple(sorted(dims))
     off, val = table.lattice(len(dims))
     val = val / val.sum()          # DC gain 1: the coefficients keep the data's mean (and mass)
-    x = data.to(torch.float64)
+    # one float64 working copy, transformed in place (the data's extra memory: twice a float32 volume)
+    x = data.to(torch.float64, copy=True)
     shape = x.shape
     for d in dims:
-        x = _dct1(x, d)
+        _dct1_(x, d)
     reach = int(off.abs().max()) if off.numel() else 0
     u = torch.arange(-reach, reach + 1, dtype=torch.float64, device=x.device)
     cosines = []
@@ -285,13 +303,13 @@ def prefilter(data: torch.Tensor, table: FootprintTable, dims: tuple[int, ...] =
         for c, oi in zip(cosines, o):
             term = term * c[..., oi + reach]
         lam += term
-    x = x / lam
+    x.div_(lam)
     for d in dims:
-        x = _dct1(x, d)
+        _dct1_(x, d)
     scale = 1.0
     for d in dims:
         scale *= 2 * (shape[d] - 1) if shape[d] > 1 else 1
-    return (x / scale).to(data.dtype)
+    return x.div_(scale).to(data.dtype)
 
 
 _TABLES: dict = {}

@@ -68,8 +68,8 @@ box). ``mip`` keeps the running maximum of the sheets' reconstructed values.
 
 **Rasterization.** Where all voxels share one footprint (orthographic cameras) a sheet's voxel
 centres are splatted into the sheet image (at half-pixel cells, quadratic B-spline weights), which
-is then convolved once with the footprint (depthwise ``conv2d``); otherwise every voxel gets its own
-elliptical stamp, evaluated in batches.
+is then convolved once with the footprint (depthwise ``conv2d``, or an FFT for large stamps: magnified
+views, anisotropic voxels); otherwise every voxel gets its own elliptical stamp, evaluated in batches.
 
 The package, along the method's seams: :mod:`.options`, :mod:`.voxels`, :mod:`.ewa`, :mod:`.frame`,
 :mod:`.raster`, :mod:`.sheets`, :mod:`.composite`, :mod:`.render`.

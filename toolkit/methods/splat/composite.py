@@ -8,7 +8,7 @@ import torch
 
 from ...classify import tf_inputs
 from ...compositing import alpha_planes, MIP, reduce_planes
-from ...shading import normal_dot_eye
+from ...shading import headlight_cos
 from ...transfer import log_transmittance, ValueTable
 from .voxels import _Voxels
 from .frame import _Frame, _to_image
@@ -74,9 +74,9 @@ class _Compositor:
             rgba = tf.classify(value, **fields).reshape(-1, 4)
             rgb, lt = rgba[:, :3].T, log_transmittance(rgba[:, 3]) * self.ratio
         if self.shading is not None and grad is not None:
-            gv = grad.permute(1, 2, 3, 0).reshape(s, h * w, 3)
-            cos = normal_dot_eye(gv, self.to_eye.reshape(1, h * w, 3)).reshape(-1)
-            rgb = self.shading.shade_cos(rgb.T, cos).T
+            # channel-first throughout: gradients (3, S, h, w), colours (3, S·h·w)
+            cos = headlight_cos(grad, self.to_eye.permute(2, 0, 1)[:, None]).reshape(-1)
+            rgb = self.shading.shade_planes(rgb, cos)
         lt = lt.reshape(s, h, w) * length                             # ln(1 - α') of each sample
         self.colour, self.log_t = alpha_planes(self.colour, self.log_t, rgb.reshape(3, s, h, w), lt)
 

@@ -2,6 +2,8 @@
 footprint convolution."""
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn.functional as F
 
@@ -19,26 +21,33 @@ def _splat(frame: _Frame, idx, local, n: int, vals, ordered: bool, clip: bool = 
     camera allows and nothing is cut, per-voxel EWA stamps, exact footprints near a perspective eye.
     """
     r0, r1, c0, c1 = frame.window
-    buf = torch.zeros(vals.shape[1], n, r1 - r0, c1 - c0, dtype=frame.dtype, device=frame.device)
     if len(idx) == 0 or frame.hw == 0:
-        return buf
+        return torch.zeros(vals.shape[1], n, r1 - r0, c1 - c0, dtype=frame.dtype, device=frame.device)
     near = frame.near[idx]
     cut = ~near & ~frame.whole[idx] if clip else torch.zeros_like(near)
     plain = ~near & ~cut
     convolve = frame.use_convolution(ordered)
-    if bool(plain.any()):
+    parts = []
+    if bool(plain.all()):    # the common case: every voxel takes one route, no selection needed
+        sel = None
+    elif bool(plain.any()):
         sel = plain.nonzero()[:, 0]
+    if bool(plain.any()):
+        i, l, v = (idx, local, vals) if sel is None else (idx[sel], local[sel], vals[sel])
         if convolve:
-            buf += _splat_convolve(frame, idx[sel], local[sel], n, vals[sel])
+            parts.append(_splat_convolve(frame, i, l, n, v))
         else:
-            buf += _splat_pairs(frame, frame.ewa_pairs(idx[sel]), local[sel], n, vals[sel], False)
+            parts.append(_splat_pairs(frame, frame.ewa_pairs(i), l, n, v, False))
     if bool(cut.any()):
         sel = cut.nonzero()[:, 0]
         pairs = frame.ewa_pairs(idx[sel], geometry=True, like_canvas=convolve)
-        buf += _splat_pairs(frame, pairs, local[sel], n, vals[sel], True)
+        parts.append(_splat_pairs(frame, pairs, local[sel], n, vals[sel], True))
     if bool(near.any()):
         sel = near.nonzero()[:, 0]
-        buf += _splat_pairs(frame, frame.exact_pairs(idx[sel], geometry=clip), local[sel], n, vals[sel], clip)
+        parts.append(_splat_pairs(frame, frame.exact_pairs(idx[sel], geometry=clip), local[sel], n, vals[sel], clip))
+    buf = parts[0]
+    for part in parts[1:]:
+        buf = buf + part
     return buf
 
 
@@ -89,26 +98,107 @@ def _splat_convolve(frame: _Frame, idx, local, n, vals):
     kernel = frame.table.stamp((a, b, c), (kx, ky), normalize=True).to(dtype=dt, device=frame.device) * sub ** 2
     hc, wc = sub * (r1 - r0 - 1) + 1 + 2 * ky, sub * (c1 - c0 - 1) + 1 + 2 * kx
     size = hc * wc
-    buf = torch.zeros(chans, n * size + 1, dtype=dt, device=frame.device)
+    planes = n * size                                    # cells of one channel's canvases
+    # every channel's canvases in one flat buffer (the last cell takes what falls outside), so one
+    # index_add_ per B-spline tap fills all channels and the canvases are a view of it
+    buf = torch.zeros(chans * planes + 1, dtype=dt, device=frame.device)
     x = ((q[:, 0] - c0) * sub + kx).to(dt)
     y = ((q[:, 1] - r0) * sub + ky).to(dt)
     xi, yi = torch.round(x), torch.round(y)
     wx, wy = _quadratic_bspline(x - xi), _quadratic_bspline(y - yi)
     xi, yi = xi.to(torch.int64), yi.to(torch.int64)
-    scaled = (vals * float(frame.geom.mass[0])).T.contiguous()
+    scaled = (vals * float(frame.geom.mass[0])).T.contiguous()                   # (C, N)
     base = local * size
+    channel = (torch.arange(chans, device=frame.device) * planes)[:, None]       # (C, 1)
     for ddy in (-1, 0, 1):
         yy = yi + ddy
         for ddx in (-1, 0, 1):
             xx = xi + ddx
             wb = wx[ddx + 1] * wy[ddy + 1]
             ok = (xx >= 0) & (xx < wc) & (yy >= 0) & (yy < hc)
-            flat = torch.where(ok, base + yy * wc + xx, torch.full_like(xx, n * size))
-            for ch in range(chans):
-                buf[ch].index_add_(0, flat, wb * scaled[ch])
+            flat = torch.where(ok[None], (base + yy * wc + xx)[None] + channel, chans * planes)
+            buf.index_add_(0, flat.reshape(-1), (scaled * wb[None]).reshape(-1))
     frame.entries += 9 * len(idx)
-    canvas = buf[:, :-1].reshape(1, chans * n, hc, wc)
-    weight = kernel[None, None].expand(chans * n, 1, *kernel.shape).contiguous()
-    out = F.conv2d(canvas, weight, stride=sub, groups=chans * n)
+    canvas = buf[:-1].view(chans * n, hc, wc)
+    out = convolve_canvases(canvas, kernel, sub)
     frame.convolutions += n
     return out.reshape(chans, n, r1 - r0, c1 - c0)
+
+
+#: footprint taps above which :func:`convolve_canvases` goes through the FFT, per canvas dtype: the
+#: direct convolution costs the taps per output, the (float64) FFT a few times the log of the canvas
+#: size per canvas cell (four cells per output); float32 has a vectorized direct kernel, float64
+#: only a scalar one, so the FFT pays from much smaller footprints there
+FFT_TAPS = {torch.float32: 2048, torch.float64: 32}
+
+
+def convolve_canvases(canvas: torch.Tensor, kernel: torch.Tensor, stride: int, *, fft: bool | None = None):
+    """Cross-correlate every canvas with one footprint stamp, evaluated every ``stride`` cells
+    ("valid" positions only, as ``conv2d`` without padding).
+
+    ``fft``: None chooses by the stamp's size (:data:`FFT_TAPS`); True takes the FFT route, False
+    the direct depthwise ``conv2d``: the exact twin the tests compare it with. The FFT computes the
+    circular correlation on a canvas padded to a 2·3·5-smooth size (which wraps nothing into the
+    valid positions), folds the spectrum onto the stride's coarser grid (so the inverse transform
+    has ``1/stride²`` of the cells) and runs in float64 whatever the canvas dtype: a large stamp of
+    small weights over a sparse canvas would lose three digits in float32. Outputs below the FFT's
+    rounding (a bound from the canvas's and stamp's L2 norms) are set to 0, so cells no footprint
+    reaches stay exactly 0.
+
+    Shape:
+        canvas ``(P, Hc, Wc)``, kernel ``(kh, kw)`` -> ``(P, (Hc - kh) // stride + 1, (Wc - kw) // stride + 1)``.
+    """
+    p, hc, wc = canvas.shape
+    kh, kw = kernel.shape
+    if fft is None:
+        fft = kh * kw > FFT_TAPS.get(canvas.dtype, FFT_TAPS[torch.float32])
+    if not fft:
+        weight = kernel[None, None].expand(p, 1, kh, kw).contiguous()
+        return F.conv2d(canvas[None], weight, stride=stride, groups=p)[0]
+    c64, k64 = canvas.to(torch.float64), kernel.to(torch.float64)
+    size = (_smooth(hc, stride), _smooth(wc, stride))
+    spectrum = torch.fft.rfft2(c64, s=size) * torch.fft.rfft2(k64, s=size).conj()
+    if stride > 1:   # evaluated every stride-th cell: the spectrum folded onto the coarser grid
+        spectrum = _fold(spectrum, size, stride)
+    out = torch.fft.irfft2(spectrum, s=(size[0] // stride, size[1] // stride))
+    out = out[:, :(hc - kh) // stride + 1, :(wc - kw) // stride + 1]
+    bound = torch.linalg.vector_norm(c64.flatten(1), dim=1) * torch.linalg.vector_norm(k64)
+    tol = (16 * math.log2(size[0] * size[1]) * torch.finfo(torch.float64).eps) * bound
+    return out.masked_fill(out.abs() <= tol[:, None, None], 0.0).to(canvas.dtype).contiguous()
+
+
+def _fold(spectrum: torch.Tensor, size: tuple[int, int], stride: int) -> torch.Tensor:
+    """The ``rfft2`` spectrum ``(P, N1, N2 // 2 + 1)`` of canvases of ``size = (N1, N2)`` (both
+    multiples of ``stride``) -> the spectrum ``(P, N1/s, N2/(2s) + 1)`` of the canvases' every
+    ``s``-th cell: subsampling sums the spectrum's aliases, ``Y[k] = (1/s²) Σ X[k + j·N/s]`` (the
+    aliases beyond the stored half read through the Hermitian symmetry
+    ``X[k1, k2] = conj(X[-k1, -k2])``)."""
+    n1, n2 = size
+    m1, m2 = n1 // stride, n2 // stride
+    half, last = m2 // 2 + 1, n2 // 2          # columns wanted per alias, the last column stored
+    x = None
+    for j in range(stride):
+        c0, c1 = j * m2, j * m2 + half         # the alias's columns in the full spectrum
+        parts = []
+        if c0 <= last:
+            parts.append(spectrum[..., c0:min(c1, last + 1)])
+        lo = max(c0, last + 1)
+        if c1 > lo:                            # beyond the stored half: conj(X[-k1, n2 - k2])
+            mirror = spectrum[..., n2 - c1 + 1:n2 - lo + 1].flip(-1)
+            parts.append(torch.roll(mirror.flip(1), 1, dims=1).conj())
+        alias = parts[0] if len(parts) == 1 else torch.cat(parts, -1)
+        x = alias if x is None else x + alias
+    return x.reshape(x.shape[0], stride, m1, half).sum(1) / (stride * stride)
+
+
+def _smooth(n: int, multiple: int = 1) -> int:
+    """The least ``m >= n``, a multiple of ``multiple``, with no prime factor above 5 (a fast FFT length)."""
+    m = -(-n // multiple) * multiple
+    while True:
+        k = m
+        for f in (2, 3, 5):
+            while k % f == 0:
+                k //= f
+        if k == 1:
+            return m
+        m += multiple

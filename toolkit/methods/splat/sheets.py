@@ -22,7 +22,7 @@ class _AxisSheets:
         self.frame = frame
         self.axis, self.ascending = major_axis(frame.cam, vol)
         self.per = _slices_per_sheet(frame.opts, vol, self.axis)
-        along = vox.ijk[idx, 2 - self.axis]
+        along = vox.ijk[idx, 2 - self.axis].to(torch.int64)
         self.lo = min(int(along.min()), 0) if len(idx) else 0
         self.hi = max(int(along.max()), vol.dims[self.axis] - 1) if len(idx) else vol.dims[self.axis] - 1
         self.count = (self.hi - self.lo) // self.per + 1

@@ -24,9 +24,9 @@ def _table(opts: SplatOptions, stats) -> FootprintTable:
 class _Voxels:
     """The voxels a frame may splat, ``N`` of them: grid voxels and mirrored ghosts beyond the faces.
 
-    ``ijk (N, 3)`` int64 lattice indices ``(i, j, k)`` = ``(z, y, x)``, outside ``[0, n)`` for ghosts;
+    ``ijk (N, 3)`` int32 lattice indices ``(i, j, k)`` = ``(z, y, x)``, outside ``[0, n)`` for ghosts;
     ``src (N,)`` int64 flat index (into ``data.reshape(-1)``) of the grid voxel whose value a voxel
-    carries: itself, or a ghost's mirror image; ``sign (N, 3)`` ±1 per world axis (x, y, z): how the
+    carries: itself, or a ghost's mirror image; ``sign (N, 3)`` int8 ±1 per world axis (x, y, z): how the
     mirror flips a derivative; ``world (N, 3)`` float64 positions; ``inside (N,)`` bool: the kernel lies
     wholly inside the box; ``value (N,)``; pre-classified: ``rgb (N, 3)`` and ``log_t (N,)`` =
     ``ln(1 - α)`` per opacity unit distance; ``gradient (N, 3)`` where the plan needs it;
@@ -75,8 +75,9 @@ def _make_voxels(volume, keep: torch.Tensor, dtype, radius: float, pads=(0, 0, 0
     hp, wp = padded.shape[1:]
     ip, jp, kp = flat // (hp * wp), (flat // wp) % hp, flat % wp
     src = sz[ip] * (h * w) + sy[jp] * w + sx[kp]
-    ijk = torch.stack([ip - pads[0], jp - pads[1], kp - pads[2]], 1)
-    sign = torch.stack([gx[kp], gy[jp], gz[ip]], 1)
+    # compact index types: the voxel set is cached, and at 512³ it holds millions of voxels
+    ijk = torch.stack([ip - pads[0], jp - pads[1], kp - pads[2]], 1).to(torch.int32)
+    sign = torch.stack([gx[kp], gy[jp], gz[ip]], 1).to(torch.int8)
     sp = torch.tensor(volume.spacing, dtype=torch.float64, device=dev)
     org = torch.tensor(volume.origin, dtype=torch.float64, device=dev)
     world = org + ijk.flip(1).to(torch.float64) * sp
@@ -99,13 +100,21 @@ def _pre_voxels(volume, tf, dtype, radius: float, pads, camera=None) -> _Voxels:
 
 def _neighbourhood_range(data: torch.Tensor, reach: int):
     """Min and max of ``data (D, H, W)`` over the ``(2·reach + 1)³`` box around every voxel."""
-    x = data[None, None]
-    hi, lo = x, -x
-    for k in ((2 * reach + 1, 1, 1), (1, 2 * reach + 1, 1), (1, 1, 2 * reach + 1)):
-        pad = tuple(s // 2 for s in k)
-        hi = F.max_pool3d(hi, k, stride=1, padding=pad)
-        lo = F.max_pool3d(lo, k, stride=1, padding=pad)
-    return -lo[0, 0], hi[0, 0]
+    hi, lo = data, data
+    for dim in range(3):   # separable: a running window along each axis (the box clipped at the faces)
+        hi = _window_reduce(hi, dim, reach, torch.amax, -math.inf)
+        lo = _window_reduce(lo, dim, reach, torch.amin, math.inf)
+    return lo, hi
+
+
+def _window_reduce(x: torch.Tensor, dim: int, reach: int, reduce, fill: float) -> torch.Tensor:
+    """``reduce`` over the ``2·reach + 1`` samples around every sample of ``x`` along ``dim``,
+    the window clipped to the array (padded with ``fill``, which the reduction ignores)."""
+    if reach == 0:
+        return x
+    pad = [0, 0] * (x.dim() - 1 - dim) + [reach, reach]
+    padded = F.pad(x, pad, value=fill)
+    return reduce(padded.unfold(dim, 2 * reach + 1, 1), -1)
 
 
 def _post_voxels(volume, tf, radius: float, dtype, coeffs: torch.Tensor, pads) -> _Voxels:
@@ -116,13 +125,22 @@ def _post_voxels(volume, tf, radius: float, dtype, coeffs: torch.Tensor, pads) -
     to zero opacity (up to the kernel's partition-of-unity ripple). A ghost's neighbourhood mirrors
     its image's, so ghosts follow their images."""
     reach = int(math.ceil(2 * radius))
-    lo, hi = _neighbourhood_range(coeffs, reach)
-    lo, hi = lo.clamp_max(0), hi.clamp_min(0)
-    visible = _visible_in_range(tf, lo, hi)
     zero = torch.zeros((), dtype=coeffs.dtype, device=coeffs.device)
     zero_visible = bool(_visible_in_range(tf, zero, zero))
-    keep = visible & ((coeffs != 0) | zero_visible)
+    keep = torch.empty(coeffs.shape, dtype=torch.bool, device=coeffs.device)
+    depth = coeffs.shape[0]
+    per = max(1, _SLAB_SAMPLES // max(coeffs[0].numel(), 1))
+    for z0 in range(0, depth, per):   # slabs of slices with a halo of ``reach``: bounded temporaries
+        z1 = min(z0 + per, depth)
+        h0, h1 = max(z0 - reach, 0), min(z1 + reach, depth)
+        lo, hi = _neighbourhood_range(coeffs[h0:h1], reach)
+        lo, hi = lo[z0 - h0:z1 - h0].clamp_max(0), hi[z0 - h0:z1 - h0].clamp_min(0)
+        keep[z0:z1] = _visible_in_range(tf, lo, hi) & ((coeffs[z0:z1] != 0) | zero_visible)
     return _make_voxels(volume, keep, dtype, radius, pads, coeffs)
+
+
+#: samples per slab of :func:`_post_voxels`' neighbourhood test (its temporaries are a few times this)
+_SLAB_SAMPLES = 1 << 22
 
 
 def _visible_in_range(tf, lo: torch.Tensor, hi: torch.Tensor) -> torch.Tensor:
@@ -148,9 +166,21 @@ def _visible_in_range(tf, lo: torch.Tensor, hi: torch.Tensor) -> torch.Tensor:
         if a > 0:
             segments.append((xs[i], xs[i]))
     out = torch.zeros(lo.shape, dtype=torch.bool, device=lo.device)
-    for s_lo, s_hi in segments:
+    for s_lo, s_hi in _union(segments):
         out |= (lo <= s_hi) & (hi >= s_lo)
     return out
+
+
+def _union(segments: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    """Closed intervals merged where they overlap or touch (a range meets the union exactly where
+    it meets one of them): a colormap TF's hundreds of node segments become one or two tests."""
+    merged: list[list[float]] = []
+    for a, b in sorted(segments):
+        if merged and a <= merged[-1][1]:
+            merged[-1][1] = max(merged[-1][1], b)
+        else:
+            merged.append([a, b])
+    return [(a, b) for a, b in merged]
 
 
 def _profile_voxels(volume, cull: float, dtype, coeffs: torch.Tensor, radius: float, pads) -> _Voxels:
