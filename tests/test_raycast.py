@@ -267,3 +267,54 @@ def test_value_table_is_within_half_a_bin_of_the_transfer_function():
     assert (got[:3].T - exact[:, :3]).abs().max() <= bound
     assert (got[3] - log_transmittance(exact[:, 3])).abs().max() <= 2 * bound / (1 - 0.9)
     assert torch.equal(got[:, -2:], table.lookup(torch.tensor([1.0, 7.0], dtype=torch.float64)))
+
+
+@pytest.mark.parametrize("shaded", [False, True])
+@pytest.mark.parametrize("options", [{"chunk_samples": 7}, {"chunk_samples": 7, "early_termination": 0.9},
+                                     {"skipping": "octree"}, {"skipping": "distance", "fov": 40.0}])
+def test_alpha_fast_path_equals_the_general_march(monkeypatch, shaded, options):
+    """The dense, premultiplied alpha march (sorted rays, per-step table, one stretch per ray
+    with skipping) against the general chunk march with per-sample opacity correction."""
+    import dataclasses
+    import importlib
+    march = importlib.import_module("toolkit.methods.raycast.march")
+    options = dict(options)
+    scene = toolkit.scenes.load("marschner_lobb", size=24, width=32, fov=options.pop("fov", None))
+    if not shaded:
+        scene = scene.replace(shading=None)
+    fast = toolkit.render(scene, "raycast", **options)
+    monkeypatch.setattr(march, "march_dense", lambda frame, idx: march.march_chunk(
+        dataclasses.replace(frame, step_table=None, span=None), idx))
+    general = toolkit.render(scene, "raycast", **options)
+    # skipping: both take every sample outside empty space, but a sample's float32 coordinates
+    # depend on where its run started (a + j·b): rounding of ~1e-5
+    tol = 1e-4 if "skipping" in options else 1e-5
+    assert max_abs_diff(fast.image, general.image) < tol
+    assert float((fast.alpha - general.alpha).abs().max()) < tol
+    if "skipping" not in options:
+        assert fast.stats.samples == general.stats.samples
+        assert fast.stats.counters["rays_terminated_early"] == general.stats.counters["rays_terminated_early"]
+
+
+def test_skipping_auto_skips_sparse_volumes_only():
+    sparse = toolkit.scenes.load("small_blobs", size=32, width=32)
+    brute = toolkit.render(sparse, "raycast")
+    auto = toolkit.render(sparse, "raycast", skipping="auto")
+    assert "skipping" in auto.stats.stages and auto.stats.samples * 3 <= brute.stats.samples
+    assert max_abs_diff(brute.image, auto.image) <= 1 / 255
+    # every cell visible: nothing to skip, no skipping structure
+    vol = toolkit.Volume(torch.full((8, 8, 8), 0.5))
+    dense = toolkit.Scene(vol, _grey_tf(0.2), toolkit.Camera.orbit(vol, 30, 20, width=16, height=16))
+    assert "skipping" not in toolkit.render(dense, "raycast", skipping="auto").stats.stages
+    # operators that take every sample: "auto" means none (no error)
+    mip = toolkit.render(sparse.replace(compositing="mip"), "raycast", skipping="auto")
+    assert "skipping" not in mip.stats.stages
+
+
+def test_chunks_are_balanced_over_the_workers():
+    import importlib
+    size = importlib.import_module("toolkit.methods.raycast.render")._chunk_size
+    assert size(8812, 8192, 2) == 4406            # two equal chunks, not 8192 + 620
+    assert size(100, 8192, 1) == 100
+    assert size(142108, 8192, 2) == 7895          # 18 chunks: 9 per worker
+    assert all(size(n, c, w) <= c for n in (1, 7, 5000, 10 ** 6) for c in (1, 64, 8192) for w in (1, 2, 3))

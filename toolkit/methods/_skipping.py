@@ -69,8 +69,9 @@ class _Skipper:
         k0, last = self.box_interval(ray, count)
         leaps = 0
         idx = (k0 < count).nonzero()[:, 0]
+        few = max(1, len(ray) // 256)  # a tail of fewer leaping rays is not worth another round
         for _ in range(max_leaps):        # forward: k0 moves to the first sample that may be seen
-            if len(idx) == 0:
+            if len(idx) < few:
                 break
             r, c = take(ray, 0, idx), take(k0, 0, idx)
             t, p = self.position(r, c)
@@ -87,7 +88,7 @@ class _Skipper:
         last = torch.maximum(last, k0)
         idx = (k0 < count).nonzero()[:, 0]
         for _ in range(max_leaps):        # backward: last moves to the last sample that may be seen
-            if len(idx) == 0:
+            if len(idx) < few:
                 break
             r, c = take(ray, 0, idx), take(last, 0, idx)
             t, p = self.position(r, c, -1.0)

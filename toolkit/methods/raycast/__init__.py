@@ -4,7 +4,10 @@ Per chunk of rays, samples are taken in runs of ``chunk_samples`` along the ray 
 ``_rays``): reconstruction (one batched ``grid_sample`` over all fields the plan needs),
 classification (post, pre, or pre with opacity-weighted colours), optional Blinn-Phong shading, and
 compositing of the run by the scene's operator. Rays that finished or terminated early are dropped
-from the working set after each run (compaction), so dead rays cost nothing.
+from the working set after each run (compaction), so dead rays cost nothing. Front-to-back alpha
+compositing of a post-classified 1-D TF takes a dense fast path (:func:`.march.march_dense`): rays
+sorted by length, whole-step samples read premultiplied from a per-step table, and with skipping
+one stretch per ray between its first and last sample outside empty space.
 
 The package, along the caster's seams: :mod:`.options` (knobs and support check), :mod:`.sources`
 (view-independent samplers and tables), :mod:`.frame` (what a frame's chunks share: the lattice),

@@ -18,7 +18,7 @@ from ...transfer import TransferFunction1D, ValueTable
 from .._rays import RaySet
 from .options import RaycastOptions
 from .sources import derivative_sampler, field_sampler, gradient_sampler, make_skipper, preintegration, \
-    shades_visible_only, step_table
+    shades_visible_only, skipping_kind, step_table
 
 
 @dataclass(frozen=True, eq=False)
@@ -110,7 +110,8 @@ class Frame:
         len_first, len_last = rays.end_lengths()
         fast = table is not None and opts.classification == "post" and isinstance(op, Alpha) \
             and opts.order == "front_to_back"
-        skipper = make_skipper(scene, opts, rays, stats) if opts.skipping is not None else None
+        kind = skipping_kind(scene, opts, stats)
+        skipper = make_skipper(scene, opts, rays, stats, kind) if kind is not None else None
         span = span_work = None
         if fast and skipper is not None:
             span_work = {}

@@ -11,7 +11,7 @@ from .._rays import check_step
 
 CLASSIFICATIONS = ("post", "pre", "pre_weighted", "preintegrated")
 ORDERS = ("front_to_back", "back_to_front")
-SKIPPING = (None, "octree", "distance")
+SKIPPING = (None, "octree", "distance", "auto")
 
 
 @dataclass(frozen=True)
@@ -38,8 +38,12 @@ class RaycastOptions:
         default: the ray caster is the image-order baseline the other methods are compared with,
         so its default image is the untruncated sum (shear-warp, whose tiles stop as a whole,
         defaults to 0.999).
-    skipping: None, "octree" (leap over the coarsest empty block of the min/max pyramid) or
+    skipping: None, "octree" (leap over the coarsest empty block of the min/max pyramid),
         "distance" (leap by the distance field); alpha and first_hit only. Same image, fewer samples.
+        "auto": the distance field where skipping applies and less than half the cells are visible
+        under the TF, else none (see ``sources.skipping_kind``); any operator. With alpha
+        compositing of a post-classified 1-D TF, each ray samples densely from its first to its
+        last sample outside empty space (empty stretches in between are sampled).
     block: cells per block of the octree's finest level (the distance field always works on cells).
     chunk_rays, chunk_samples: working-set size (speed only, never the image); with skipping a
         run holds at most the skipper's ``run_samples`` (a sixth of the largest dimension, at least
@@ -93,13 +97,13 @@ def supports(scene, options: RaycastOptions) -> None:
     if op.name == "two_level":
         if not isinstance(tf, TransferFunction1D):
             raise ValueError("two_level compositing maps region profiles through a 1-D value TF only")
-        if options.order != "front_to_back" or options.skipping is not None or options.early_termination:
+        if options.order != "front_to_back" or options.skipping not in (None, "auto") or options.early_termination:
             raise ValueError("two_level compositing supports order='front_to_back' without skipping or "
                              "early termination only")
     if op.kind in ("profile", "surface") and not isinstance(tf, TransferFunction1D):
         raise ValueError(f"{op.name} compositing maps the profile through a 1-D value TF; "
                          f"{type(tf).__name__} is supported with alpha compositing only")
-    if options.skipping is not None:
+    if options.skipping not in (None, "auto"):
         if options.classification in ("pre", "pre_weighted") and rec.is_prefiltered(options.filter):
             # the prefiltered RGBA rings into empty blocks (the prefilter's support is the whole
             # grid), so leaping over them would change the image

@@ -31,8 +31,9 @@ def render_rays(scene, opts: RaycastOptions, stats, rays: RaySet):
     depth = torch.full((n_pix,), math.inf, dtype=dtype, device=device) if isinstance(op, FirstHit) else None
     counters = {"rays": len(rays), "rays_terminated_early": 0, **(frame.span_work or {})}
     samples = 0
-    chunks = [torch.arange(start, min(start + opts.chunk_rays, len(rays)), device=device)
-              for start in range(0, len(rays), opts.chunk_rays)]
+    size = _chunk_size(len(rays), opts.chunk_rays, opts.workers)
+    chunks = [torch.arange(start, min(start + size, len(rays)), device=device)
+              for start in range(0, len(rays), size)]
     for idx, (c, a_, d_, n, terminated, work) in zip(chunks, _map_chunks(lambda idx: march_chunk(frame, idx), chunks, opts.workers)):
         colour[rays.pixel[idx]] = c
         alpha[rays.pixel[idx]] = a_
@@ -46,6 +47,16 @@ def render_rays(scene, opts: RaycastOptions, stats, rays: RaySet):
     stats.counters.update(counters)
     image = on_background(colour, alpha, scene.background).reshape(cam.height, cam.width, 3)
     return image, alpha.reshape(cam.height, cam.width), None if depth is None else depth.reshape(cam.height, cam.width)
+
+
+def _chunk_size(n_rays: int, chunk_rays: int, workers: int | None) -> int:
+    """Rays per chunk: at most ``chunk_rays``, as many chunks as a multiple of the workers and all
+    of about one size, so that no worker is left with a short last chunk while another works (a
+    small frame's two chunks of 8192 and 620 rays would keep one core of two busy)."""
+    workers = max(1, torch.get_num_threads() if workers is None else int(workers))
+    n_chunks = -(-max(n_rays, 1) // chunk_rays)
+    n_chunks = -(-n_chunks // workers) * workers
+    return max(1, -(-n_rays // n_chunks))
 
 
 def _map_chunks(render_chunk, chunks: list, workers: int | None):

@@ -140,14 +140,41 @@ def preintegration(scene, step, stats, dtype):
     return stats.cached(scene.volume, key, lambda: preintegration_table(tf, step, unit).to(dtype))
 
 
-def make_skipper(scene, opts, rays, stats):
-    """The skipping structure for ``opts.skipping`` (its view-independent parts cached and timed)."""
+#: ``skipping="auto"`` skips where fewer cells than this share are visible under the TF
+AUTO_OCCUPANCY = 0.5
+
+
+def skipping_kind(scene, opts, stats) -> str | None:
+    """The skipping structure ``opts.skipping`` asks for: "octree", "distance" or None; "auto"
+    takes the distance field (one lookup per leap) where the scene allows skipping (alpha or
+    first hit, front to back, no prefiltered pre-classification) and fewer than
+    :data:`AUTO_OCCUPANCY` of the cells are visible under the TF (cached occupancy), else none:
+    over mostly visible volumes a leap saves too few samples to pay for itself."""
+    if opts.skipping != "auto":
+        return opts.skipping
+    op = scene.compositing
+    if op.name not in ("alpha", "first_hit") or opts.order != "front_to_back" or \
+            (opts.classification in ("pre", "pre_weighted") and rec.is_prefiltered(opts.filter)):
+        return None
+    bounded = bounding_scene(scene, opts.filter)
+    halo = rec.halo_of(opts.filter)
+    occ = stats.timed_build(bounded.volume, acceleration.occupancy_key(bounded.transfer, op, 1, halo),
+                            lambda: acceleration.occupancy(bounded.volume, bounded.transfer, op, 1, halo))[0]
+    share = bounded.volume.cached(("occupied_share", halo, bounded.transfer.key, op.key),
+                                  lambda: float(occ.float().mean()))
+    return "distance" if share < AUTO_OCCUPANCY else None
+
+
+def make_skipper(scene, opts, rays, stats, kind: str | None = None):
+    """The skipping structure ``kind`` ("octree", "distance"; default: :func:`skipping_kind`),
+    its view-independent parts cached and timed."""
+    kind = kind or skipping_kind(scene, opts, stats)
     stats.ran("skipping")
     halo = rec.halo_of(opts.filter)
     # min/max over what the filter interpolates (the coefficients of the prefiltered filters)
     scene = bounding_scene(scene, opts.filter)
     tf, op = scene.transfer, scene.compositing
-    if opts.skipping == "distance":
+    if kind == "distance":
         cls, key = DistanceSkipper, acceleration.distance_field_key(tf, op, 1, halo)
     else:
         cls, key = OctreeSkipper, acceleration.occupancy_key(tf, op, opts.block, halo)
