@@ -385,6 +385,83 @@ def test_working_set_knobs_do_not_change_the_image():
         assert max_abs_diff(res.image, ref.image) < 1e-5
 
 
+
+def _boxed_blob(face_value: float):
+    """16³ blob whose box faces read 0 (transparent under the TF below), except the face x = 0,
+    which reads ``face_value``."""
+    n = 16
+    z, y, x = torch.meshgrid(*(torch.linspace(-1, 1, n),) * 3, indexing="ij")
+    data = torch.exp(-4 * (x * x + y * y + z * z))
+    data[[0, -1]] = 0.0
+    data[:, [0, -1]] = 0.0
+    data[:, :, [0, -1]] = 0.0
+    data[1:-1, 1:-1, 0] = face_value
+    vol = toolkit.Volume(data.float())
+    tf = toolkit.TransferFunction1D([(0.0, 1.0, 0.5, 0.2, 0.0), (0.3, 1.0, 0.5, 0.2, 0.0), (1.0, 0.2, 0.4, 1.0, 0.8)])
+    cam = toolkit.Camera.orbit(vol, 30, 20, width=40, height=40)
+    return toolkit.Scene(vol, tf, cam)
+
+
+@pytest.mark.parametrize("face_value", [0.0, 0.9])
+@pytest.mark.parametrize("classification", ["post", "pre"])
+def test_end_samples_on_transparent_faces_are_left_out_exactly(monkeypatch, face_value, classification):
+    """An end sample on a face the TF makes transparent everywhere adds nothing: leaving those
+    samples out keeps the image bit for bit; the face with opaque values keeps its samples."""
+    import importlib
+    from toolkit.methods.shearwarp import factorize
+    from toolkit.methods.shearwarp.factorization import _slice_axes
+    from toolkit.methods.shearwarp.options import _principal
+    sw_render = importlib.import_module("toolkit.methods.shearwarp.render")
+    scene = _boxed_blob(face_value)
+    got = {}
+    real = sw_render._transparent_faces
+
+    def spy(*args):
+        got["faces"] = real(*args)
+        return got["faces"]
+    monkeypatch.setattr(sw_render, "_transparent_faces", spy)
+    fast = toolkit.render(scene, "shearwarp", classification=classification)
+    monkeypatch.setattr(sw_render, "_transparent_faces", lambda *args: None)
+    full = toolkit.render(scene, "shearwarp", classification=classification)
+    assert torch.equal(fast.image, full.image) and torch.equal(fast.alpha, full.alpha)
+    c = _principal(scene.camera, scene.volume)[0]
+    a, b = _slice_axes(c)
+    x_face = {a: 0, b: 2, c: 4}[0]                       # index axis 0's low face, in atlas order
+    expected = torch.ones(6, dtype=torch.bool)
+    expected[x_face] = face_value == 0.0
+    assert torch.equal(got["faces"].cpu(), expected)
+    assert fast.stats.counters["face_samples"] < full.stats.counters["face_samples"]
+    if face_value == 0.0:
+        assert fast.stats.counters["face_samples"] == 0
+    assert factorize(scene, ShearWarpOptions()).slice_axis == c
+
+
+@pytest.mark.parametrize("warp", ["bilinear", "bicubic"])
+def test_warp_resamples_only_what_reads_the_intermediate_image(warp):
+    """The warp restricted to the final pixels whose stencil reaches non-zero intermediate
+    pixels equals the warp of the whole image (zeros elsewhere, exactly)."""
+    import importlib
+    import torch.nn.functional as F
+    from toolkit.methods.shearwarp import factorize
+    sw_render = importlib.import_module("toolkit.methods.shearwarp.render")
+    scene = _blob()
+    opts = ShearWarpOptions(warp=warp)
+    fac = factorize(scene, opts)
+    gen = torch.Generator().manual_seed(3)
+    h, w = fac.final_iu.shape
+    hit, edge = torch.ones(h, w, dtype=torch.bool), torch.zeros(h, w, dtype=torch.bool)
+    for r0, c0 in ((0, 0), (fac.padded_height // 2, fac.padded_width // 3)):
+        inter = torch.zeros(4, fac.padded_height, fac.padded_width)
+        inter[:, r0:r0 + 5, c0:c0 + 7] = torch.rand(4, 5, 7, generator=gen)
+        c_img, a_img = sw_render._warp(fac, opts, inter, hit, edge, None, None)
+        full = F.grid_sample(inter[None], fac.warp_grid.float(), mode=warp, padding_mode="zeros",
+                             align_corners=True)[0]
+        assert torch.equal(c_img, full[:3].clamp(min=0)) and torch.equal(a_img, full[3].clamp(0, 1))
+        assert 0 < int((a_img > 0).sum()) < h * w
+    c_img, a_img = sw_render._warp(fac, opts, torch.zeros(4, fac.padded_height, fac.padded_width), hit, edge,
+                                   None, None)
+    assert not bool(a_img.any()) and not bool(c_img.any())
+
 def test_counters_and_frame_coherence():
     scene = _blob(shading=True)
     first = toolkit.render(scene, "shearwarp")

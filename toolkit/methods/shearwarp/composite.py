@@ -63,12 +63,14 @@ def _render_alpha(scene, opts, pl, fac, src, tiles, rays, edges, chunks, counter
     samples = _composite_ends(cls, rays, rays.ends[near], trans, colour)
     if R:
         samples += _composite_ends(cls, edges, edges.ends[near], e_trans, e_colour)
+    # each tile's largest transmittance, updated where a group composites (not read per chunk)
+    tile_max = None if t_alive is None else trans.reshape(n, -1).amax(1)
     for i in order:
         j0, j1 = chunks[i]
         active = todo[i]
         counters["tile_chunks_empty"] += int(n - int(active.sum()))
         if t_alive is not None:
-            alive = trans.reshape(n, -1).amax(1) > t_alive
+            alive = tile_max > t_alive
             counters["tile_chunks_terminated"] += int((active & ~alive).sum())
             active = active & alive
         act_all = active.nonzero()[:, 0]
@@ -77,6 +79,8 @@ def _render_alpha(scene, opts, pl, fac, src, tiles, rays, edges, chunks, counter
             tr_a, c_a = trans[act], colour[:, act]
             samples += _composite_chunk(src, cls, fac, rays, act, j0, j1, tr_a, c_a, dtype)
             trans[act], colour[:, act] = tr_a, c_a
+            if tile_max is not None:
+                tile_max[act] = tr_a.reshape(len(act), -1).amax(1)
     # the silhouette's exact rays: few, with short segments; wider windows of planes save calls
     windows = _edge_windows(fac, opts, R)
     for j0, j1 in (windows if fac.front_slice == 0 else windows[::-1]):

@@ -101,7 +101,7 @@ def _picker(flat: torch.Tensor, shape):
     return pick
 
 
-def _make_rays(fac: _Factor, src, iu: torch.Tensor, iv: torch.Tensor, dtype, device) -> _Rays:
+def _make_rays(fac: _Factor, src, iu: torch.Tensor, iv: torch.Tensor, dtype, device, transparent=None) -> _Rays:
     """Rays at intermediate coordinates ``iu``, ``iv`` (float64, broadcasting to ``S``) with their
     segments and end samples.
 
@@ -111,7 +111,8 @@ def _make_rays(fac: _Factor, src, iu: torch.Tensor, iv: torch.Tensor, dtype, dev
     piece's length as weight, taken where the ray enters (leaves) the box: a point on a face,
     reconstructed bilinearly on the face's own grid. A ray that samples no plane (it clips an
     edge or corner between two planes) has its length split between those two samples. The
-    weights add up to ``s_out - s_in`` exactly."""
+    weights add up to ``s_out - s_in`` exactly. ``transparent (6,)`` bool (or None): faces whose end
+    samples add nothing (see :func:`.skipping._transparent_faces`); those samples are left out."""
     lo_a, hi_a, first_a, last_a, pa0, sa = _axis_range(fac, "a", iu)
     lo_b, hi_b, first_b, last_b, pb0, sb = _axis_range(fac, "b", iv)
     last = fac.last_plane
@@ -126,6 +127,10 @@ def _make_rays(fac: _Factor, src, iu: torch.Tensor, iv: torch.Tensor, dtype, dev
     w_out = torch.where(some, s_out - (j1 + 0.5).clamp(max=float(last)), 0.5 * length).clamp_(min=0.0)
     ends = []
     for entering, s, w_ in ((True, s_in, w_in), (False, s_out, w_out)):
+        if transparent is not None and bool(transparent.all()):     # no end sample adds anything
+            none = torch.zeros(0, dtype=torch.int64, device=device)
+            ends.append(_End(none, none.to(dtype), src.faces[0].new_zeros(src.channels, 0), None, None))
+            continue
         idx = (w_ > 0).reshape(-1).nonzero()[:, 0]
         pick = _picker(idx, shape)
         z, slope_a, slope_b = pick(s), pick(sa), pick(sb)
@@ -141,6 +146,11 @@ def _make_rays(fac: _Factor, src, iu: torch.Tensor, iv: torch.Tensor, dtype, dev
         zs = (z * fac.plane_spacing).clamp_(0, fac.slices - 1)                      # slice coordinate
         # the point on its face's own grid, placed in the atlas of faces (see _face_atlas)
         face = torch.where(on_c, 4 + int(not entering), torch.where(on_a, (pa > 0).long(), 2 + (pb > 0).long()))
+        if transparent is not None:
+            keep = ~transparent[face]
+            if not bool(keep.all()):
+                idx, face, pa, pb, zs, on_a, on_c = (x[keep] for x in (idx, face, pa, pb, zs, on_a, on_c))
+                pick = _picker(idx, shape)
         x = torch.where(on_a, pb, pa)
         y = torch.where(on_c, pb, zs)
         atlas, ox, aw, ah = src.faces

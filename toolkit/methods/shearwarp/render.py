@@ -11,7 +11,7 @@ from .options import _AXES, _principal, ShearWarpOptions
 from .factorization import _Factor, factorize
 from .rays import _axis_range, _make_rays
 from .slices import _source
-from .skipping import _Tiles
+from .skipping import _Tiles, _transparent_faces
 from .composite import _render_alpha, _render_profile
 
 
@@ -59,9 +59,11 @@ def render(scene, opts: ShearWarpOptions, stats):
     src = _source(scene, opts, pl, fac, kind, stats, dtype)
     tiles = _Tiles(fac, opts.tile, device)
     iu, iv = tiles.coords()
-    rays = _make_rays(fac, src, iu, iv, dtype, device)
+    # alpha compositing: end samples on transparent faces add nothing (profiles fold every sample)
+    clear = _transparent_faces(scene, opts, fac, src, stats) if alpha_op else None
+    rays = _make_rays(fac, src, iu, iv, dtype, device, clear)
     covered = tiles.to_image((rays.s_out > rays.s_in)[None].to(dtype))[0]        # (hp, wp)
-    hit, edge, edges = _silhouette(fac, opts, src, covered, dtype, device)
+    hit, edge, edges = _silhouette(fac, opts, src, covered, dtype, device, clear)
     K = opts.chunk_slices
     chunks = [(j0, min(j0 + K, fac.planes) - 1) for j0 in range(0, fac.planes, K)]
     counters = _counters(scene, fac, tiles, rays, edges)
@@ -97,9 +99,15 @@ def _warp(fac, opts, inter, hit, edge, e_colour, e_alpha):
     """The warp of the intermediate image ``inter (4, hp, wp)`` (premultiplied colour and opacity,
     one grid_sample) to the final ``colour (3, H, W)`` and ``alpha (H, W)``; the silhouette pixels
     ``edge`` take their exact rays' ``e_colour (3, R)``, ``e_alpha (R,)`` (None: no edge rays),
-    pixels whose rays miss the box (``~hit``) are empty."""
-    final = F.grid_sample(inter[None], fac.warp_grid.to(device=inter.device, dtype=inter.dtype), mode=opts.warp,
-                          padding_mode="zeros", align_corners=True)[0]
+    pixels whose rays miss the box (``~hit``) are empty. Only the final pixels whose stencil reaches
+    a non-zero intermediate pixel are resampled (the rest read zeros: 0 exactly)."""
+    final = inter.new_zeros(4, *fac.final_iu.shape)
+    rect = _warp_rect(fac, inter, 2 if opts.warp == "bicubic" else 1)
+    if rect is not None:
+        y0, y1, x0, x1 = rect
+        grid = fac.warp_grid[:, y0:y1, x0:x1].to(device=inter.device, dtype=inter.dtype)
+        final[:, y0:y1, x0:x1] = F.grid_sample(inter[None], grid, mode=opts.warp, padding_mode="zeros",
+                                               align_corners=True)[0]
     c_img, a_img = final[:3].clamp_(min=0), final[3].clamp_(0, 1)
     if e_alpha is not None and e_alpha.numel():     # silhouette pixels: their exact rays
         c_img[:, edge] = e_colour
@@ -107,6 +115,23 @@ def _warp(fac, opts, inter, hit, edge, e_colour, e_alpha):
     a_img = torch.where(hit, a_img, torch.zeros_like(a_img))
     c_img = torch.where(hit, c_img, torch.zeros_like(c_img))
     return c_img, a_img
+
+
+def _warp_rect(fac, inter: torch.Tensor, reach: int):
+    """The final pixels ``(y0, y1, x0, x1)`` (half-open) whose warp stencil (``reach`` taps each
+    side: 1 bilinear, 2 bicubic) can read a non-zero pixel of ``inter (4, hp, wp)``; None if none."""
+    rows = inter.ne(0).any(0)                                   # (hp, wp)
+    r_any, c_any = rows.any(1).nonzero()[:, 0], rows.any(0).nonzero()[:, 0]
+    if len(r_any) == 0:
+        return None
+    r0, r1, c0, c1 = int(r_any[0]), int(r_any[-1]), int(c_any[0]), int(c_any[-1])
+    u, v = fac.final_iu, fac.final_iv
+    m = reach + 0.01             # and a margin for the grid's float32 rounding
+    near = fac.final_meets_base & (u >= c0 - m) & (u <= c1 + m) & (v >= r0 - m) & (v <= r1 + m)
+    ys, xs = near.any(1).nonzero()[:, 0], near.any(0).nonzero()[:, 0]
+    if len(ys) == 0:
+        return None
+    return int(ys[0]), int(ys[-1]) + 1, int(xs[0]), int(xs[-1]) + 1
 
 
 def _shifted(x: torch.Tensor, op, axis: int) -> torch.Tensor:
@@ -118,7 +143,7 @@ def _shifted(x: torch.Tensor, op, axis: int) -> torch.Tensor:
     return op(op(p.narrow(axis, 0, n), p.narrow(axis, 1, n)), p.narrow(axis, 2, n))
 
 
-def _silhouette(fac, opts, src, covered, dtype, device):
+def _silhouette(fac, opts, src, covered, dtype, device, transparent=None):
     """Which final pixels' rays meet the box (``hit (H, W)``), which of them the warp would blend with
     uncovered intermediate pixels (``edge (H, W)``: a tap of its stencil with a non-zero weight, 2x2
     bilinear or 4x4 bicubic, is a ray that misses the box) and those edge pixels as exact rays
@@ -126,7 +151,7 @@ def _silhouette(fac, opts, src, covered, dtype, device):
 
     ``covered (hp, wp)``: 1 where an intermediate ray meets the box. The rays that meet a convex
     box form a convex set, so a pixel inside a covered stencil hits; only pixels in the band where
-    covered and uncovered stencils meet are tested exactly."""
+    covered and uncovered stencils meet are tested exactly. ``transparent``: see :func:`._make_rays`."""
     cubic = opts.warp == "bicubic"
     cov = covered
     every, some = cov, cov
@@ -151,26 +176,22 @@ def _silhouette(fac, opts, src, covered, dtype, device):
     # else 2 (bilinear) or 4 (bicubic); any uncovered one makes the pixel an edge pixel
     offsets = torch.arange(-1, 3, device=device) if cubic else torch.arange(0, 2, device=device)
     hp, wp = cov.shape
-    blended = torch.zeros_like(meets)
     whole_u, whole_v = (u - u.round()).abs() < 1e-6, (v - v.round()).abs() < 1e-6
     u0, v0 = torch.where(whole_u, u.round(), u.floor()), torch.where(whole_v, v.round(), v.floor())
-    for dv in offsets.tolist():
-        for du in offsets.tolist():
-            if (dv, du) != (0, 0):
-                used = (~whole_u | (du == 0)) & (~whole_v | (dv == 0))
-            else:
-                used = torch.ones_like(meets)
-            uu, vv = (u0 + du).long(), (v0 + dv).long()
-            ok = (uu >= 0) & (uu < wp) & (vv >= 0) & (vv < hp)
-            tap = cov[vv.clamp(0, hp - 1), uu.clamp(0, wp - 1)] > 0
-            blended |= used & ~(ok & tap)
+    # every tap of every candidate at once: (N, taps_v, taps_u)
+    du, dv = offsets[None, None, :], offsets[None, :, None]
+    used = (~whole_u[:, None, None] | (du == 0)) & (~whole_v[:, None, None] | (dv == 0))
+    uu, vv = u0.long()[:, None, None] + du, v0.long()[:, None, None] + dv
+    ok = (uu >= 0) & (uu < wp) & (vv >= 0) & (vv < hp)
+    tap = cov[vv.clamp(0, hp - 1), uu.clamp(0, wp - 1)] > 0
+    blended = (used & ~(ok & tap)).flatten(1).any(1)
     hit[cand] = meets
     edge[cand] = meets & blended
     if not bool(edge.any()):
         return hit, edge, None
     iu = fac.final_iu[edge].reshape(-1, 1, 1)
     iv = fac.final_iv[edge].reshape(-1, 1, 1)
-    return hit, edge, _make_rays(fac, src, iu, iv, dtype, device)
+    return hit, edge, _make_rays(fac, src, iu, iv, dtype, device, transparent)
 
 
 def _extras(fac: _Factor, inter: torch.Tensor) -> dict:

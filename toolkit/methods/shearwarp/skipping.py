@@ -11,6 +11,48 @@ from .factorization import _Factor
 from .slices import _lut_bins, _lut_table
 
 
+def _opaque_between(scene, opts, kind: str, device):
+    """A test ``occupied(lo, hi)`` (tensors of LUT coordinates, or pre-classified α) -> bool: is the
+    TF non-zero anywhere in ``[lo, hi]`` (post: any opaque LUT row between the two coordinates'
+    rows), or ``hi > 0`` (pre: the largest α)."""
+    if kind != "lut":
+        return lambda lo, hi: hi > 0
+    base = _lut_table(scene, opts, torch.float64)
+    opaque = (base[:, 3] < 0).to(torch.int32)
+    prefix = torch.cat([torch.zeros(1, dtype=torch.int32), torch.cumsum(opaque, 0, dtype=torch.int32)]).to(device)
+    top = len(prefix) - 2
+
+    def occupied(lo, hi):           # any opaque LUT row in [row(lo), row(hi)]
+        i0 = lo.to(torch.int64).clamp_(0, top)
+        i1 = hi.to(torch.int64).clamp_(0, top)
+        return (prefix[i1 + 1] - prefix[i0]) > 0
+    return occupied
+
+
+def _transparent_faces(scene, opts, fac, src, stats):
+    """Which of the box's six faces (in :func:`.slices._face_atlas` order) are transparent
+    everywhere: ``(6,)`` bool, or None where that is not known (per-sample TFs). A ray's end
+    sample on such a face adds nothing (transmittance 1, colour 0), so it is not taken. A face is
+    transparent when no opaque LUT row lies between its smallest and largest coordinate (widened
+    by a rounding margin; bilinear samples never leave that range), or its largest α is 0."""
+    if src.kind not in ("lut", "rgba"):
+        return None
+    stack = src.stack
+    key = ("shearwarp", "transparent_faces", src.kind, fac.slice_axis, _lut_bins(scene, opts), scene.transfer.key,
+           stack.dtype)
+
+    def build():
+        ch = stack[:, 3] if src.kind == "rgba" else stack[:, 0]             # (slices, rows, columns)
+        faces = (ch[:, :, 0], ch[:, :, -1], ch[:, 0, :], ch[:, -1, :], ch[0], ch[-1])
+        lo = torch.stack([f.min() for f in faces]).to(torch.float64)
+        hi = torch.stack([f.max() for f in faces]).to(torch.float64)
+        if src.kind == "lut":       # a bilinear sample may round across a bin edge
+            lo, hi = lo - 1e-3 * (1 + lo.abs()), hi + 1e-3 * (1 + hi.abs())
+        return ~_opaque_between(scene, opts, src.kind, stack.device)(lo, hi)
+
+    return stats.cached(scene.volume, key, build)
+
+
 def _occupancy(scene, opts, fac, src, chunks, stats):
     """Summed-area tables ``(n_chunks, n_b, n_a)`` int32 of the chunks' non-transparent cells.
 
@@ -24,20 +66,7 @@ def _occupancy(scene, opts, fac, src, chunks, stats):
 
     def build():
         n_c, dev = stack.shape[0], stack.device
-        if kind == "lut":
-            base = _lut_table(scene, opts, torch.float64)
-            opaque = (base[:, 3] < 0).to(torch.int32)
-            prefix = torch.cat([torch.zeros(1, dtype=torch.int32),
-                                torch.cumsum(opaque, 0, dtype=torch.int32)]).to(dev)
-            top = len(prefix) - 2
-
-            def occupied(lo, hi):           # any opaque LUT row in [row(lo), row(hi)]
-                i0 = lo.to(torch.int64).clamp_(0, top)
-                i1 = hi.to(torch.int64).clamp_(0, top)
-                return (prefix[i1 + 1] - prefix[i0]) > 0
-        else:
-            def occupied(lo, hi):
-                return hi > 0
+        occupied = _opaque_between(scene, opts, kind, dev)
         # per slice: cell ranges (2-D), and between neighbouring slices (3-D)
         occ2, occ3 = [], []
         prev = None

@@ -12,13 +12,21 @@ from ... import reconstruction as rec
 from ...classify import classify_grid
 from ...transfer import corrected_opacity_from_log, log_transmittance
 
-# cache the oversampled sample planes up to this many elements (1 GiB of float32)
-_PLANES_MAX = 1 << 28
+# cache the oversampled sample planes up to this many elements (512 MiB of float32: a 256³ frame's
+# shaded planes; a 512³ volume's are interpolated per chunk, so its frame holds the volume and the
+# slice stack only)
+_PLANES_MAX = 1 << 27
+
+
+def _slice_view(fields: torch.Tensor, c: int, a: int, b: int) -> torch.Tensor:
+    """``(C, D, H, W)`` fields viewed as a slice stack ``(n_c, C, n_b, n_a)`` (index axis i is data
+    dim 2 - i; a permuted view, no copy)."""
+    return fields.permute(3 - c, 0, 3 - b, 3 - a)
 
 
 def _to_slices(fields: torch.Tensor, c: int, a: int, b: int) -> torch.Tensor:
-    """``(C, D, H, W)`` fields -> slice stack ``(n_c, C, n_b, n_a)`` (index axis i is data dim 2 - i)."""
-    return fields.permute(3 - c, 0, 3 - b, 3 - a).contiguous()
+    """``(C, D, H, W)`` fields -> slice stack ``(n_c, C, n_b, n_a)``, contiguous."""
+    return _slice_view(fields, c, a, b).contiguous()
 
 
 def _lut_bins(scene, opts) -> int:
@@ -94,21 +102,30 @@ def _source(scene, opts, pl, fac, kind: str, stats, dtype) -> _Source:
            _lut_bins(scene, opts) if kind == "lut" else None, tf.key if kind == "rgba" else None)
 
     def build():
-        parts = []
+        # each part is written straight into its channels of the slice stack: no volume-sized
+        # temporaries beside the volume and the stack (the memory a 512³ frame may hold)
+        c, a, b = fac.slice_axis, fac.column_axis, fac.row_axis
+        dims = vol.data.shape
+        stack = torch.empty(dims[2 - c], n, dims[2 - b], dims[2 - a], dtype=dtype, device=vol.data.device)
+
+        def put(ch0: int, fields: torch.Tensor):
+            stack[:, ch0:ch0 + fields.shape[0]].copy_(_slice_view(fields, c, a, b))
+
         if kind == "lut":
             lo, sc = _lut_map(vol, _lut_bins(scene, opts))
-            parts.append(vol.data.to(dtype).sub(lo).mul_(sc).add_(1.5)[None])
+            put(0, vol.data[None])
+            stack[:, :1].sub_(lo).mul_(sc).add_(1.5)
         elif kind in ("value", "fields"):
-            parts.append(vol.data.to(dtype)[None])
+            put(0, vol.data[None])
         else:
-            parts.append(_classify_grid(vol, tf, dtype))
+            put(0, _classify_grid(vol, tf, dtype))
         if with_grad:
-            parts.append(stats.cached(vol, ("gradient", "central", vol.data.dtype),
-                                      lambda: rec.grid_gradient(vol)).to(dtype))
+            put(ch["gradient"], stats.cached(vol, ("gradient", "central", vol.data.dtype),
+                                             lambda: rec.grid_gradient(vol)))
         if with_hess:
             hs = stats.cached(vol, ("hessian", "central", vol.data.dtype), lambda: rec.grid_hessian(vol))
-            parts.append(torch.stack([hs[0, 0], hs[0, 1], hs[0, 2], hs[1, 1], hs[1, 2], hs[2, 2]]).to(dtype))
-        stack = _to_slices(torch.cat(parts, 0), fac.slice_axis, fac.column_axis, fac.row_axis)
+            for i, (r, q) in enumerate(((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))):
+                put(ch["hessian"] + i, hs[r, q][None])
         return stack, _face_atlas(stack)
 
     stack, faces = stats.cached(vol, key, build)
