@@ -83,7 +83,7 @@ register(MethodSpec("shearwarp", ShearWarpOptions, render, supports, "hybrid",
                     "shear-warp factorization: sheared slices composited in an intermediate image, "
                     "then one 2-D warp",
     sweeps={"intermediate_scale": (0.5, 1.5, 2.0), "classification": ("post", "pre"),
-            "early_termination": (None, 0.95, 0.999), "skip_empty": (False, True),
+            "early_termination": (None, 0.99, 0.95), "skip_empty": (False, True),
             "slice_oversampling": (2, 4), "lut_bins": (256, 4096)},
     combos=({"intermediate_scale": 2.0, "slice_oversampling": 2},),
     quick_sweeps={"intermediate_scale": (0.5, 2.0), "classification": ("post", "pre"),
