@@ -66,14 +66,22 @@ def names() -> list[str]:
     return sorted(_REGISTRY, key=lambda n: (rank.get(_REGISTRY[n].family, len(rank)), n))
 
 
+_ALL_LOADED = False
+
+
 def _load_all() -> None:
     """Import every public module / sub-package of this package; each registers its method.
 
-    Modules starting with ``_`` are helpers shared by the methods, not methods.
+    Modules starting with ``_`` are helpers shared by the methods, not methods. The package
+    directory is scanned once per process (``get`` runs before every frame).
     """
+    global _ALL_LOADED
+    if _ALL_LOADED:
+        return
     for info in pkgutil.iter_modules(__path__):
         if not info.name.startswith("_"):
             importlib.import_module(f"{__name__}.{info.name}")
+    _ALL_LOADED = True
 
 
 class _CallableModule(types.ModuleType):
