@@ -152,7 +152,7 @@ def _hard_anisotropic(size):
     base = Volume(torch.zeros(max(n // 8, 2), n, n), spacing=(1.0, 1.0, 8.0))
     p = base.grid_points()
     c = torch.tensor([(n - 1) / 2, (n - 1) / 2, (base.shape[0] - 1) * 4.0], dtype=torch.float64)
-    data = torch.exp(-((p - c) ** 2).sum(-1) / (2 * (n / 5) ** 2))
+    data = torch.exp(-((p - c) ** 2).sum(-1) / (2 * (n / 5) ** 2)).float()  # float32 as every other scene
     vol = Volume(data, spacing=(1.0, 1.0, 8.0), name="anisotropic")
     return vol, TransferFunction1D.from_colormap("viridis", [(0.0, 0.0), (1.0, 0.2)]), None, {}
 
