@@ -49,7 +49,8 @@ from __future__ import annotations
 
 from .derivatives import (central_differences, central_gradient_source, curvatures_from_derivatives,
                           gradient, grid_gradient, grid_hessian, hessian, principal_curvatures, sample)
-from .fast import FETCH_FILTERS, BSplineSampler, FetchSampler, SliceFetchSampler
+from .fast import FETCH_FILTERS, BSplineSampler, FetchSampler
+from .slice_fetch import SliceFetchSampler
 from .kernels import (BSPLINE_DEGREE, BSPLINE_FAMILY, CUBIC, FILTERS, GRADIENTS, PREFILTERED, boundary_of,
                       check_filter, halo_of, is_prefiltered)
 from .prefilters import bspline_coefficients, coefficient_volume, prefilter, source_for

@@ -27,25 +27,17 @@ value), so only its middle pair collapses: 3 fetches per axis, 27 per value inst
 derivative weights change sign inside every pair and are fetched tap by tap (4 per axis). Its
 boundary is the clamped one of the gather (the edge sample repeated).
 
-:class:`SliceFetchSampler` (what :func:`~.sampling.make_sampler` returns for the cubic filters)
-evaluates the same fetch plans with 2-D bilinear fetches instead: the padded z-slices are tiles of
-one 2-D image, the x and y fetch groups are bilinear fetches inside a tile and the z taps are whole
-slices (tiles), weighted by the kernel's z weights. That is twice the fetches of the trilinear form
-(16 per cubic B-spline value, 54 per quintic value; Catmull-Rom: 16 with its outer taps paired, see
-the class), but the 2-D kernel of ``grid_sample`` is vectorized where the 3-D one is a scalar loop:
-about 9x the fetch rate on one thread here. The price is float32 coordinate rounding over a larger
-image (see the class). :class:`FetchSampler` stays as the trilinear form and its twin, and serves
-the quintic (whose large coefficients would turn the mosaic's rounding into errors above 1e-5).
+:class:`~.slice_fetch.SliceFetchSampler` evaluates the same fetch plans by 2-D bilinear fetches (see
+that module); :class:`FetchSampler` stays as the trilinear form, its twin, and the quintic's sampler.
 """
 from __future__ import annotations
 
-import math
 
 import torch
 import torch.nn.functional as F
 
 from .kernels import BSPLINE_DEGREE, BSPLINE_FAMILY, boundary_of, bspline_weights, check_source, mirror_index, \
-    quintic_weights, taps_of, weight_columns
+    quintic_weights
 from .kernels import weights as kernel_weights
 
 # the filters evaluated by trilinear fetches, and their per-axis kernel: the B-spline degree, or
@@ -133,6 +125,19 @@ class FetchSampler:
     accepts = FETCH_FILTERS
 
     def __init__(self, stack: torch.Tensor, *, filter: str = "cubic_bspline", coefficients: bool = False):
+        stack = self._take_source(stack, filter, coefficients)
+        pad = 2 if self.degree == 5 else 1
+        self.padded = pad_stack(stack, boundary_of(filter), pad)[None]  # (1, C, D+2p, H+2p, W+2p)
+        self.scale = torch.tensor([2.0 / (n - 1) if n > 1 else 0.0 for n in self.sizes],
+                                  dtype=stack.dtype, device=stack.device)
+        self.shift = (self.scale > 0).to(stack.dtype)
+        # padded index -> normalized coordinates of the padded volume (align_corners=True)
+        self._pad_scale = torch.tensor([2.0 / (n + 2 * pad - 1) for n in self.sizes], dtype=stack.dtype,
+                                       device=stack.device)
+
+    def _take_source(self, stack: torch.Tensor, filter: str, coefficients: bool) -> torch.Tensor:
+        """Check ``filter`` against the source kind and this class, set the sampler's attributes
+        and return the stack as ``(C, D, H, W)``."""
         check_source(filter, coefficients)
         if filter not in self.accepts:
             raise ValueError(f"{type(self).__name__} filter must be one of {', '.join(self.accepts)}; "
@@ -144,14 +149,7 @@ class FetchSampler:
         self.degree = BSPLINE_DEGREE.get(filter, "cr")
         self.sizes = (w, h, d)
         self.stack = stack
-        pad = 2 if self.degree == 5 else 1
-        self.padded = pad_stack(stack, boundary_of(filter), pad)[None]  # (1, C, D+2p, H+2p, W+2p)
-        self.scale = torch.tensor([2.0 / (n - 1) if n > 1 else 0.0 for n in self.sizes],
-                                  dtype=stack.dtype, device=stack.device)
-        self.shift = (self.scale > 0).to(stack.dtype)
-        # padded index -> normalized coordinates of the padded volume (align_corners=True)
-        self._pad_scale = torch.tensor([2.0 / (n + 2 * pad - 1) for n in self.sizes], dtype=stack.dtype,
-                                       device=stack.device)
+        return stack
 
     def to_index(self, grid: torch.Tensor) -> torch.Tensor:
         """This sampler's coordinates ``(..., 3)`` back to index coordinates."""
@@ -258,216 +256,3 @@ def _check_orders(orders) -> list:
         if len(o) != 3 or any(int(v) not in (0, 1, 2) for v in o):
             raise ValueError(f"derivative orders must be triples of 0, 1 or 2; got {o!r}")
     return [tuple(int(v) for v in o) for o in orders]
-
-
-class _Mosaic:
-    """The slices of a padded stack ``(C, Dp, Hp, Wp)`` as tiles of one 2-D image ``(1, C, rows·th,
-    cols·tw)``, each tile the slice plus one replicated edge row and column; ``tile_x``, ``tile_y``
-    ``(Dp,)``: each slice's tile corner in normalized image coordinates (``align_corners=True``);
-    ``scale`` ``(3, 1)``: tile pixels -> normalized units along x and y (1 for z)."""
-
-    def __init__(self, padded: torch.Tensor, cols: int | None = None):
-        padded = torch.cat([padded, padded[:, :, -1:]], 2)
-        padded = torch.cat([padded, padded[:, :, :, -1:]], 3)
-        c, dp, th, tw = padded.shape
-        if cols is None:   # near square: see SliceFetchSampler
-            cols = max(1, min(dp, math.ceil(math.sqrt(dp * th / tw))))
-        self.cols = cols
-        rows = -(-dp // cols)
-        tiles = padded.new_zeros(c, rows * cols, th, tw)
-        tiles[:, :dp] = padded
-        # (C, rows, cols, th, tw) -> (C, rows, th, cols, tw): tile (r, q) at rows r·th.., cols q·tw..
-        self.image = tiles.view(c, rows, cols, th, tw).permute(0, 1, 3, 2, 4).reshape(1, c, rows * th, cols * tw)
-        sx, sy = 2.0 / max(cols * tw - 1, 1), 2.0 / max(rows * th - 1, 1)
-        dtype, dev = padded.dtype, padded.device
-        self.scale = torch.tensor([[sx], [sy], [1.0]], dtype=dtype, device=dev)
-        self.slices = dp
-        self.tile = (tw * sx, th * sy)     # one tile step along x and y, normalized
-
-    def corners(self, col: torch.Tensor, row: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Normalized tile corners ``(x, y)`` of tiles at (float) tile column ``col`` and row ``row``."""
-        return col * self.tile[0] - 1, row * self.tile[1] - 1
-
-
-def _outer_pairs(padded: torch.Tensor, dim: int) -> torch.Tensor:
-    """Catmull-Rom's outer taps side by side along ``dim``: entries ``2b, 2b + 1`` hold padded
-    samples ``b`` and ``b + 3`` (the taps ``floor - 1`` and ``floor + 2`` of cell ``b``), so one
-    linear fetch at ``2b + w3 / (w0 + w3)`` gives ``(w0 c[b-1] + w3 c[b+2]) / (w0 + w3)``."""
-    n = padded.shape[dim]
-    b = torch.arange(n - 3, device=padded.device)
-    return padded.index_select(dim, torch.stack([b, b + 3], 1).reshape(-1))
-
-
-class SliceFetchSampler(FetchSampler):
-    """:class:`FetchSampler`'s filters by 2-D bilinear fetches of the padded z-slices, laid out as
-    tiles of one image (see the module docstring); same coordinates, interface and results (up to
-    float rounding).
-
-    Each tile is the padded slice plus one replicated edge row and column, so a fetch at the tile's
-    last column that rounding pushes a hair beyond it reads the edge, not the next tile. Tiles fill a
-    near-square grid: the image side, and with it the float32 coordinate rounding of ``grid_sample``
-    (about ``6e-8`` of the side, in pixels), grows like ``sqrt(D)·H`` rather than ``D·H`` (one tall
-    column): about 4e-5 voxel at 64³ (603 pixels), 3e-4 at 256³ (4403 pixels). Points are evaluated in chunks of
-    :attr:`chunk` so the fetch grid (``2 x fetches x chunk``) stays in cache.
-
-    Catmull-Rom's value also pairs its two negative outer taps (``w0, w3 <= 0``), in three more
-    mosaics that hold them side by side (:func:`_outer_pairs`: along x, along y, along both): 2
-    fetches per axis as for the B-spline, 16 per value instead of 36, for about 8x the stack's memory
-    more (a one-channel 256³ float32 stack: about 550 MB); where the four mosaics would exceed
-    :attr:`pair_limit` elements (2^28: a one-channel 512³ stack, a four-channel 256³ one) it keeps
-    36 fetches instead.
-
-    Args: as :class:`FetchSampler`.
-    """
-    chunk = 1 << 15
-    pair_limit = 1 << 28
-
-    def __init__(self, stack: torch.Tensor, *, filter: str = "cubic_bspline", coefficients: bool = False):
-        check_source(filter, coefficients)
-        if filter not in self.accepts:
-            raise ValueError(f"{type(self).__name__} filter must be one of {', '.join(self.accepts)}; "
-                             f"got {filter!r}")
-        if stack.dim() == 3:
-            stack = stack[None]
-        self.channels, d, h, w = stack.shape
-        self.filter = filter
-        self.degree = BSPLINE_DEGREE.get(filter, "cr")
-        self.sizes = (w, h, d)
-        self.stack = stack
-        dtype, dev = stack.dtype, stack.device
-        padded = pad_stack(stack, boundary_of(filter), 2 if self.degree == 5 else 1)
-        self.mosaic = _Mosaic(padded)
-        self.pairs = None
-        if self.degree == "cr" and min(w, h) >= 2 and 9 * padded.numel() <= self.pair_limit:
-            px = _outer_pairs(padded, 3)
-            cols = self.mosaic.cols     # the same tile grid: one slice -> tile map for all four
-            self.pairs = (_Mosaic(px, cols), _Mosaic(_outer_pairs(padded, 2), cols), _Mosaic(_outer_pairs(px, 2), cols))
-        self.image = self.mosaic.image
-        self._taps = taps_of(filter)[1]
-        self.scale = torch.tensor([2.0 / (n - 1) if n > 1 else 0.0 for n in self.sizes], dtype=dtype, device=dev)
-        self.shift = (self.scale > 0).to(dtype)
-
-    def derivatives_index(self, index: torch.Tensor, orders) -> torch.Tensor:
-        """Derivatives at index coordinates ``index (..., 3)`` (x, y, z) -> ``(len(orders), C, ...)``.
-
-        ``orders``: a sequence of ``(ox, oy, oz)`` derivative orders (each 0..2, in index units);
-        ``(0, 0, 0)`` is the value. Orders that share their x and y orders share their fetches
-        (the value and d/dz, for instance)."""
-        orders = _check_orders(orders)
-        shape = index.shape[:-1]
-        p = index.reshape(-1, 3).to(self.stack.dtype)
-        n = p.shape[0]
-        out = torch.empty(len(orders), self.channels, n, dtype=p.dtype, device=p.device)
-        for start in range(0, n, self.chunk):
-            out[:, :, start:start + self.chunk] = self._derivatives(p[start:start + self.chunk], orders)
-        return out.reshape(len(orders), self.channels, *shape)
-
-    def _groups(self, t, base, w, order, scale):
-        """Fetch positions and weights, each ``(k, 3, N)``, of all three axes at once (x and y are
-        used): ``t``, ``base`` ``(3, N)`` (the cell's first padded sample), ``w`` the tap weight
-        columns ``(3, N)`` of ``order``; positions in normalized units relative to the tile corner
-        (``scale`` ``(3, 1)``: pixels -> normalized)."""
-        if self.degree == 3 and order == 2:
-            # the tent over second differences (see the module docstring): 3 fetches
-            pos = (base + t) * scale
-            one = torch.ones_like(t)
-            return torch.stack([pos, pos + scale, pos + 2 * scale]), torch.stack([one, -2 * one, one])
-        pos, wgt = [], []
-        for g in _GROUPS[(self.degree, order)]:
-            at = base + g[0] if g[0] else base
-            if len(g) == 1:
-                pos.append(at * scale)
-                wgt.append(w[g[0]])
-                continue
-            total = w[g[0]] + w[g[1]]
-            if self.degree == 5:  # the cubic pairs' totals are >= 1/6 (Catmull-Rom's middle pair: >= 1)
-                total = torch.where(total != 0, total, torch.ones_like(total))
-            pos.append(torch.addcdiv(at, w[g[1]], total).mul_(scale))
-            wgt.append(total)
-        return torch.stack(pos), torch.stack(wgt)
-
-    def _cr_pair_blocks(self, t, base, w):
-        """Catmull-Rom's value as 4 blocks (mosaic, x plan, y plan), one fetch per axis each: the
-        middle pair in the plain mosaic, the outer pair in the paired ones."""
-        mid = w[1] + w[2]
-        outer = w[0] + w[3]
-        safe = torch.where(outer != 0, outer, torch.ones_like(outer))
-        mid_pix = torch.addcdiv(base + 1, w[2], mid)                 # padded taps b+1, b+2
-        outer_pix = torch.addcdiv(2 * base, w[3], safe)              # pair entries 2b, 2b+1
-        blocks = []
-        for mosaic, (x_outer, y_outer) in zip((self.mosaic,) + self.pairs,
-                                              ((False, False), (True, False), (False, True), (True, True))):
-            ax = (outer_pix if x_outer else mid_pix)[0:1] * mosaic.scale[0]
-            ay = (outer_pix if y_outer else mid_pix)[1:2] * mosaic.scale[1]
-            blocks.append((mosaic, (ax, (outer if x_outer else mid)[0:1]), (ay, (outer if y_outer else mid)[1:2])))
-        return blocks
-
-    def _derivatives(self, p: torch.Tensor, orders: list) -> torch.Tensor:
-        """``p (N, 3)`` index coordinates -> ``(len(orders), C, N)``: one ``grid_sample`` call per
-        mosaic."""
-        n = p.shape[0]
-        kz = self._taps
-        dt, dev = p.dtype, p.device
-        hi = torch.tensor([[float(m - 1)] for m in self.sizes], dtype=dt, device=dev)
-        q = torch.minimum(p.T.clamp(min=0), hi)                                    # (3, N)
-        base = torch.minimum(q.floor(), (hi - 1).clamp_(min=0))
-        t = q - base
-        # the z taps' padded slices: floor - pad + pad + j (clamped: a 1-sample axis has fewer slices
-        # than taps, and there the clamped boundary's missing slice equals the last)
-        sl = base[2][None] + torch.arange(kz, dtype=dt, device=dev)[:, None]          # (kz, N)
-        if self.sizes[2] == 1:
-            sl = sl.clamp_(max=self.mosaic.slices - 1)
-        # each slice's tile (column, row) in the mosaics' common tile grid (exact in floats)
-        row = torch.div(sl, self.mosaic.cols, rounding_mode="floor")
-        col = sl - row * self.mosaic.cols
-        columns, plans = {}, {}
-        for o in sorted({v for o in orders for v in o}):
-            columns[o] = weight_columns(t, self.filter, o)                            # taps x (3, N)
-        keys = list(dict.fromkeys(o[:2] for o in orders))
-        # blocks: (mosaic, (x positions, x weights) (kx, N), (y positions, y weights) (ky, N)), by key
-        blocks = {}
-        for key in keys:
-            if key == (0, 0) and self.pairs is not None:
-                blocks[key] = self._cr_pair_blocks(t, base, columns[0])
-                continue
-            for o in set(key) - set(plans):
-                plans[o] = self._groups(t, base, columns[o], o, self.mosaic.scale)    # (k, 3, N) each
-            (px, wx), (py, wy) = plans[key[0]], plans[key[1]]
-            blocks[key] = [(self.mosaic, (px[:, 0], wx[:, 0]), (py[:, 1], wy[:, 1]))]
-        c = self.channels
-        fetched = {}          # block -> values (C, kz, ky·kx, N)
-        for mosaic in dict.fromkeys(b[0] for bl in blocks.values() for b in bl):
-            mine = [b for bl in blocks.values() for b in bl if b[0] is mosaic]
-            counts = [kz * by[0].shape[0] * bx[0].shape[0] for _, bx, by in mine]
-            offx, offy = mosaic.corners(col, row)                                     # (kz, N)
-            # planar grid (2, fetches, N), read by grid_sample through a strided (fetches, N, 2) view
-            grid = torch.empty(2, sum(counts), n, dtype=dt, device=dev)
-            start = 0
-            for (_, (px, _), (py, _)), k in zip(mine, counts):
-                kx, ky = px.shape[0], py.shape[0]
-                g = grid[:, start:start + k].view(2, kz, ky, kx, n)
-                torch.add(px[None, None].expand(kz, ky, kx, n), offx[:, None, None], out=g[0])
-                torch.add(py[None, :, None].expand(kz, ky, kx, n), offy[:, None, None], out=g[1])
-                start += k
-            vals = F.grid_sample(mosaic.image, grid.movedim(0, -1)[None], mode="bilinear",
-                                 padding_mode="border", align_corners=True)[0]     # (C, fetches, N)
-            start = 0
-            for b, k in zip(mine, counts):
-                fetched[id(b)] = vals[:, start:start + k].view(c, kz, -1, n)
-                start += k
-        per_key = {}
-        for key, bl in blocks.items():
-            acc = None
-            for b in bl:
-                (_, (_, wx), (_, wy)) = b
-                wyx = (wy[:, None] * wx[None]).view(-1, n)
-                part = (fetched[id(b)] * wyx).sum(2)                                 # (C, kz, N)
-                acc = part if acc is None else acc.add_(part)
-            per_key[key] = acc
-        out = torch.empty(len(orders), c, n, dtype=dt, device=dev)
-        wz = {}
-        for i, o in enumerate(orders):
-            if o[2] not in wz:
-                wz[o[2]] = torch.stack(weight_columns(t[2], self.filter, o[2]))        # (kz, N)
-            torch.sum(per_key[o[:2]] * wz[o[2]], 1, out=out[i])
-        return out

@@ -15,7 +15,8 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-from .fast import FETCH_FILTERS, FetchSampler, SliceFetchSampler
+from .fast import FETCH_FILTERS, FetchSampler
+from .slice_fetch import SliceFetchSampler
 from .kernels import PREFILTERED, check_source, mirror_index
 from .kernels import taps_of
 from .kernels import weights as kernel_weights
@@ -192,7 +193,7 @@ class SlabSampler:
 
 def make_sampler(stack: torch.Tensor, filter: str, *, coefficients: bool = False):
     """The fastest sampler for ``filter``: :class:`SlabSampler` for trilinear,
-    :class:`~.fast.SliceFetchSampler` for the cubics (the trilinear-fetch plans of
+    :class:`~.slice_fetch.SliceFetchSampler` for the cubics (the trilinear-fetch plans of
     :class:`~.fast.FetchSampler` as 2-D bilinear fetches of the slices), :class:`~.fast.FetchSampler`
     for the quintic (27 trilinear fetches per value), else :class:`GridSampler` (nearest).
 
