@@ -67,24 +67,9 @@ class _Skipper:
         samples, never fewer). An empty ray gets ``k0 == k1``; counts the work saved."""
         take = torch.index_select
         k0, last = self.box_interval(ray, count)
-        leaps = 0
-        idx = (k0 < count).nonzero()[:, 0]
         few = max(1, len(ray) // 256)  # a tail of fewer leaping rays is not worth another round
-        for _ in range(max_leaps):        # forward: k0 moves to the first sample that may be seen
-            if len(idx) < few:
-                break
-            r, c = take(ray, 0, idx), take(k0, 0, idx)
-            t, p = self.position(r, c)
-            t_exit = self.exit(r, t, p)
-            if t_exit is None:
-                break
-            k_new = torch.floor(t_exit / self.step - 1e-9).to(torch.int64) + 1 - take(self.k_first, 0, r)
-            k_new = torch.minimum(k_new, take(count, 0, idx))
-            moved = (t_exit > t) & (k_new > c)
-            idx, k_new = idx[moved], k_new[moved]
-            leaps += len(idx)
-            k0[idx] = k_new
-            idx = idx[k_new < take(count, 0, idx)]
+        # forward: k0 moves to the first sample that may be seen
+        leaps, _ = self._leap_forward(ray, k0, count, max_leaps, few)
         last = torch.maximum(last, k0)
         idx = (k0 < count).nonzero()[:, 0]
         for _ in range(max_leaps):        # backward: last moves to the last sample that may be seen
@@ -128,17 +113,18 @@ class _Skipper:
         last = torch.minimum(last.clamp(-1, None).to(torch.int64), count - 1)
         return torch.where(miss, count, k0), torch.where(miss, count - 1, last)
 
-    def leap(self, ray: torch.Tensor, cursor: torch.Tensor, counters: dict) -> torch.Tensor:
-        """New cursors ``(R,)`` for rays ``ray (R,)`` at ``cursor (R,)``; counts the work saved."""
+    def _leap_forward(self, ray: torch.Tensor, k: torch.Tensor, count: torch.Tensor, max_leaps: int,
+                      few: int = 1) -> tuple[int, int]:
+        """Move the lattice cursors ``k (R,)`` of rays ``ray (R,)`` (``count (R,)`` samples each)
+        forward over empty blocks, in place, up to ``max_leaps`` rounds, stopping once fewer than
+        ``few`` rays still move. Returns (leaps, samples skipped)."""
         take = torch.index_select
-        count = take(self.rays.count, 0, ray)
-        cursor = cursor.clone()
-        idx = (cursor < count).nonzero()[:, 0]      # rays that may leap
+        idx = (k < count).nonzero()[:, 0]      # rays that may leap
         skipped = leaps = 0
-        for _ in range(self.max_leaps):
-            if len(idx) == 0:
+        for _ in range(max_leaps):
+            if len(idx) < few:
                 break
-            r, c = take(ray, 0, idx), take(cursor, 0, idx)
+            r, c = take(ray, 0, idx), take(k, 0, idx)
             t, p = self.position(r, c)
             t_exit = self.exit(r, t, p)
             if t_exit is None:
@@ -150,8 +136,16 @@ class _Skipper:
             idx, k_new, c = idx[moved], k_new[moved], c[moved]
             skipped += int((k_new - c).sum())
             leaps += len(idx)
-            cursor[idx] = k_new
+            k[idx] = k_new
             idx = idx[k_new < take(count, 0, idx)]
+        return leaps, skipped
+
+    def leap(self, ray: torch.Tensor, cursor: torch.Tensor, counters: dict) -> torch.Tensor:
+        """New cursors ``(R,)`` for rays ``ray (R,)`` at ``cursor (R,)``; counts the work saved."""
+        take = torch.index_select
+        count = take(self.rays.count, 0, ray)
+        cursor = cursor.clone()
+        leaps, skipped = self._leap_forward(ray, cursor, count, self.max_leaps)
         counters["samples_skipped"] = counters.get("samples_skipped", 0) + skipped
         counters["leaps"] = counters.get("leaps", 0) + leaps
         return cursor

@@ -77,10 +77,23 @@ def classify_premultiplied(frame, f, idx, partial, masked):
 def shade_visible_premultiplied(frame, prem, log_t, coords, idx):
     """:func:`shade_visible` for premultiplied colours ``prem (3, R, S)`` (in place): the visible
     samples get ``α'·shade(c)`` from ``α'·c`` (:meth:`BlinnPhong.shade_premultiplied`)."""
+    visible, cos = _visible_headlight(frame, log_t, coords, idx)
+    if visible is None:
+        return prem
+    flat = prem.reshape(3, -1)
+    opacity = torch.expm1(log_t.reshape(-1).index_select(0, visible)).neg_()
+    flat[:, visible] = frame.scene.shading.shade_premultiplied(flat.index_select(1, visible), None, cos,
+                                                               opacity=opacity)
+    return prem
+
+
+def _visible_headlight(frame, log_t, coords, idx):
+    """The visible samples (``log_t (R, S) < 0``) as flat indices ``(M,)`` and their headlight
+    cosines ``(M,)`` from gradients sampled at ``coords (3, R, S)`` there; ``(None, None)`` if none."""
     s_ = log_t.shape[1]
     visible = (log_t.reshape(-1) < 0).nonzero()[:, 0]
     if len(visible) == 0:
-        return prem
+        return None, None
     pts = coords.reshape(3, -1).index_select(1, visible)[:, None, :]          # (3, 1, M)
     if frame.gradient_sampler is not None:
         grad = frame.gradient_sampler.sample_planes(pts)[:, 0]                  # (3, M)
@@ -88,11 +101,7 @@ def shade_visible_premultiplied(frame, prem, log_t, coords, idx):
         grad = frame.filter_gradient(frame.sampler.to_index(pts.movedim(0, -1)))[:, 0]
     ray = torch.div(visible, s_, rounding_mode="floor")
     to_eye = -frame.rays.direction.index_select(0, idx.index_select(0, ray)).to(frame.dtype)  # (M, 3)
-    flat = prem.reshape(3, -1)
-    opacity = torch.expm1(log_t.reshape(-1).index_select(0, visible)).neg_()
-    flat[:, visible] = frame.scene.shading.shade_premultiplied(flat.index_select(1, visible), None,
-                                                               headlight_cos(grad, to_eye.T), opacity=opacity)
-    return prem
+    return visible, headlight_cos(grad, to_eye.T)
 
 
 def extra_fields(frame, f, idx) -> dict:
@@ -107,20 +116,11 @@ def extra_fields(frame, f, idx) -> dict:
 def shade_visible(frame, rgb, log_t, coords, idx):
     """Shade ``rgb (3, R, S)`` (in place) at the samples with ``log_t (R, S) < 0`` only, their
     gradients sampled at ``coords (3, R, S)`` there; the others have α' = 0 and add nothing."""
-    s_ = log_t.shape[1]
-    visible = (log_t.reshape(-1) < 0).nonzero()[:, 0]
-    if len(visible) == 0:
+    visible, cos = _visible_headlight(frame, log_t, coords, idx)
+    if visible is None:
         return rgb
-    pts = coords.reshape(3, -1).index_select(1, visible)[:, None, :]          # (3, 1, M)
-    if frame.gradient_sampler is not None:
-        grad = frame.gradient_sampler.sample_planes(pts)[:, 0]                  # (3, M)
-    else:
-        grad = frame.filter_gradient(frame.sampler.to_index(pts.movedim(0, -1)))[:, 0]
-    ray = torch.div(visible, s_, rounding_mode="floor")
-    to_eye = -frame.rays.direction.index_select(0, idx.index_select(0, ray)).to(frame.dtype)  # (M, 3)
     flat = rgb.reshape(3, -1)
-    sub = flat.index_select(1, visible)
-    flat[:, visible] = frame.scene.shading.shade_planes(sub, headlight_cos(grad, to_eye.T))
+    flat[:, visible] = frame.scene.shading.shade_planes(flat.index_select(1, visible), cos)
     return rgb
 
 
