@@ -4,8 +4,8 @@ import math
 import pytest
 import torch
 
-from toolkit.compositing import (LOG_T_FLOOR, T_FLOOR, Alpha, Average, MinIP, MIP, XRay, alpha_planes,
-                                 over_planes, reduce_planes)
+from toolkit.compositing import (LOG_T_FLOOR, T_FLOOR, Alpha, Average, MinIP, MIP, XRay, accumulate_premultiplied,
+                                 alpha_planes, over_planes, reduce_planes)
 
 
 def _stack(k=7, h=3, w=4, seed=0):
@@ -78,3 +78,25 @@ def test_reduce_planes_closed_forms():
         acc = torch.ones(2, 3)
         reduce_planes(op, acc, value, weight)
         torch.testing.assert_close(acc, 1 + (value * weight).sum(0))
+
+
+@pytest.mark.parametrize("saturated", [False, True])
+def test_premultiplied_run_accumulation_is_the_alpha_operator(saturated):
+    """The ray caster's premultiplied fast path (colour × opacity read from a table) folds two runs
+    into the same state as Alpha.accumulate over the plain colours and opacities."""
+    g = torch.Generator().manual_seed(3)
+    rgb = torch.rand(3, 5, 2, 6, generator=g, dtype=torch.float64)
+    alpha = torch.rand(5, 2, 6, generator=g, dtype=torch.float64) * 0.5
+    if saturated:
+        alpha[:, 0, :] = 1.0 - 1e-15   # transmittance below the floor within the first run
+    log_t = torch.log1p(-alpha)
+    op = Alpha()
+    state = op.start(5, torch.float64, "cpu")
+    colour, acc = torch.zeros(5, 3, dtype=torch.float64), torch.zeros(5, dtype=torch.float64)
+    for run in range(2):
+        sl = slice(3 * run, 3 * run + 3)
+        op.accumulate(state, rgb=rgb[:, :, run, sl], log_t=log_t[:, run, sl])
+        prem = rgb[:, :, run, sl] * -torch.expm1(log_t[:, run, sl])
+        accumulate_premultiplied(colour, acc, prem.clone(), log_t[:, run, sl])
+    torch.testing.assert_close(colour, state["colour"], rtol=1e-12, atol=1e-14)
+    torch.testing.assert_close(acc, state["log_t"], rtol=1e-12, atol=1e-14)

@@ -38,9 +38,31 @@ def _front_to_back_weights(log_t_before: torch.Tensor, log_t: torch.Tensor, dim:
     ``dim`` behind ``log_t_before`` (``log_t`` without ``dim``), and the log transmittance after the
     run; both floored at :data:`LOG_T_FLOOR`. Transmittance in log space: exact for nearly
     transparent media, and ``expm1`` keeps small opacities exact."""
+    before, after = transmittance_before(log_t_before, log_t, dim)
+    return before.mul_(torch.expm1(log_t)), after
+
+
+def transmittance_before(log_t_before: torch.Tensor, log_t: torch.Tensor, dim: int):
+    """The transmittance ``T_before`` in front of each sample of a run ``log_t`` along ``dim``
+    (shaped like ``log_t``) behind ``log_t_before`` (``log_t`` without ``dim``), and the log
+    transmittance after the run; both floored at :data:`LOG_T_FLOOR`."""
     inclusive = torch.cumsum(log_t, dim=dim).add_(log_t_before.unsqueeze(dim))
-    weight = torch.sub(inclusive, log_t).clamp_min_(LOG_T_FLOOR).exp_().mul_(torch.expm1(log_t))
-    return weight, inclusive.select(dim, -1).clamp_min(LOG_T_FLOOR)
+    before = torch.sub(inclusive, log_t).clamp_min_(LOG_T_FLOOR).exp_()
+    return before, inclusive.select(dim, -1).clamp_min(LOG_T_FLOOR)
+
+
+def accumulate_premultiplied(colour: torch.Tensor, log_t_acc: torch.Tensor, prem: torch.Tensor,
+                             log_t: torch.Tensor) -> None:
+    """:meth:`Alpha.accumulate` (front to back) for premultiplied colours, in place:
+    ``C += Σ T_before·(α'·c)``, ``ln T += Σ ln(1 - α')``, in log space with the floor.
+
+    Shape:
+        colour ``(R, 3)``, log_t_acc ``(R,)`` (the state so far); prem ``(3, R, S)`` (overwritten),
+        log_t ``(R, S)`` (the run).
+    """
+    before, after = transmittance_before(log_t_acc, log_t, 1)
+    colour += prem.mul_(before).sum(2).T   # a multiply-and-sum: faster than einsum here
+    log_t_acc.copy_(after)
 
 
 class Compositing:

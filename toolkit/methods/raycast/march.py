@@ -7,7 +7,7 @@ import math
 
 import torch
 
-from ...compositing import LOG_T_FLOOR, FirstHit
+from ...compositing import FirstHit, accumulate_premultiplied
 from ...shading import normal_dot_eye
 from .samples import classify_premultiplied, classify_run
 
@@ -177,17 +177,6 @@ def march_dense(frame, idx):
     out_log_t[home] = log_t_acc
     out_d = torch.full((r_all,), math.inf, dtype=dt, device=dev)
     return out_colour, -torch.expm1(out_log_t), out_d, int(samples), terminated, work
-
-
-def accumulate_premultiplied(colour, log_t_acc, prem, log_t):
-    """:meth:`toolkit.compositing.Alpha.accumulate` (front to back) for premultiplied colours, in
-    place: ``C += Σ T_before·(α'·c)``, ``ln T += Σ ln(1 - α')``, with Alpha's transmittance in
-    log space and its floor. ``colour (R, 3)``, ``log_t_acc (R,)`` so far; ``prem (3, R, S)``
-    (overwritten) and ``log_t (R, S)`` of the run."""
-    inclusive = torch.cumsum(log_t, dim=1).add_(log_t_acc[:, None])
-    before = torch.sub(inclusive, log_t).clamp_min_(LOG_T_FLOOR).exp_()       # T before each sample
-    colour += prem.mul_(before).sum(2).T   # a multiply-and-sum: faster than einsum here
-    log_t_acc.copy_(inclusive[:, -1].clamp_min(LOG_T_FLOOR))
 
 
 def _finish(frame, idx, finished):
