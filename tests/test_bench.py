@@ -16,7 +16,8 @@ from toolkit.bench.fmt import sig
 NUMBER = re.compile(r"(?<![\w.])\d+(?:\.\d+)?(?:e[-+]?\d+)?(?![\w])")
 
 TINY = dict(size=12, width=20, reference_step=0.5, repeats=1, slow_repeats=1, thumbnail=24,
-            sweeps={"raycast": {"step": (1.0,), "classification": ("pre",), "early_termination": (0.95,)},
+            sweeps={"raycast": {"step": (1.0,), "classification": ("pre",), "early_termination": (0.95,),
+                                "skipping": ("octree",)},
                     "splat": {"kernel": ("tent",), "classification": ("post",)},
                     bench.VTK_METHOD: {"sample_distance": (1.0,)}},
             combos={"raycast": ({"step": 1.0, "early_termination": 0.99},)},
@@ -159,6 +160,24 @@ def test_early_termination_defaults_beside_vtks_and_what_each_threshold_saves(ti
         assert on["termination_samples"] == pytest.approx(on["samples"] / off["samples"]) and on["samples"] <= off["samples"]
         assert on["termination_ssim_change"] == pytest.approx(on["ssim"] - off["ssim"])
         assert f"| raycast | 0.95 | {sig(on['seconds'])} |" in sections[s]
+
+
+def test_skipping_study_puts_time_beside_samples_against_brute_force(tiny_run):
+    out, rows = tiny_run
+    sections = _sections((out / "report.md").read_text())
+    assert "| raycast | octree |" in sections["Empty-space skipping"]
+    for s in SCENES:
+        assert "### Empty-space skipping: what it saves and costs" in sections[s]
+        study = [r for r in rows if r.get("scene") == s and r["method"] == "raycast" and r["kind"] == "sweep"
+                 and r.get("knob") in ("default", "skipping")]
+        off = next(r for r in study if r["knob"] == "default")
+        on = next(r for r in study if r["knob"] == "skipping")
+        assert on["resolved_options"]["skipping"] == "octree" and off["skipping_time"] == 1
+        assert on["skipping_baseline"] == off["id"] == off["skipping_baseline"]
+        assert on["skipping_time"] == pytest.approx(on["seconds"] / off["seconds"])
+        assert on["skipping_samples"] == pytest.approx(on["samples"] / off["samples"]) and on["samples"] <= off["samples"]
+        assert on["skipping_ssim_change"] == pytest.approx(on["ssim"] - off["ssim"], abs=1e-12)
+        assert f"| raycast | octree | {sig(on['seconds'])} | {sig(on['skipping_time'])}× |" in sections[s]
 
 
 def test_report_is_a_function_of_the_rows(tiny_run):

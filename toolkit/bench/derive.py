@@ -108,15 +108,15 @@ def _fits(rows, scenes, defaults, next_id: int) -> list[dict]:
 
 def derive(rows: list[dict]) -> list[dict]:
     """Add the derived fields (``vs_default``, ``vs_vtk``, ``pareto``, ``cost``, the early-termination
-    study's ``termination_*``) to the measured rows
+    study's ``termination_*``, the skipping study's ``skipping_*``) to the measured rows
     and append one ``kind="fit"`` row per scene, method and scaling axis (old derived rows are
     replaced, so this is idempotent; a ``kind="total"`` row stays last). Returns the new list."""
-    from . import termination  # (it reads ok() from here)
+    from . import skipping, termination  # (they read ok() from here)
 
     totals = [dict(r) for r in rows if r.get("kind") == "total"]
     rows = [dict(r) for r in rows if r.get("kind") not in ("fit", "total")]
     for r in rows:
-        for k in ("vs_default", "vs_vtk", "pareto", "cost") + termination.FIELDS:
+        for k in ("vs_default", "vs_vtk", "pareto", "cost") + termination.FIELDS + skipping.FIELDS:
             r.pop(k, None)
         if r.get("kind") == "sweep":
             r.pop("pair", None)
@@ -128,4 +128,5 @@ def derive(rows: list[dict]) -> list[dict]:
     _pareto(rows, scenes)
     _costs(rows, defaults)
     termination.derive(rows, scenes)
+    skipping.derive(rows, scenes)
     return rows + _fits(rows, scenes, defaults, next_id) + totals

@@ -42,3 +42,8 @@ def safe(name: str) -> str:
     import re
 
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", name)
+
+
+def f4_change(x) -> str:
+    """A change (e.g. of SSIM) to four decimals, without the sign of a change that rounds to zero."""
+    return f4(x) if x is None or round(x, 4) != 0 else f4(abs(x))

@@ -1,7 +1,7 @@
 """``report.md``, written from the rows alone (regenerate it with
 ``write_report(load_rows(out / "results.jsonl"), out)``): the headline, then per scene time against
-quality, every method's defaults, the sweeps, what early termination saves and costs, what each
-effect costs and the scaling."""
+quality, every method's defaults, the sweeps, what early termination and empty-space skipping save
+and cost, what each effect costs and the scaling."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -9,7 +9,7 @@ from pathlib import Path
 from .derive import ok
 from .figures import pareto_plot, scaling_plot
 from .fmt import f1, f2, f4, safe, sig, table
-from . import termination
+from . import skipping, termination
 from .sweeps import SSIM_TARGETS, VTK_METHOD
 
 EFFECT_NAMES = {"shading": ("Blinn-Phong shading", "no shading", "Blinn-Phong"),
@@ -126,6 +126,7 @@ def write_report(rows: list[dict], out) -> list[str]:
     if skipped:
         lines += [""] + [f"- Not benchmarked: **{r['scene']}**: {r.get('reason')}" for r in skipped]
     lines += [""] + termination.defaults_section(runs, methods)
+    lines += skipping.summary_section(runs, scenes, methods)
     lines += ["## Contents", ""] + [f"- [{s}](#{s.lower()})" for s in scenes] + [""]
     for s in scenes:
         lines += scene_section(out_dir, s, [r for r in runs if r.get("scene") == s], methods)
@@ -136,7 +137,8 @@ def write_report(rows: list[dict], out) -> list[str]:
 def scene_section(out_dir: Path, s: str, rows: list[dict], methods: list[str]) -> list[str]:
     """One scene's part of the report (plots written to ``out_dir``)."""
     return ([f"## {s}", ""] + _intro(rows) + _quality(out_dir, s, rows, methods) + _defaults(out_dir, s, rows, methods)
-            + _sweeps(out_dir, s, rows, methods) + termination.scene_section(rows, methods) + _effects(rows) + _scaling(out_dir, s, rows, methods))
+            + _sweeps(out_dir, s, rows, methods) + termination.scene_section(rows, methods)
+            + skipping.scene_section(rows, methods) + _effects(rows) + _scaling(out_dir, s, rows, methods))
 
 
 def _intro(rows) -> list[str]:

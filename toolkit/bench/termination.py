@@ -13,13 +13,12 @@ an opacity threshold of ``1 - 255/32767`` ≈ 0.9922, with no option to change i
 """
 from __future__ import annotations
 
-from .fmt import f4, sig, table
+from .fmt import f4, f4_change, sig, table
+from .knob_study import KnobStudy
 from .sweeps import VTK_METHOD
 
 #: VTK's fixed-point caster's opacity threshold (see the module docstring)
 VTK_EARLY_TERMINATION = 1 - 255 / 32767
-#: the fields :func:`derive` adds to the study's rows
-FIELDS = ("termination_baseline", "termination_time", "termination_samples", "termination_ssim_change")
 
 
 def threshold(row):
@@ -29,53 +28,34 @@ def threshold(row):
     return None if v is None or float(v) >= 1 else float(v)
 
 
+#: the study (see :mod:`.knob_study`): off first, then by falling threshold
+STUDY = KnobStudy("early_termination", "termination", lambda r: threshold(r) is None,
+                  lambda r: -(threshold(r) or 2.0))
+#: the fields :func:`derive` adds to the study's rows
+FIELDS = STUDY.fields
+
+
 def _label(row) -> str:
     v = (row.get("resolved_options") or {}).get("early_termination")
     return "off" if v is None else str(v) if len(str(v)) <= 6 else f4(v)
 
 
-def _change(x) -> str:
-    """An SSIM change to four decimals, without the sign of a change that rounds to zero."""
-    return f4(x) if x is None or round(x, 4) != 0 else f4(abs(x))
-
-
 def study_rows(rows, scene: str, method: str) -> list[dict]:
     """A method's study on a scene: its defaults' row and its early-termination sweep rows that
     ran, by threshold (off first, then falling)."""
-    from .derive import ok
-
-    mine = [r for r in rows if r.get("scene") == scene and r["kind"] == "sweep" and r["method"] == method
-            and r.get("knob") in ("default", "early_termination") and ok(r)]
-    return sorted(mine, key=lambda r: -(threshold(r) or 2.0))
+    return STUDY.rows(rows, scene, method)
 
 
 def studied(rows, scene: str) -> list[str]:
     """The methods with early-termination sweep rows on ``scene`` that ran."""
-    from .derive import ok
-
-    return list(dict.fromkeys(r["method"] for r in rows if r.get("scene") == scene and r["kind"] == "sweep"
-                              and r.get("knob") == "early_termination" and ok(r)))
+    return STUDY.methods(rows, scene)
 
 
 def derive(rows, scenes) -> None:
     """On each study's rows: ``termination_baseline`` (the id of the run without termination, else
     the defaults'), ``termination_time`` and ``termination_samples`` (frame time and samples over
     the baseline's) and ``termination_ssim_change`` (SSIM minus the baseline's)."""
-    for s in scenes:
-        for m in studied(rows, s):
-            study = study_rows(rows, s, m)
-            base = next((r for r in study if threshold(r) is None),
-                        next((r for r in study if r.get("knob") == "default"), None))
-            if base is None:
-                continue
-            for r in study:
-                r["termination_baseline"] = base["id"]
-                if base["seconds"] > 0:
-                    r["termination_time"] = r["seconds"] / base["seconds"]
-                if r.get("samples") and base.get("samples"):
-                    r["termination_samples"] = r["samples"] / base["samples"]
-                if r.get("ssim") is not None and base.get("ssim") is not None:
-                    r["termination_ssim_change"] = r["ssim"] - base["ssim"]
+    STUDY.derive(rows, scenes)
 
 
 def defaults_section(rows, methods: list[str]) -> list[str]:
@@ -129,6 +109,6 @@ def scene_section(rows, methods: list[str]) -> list[str]:
                           str(r.get("samples", "–")), sig(r.get("termination_samples")) + "×"
                           if r.get("termination_samples") is not None else "–",
                           "–" if stopped is None else str(stopped), f4(r.get("ssim")),
-                          _change(r.get("termination_ssim_change")), r["id"]])
+                          f4_change(r.get("termination_ssim_change")), r["id"]])
     return L + table(["method", "threshold", "frame (s)", "time × off", "samples", "samples × off",
                       "rays stopped early", "SSIM", "SSIM change", "row"], lines) + [""]

@@ -1,0 +1,95 @@
+"""The empty-space-skipping study: per scene and method, each ``skipping`` structure's frame time
+and samples against the brute-force run (skipping off), and the SSIM change.
+
+The rows are the sweeps' own: a method's defaults and its ``knob="skipping"`` sweep rows (see
+:mod:`.knob_study`). A structure that does not pay on a scene shows a time ratio above 1 — the
+lecture's claim (slides 36–43) is that skipping cuts time, not only samples, so the table puts the
+two ratios side by side. Where a method decided by itself to march without its structure, its
+``skipping_used`` counter (when the method reports one) says so.
+"""
+from __future__ import annotations
+
+from .fmt import f4, f4_change, sig, table
+from .knob_study import KnobStudy
+
+#: the structures in the order the study lists them (others after, by name)
+ORDER = ("octree", "distance", "auto")
+
+
+def structure(row):
+    """The skipping structure a row asked for; None when off."""
+    v = (row.get("resolved_options") or {}).get("skipping")
+    return None if v in (None, "none") else str(v)
+
+
+def _order(row):
+    s = structure(row)
+    return (0, "") if s is None else (1, ORDER.index(s) if s in ORDER else len(ORDER), s)
+
+
+#: the study: off first, then :data:`ORDER`
+STUDY = KnobStudy("skipping", "skipping", lambda r: structure(r) is None, _order)
+#: the fields :func:`derive` adds to the study's rows
+FIELDS = STUDY.fields
+
+
+def derive(rows, scenes) -> None:
+    """On each study's rows: ``skipping_baseline`` (the id of the run without skipping, else the
+    defaults'), ``skipping_time`` and ``skipping_samples`` (frame time and samples over the
+    baseline's) and ``skipping_ssim_change`` (SSIM minus the baseline's)."""
+    STUDY.derive(rows, scenes)
+
+
+def _used(row) -> str:
+    c = row.get("counters") or {}
+    if "skipping_used" in c:
+        return str(c["skipping_used"])
+    return "–" if structure(row) is None else ("yes" if c.get("samples_skipped") else "no samples skipped")
+
+
+def scene_section(rows, methods: list[str]) -> list[str]:
+    """One scene's study: per method and structure, time and samples against brute force."""
+    scene = next((r["scene"] for r in rows if r.get("scene")), None)
+    names = [m for m in methods if m in STUDY.methods(rows, scene)]
+    L = ["### Empty-space skipping: what it saves and costs", ""]
+    if not names:
+        return L + ["(no skipping sweep on this scene)", ""]
+    L += ["Each method's defaults with `skipping` changed; × off: frame time or samples over the run without "
+          "skipping; skipped: what the method reports it did (`skipping_used`, else whether samples were "
+          "skipped); SSIM change: SSIM against the reference minus that run's.", ""]
+    lines = []
+    for m in names:
+        for r in STUDY.rows(rows, scene, m):
+            s = structure(r)
+            lines.append([m, ("off" if s is None else s) + (" (default)" if r.get("knob") == "default" else ""),
+                          sig(r["seconds"]), sig(r.get("skipping_time")) + "×", str(r.get("samples", "–")),
+                          sig(r.get("skipping_samples")) + "×" if r.get("skipping_samples") is not None else "–",
+                          _used(r), f4(r.get("ssim")), f4_change(r.get("skipping_ssim_change")), r["id"]])
+    return L + table(["method", "skipping", "frame (s)", "time × off", "samples", "samples × off", "skipped",
+                      "SSIM", "SSIM change", "row"], lines) + [""]
+
+
+def summary_section(rows, scenes: list[str], methods: list[str]) -> list[str]:
+    """``## Empty-space skipping``: per method and structure, the range over scenes of the time and
+    samples ratios against brute force, and the scenes where it was slower."""
+    lines = []
+    for m in methods:
+        by = {}
+        for s in scenes:
+            for r in STUDY.rows(rows, s, m):
+                if structure(r) is not None and r.get("skipping_time") is not None:
+                    by.setdefault(structure(r), []).append((s, r))
+        for name in sorted(by, key=lambda n: (ORDER.index(n) if n in ORDER else len(ORDER), n)):
+            got = by[name]
+            t = [r["skipping_time"] for _, r in got]
+            n = [r["skipping_samples"] for _, r in got if r.get("skipping_samples") is not None]
+            slower = [f"{s} ({sig(r['skipping_time'])}×)" for s, r in got if r["skipping_time"] > 1]
+            lines.append([m, name, f"{sig(min(t))}–{sig(max(t))}×",
+                          f"{sig(min(n))}–{sig(max(n))}×" if n else "–", ", ".join(slower) or "none"])
+    if not lines:
+        return []
+    out = ["## Empty-space skipping", "",
+           "Per method and structure, over the scenes: frame time and samples against the same method without "
+           "skipping (time × off below 1 means skipping paid), and the scenes where it was slower. Per scene "
+           "in each scene's section.", ""]
+    return out + table(["method", "skipping", "time × off", "samples × off", "slower on"], lines) + [""]
