@@ -150,11 +150,8 @@ class SlabSampler:
             stack = stack[None]
         self.channels, d, h, w = stack.shape
         self.filter = "trilinear"
-        self.stack = stack
         self.d, self.h, self.w = d, h, w
-        nxt = torch.cat([stack[:, 1:], stack[:, -1:]], 1) if d > 1 else stack
-        pair = torch.cat([stack, nxt], 0).reshape(1, 2 * self.channels, d * h, w)
-        self.image = pair.expand(2, -1, -1, -1)  # a view: grid_sample reads the batch's stride 0
+        self.image = self._pair_image(stack)
         self.row_scale = 2.0 / (d * h - 1) if d * h > 1 else 0.0
         # coordinates: x normalized, y pre-scaled to the tall image's normalized rows of slice 0,
         # z in index units (its integer part selects the slice pair)
@@ -163,6 +160,30 @@ class SlabSampler:
         self.shift = torch.tensor([1.0 if w > 1 else 0.0, 1.0 if self.row_scale else 0.0, 0.0],
                                   dtype=stack.dtype, device=stack.device)
         self._slice_rows = torch.tensor(float(h) * self.row_scale, dtype=stack.dtype, device=stack.device)
+
+    def _pair_image(self, stack: torch.Tensor) -> torch.Tensor:
+        """The slice-pair image ``(2, 2C, D·H, W)`` (batch of two by stride 0) of ``stack``; sets
+        :attr:`stack` to a view of its first ``C`` channels, so the sampler keeps one copy.
+
+        One channel: a single copy of the slices with a spare copy of the last one at its end, and
+        the second channel a view of the same memory one slice further on (``grid_sample`` reads
+        the strides; the spare slice pairs slice ``D-1`` with itself), about one stack in memory.
+        Several channels cannot share memory that way (channel and pair offsets would need two
+        strides along one axis): the pair image is written in place, twice the stack."""
+        c, d, h, w = stack.shape
+        if c == 1:
+            buf = torch.empty((d + 1) * h * w, dtype=stack.dtype, device=stack.device)
+            body = buf[:d * h * w].view(1, d, h, w)
+            body.copy_(stack)
+            buf[d * h * w:].view(h, w).copy_(stack[0, -1])
+            self.stack = body
+            return buf.as_strided((2, 2, d * h, w), (0, h * w, w, 1))
+        pair = torch.empty(2 * c, d, h, w, dtype=stack.dtype, device=stack.device)
+        pair[:c].copy_(stack)
+        pair[c:, :-1].copy_(stack[:, 1:])
+        pair[c:, -1].copy_(stack[:, -1])
+        self.stack = pair[:c]
+        return pair.view(1, 2 * c, d * h, w).expand(2, -1, -1, -1)  # grid_sample reads the batch's stride 0
 
     to_index = GridSampler.to_index
 
