@@ -125,3 +125,14 @@ def test_numpy_writes_that_move_values_are_detected(dtype, shape):
         assert vol._version() != version
         arr[:] = before
         vol.check_data()
+
+
+def test_all_finite_finds_a_nan_or_inf_in_any_chunk_and_any_layout():
+    from toolkit.volume import all_finite
+
+    data = torch.rand(6, 7, 5)
+    assert all_finite(data, chunk=4) and all_finite(data.permute(2, 0, 1), chunk=4) and all_finite(data[:0])
+    for index, bad in (((0, 0, 0), float("nan")), ((5, 6, 4), float("inf")), ((3, 2, 1), -float("inf"))):
+        broken = data.clone()
+        broken[index] = bad
+        assert not all_finite(broken, chunk=4) and not all_finite(broken.permute(2, 0, 1), chunk=3)

@@ -111,6 +111,15 @@ def describe_options(spec) -> list[tuple[str, str, object, str]]:
     return out
 
 
+def _unit_float32(x: torch.Tensor) -> torch.Tensor:
+    """``x`` as a contiguous float32 tensor clamped to [0, 1], copied only where that changes it
+    (a 4096² RGBA frame is 256 MiB: a method's own float32 output in range is returned as is)."""
+    x = x.to(torch.float32).contiguous()
+    if x.numel() and not (x.min() >= 0 and x.max() <= 1):  # NaN fails both and is kept as NaN
+        x = x.clamp(0, 1)
+    return x
+
+
 def render(scene: Scene, method: str = "raycast", **options) -> RenderResult:
     """Render ``scene`` with the registered ``method``; ``options`` are the method's knobs.
 
@@ -134,8 +143,7 @@ def render(scene: Scene, method: str = "raycast", **options) -> RenderResult:
     image, alpha, depth = spec.render(scene, opts, stats)
     total = time.perf_counter() - t0
     stats.seconds = max(total - stats.precompute_seconds, 0.0)
-    image = image.to(torch.float32).clamp(0, 1).contiguous()
-    alpha = alpha.to(torch.float32).clamp(0, 1).contiguous()
+    image, alpha = _unit_float32(image), _unit_float32(alpha)
     extras, stats.extras = stats.extras, {}
     return RenderResult(image=image, alpha=alpha, stats=stats,
                         depth=None if depth is None else depth.to(torch.float32), extras=extras)

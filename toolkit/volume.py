@@ -171,7 +171,7 @@ class Volume:
         if not _same_fingerprint(now, self._fingerprint):
             self._fingerprint = now
             self._edits += 1
-        if not self.cached(("finite",), lambda: bool(torch.isfinite(self.data).all())):
+        if not self.cached(("finite",), lambda: all_finite(self.data)):
             raise ValueError(f"volume data of {self.name!r} contains NaN or inf values (written after the "
                              f"Volume was made); replace them (e.g. torch.nan_to_num_) before rendering")
 
@@ -218,6 +218,15 @@ class Volume:
 
 #: the layout :func:`fingerprint` sums: rows of 512 words, blocks of 64 rows (256 KiB of int64 words)
 _ROW, _BLOCK = 512, 64
+
+
+def all_finite(t: torch.Tensor, chunk: int = 1 << 22) -> bool:
+    """Whether every element of ``t`` is finite, tested in flat chunks of ``chunk`` elements so the
+    boolean mask costs ``chunk`` bytes, not one byte per voxel (128 MiB at 512³)."""
+    if not t.is_contiguous() and t.dim() > 1:  # reshape(-1) would copy it: go slice by slice
+        return all(all_finite(s, chunk) for s in t)
+    flat = t.detach().reshape(-1)
+    return all(bool(torch.isfinite(flat[i:i + chunk]).all()) for i in range(0, flat.numel(), chunk))
 
 
 def fingerprint(t: torch.Tensor) -> tuple[torch.Tensor, ...]:
