@@ -253,14 +253,15 @@ _DCT_CHUNK = 1 << 21
 
 def _dct1_(x: torch.Tensor, dim: int) -> torch.Tensor:
     """:func:`_dct1` of a 3-D ``x`` in place, a slab of lines at a time (the slabs cut across
-    another axis), so the mirrored copy and its spectrum never exceed a few slabs' memory."""
+    another axis), so the mirrored copy and its spectrum never exceed a few slabs' memory. Each
+    slab is transformed in float64 and stored back in ``x``'s dtype."""
     if x.shape[dim] == 1:
         return x
     across = max((d for d in range(x.dim()) if d != dim), key=lambda d: x.shape[d])
     per = max(1, _DCT_CHUNK * x.shape[across] // max(x.numel(), 1))
     for i in range(0, x.shape[across], per):
         piece = x.narrow(across, i, min(per, x.shape[across] - i))
-        piece.copy_(_dct1(piece, dim))
+        piece.copy_(_dct1(piece.to(torch.float64), dim))
     return x
 
 
@@ -280,8 +281,11 @@ def prefilter(data: torch.Tensor, table: FootprintTable, dims: tuple[int, ...] =
     dims = tuple(sorted(dims))
     off, val = table.lattice(len(dims))
     val = val / val.sum()          # DC gain 1: the coefficients keep the data's mean (and mass)
-    # one float64 working copy, transformed in place (the data's extra memory: twice a float32 volume)
-    x = data.to(torch.float64, copy=True)
+    # one working copy in the data's dtype (at least float32), transformed in place slab by slab in
+    # float64: the frame's extra memory is one volume; storing the partial transforms in float32
+    # rounds each to 6e-8 of its size, which the division by the eigenvalues (≥ a few %) keeps far
+    # below the 1/255 an image resolves
+    x = data.to(torch.promote_types(data.dtype, torch.float32), copy=True)
     shape = x.shape
     for d in dims:
         _dct1_(x, d)
@@ -303,13 +307,25 @@ def prefilter(data: torch.Tensor, table: FootprintTable, dims: tuple[int, ...] =
         for c, oi in zip(cosines, o):
             term = term * c[..., oi + reach]
         lam += term
-    x.div_(lam)
-    for d in dims:
-        _dct1_(x, d)
     scale = 1.0
     for d in dims:
         scale *= 2 * (shape[d] - 1) if shape[d] > 1 else 1
-    return x.div_(scale).to(data.dtype)
+    lam.mul_(scale)            # the inverse transform's factor folded into the division
+    _div_slabs_(x, lam)
+    for d in dims:
+        _dct1_(x, d)
+    return x.to(data.dtype)
+
+
+def _div_slabs_(x: torch.Tensor, lam: torch.Tensor) -> None:
+    """``x /= lam`` in place (``lam`` broadcast to ``x (D, H, W)``), computed in float64 a slab of
+    slices at a time so that no float64 copy of ``x`` is made."""
+    per = max(1, _DCT_CHUNK // max(x[0].numel(), 1))
+    for i in range(0, x.shape[0], per):
+        j = min(i + per, x.shape[0])
+        piece = x[i:j]
+        den = lam[i:j] if lam.shape[0] > 1 else lam
+        piece.copy_(piece.to(torch.float64) / den)
 
 
 _TABLES: dict = {}

@@ -238,7 +238,7 @@ class _Frame:
         dn2 = (di * di).sum(-1)
         dn = torch.sqrt(dn2)
         cos = dirs @ torch.tensor(self.cam.forward, dtype=torch.float64, device=self.device)
-        v = (self.vox.world[idx] - eye) / sp                     # (N, 3) voxel offsets from the eye
+        v = (self.vox.world_at(idx) - eye) / sp                  # (N, 3) voxel offsets from the eye
         vv = (v * v).sum(-1)
         radius2 = self.table.radius ** 2
         step = max(1, int(self.opts.chunk_entries) // p)

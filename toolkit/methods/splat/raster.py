@@ -86,7 +86,6 @@ def _splat_convolve(frame: _Frame, idx, local, n, vals):
     (:meth:`_Frame.low_pass`: the low-pass needs that much less, stamps sharing a sheet that much
     more)."""
     dt = frame.dtype
-    q = frame.geom.q[idx]
     conic, (px, py), _ = frame.conic_for(idx[:1], True)
     r0, r1, c0, c1 = frame.window
     chans = vals.shape[1]
@@ -102,22 +101,29 @@ def _splat_convolve(frame: _Frame, idx, local, n, vals):
     # every channel's canvases in one flat buffer (the last cell takes what falls outside), so one
     # index_add_ per B-spline tap fills all channels and the canvases are a view of it
     buf = torch.zeros(chans * planes + 1, dtype=dt, device=frame.device)
-    x = ((q[:, 0] - c0) * sub + kx).to(dt)
-    y = ((q[:, 1] - r0) * sub + ky).to(dt)
-    xi, yi = torch.round(x), torch.round(y)
-    wx, wy = _quadratic_bspline(x - xi), _quadratic_bspline(y - yi)
-    xi, yi = xi.to(torch.int64), yi.to(torch.int64)
-    scaled = (vals * float(frame.geom.mass[0])).T.contiguous()                   # (C, N)
-    base = local * size
     channel = (torch.arange(chans, device=frame.device) * planes)[:, None]       # (C, 1)
-    for ddy in (-1, 0, 1):
-        yy = yi + ddy
-        for ddx in (-1, 0, 1):
-            xx = xi + ddx
-            wb = wx[ddx + 1] * wy[ddy + 1]
-            ok = (xx >= 0) & (xx < wc) & (yy >= 0) & (yy < hc)
-            flat = torch.where(ok[None], (base + yy * wc + xx)[None] + channel, chans * planes)
-            buf.index_add_(0, flat.reshape(-1), (scaled * wb[None]).reshape(-1))
+    mass = float(frame.geom.mass[0])
+    # voxels in batches of about chunk_entries taps: the per-tap index and weight temporaries are
+    # bounded whatever the voxel count (a 512³ volume splats millions of voxels into one chunk of
+    # sheets where the footprints cover few pixels)
+    step = max(1, int(frame.opts.chunk_entries) // (9 * chans))
+    for s in range(0, len(idx), step):
+        qs = frame.geom.q.index_select(0, idx[s:s + step])                      # (n, 2) float64
+        x = ((qs[:, 0] - c0) * sub + kx).to(dt)
+        y = ((qs[:, 1] - r0) * sub + ky).to(dt)
+        xi, yi = torch.round(x), torch.round(y)
+        wx, wy = _quadratic_bspline(x - xi), _quadratic_bspline(y - yi)
+        xi, yi = xi.to(torch.int64), yi.to(torch.int64)
+        scaled = (vals[s:s + step] * mass).T.contiguous()                       # (C, n)
+        base = local[s:s + step] * size
+        for ddy in (-1, 0, 1):
+            yy = yi + ddy
+            for ddx in (-1, 0, 1):
+                xx = xi + ddx
+                wb = wx[ddx + 1] * wy[ddy + 1]
+                ok = (xx >= 0) & (xx < wc) & (yy >= 0) & (yy < hc)
+                flat = torch.where(ok[None], (base + yy * wc + xx)[None] + channel, chans * planes)
+                buf.index_add_(0, flat.reshape(-1), (scaled * wb[None]).reshape(-1))
     frame.entries += 9 * len(idx)
     canvas = buf[:-1].view(chans * n, hc, wc)
     out = convolve_canvases(canvas, kernel, sub)

@@ -1,6 +1,8 @@
 """A splatting frame: voxels, footprints, sheets, compositing, the image."""
 from __future__ import annotations
 
+import dataclasses
+
 import torch
 
 from ... import reconstruction as rec
@@ -13,7 +15,7 @@ from ...shading import normal_dot_eye
 from .options import classification, SplatOptions
 from .axes import major_axis
 from .voxels import _coefficients, _post_voxels, _pre_voxels, _profile_voxels, _table, _Voxels, ghost_layers
-from .ewa import project_footprints, project_slice_footprints
+from .ewa import Geometry, project_footprints, project_slice_footprints
 from .frame import _Frame, _to_image
 from .raster import _splat
 from .sheets import _make_sheets
@@ -50,9 +52,9 @@ def render(scene, opts: SplatOptions, stats):
     slices = opts.sheet_mode == "axis_aligned" and (isinstance(op, MIP) or (isinstance(op, Alpha) and not pre))
     if slices:   # sheets of values reconstruct each slice where the rays cross it
         axis, _ = major_axis(cam, vol)
-        geom = project_slice_footprints(cam, vol.spacing, vox.world, axis)
+        geom = _project(vox, lambda world: project_slice_footprints(cam, vol.spacing, world, axis))
     else:
-        geom = project_footprints(cam, vol.spacing, vox.world)
+        geom = _project(vox, lambda world: project_footprints(cam, vol.spacing, world))
     frame = _Frame(scene, opts, table, vox, geom, dtype, device)
     frame.slice_axis = axis if slices else None
     idx = frame.ahead.nonzero()[:, 0]
@@ -88,6 +90,27 @@ def render(scene, opts: SplatOptions, stats):
                            "sheets": int(frame.n_sheets), "footprint_entries": int(frame.entries),
                            "slice_entries": int(frame.pairs), "convolved_sheets": int(frame.convolutions)})
     return image.reshape(cam.height, cam.width, 3), alpha.reshape(cam.height, cam.width), None
+
+
+#: voxels projected per batch by :func:`_project` (its float64 temporaries are ~50 times this in bytes)
+_PROJECT_CHUNK = 1 << 20
+
+
+def _project(vox: _Voxels, project) -> Geometry:
+    """``project(world (n, 3)) -> Geometry`` over all voxels, a batch of :data:`_PROJECT_CHUNK` at a
+    time (positions and the projection's temporaries per batch only); shared fields (leading
+    dimension 1, orthographic cameras) are taken from the first batch."""
+    n = len(vox)
+    if n <= _PROJECT_CHUNK:
+        return project(vox.world_at())
+    parts = [project(vox.world_at(torch.arange(s, min(s + _PROJECT_CHUNK, n), device=vox.ijk.device)))
+             for s in range(0, n, _PROJECT_CHUNK)]
+    fields = {}
+    for f in dataclasses.fields(Geometry):
+        ts = [getattr(p, f.name) for p in parts]
+        shared = f.name not in ("q", "z") and ts[0].shape[0] == 1
+        fields[f.name] = ts[0] if shared else torch.cat(ts)
+    return Geometry(**fields)
 
 
 def _voxels(scene, opts: SplatOptions, pl, table, pre: bool, dims, pads, stats) -> _Voxels:
@@ -147,7 +170,7 @@ def _alpha_pre(frame: _Frame, vox: _Voxels, idx):
         if frame.cam.orthographic:
             to_eye = -torch.tensor(frame.cam.forward, dtype=dt, device=dev)[None]
         else:
-            d = torch.tensor(frame.cam.eye, dtype=torch.float64, device=dev) - vox.world
+            d = torch.tensor(frame.cam.eye, dtype=torch.float64, device=dev) - vox.world_at()
             to_eye = (d / torch.linalg.vector_norm(d, dim=-1, keepdim=True).clamp_min(1e-300)).to(dt)
         rgb = scene.shading.shade_cos(rgb, normal_dot_eye(vox.gradient, to_eye))
     tau = -vox.log_t / scene.transfer.unit_distance(frame.vol)          # extinction per world unit
@@ -210,8 +233,12 @@ def _alpha_post(frame: _Frame, vox: _Voxels, idx, table: ValueTable | None = Non
             value = torch.cat([prev[0], value], 0)
             t = torch.cat([prev[2], t], 0)
             grad = None if grad is None else torch.cat([prev[1], grad], 1)
-        if value.shape[0] > 1:
-            comp.intervals(value, grad, t, m, t_near, t_far)
+        # the compositor's temporaries hold ~10 planes per sample: runs of sheets bounded by
+        # chunk_entries / 4 samples (consecutive runs share their boundary sheet)
+        run = max(1, int(frame.opts.chunk_entries) // (4 * m * frame.hw))
+        for i in range(0, value.shape[0] - 1, run):
+            j = min(i + run, value.shape[0] - 1) + 1
+            comp.intervals(value[i:j], None if grad is None else grad[:, i:j], t[i:j], m, t_near, t_far)
         prev = (value[-1:], None if grad is None else grad[:, -1:], t[-1:])
     if prev is not None:                                              # the ray after the last sheet
         comp.segment(prev[0], prev[1], prev[2][0].clamp_max(t_far), t_far, t_near, t_far)

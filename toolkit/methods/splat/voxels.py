@@ -24,20 +24,23 @@ def _table(opts: SplatOptions, stats) -> FootprintTable:
 class _Voxels:
     """The voxels a frame may splat, ``N`` of them: grid voxels and mirrored ghosts beyond the faces.
 
-    ``ijk (N, 3)`` int32 lattice indices ``(i, j, k)`` = ``(z, y, x)``, outside ``[0, n)`` for ghosts;
-    ``src (N,)`` int64 flat index (into ``data.reshape(-1)``) of the grid voxel whose value a voxel
-    carries: itself, or a ghost's mirror image; ``sign (N, 3)`` int8 ±1 per world axis (x, y, z): how the
-    mirror flips a derivative; ``world (N, 3)`` float64 positions; ``inside (N,)`` bool: the kernel lies
-    wholly inside the box; ``value (N,)``; pre-classified: ``rgb (N, 3)`` and ``log_t (N,)`` =
-    ``ln(1 - α)`` per opacity unit distance; ``gradient (N, 3)`` where the plan needs it;
-    ``curvature (N, 2)`` (κ1, κ2 at the voxels) for post-classified curvature TFs.
+    ``ijk (N, 3)`` lattice indices ``(i, j, k)`` = ``(z, y, x)``, outside ``[0, n)`` for ghosts (int16
+    where the padded lattice fits, else int32); ``src (N,)`` flat index (into ``data.reshape(-1)``) of
+    the grid voxel whose value a voxel carries: itself, or a ghost's mirror image (int32 below 2^31
+    samples, else int64); ``sign (N, 3)`` int8 ±1 per world axis (x, y, z): how the mirror flips a
+    derivative; ``inside (N,)`` bool: the kernel lies wholly inside the box; ``value (N,)``;
+    pre-classified: ``rgb (N, 3)`` and ``log_t (N,)`` = ``ln(1 - α)`` per opacity unit distance;
+    ``gradient (N, 3)`` where the plan needs it; ``curvature (N, 2)`` (κ1, κ2 at the voxels) for
+    post-classified curvature TFs. World positions are not stored (24 bytes a voxel, and the set is
+    cached): :meth:`world_at` computes them from ``ijk``, ``origin`` and ``spacing``.
     """
     ijk: torch.Tensor
     src: torch.Tensor
     sign: torch.Tensor
-    world: torch.Tensor
     inside: torch.Tensor
     value: torch.Tensor
+    origin: tuple = (0.0, 0.0, 0.0)
+    spacing: tuple = (1.0, 1.0, 1.0)
     rgb: torch.Tensor | None = None
     log_t: torch.Tensor | None = None
     gradient: torch.Tensor | None = None
@@ -45,6 +48,14 @@ class _Voxels:
 
     def __len__(self) -> int:
         return self.src.numel()
+
+    def world_at(self, idx: torch.Tensor | None = None) -> torch.Tensor:
+        """World positions ``(n, 3)`` float64 (x, y, z) of voxels ``idx (n,)`` (all with None)."""
+        ijk = self.ijk if idx is None else self.ijk.index_select(0, idx)
+        dev = ijk.device
+        sp = torch.tensor(self.spacing, dtype=torch.float64, device=dev)
+        org = torch.tensor(self.origin, dtype=torch.float64, device=dev)
+        return org + ijk.flip(1).to(torch.float64) * sp
 
 
 def mirror_index(n: int, pad: int, device=None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -66,25 +77,45 @@ def mirror_index(n: int, pad: int, device=None) -> tuple[torch.Tensor, torch.Ten
 def _make_voxels(volume, keep: torch.Tensor, dtype, radius: float, pads=(0, 0, 0),
                  values: torch.Tensor | None = None) -> _Voxels:
     """The voxels ``keep (D, H, W)`` selects, with ``pads = (z, y, x)`` layers of ghosts beyond each
-    face; a ghost is kept where its mirror image is and carries its value (``values`` or the data)."""
+    face; a ghost is kept where its mirror image is and carries its value (``values`` or the data).
+    Built a slab of padded slices at a time into compact index types (the set is cached, and at 512³
+    it holds millions of voxels), so no lattice-sized index temporaries are made."""
     dev = keep.device
     d, h, w = volume.shape
     (sz, gz), (sy, gy), (sx, gx) = (mirror_index(n, p, dev) for n, p in zip(volume.shape, pads))
-    padded = keep.index_select(0, sz).index_select(1, sy).index_select(2, sx)
-    flat = padded.reshape(-1).nonzero()[:, 0]
-    hp, wp = padded.shape[1:]
-    ip, jp, kp = flat // (hp * wp), (flat // wp) % hp, flat % wp
-    src = sz[ip] * (h * w) + sy[jp] * w + sx[kp]
-    # compact index types: the voxel set is cached, and at 512³ it holds millions of voxels
-    ijk = torch.stack([ip - pads[0], jp - pads[1], kp - pads[2]], 1).to(torch.int32)
-    sign = torch.stack([gx[kp], gy[jp], gz[ip]], 1).to(torch.int8)
-    sp = torch.tensor(volume.spacing, dtype=torch.float64, device=dev)
-    org = torch.tensor(volume.origin, dtype=torch.float64, device=dev)
-    world = org + ijk.flip(1).to(torch.float64) * sp
-    n = torch.tensor(volume.shape, dtype=torch.float64, device=dev)
-    inside = ((ijk >= radius) & (ijk <= n - 1 - radius)).all(1)
-    value = (volume.data if values is None else values).reshape(-1)[src].to(dtype)
-    return _Voxels(ijk, src, sign, world, inside, value)
+    hp, wp = sy.numel(), sx.numel()
+    dp = sz.numel()
+    src_dtype = torch.int32 if d * h * w < 2 ** 31 else torch.int64
+    ijk_dtype = torch.int16 if max(dp, hp, wp) + max(pads) < 2 ** 15 else torch.int32
+    lim = torch.tensor(volume.shape, dtype=torch.float64, device=dev) - 1 - radius
+    data = (volume.data if values is None else values).reshape(-1)
+    per = max(1, _SLAB_SAMPLES // max(hp * wp, 1))
+    starts = range(0, dp, per)
+
+    def slab_keep(z0):   # the padded mask's slices z0 .. z0 + per - 1
+        return keep.index_select(0, sz[z0:z0 + per]).index_select(1, sy).index_select(2, sx)
+
+    total = sum(int(slab_keep(z0).sum()) for z0 in starts)   # counted first: filled in place below
+    ijk_all = torch.empty(total, 3, dtype=ijk_dtype, device=dev)
+    src_all = torch.empty(total, dtype=src_dtype, device=dev)
+    sign_all = torch.empty(total, 3, dtype=torch.int8, device=dev)
+    inside_all = torch.empty(total, dtype=torch.bool, device=dev)
+    value_all = torch.empty(total, dtype=dtype, device=dev)
+    at = 0
+    for z0 in starts:
+        flat = slab_keep(z0).reshape(-1).nonzero()[:, 0]
+        ip, jp, kp = flat // (hp * wp) + z0, (flat // wp) % hp, flat % wp
+        src = sz[ip] * (h * w) + sy[jp] * w + sx[kp]
+        ijk = torch.stack([ip - pads[0], jp - pads[1], kp - pads[2]], 1)
+        n = flat.numel()
+        ijk_all[at:at + n] = ijk
+        src_all[at:at + n] = src
+        sign_all[at:at + n] = torch.stack([gx[kp], gy[jp], gz[ip]], 1)
+        inside_all[at:at + n] = ((ijk >= radius) & (ijk <= lim)).all(1)
+        value_all[at:at + n] = data[src]
+        at += n
+    return _Voxels(ijk_all, src_all, sign_all, inside_all, value_all,
+                   origin=tuple(float(o) for o in volume.origin), spacing=tuple(float(v) for v in volume.spacing))
 
 
 def _pre_voxels(volume, tf, dtype, radius: float, pads, camera=None) -> _Voxels:
@@ -192,12 +223,23 @@ def _profile_voxels(volume, cull: float, dtype, coeffs: torch.Tensor, radius: fl
 
 
 
+#: prefiltered coefficient volumes up to this many samples are cached on the volume; larger ones are
+#: rebuilt when a voxel set needs them (a new transfer function) and dropped once it is built: a
+#: cached copy would be a second volume held beside the data (512 MiB at 512³), which the voxel
+#: sets, themselves cached, do not need
+COEFFICIENT_CACHE_SAMPLES = 1 << 26
+
+
 def _coefficients(volume, opts: SplatOptions, table: FootprintTable, dims, stats) -> torch.Tensor:
-    """The values splatted: the data, or its prefiltered coefficients over ``dims`` (cached)."""
+    """The values splatted: the data, or its prefiltered coefficients over ``dims`` (cached up to
+    :data:`COEFFICIENT_CACHE_SAMPLES`)."""
     if not opts.prefilter:
         return volume.data
+    build = lambda: prefilter(volume.data, table, tuple(dims))   # noqa: E731
+    if volume.data.numel() > COEFFICIENT_CACHE_SAMPLES:
+        return stats.timed(True, build)
     key = ("splat_prefilter", table.kernel, table.radius, table.sigma, tuple(dims), volume.data.dtype)
-    return stats.cached(volume, key, lambda: prefilter(volume.data, table, tuple(dims)))
+    return stats.cached(volume, key, build)
 
 
 def ghost_layers(scene, opts: SplatOptions, accumulate: bool) -> tuple[int, int, int]:
