@@ -20,12 +20,20 @@ from .kernels import boundary_of, taps_of, weight_columns
 
 
 class _Mosaic:
-    """The slices of a padded stack ``(C, Dp, Hp, Wp)`` as tiles of one 2-D image ``(1, C, rows·th,
-    cols·tw)``, each tile the slice plus one replicated edge row and column; ``tile_x``, ``tile_y``
-    ``(Dp,)``: each slice's tile corner in normalized image coordinates (``align_corners=True``);
-    ``scale`` ``(3, 1)``: tile pixels -> normalized units along x and y (1 for z)."""
+    """The slices of a padded stack ``(C, Dp, Hp, Wp)`` as tiles of one 2-D image, each tile the slice
+    plus one replicated edge row and column, ``cols`` tiles to a row, with all ``taps`` z taps of a
+    sample readable by one bilinear fetch.
 
-    def __init__(self, padded: torch.Tensor, cols: int | None = None):
+    Each row of tiles carries on with the next ``taps - 1`` slices (tile ``(r, q)``, ``q < cols + taps
+    - 1``, holds slice ``min(r·cols + q, Dp - 1)``), so slices ``s .. s + taps - 1`` lie one tile width
+    apart in memory wherever ``s`` sits: :attr:`image` ``(C, taps, rows·th, cols·tw)`` is a strided
+    view of :attr:`buffer` whose channel ``k`` is the mosaic shifted by ``k`` tiles (``grid_sample``
+    reads the strides), so a fetch at a point of slice ``s``'s tile returns the ``taps`` slices from
+    ``s`` on, at (1 + (taps - 1) / cols)× the stack's memory. ``tile_x``/``tile_y`` steps and
+    ``scale`` ``(3, 1)``: tile pixels -> normalized units along x and y (1 for z), for
+    ``align_corners=True``."""
+
+    def __init__(self, padded: torch.Tensor, taps: int, cols: int | None = None):
         padded = torch.cat([padded, padded[:, :, -1:]], 2)
         padded = torch.cat([padded, padded[:, :, :, -1:]], 3)
         c, dp, th, tw = padded.shape
@@ -33,10 +41,13 @@ class _Mosaic:
             cols = max(1, min(dp, math.ceil(math.sqrt(dp * th / tw))))
         self.cols = cols
         rows = -(-dp // cols)
-        tiles = padded.new_zeros(c, rows * cols, th, tw)
-        tiles[:, :dp] = padded
-        # (C, rows, cols, th, tw) -> (C, rows, th, cols, tw): tile (r, q) at rows r·th.., cols q·tw..
-        self.image = tiles.view(c, rows, cols, th, tw).permute(0, 1, 3, 2, 4).reshape(1, c, rows * th, cols * tw)
+        ext = cols + taps - 1
+        self.buffer = padded.new_empty(c, rows, th, ext, tw)
+        for r in range(rows):   # one row of tiles at a time (no second full-size copy)
+            sl = torch.arange(r * cols, r * cols + ext, device=padded.device).clamp_(max=dp - 1)
+            self.buffer[:, r].copy_(padded.index_select(1, sl).permute(0, 2, 1, 3))
+        plane = rows * th * ext * tw
+        self.image = self.buffer.as_strided((c, taps, rows * th, cols * tw), (plane, tw, ext * tw, 1))
         sx, sy = 2.0 / max(cols * tw - 1, 1), 2.0 / max(rows * th - 1, 1)
         dtype, dev = padded.dtype, padded.device
         self.scale = torch.tensor([[sx], [sy], [1.0]], dtype=dtype, device=dev)
@@ -85,14 +96,14 @@ class SliceFetchSampler(FetchSampler):
         stack = self._take_source(stack, filter, coefficients)
         dtype, dev = stack.dtype, stack.device
         padded = pad_stack(stack, boundary_of(filter), 2 if self.degree == 5 else 1)
-        self.mosaic = _Mosaic(padded)
+        self._taps = taps_of(filter)[1]
+        self.mosaic = _Mosaic(padded, self._taps)
         self.pairs = None
         if self.degree == "cr" and min(self.sizes[:2]) >= 2 and 9 * padded.numel() <= self.pair_limit:
             px = _outer_pairs(padded, 3)
             cols = self.mosaic.cols     # the same tile grid: one slice -> tile map for all four
-            self.pairs = (_Mosaic(px, cols), _Mosaic(_outer_pairs(padded, 2), cols), _Mosaic(_outer_pairs(px, 2), cols))
+            self.pairs = tuple(_Mosaic(m, self._taps, cols) for m in (px, _outer_pairs(padded, 2), _outer_pairs(px, 2)))
         self.image = self.mosaic.image
-        self._taps = taps_of(filter)[1]
         self.scale = torch.tensor([2.0 / (n - 1) if n > 1 else 0.0 for n in self.sizes], dtype=dtype, device=dev)
         self.shift = (self.scale > 0).to(dtype)
 
@@ -102,20 +113,37 @@ class SliceFetchSampler(FetchSampler):
         ``orders``: a sequence of ``(ox, oy, oz)`` derivative orders (each 0..2, in index units);
         ``(0, 0, 0)`` is the value. Orders that share their x and y orders share their fetches
         (the value and d/dz, for instance)."""
-        orders = _check_orders(orders)
         shape = index.shape[:-1]
-        p = index.reshape(-1, 3).to(self.stack.dtype)
-        n = p.shape[0]
-        out = torch.empty(len(orders), self.channels, n, dtype=p.dtype, device=p.device)
+        return self._chunked(index.reshape(-1, 3).to(self.stack.dtype).T, orders).reshape(
+            len(orders), self.channels, *shape)
+
+    def _chunked(self, q: torch.Tensor, orders) -> torch.Tensor:
+        """Index coordinates as rows ``q (3, N)`` -> ``(len(orders), C, N)``, in chunks of :attr:`chunk`."""
+        orders = _check_orders(orders)
+        n = q.shape[1]
+        if n <= self.chunk:
+            return self._derivatives(q, orders)
+        out = torch.empty(len(orders), self.channels, n, dtype=q.dtype, device=q.device)
         for start in range(0, n, self.chunk):
-            out[:, :, start:start + self.chunk] = self._derivatives(p[start:start + self.chunk], orders)
-        return out.reshape(len(orders), self.channels, *shape)
+            out[:, :, start:start + self.chunk] = self._derivatives(q[:, start:start + self.chunk], orders)
+        return out
+
+    def __call__(self, grid: torch.Tensor) -> torch.Tensor:
+        """Normalized coordinates ``(R, S, 3)`` -> values ``(C, R, S)``."""
+        return self.sample_planes(grid.movedim(-1, 0))
+
+    def sample_planes(self, planes: torch.Tensor) -> torch.Tensor:
+        """Coordinates as planes ``(3, R, S)`` -> ``(C, R, S)`` (the ray caster's layout: no transposes)."""
+        _, r, s = planes.shape
+        safe = torch.where(self.scale > 0, self.scale, torch.ones_like(self.scale))[:, None]
+        q = (planes.reshape(3, -1).to(self.stack.dtype) + self.shift[:, None]).div_(safe)
+        return self._chunked(q, [(0, 0, 0)])[0].reshape(self.channels, r, s)
 
     def _groups(self, t, base, w, order, scale):
-        """Fetch positions and weights, each ``(k, 3, N)``, of all three axes at once (x and y are
-        used): ``t``, ``base`` ``(3, N)`` (the cell's first padded sample), ``w`` the tap weight
-        columns ``(3, N)`` of ``order``; positions in normalized units relative to the tile corner
-        (``scale`` ``(3, 1)``: pixels -> normalized)."""
+        """Fetch positions and weights, each ``(k, A, N)``, along A axes at once (x and y): ``t``,
+        ``base`` ``(A, N)`` (the cell's first padded sample), ``w`` the tap weight columns ``(A, N)``
+        of ``order``; positions in normalized units relative to the tile corner (``scale`` ``(A, 1)``:
+        pixels -> normalized)."""
         if self.degree == 3 and order == 2:
             # the tent over second differences (see the module docstring): 3 fetches
             pos = (base + t) * scale
@@ -151,72 +179,89 @@ class SliceFetchSampler(FetchSampler):
             blocks.append((mosaic, (ax, (outer if x_outer else mid)[0:1]), (ay, (outer if y_outer else mid)[1:2])))
         return blocks
 
-    def _derivatives(self, p: torch.Tensor, orders: list) -> torch.Tensor:
-        """``p (N, 3)`` index coordinates -> ``(len(orders), C, N)``: one ``grid_sample`` call per
-        mosaic."""
-        n = p.shape[0]
-        kz = self._taps
-        dt, dev = p.dtype, p.device
+    def _derivatives(self, q: torch.Tensor, orders: list) -> torch.Tensor:
+        """``q (3, N)`` index coordinates -> ``(len(orders), C, N)``: one ``grid_sample`` call per
+        mosaic, each fetch returning all z taps (the mosaic's channels)."""
+        n = q.shape[1]
+        dt, dev = q.dtype, q.device
         hi = torch.tensor([[float(m - 1)] for m in self.sizes], dtype=dt, device=dev)
-        q = torch.minimum(p.T.clamp(min=0), hi)                                    # (3, N)
+        q = torch.minimum(q.clamp(min=0), hi)                                      # (3, N)
         base = torch.minimum(q.floor(), (hi - 1).clamp_(min=0))
         t = q - base
-        # the z taps' padded slices: floor - pad + pad + j (clamped: a 1-sample axis has fewer slices
-        # than taps, and there the clamped boundary's missing slice equals the last)
-        sl = base[2][None] + torch.arange(kz, dtype=dt, device=dev)[:, None]          # (kz, N)
-        if self.sizes[2] == 1:
-            sl = sl.clamp_(max=self.mosaic.slices - 1)
-        # each slice's tile (column, row) in the mosaics' common tile grid (exact in floats)
-        row = torch.div(sl, self.mosaic.cols, rounding_mode="floor")
-        col = sl - row * self.mosaic.cols
+        # the first z tap's padded slice is the cell's first padded sample, base[2]; its tile
+        # (column, row) in the mosaics' common tile grid (exact in floats)
+        row = torch.div(base[2], self.mosaic.cols, rounding_mode="floor")
+        col = base[2] - row * self.mosaic.cols
         columns, plans = {}, {}
         for o in sorted({v for o in orders for v in o}):
             columns[o] = weight_columns(t, self.filter, o)                            # taps x (3, N)
         keys = list(dict.fromkeys(o[:2] for o in orders))
         # blocks: (mosaic, (x positions, x weights) (kx, N), (y positions, y weights) (ky, N)), by key
         blocks = {}
+        txy, bxy = t[:2], base[:2]    # the fetch plans are along x and y (z: the mosaics' channels)
         for key in keys:
             if key == (0, 0) and self.pairs is not None:
-                blocks[key] = self._cr_pair_blocks(t, base, columns[0])
+                blocks[key] = self._cr_pair_blocks(txy, bxy, [w[:2] for w in columns[0]])
                 continue
             for o in set(key) - set(plans):
-                plans[o] = self._groups(t, base, columns[o], o, self.mosaic.scale)    # (k, 3, N) each
+                plans[o] = self._groups(txy, bxy, [w[:2] for w in columns[o]], o, self.mosaic.scale[:2])  # (k, 2, N)
             (px, wx), (py, wy) = plans[key[0]], plans[key[1]]
             blocks[key] = [(self.mosaic, (px[:, 0], wx[:, 0]), (py[:, 1], wy[:, 1]))]
-        c = self.channels
-        fetched = {}          # block -> values (C, kz, ky·kx, N)
-        for mosaic in dict.fromkeys(b[0] for bl in blocks.values() for b in bl):
-            mine = [b for bl in blocks.values() for b in bl if b[0] is mosaic]
-            counts = [kz * by[0].shape[0] * bx[0].shape[0] for _, bx, by in mine]
-            offx, offy = mosaic.corners(col, row)                                     # (kz, N)
-            # planar grid (2, fetches, N), read by grid_sample through a strided (fetches, N, 2) view
+        c, kz = self.channels, self._taps
+        # one channel: the points split into a batch of two over one image (grid_sample threads over
+        # the batch only); several: the batch is the channels, over one grid
+        split = c == 1 and n % 2 == 0 and n > 1 and torch.get_num_threads() > 1
+        b, m = (2, n // 2) if split else (c, n)
+
+        def points(x):   # (..., N) -> (b or 1, ..., m): the fetched values' point layout
+            return x.view(*x.shape[:-1], 2, m).movedim(-2, 0) if split else x[None]
+
+        fetched = {}          # block -> values (b, kz, ky·kx, m)
+        for mosaic in dict.fromkeys(bk[0] for bl in blocks.values() for bk in bl):
+            mine = [bk for bl in blocks.values() for bk in bl if bk[0] is mosaic]
+            counts = [by[0].shape[0] * bx[0].shape[0] for _, bx, by in mine]
+            offx, offy = mosaic.corners(col, row)                                     # (N,)
+            # planar grid (2, fetches, N), read by grid_sample through a strided view
             grid = torch.empty(2, sum(counts), n, dtype=dt, device=dev)
             start = 0
             for (_, (px, _), (py, _)), k in zip(mine, counts):
                 kx, ky = px.shape[0], py.shape[0]
-                g = grid[:, start:start + k].view(2, kz, ky, kx, n)
-                torch.add(px[None, None].expand(kz, ky, kx, n), offx[:, None, None], out=g[0])
-                torch.add(py[None, :, None].expand(kz, ky, kx, n), offy[:, None, None], out=g[1])
+                g = grid[:, start:start + k].view(2, ky, kx, n)
+                torch.add(px[None].expand(ky, kx, n), offx, out=g[0])
+                torch.add(py[:, None].expand(ky, kx, n), offy, out=g[1])
                 start += k
-            vals = F.grid_sample(mosaic.image, grid.movedim(0, -1)[None], mode="bilinear",
-                                 padding_mode="border", align_corners=True)[0]     # (C, fetches, N)
+            if split:
+                image, view = mosaic.image.expand(2, -1, -1, -1), grid.view(2, -1, 2, m).permute(2, 1, 3, 0)
+            else:
+                image, view = mosaic.image, grid.permute(1, 2, 0)[None].expand(c, -1, -1, -1)
+            vals = F.grid_sample(image, view, mode="bilinear", padding_mode="border",
+                                 align_corners=True)                                 # (b, kz, fetches, m)
             start = 0
-            for b, k in zip(mine, counts):
-                fetched[id(b)] = vals[:, start:start + k].view(c, kz, -1, n)
+            for bk, k in zip(mine, counts):
+                fetched[id(bk)] = vals[:, :, start:start + k]
                 start += k
+        # weighted sums fetch by fetch and tap by tap (multiply-adds into one buffer: no (b, kz,
+        # fetches, m) temporaries)
         per_key = {}
         for key, bl in blocks.items():
             acc = None
-            for b in bl:
-                (_, (_, wx), (_, wy)) = b
-                wyx = (wy[:, None] * wx[None]).view(-1, n)
-                part = (fetched[id(b)] * wyx).sum(2)                                 # (C, kz, N)
-                acc = part if acc is None else acc.add_(part)
+            for bk in bl:
+                (_, (_, wx), (_, wy)) = bk
+                wyx = points((wy[:, None] * wx[None]).view(-1, n))[:, :, None]          # (b|1, ky·kx, 1, m)
+                vals = fetched[id(bk)]                                                  # (b, kz, ky·kx, m)
+                for f in range(vals.shape[2]):
+                    if acc is None:
+                        acc = vals[:, :, f] * wyx[:, f]
+                    else:
+                        acc.addcmul_(vals[:, :, f], wyx[:, f])                          # (b, kz, m)
             per_key[key] = acc
         out = torch.empty(len(orders), c, n, dtype=dt, device=dev)
         wz = {}
         for i, o in enumerate(orders):
             if o[2] not in wz:
-                wz[o[2]] = torch.stack(weight_columns(t[2], self.filter, o[2]))        # (kz, N)
-            torch.sum(per_key[o[:2]] * wz[o[2]], 1, out=out[i])
+                wz[o[2]] = [points(w[2]) for w in columns[o[2]]]                       # kz x (b|1, m)
+            acc, res = per_key[o[:2]], out[i].view(b, m)
+            torch.mul(acc[:, 0], wz[o[2]][0], out=res)
+            for k in range(1, kz):
+                res.addcmul_(acc[:, k], wz[o[2]][k])
         return out
