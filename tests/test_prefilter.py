@@ -165,7 +165,8 @@ def test_eight_fetch_on_one_and_two_sample_axes():
 @pytest.mark.parametrize("filt", rec.CUBIC)
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 def test_slice_fetches_equal_the_64_tap_gather(filt, dtype):
-    # 16 bilinear fetches per cubic B-spline (and paired Catmull-Rom) value, 54 per quintic value
+    # 4 bilinear fetches of the 4 z taps (channels) per cubic B-spline (and paired Catmull-Rom) value,
+    # 9 of 6 per quintic value
     # (float64 only here: make_sampler keeps the quintic on FetchSampler, whose float32 rounding
     # stays within 1e-5 of the gather where the mosaic's does not: its coefficients reach ~50 on
     # random data)

@@ -16,8 +16,9 @@ Modules:
 - :mod:`.fast`: :class:`FetchSampler` (and :class:`BSplineSampler`, its B-spline-only form), the
   cubic filters as trilinear fetches (8 per cubic B-spline value, 27 per quintic or Catmull-Rom
   value; gradients, Hessians), the fast twin of :func:`sample_index`; :class:`SliceFetchSampler`,
-  the same plans as 2-D bilinear fetches of the slices (16 per cubic value, Catmull-Rom's included:
-  its outer taps paired in extra mosaics), what :func:`make_sampler` returns.
+  the same plans as 2-D bilinear fetches of the slices, each fetch reading a sample's z taps as
+  channels (4 per cubic value, Catmull-Rom's included: its outer taps paired in extra mosaics), what
+  :func:`make_sampler` returns.
 - :mod:`.derivatives`: grid gradients / Hessians, and :func:`sample`, :func:`gradient`,
   :func:`hessian`, :func:`principal_curvatures` at world points.
 

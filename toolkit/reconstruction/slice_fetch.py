@@ -1,12 +1,14 @@
 """:class:`SliceFetchSampler` (what :func:`~.sampling.make_sampler` returns for the cubic filters)
 evaluates the fetch plans of :mod:`.fast` with 2-D bilinear fetches instead: the padded z-slices are tiles of
 one 2-D image, the x and y fetch groups are bilinear fetches inside a tile and the z taps are whole
-slices (tiles), weighted by the kernel's z weights. That is twice the fetches of the trilinear form
-(16 per cubic B-spline value, 54 per quintic value; Catmull-Rom: 16 with its outer taps paired, see
-the class), but the 2-D kernel of ``grid_sample`` is vectorized where the 3-D one is a scalar loop:
-about 9x the fetch rate on one thread here. The price is float32 coordinate rounding over a larger
-image (see the class). :class:`FetchSampler` stays as the trilinear form and its twin, and serves
-the quintic (whose large coefficients would turn the mosaic's rounding into errors above 1e-5).
+slices (tiles), weighted by the kernel's z weights. The mosaic is laid out so that the z taps of a
+sample sit one tile apart in memory and are read as the channels of one fetch (:class:`_Mosaic`): 4
+fetches of 4 channels per cubic B-spline value (the 64 taps), 9 of 6 per quintic value; Catmull-Rom:
+4 with its outer taps paired, see the class. The 2-D kernel of ``grid_sample`` is vectorized where
+the 3-D one is a scalar loop, and computes a fetch's bilinear weights once for all its channels.
+The price is float32 coordinate rounding over a larger image (see the class). :class:`FetchSampler`
+stays as the trilinear form and its twin, and serves the quintic (whose large coefficients would
+turn the mosaic's rounding into errors above 1e-5).
 """
 from __future__ import annotations
 
@@ -77,15 +79,16 @@ class SliceFetchSampler(FetchSampler):
     last column that rounding pushes a hair beyond it reads the edge, not the next tile. Tiles fill a
     near-square grid: the image side, and with it the float32 coordinate rounding of ``grid_sample``
     (about ``6e-8`` of the side, in pixels), grows like ``sqrt(D)·H`` rather than ``D·H`` (one tall
-    column): about 4e-5 voxel at 64³ (603 pixels), 3e-4 at 256³ (4403 pixels). Points are evaluated in chunks of
-    :attr:`chunk` so the fetch grid (``2 x fetches x chunk``) stays in cache.
+    column): about 4e-5 voxel at 64³ (603 pixels), 3e-4 at 256³ (4403 pixels). Each tile row carries
+    ``taps - 1`` more tiles (the z taps' channels, :class:`_Mosaic`): (1 + 3 / cols)× the padded
+    stack for the cubics, 1.2× at 256³. Points are evaluated in chunks of :attr:`chunk` so the fetch
+    grid (``2 x fetches x chunk``) and the fetched taps stay in cache.
 
     Catmull-Rom's value also pairs its two negative outer taps (``w0, w3 <= 0``), in three more
-    mosaics that hold them side by side (:func:`_outer_pairs`: along x, along y, along both): 2
-    fetches per axis as for the B-spline, 16 per value instead of 36, for about 8x the stack's memory
-    more (a one-channel 256³ float32 stack: about 550 MB); where the four mosaics would exceed
-    :attr:`pair_limit` elements (2^28: a one-channel 512³ stack, a four-channel 256³ one) it keeps
-    36 fetches instead.
+    mosaics that hold them side by side (:func:`_outer_pairs`: along x, along y, along both): one
+    fetch per mosaic, 4 per value instead of 9, for about 8x the stack's memory more (a one-channel
+    256³ float32 stack: about 650 MB); where the four mosaics would exceed :attr:`pair_limit`
+    elements (2^28: a one-channel 512³ stack, a four-channel 256³ one) it keeps 9 fetches instead.
 
     Args: as :class:`FetchSampler`.
     """
