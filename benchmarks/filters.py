@@ -47,6 +47,12 @@ def configurations(quick: bool):
         out += [("raycast", {"filter": f, "step": s, "gradient": "filter"}) for s in steps]
     for f in ("cubic_bspline_interp", "quintic_bspline_interp"):
         out.append(("parc", {"filter": f, "step": 0.25, "gradient": "filter", "early_termination": 0.99}))
+    # the cheapest SSIM >= 0.98 candidates at 64³ (steps between 0.25 and 0.5, where the interpolating
+    # spline crosses 0.98 on this scene; early termination and skipping trim the samples)
+    interp = {"filter": "cubic_bspline_interp", "gradient": "filter"}
+    out += [("raycast", {**interp, "step": 0.375, "early_termination": 0.99, "skipping": "distance"}),
+            ("raycast", {**interp, "step": 0.33, "early_termination": 0.95, "skipping": "distance"}),
+            ("parc", {**interp, "step": 0.33, "early_termination": 0.99})]
     out.append(("shearwarp", {}))
     out.append(("splat", {"kernel": "bspline"}))
     return out
