@@ -1,5 +1,6 @@
 """Ray casting against closed forms, the reference, and its own equalities."""
 import math
+import re
 
 import pytest
 import torch
@@ -318,3 +319,47 @@ def test_chunks_are_balanced_over_the_workers():
     assert size(100, 8192, 1) == 100
     assert size(142108, 8192, 2) == 7895          # 18 chunks: 9 per worker
     assert all(size(n, c, w) <= c for n in (1, 7, 5000, 10 ** 6) for c in (1, 64, 8192) for w in (1, 2, 3))
+
+
+@pytest.mark.parametrize("fov", [None, 35.0])
+def test_camera_rows_are_the_cameras_rays_bit_for_bit(fov):
+    from toolkit.methods._rays import CameraRows, cast_rays, row_bands
+    vol = cube_volume(sphere_field, 12, "sphere")
+    cam = toolkit.Camera.orbit(vol, 30, 20, width=37, height=23, fov=fov)
+    o, d = cam.rays(torch.float64)
+    bands = row_bands(cam.height, cam.width, 100)
+    assert bands[0] == (0, 2) and bands[-1][1] == 23 and all(a[1] == b[0] for a, b in zip(bands, bands[1:]))
+    whole = cast_rays(cam, vol, 0.5 * vol.min_spacing)
+    parts = [cast_rays(cam, vol, 0.5 * vol.min_spacing, rows=r) for r in bands]
+    for r0, r1 in bands:
+        ob, db = CameraRows(cam, r0, r1).rays(torch.float64)
+        assert torch.equal(ob, o[r0:r1]) and torch.equal(db, d[r0:r1])
+    for name in ("pixel", "origin", "direction", "t_near", "t_far", "k_first", "count"):
+        assert torch.equal(torch.cat([getattr(p, name) for p in parts]), getattr(whole, name)), name
+    assert {(p.height, p.width) for p in parts} == {(23, 37)}
+
+
+@pytest.mark.parametrize("options", [{}, {"skipping": "octree", "early_termination": 0.99},
+                                     {"classification": "pre"}, {"compositing": "first_hit"}])
+def test_a_frame_cast_in_bands_of_rows_is_the_whole_frame(monkeypatch, options):
+    """Large frames are cast band by band (bounded memory): the same image, alpha, depth and counts."""
+    import importlib
+    render_mod = importlib.import_module("toolkit.methods.raycast.render")
+    options = dict(options)
+    scene = toolkit.scenes.load("marschner_lobb", size=20, width=30)
+    if "compositing" in options:
+        scene = scene.replace(compositing=options.pop("compositing"))
+    whole = toolkit.render(scene, "raycast", **options)
+    monkeypatch.setattr(render_mod, "BAND_PIXELS", 97)   # bands of 3 rows, the last one short
+    banded = toolkit.render(scene, "raycast", **options)
+    assert banded.stats.counters["rays"] == whole.stats.counters["rays"]
+    assert torch.equal(banded.image, whole.image) and torch.equal(banded.alpha, whole.alpha)
+    if whole.depth is not None:
+        assert torch.equal(banded.depth, whole.depth)
+    if "skipping" not in options:   # (a stretch's leaps stop by the share of rays still leaping)
+        assert banded.stats.samples == whole.stats.samples
+    # the work budget counts the whole frame's lattice (10 bands) before any band is marched
+    from toolkit.methods._rays import cast_rays
+    total = int(cast_rays(scene.camera, scene.volume, 0.5 * scene.volume.min_spacing).count.sum())
+    with pytest.raises(ValueError, match=re.escape(f"about {float(total):.3g} ray samples, beyond max_samples")):
+        toolkit.render(scene, "raycast", max_samples=total - 1, **options)

@@ -68,9 +68,46 @@ def lattice_samples(k: torch.Tensor, t_near: torch.Tensor, t_far: torch.Tensor, 
     return t.to(dtype), length.to(dtype)
 
 
-def cast_rays(camera, volume, step_world: float, dtype=torch.float64, device=None) -> RaySet:
-    """Rays of ``camera`` that meet ``volume``'s box, with their lattice ranges (float64 setup)."""
-    origins, dirs = camera.rays(dtype=torch.float64, device=device)
+class CameraRows:
+    """Rows ``r0 .. r1-1`` of ``camera``'s image as the camera :func:`cast_rays` reads (``rays()``,
+    ``near``): the rays of :meth:`Camera.rays <toolkit.camera.Camera.rays>` for those rows only, the
+    same values bit for bit (the same element-wise float64 formula on the rows' camera-plane
+    coordinates), so a large image can be cast one band of rows at a time."""
+
+    def __init__(self, camera, r0: int, r1: int):
+        self.camera, self.r0, self.r1, self.near = camera, int(r0), int(r1), camera.near
+
+    def rays(self, dtype=torch.float64, device=None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Origins and unit directions ``(r1 - r0, W, 3)``."""
+        cam = self.camera
+        x, y = cam.pixel_to_camera_plane(torch.float64)
+        y = y[self.r0:self.r1]
+        right, up, fwd, eye = (torch.tensor(v, dtype=torch.float64) for v in (cam.right, cam.up, cam.forward, cam.eye))
+        plane = x[None, :, None] * right + y[:, None, None] * up  # (rows, W, 3)
+        if cam.orthographic:
+            origins = eye + plane
+            dirs = fwd.expand_as(origins)
+        else:
+            d = plane + fwd
+            dirs = d / torch.linalg.vector_norm(d, dim=-1, keepdim=True)
+            origins = eye.expand_as(dirs)
+        return (origins.to(dtype=dtype, device=device).contiguous(),
+                dirs.to(dtype=dtype, device=device).contiguous())
+
+
+def row_bands(height: int, width: int, pixels: int) -> list[tuple[int, int]]:
+    """The image's rows in bands ``(r0, r1)`` of at most ``pixels`` pixels each (at least one row)."""
+    rows = max(1, pixels // max(width, 1))
+    return [(r0, min(r0 + rows, height)) for r0 in range(0, height, rows)]
+
+
+def cast_rays(camera, volume, step_world: float, dtype=torch.float64, device=None, *,
+              rows: tuple[int, int] | None = None) -> RaySet:
+    """Rays of ``camera`` that meet ``volume``'s box, with their lattice ranges (float64 setup).
+    ``rows=(r0, r1)``: only the pixels of those image rows (``pixel`` stays the flat index in the
+    whole image; see :class:`CameraRows`)."""
+    source = camera if rows is None else CameraRows(camera, *rows)
+    origins, dirs = source.rays(dtype=torch.float64, device=device)
     h, w = origins.shape[:2]
     origins = origins.reshape(-1, 3)
     dirs = dirs.reshape(-1, 3)
@@ -84,7 +121,10 @@ def cast_rays(camera, volume, step_world: float, dtype=torch.float64, device=Non
     k_first = torch.floor(t0 / step_world + 0.5)
     k_last = torch.floor(t1 / step_world + 0.5)
     count = (k_last - k_first + 1).clamp_min(1).to(torch.int64)
-    return RaySet(pixel, origins[pixel].to(dtype), dirs[pixel].to(dtype), t0.to(dtype), t1.to(dtype),
+    flat = pixel if rows is None else pixel + rows[0] * w
+    if rows is not None:
+        h = camera.height
+    return RaySet(flat, origins[pixel].to(dtype), dirs[pixel].to(dtype), t0.to(dtype), t1.to(dtype),
                   k_first.to(torch.int64), count, float(step_world), h, w)
 
 
@@ -116,8 +156,14 @@ def check_ray_work(rays: RaySet, max_samples: int, method: str, *, used: int = 0
     frame), one ray's at most ``max_samples // RAY_SHARE``."""
     if len(rays) == 0:
         return
+    check_lattice_work(float(rays.count.sum()), float(rays.count.max()), max_samples, method, used=used)
+
+
+def check_lattice_work(total: float, longest: float, max_samples: int, method: str, *, used: int = 0) -> None:
+    """:func:`check_ray_work` from the rays' lattice counts already summed: ``total`` samples of all
+    rays, ``longest`` the most of one ray (a frame cast in bands of rows adds the bands up first)."""
     knobs = "raise step, lower the image size"
-    within_budget(float(rays.count.sum()) + used, max_samples, what="ray samples", method=method, knobs=knobs)
-    within_budget(float(rays.count.max()), max_samples // RAY_SHARE,
+    within_budget(total + used, max_samples, what="ray samples", method=method, knobs=knobs)
+    within_budget(longest, max_samples // RAY_SHARE,
                   what=f"samples along one ray (a ray may take max_samples // {RAY_SHARE})", method=method,
                   knobs=knobs + " or make the spacing less anisotropic")

@@ -100,8 +100,9 @@ def march_dense(frame, idx):
 
     The rays are sorted by their number of samples (longest first), so that as the runs go on,
     the live rays are a prefix of the working set and those that end within a run a block at its
-    end: no compaction and no masking beyond that block (early termination still compacts).
-    Interior samples are whole steps, read premultiplied from the step table."""
+    end: no compaction and no masking beyond that block (early termination still compacts); that
+    block is taken in narrower groups of rows where that saves more than a call costs
+    (:func:`row_groups`). Interior samples are whole steps, read premultiplied from the step table."""
     opts, rays = frame.opts, frame.rays
     dev, dt = idx.device, frame.dtype
     take = torch.index_select
@@ -123,7 +124,7 @@ def march_dense(frame, idx):
     first_grid = take(frame.first_sample_grid, 0, ray)
     colour, log_t_acc = out_colour.clone(), out_log_t.clone()
     live = int((n > 0).sum())
-    S = opts.chunk_samples if opts.early_termination is None else min(opts.chunk_samples, 16)
+    S = opts.chunk_samples if opts.early_termination is None else min(opts.chunk_samples, 16)  # widest run
     ramp = torch.stack([torch.ones(S, dtype=dt, device=dev), torch.arange(S, device=dev).to(dt)])  # (2, S)
     cols = torch.arange(S, device=dev)
     threshold = None if opts.early_termination is None or opts.early_termination >= 1 else \
@@ -136,30 +137,34 @@ def march_dense(frame, idx):
         rem = n[:L] - off                                            # (L,) > 0, descending
         first = k0[:L] + off
         a = torch.addcmul(first_grid[:L], first[:, None].to(dt), step_grid[:L])
-        g = torch.stack([a.T, step_grid[:L].T], -1) @ ramp                     # (3, L, S)
-        nxt = int((rem > S).sum())       # rows [nxt, L) reach their end within the run,
-        full = int((rem >= S).sum())     # rows [full, L) before it
-        partial = []
-        if off == 0:  # the rays' first samples: clamped to the entry, a partial cell
-            starts = ((k0[:L] == 0) & (count[:L] > 1)).nonzero()[:, 0]
-            if len(starts):
-                r_ = take(ray, 0, starts)
-                g[:, starts, 0] = take(frame.entry_grid, 0, r_).T
-                partial.append((starts, torch.zeros_like(starts), take(frame.first_length, 0, r_) / rays.step))
-        if nxt < L:
-            # the rays' last samples, where the stretch reaches them: clamped to the exit
-            ends = ((k0[nxt:L] + n[nxt:L]) == count[nxt:L]).nonzero()[:, 0] + nxt
-            if len(ends):
-                li = take(rem, 0, ends) - 1
-                r_ = take(ray, 0, ends)
-                g[:, ends, li] = take(frame.exit_grid, 0, r_).T
-                partial.append((ends, li, take(frame.last_length, 0, r_) / rays.step))
-        masked = (full, (cols[None, :] < rem[full:, None]).to(dt)) if full < L else None
-        f = frame.fields_at(ray[:L], g)
-        prem, log_t = classify_premultiplied(frame, f, ray[:L], partial, masked)
-        accumulate_premultiplied(colour[:L], log_t_acc[:L], prem, log_t)
+        nxt = int((rem > S).sum())       # rows [nxt, L) reach their end within the run
+        for i0, i1, w in row_groups(rem, nxt, S):
+            # rows [i0, i1) take samples off .. off+w-1 (rows [full, i1) end before that)
+            g = torch.stack([a[i0:i1].T, step_grid[i0:i1].T], -1) @ ramp[:, :w]     # (3, i1-i0, w)
+            grem = rem[i0:i1]
+            full = i0 + int((grem >= w).sum())
+            partial = []
+            if off == 0:  # the rays' first samples: clamped to the entry, a partial cell
+                starts = ((k0[i0:i1] == 0) & (count[i0:i1] > 1)).nonzero()[:, 0]
+                if len(starts):
+                    r_ = take(ray, 0, starts + i0)
+                    g[:, starts, 0] = take(frame.entry_grid, 0, r_).T
+                    partial.append((starts, torch.zeros_like(starts), take(frame.first_length, 0, r_) / rays.step))
+            e0 = max(nxt, i0)
+            if e0 < i1:
+                # the rays' last samples, where the stretch reaches them: clamped to the exit
+                ends = ((k0[e0:i1] + n[e0:i1]) == count[e0:i1]).nonzero()[:, 0] + (e0 - i0)
+                if len(ends):
+                    li = take(grem, 0, ends) - 1
+                    r_ = take(ray, 0, ends + i0)
+                    g[:, ends, li] = take(frame.exit_grid, 0, r_).T
+                    partial.append((ends, li, take(frame.last_length, 0, r_) / rays.step))
+            masked = (full - i0, (cols[None, :w] < rem[full:i1, None]).to(dt)) if full < i1 else None
+            f = frame.fields_at(ray[i0:i1], g)
+            prem, log_t = classify_premultiplied(frame, f, ray[i0:i1], partial, masked)
+            accumulate_premultiplied(colour[i0:i1], log_t_acc[i0:i1], prem, log_t)
+            work["sample_runs"] += 1
         samples += rem.clamp_max(S).sum()
-        work["sample_runs"] += 1
         off += S
         live = nxt
         if threshold is not None:
@@ -177,6 +182,37 @@ def march_dense(frame, idx):
     out_log_t[home] = log_t_acc
     out_d = torch.full((r_all,), math.inf, dtype=dt, device=dev)
     return out_colour, -torch.expm1(out_log_t), out_d, int(samples), terminated, work
+
+
+#: a group's fixed cost in sample slots (≈ 40 small tensor ops per group of a run, against ≈ 50 ns
+#: per sample slot on one CPU thread): what a narrower group must save in slots to be worth a call
+GROUP_OVERHEAD = 6000
+
+
+def row_groups(rem: torch.Tensor, nxt: int, widest: int, overhead: float = GROUP_OVERHEAD) -> list:
+    """A dense run's rows as groups ``(i0, i1, w)`` of consecutive rows, each taking the samples
+    ``off .. off+w-1`` of its rays: ``rem (L,)`` samples left per ray (sorted descending, > 0),
+    rows ``[0, nxt)`` go on past this run (``rem > widest``).
+
+    A run is a rectangle: rays ending inside it leave slots that cost but sample nothing. The
+    first group is ``widest`` wide (``rem[0]`` if less); from it, the rows with at most half its
+    width left form a narrower group (as wide as the first of them needs) where the slots that saves
+    outweigh a group's ``overhead``, and so on. Every group starts at the run's start, so each
+    sample's coordinates and value are those of one full-width run."""
+    L = len(rem)
+    i0, w0 = 0, min(widest, int(rem[0]))
+    groups = []
+    while w0 > 1:
+        j = max(nxt, int((rem > w0 // 2).sum()))   # first row with at most half the width left
+        if j >= L:
+            break
+        wj = int(rem[j])
+        if (L - j) * (w0 - wj) <= overhead:
+            break
+        groups.append((i0, j, w0))
+        i0, w0 = j, wj
+    groups.append((i0, L, w0))
+    return groups
 
 
 def _finish(frame, idx, finished):

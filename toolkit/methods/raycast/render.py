@@ -1,52 +1,112 @@
-"""A ray-casting frame: cast the camera's rays, march them in chunks, composite on the background."""
+"""A ray-casting frame: cast the camera's rays, march them in chunks, composite on the background.
+
+A large image is cast one band of rows at a time (:data:`BAND_PIXELS`): each band's rays, lattice
+and chunks are set up, marched and written into the frame's :class:`Canvas`, then dropped, so the
+frame's working memory is bounded by the band (≈ 0.3 kB per ray of set-up), not the image."""
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field
 
 import torch
 
 from ...compositing import FirstHit, on_background
 from ...plan import plan as make_plan
-from .._rays import RaySet, cast_rays, check_ray_work
+from .._rays import RaySet, cast_rays, check_lattice_work, check_ray_work, row_bands
 from .frame import Frame
 from .march import march_chunk
 from .options import RaycastOptions
 
+#: pixels per band of rows in a frame cast band by band; an image of at most this many pixels
+#: (512²) is one band, cast once (a frame of several bands casts each band twice: its lattice
+#: counts go into the work budget before any band is marched). ≈ 80 MB of set-up per band.
+BAND_PIXELS = 1 << 18
+
 
 def render(scene, opts: RaycastOptions, stats):
-    vol = scene.volume
-    rays = cast_rays(scene.camera, vol, opts.step * vol.min_spacing, dtype=torch.float64, device=vol.data.device)
-    return render_rays(scene, opts, stats, rays)
+    vol, cam = scene.volume, scene.camera
+    step = opts.step * vol.min_spacing
+    device = vol.data.device
+    bands = row_bands(cam.height, cam.width, BAND_PIXELS)
+    if len(bands) == 1:
+        return render_rays(scene, opts, stats, cast_rays(cam, vol, step, dtype=torch.float64, device=device))
+    method = stats.method or "raycast"
+    total = longest = 0.0
+    for rows in bands:  # the frame's work budget from every band's lattice, before any work starts
+        count = cast_rays(cam, vol, step, dtype=torch.float64, device=device, rows=rows).count
+        if len(count):
+            total, longest = total + float(count.sum()), max(longest, float(count.max()))
+    check_lattice_work(total, longest, opts.max_samples, method)
+    canvas = Canvas.empty(scene)
+    pl = make_plan(scene)
+    for rows in bands:
+        canvas.march(scene, opts, stats, cast_rays(cam, vol, step, dtype=torch.float64, device=device, rows=rows), pl)
+    return canvas.finish(scene, stats)
 
 
 def render_rays(scene, opts: RaycastOptions, stats, rays: RaySet):
-    """Ray cast the given rays (hybrid methods pass rays already clipped by an object-order pass)."""
-    vol, cam, op = scene.volume, scene.camera, scene.compositing
-    dtype, device = vol.data.dtype, vol.data.device
+    """Ray cast the given rays (hybrid methods pass rays already clipped by an object-order pass):
+    ``(image (H, W, 3), alpha (H, W), depth (H, W) or None)``."""
     check_ray_work(rays, opts.max_samples, stats.method or "raycast")   # before any table or sampler
-    frame = Frame.build(scene, opts, make_plan(scene), stats, rays)
-    n_pix = cam.height * cam.width
-    colour = torch.zeros(n_pix, 3, dtype=dtype, device=device)
-    alpha = torch.zeros(n_pix, dtype=dtype, device=device)
-    depth = torch.full((n_pix,), math.inf, dtype=dtype, device=device) if isinstance(op, FirstHit) else None
-    counters = {"rays": len(rays), "rays_terminated_early": 0, **(frame.span_work or {})}
-    samples = 0
-    size = _chunk_size(len(rays), opts.chunk_rays, opts.workers)
-    chunks = [torch.arange(start, min(start + size, len(rays)), device=device)
-              for start in range(0, len(rays), size)]
-    for idx, (c, a_, d_, n, terminated, work) in zip(chunks, _map_chunks(lambda idx: march_chunk(frame, idx), chunks, opts.workers)):
-        colour[rays.pixel[idx]] = c
-        alpha[rays.pixel[idx]] = a_
-        if depth is not None:
-            depth[rays.pixel[idx]] = d_
-        samples += n
-        counters["rays_terminated_early"] += terminated
-        for k, v in work.items():
+    canvas = Canvas.empty(scene)
+    canvas.march(scene, opts, stats, rays)
+    return canvas.finish(scene, stats)
+
+
+@dataclass
+class Canvas:
+    """A frame's outputs, written ray set by ray set: ``colour (H·W, 3)``, ``alpha (H·W,)`` and, for
+    first hit, ``depth (H·W,)`` (else None), in the volume's dtype; the samples taken and the work
+    counters so far."""
+    colour: torch.Tensor
+    alpha: torch.Tensor
+    depth: torch.Tensor | None
+    samples: int = 0
+    counters: dict = field(default_factory=dict)
+
+    @classmethod
+    def empty(cls, scene) -> "Canvas":
+        cam, data = scene.camera, scene.volume.data
+        n_pix = cam.height * cam.width
+        kw = dict(dtype=data.dtype, device=data.device)
+        depth = torch.full((n_pix,), math.inf, **kw) if isinstance(scene.compositing, FirstHit) else None
+        return cls(torch.zeros(n_pix, 3, **kw), torch.zeros(n_pix, **kw), depth)
+
+    def march(self, scene, opts: RaycastOptions, stats, rays: RaySet, pl=None) -> None:
+        """March ``rays`` (work budget already checked) and write their pixels; ``pl``: the scene's
+        plan (made here if None)."""
+        frame = Frame.build(scene, opts, make_plan(scene) if pl is None else pl, stats, rays)
+        counters = self.counters
+        for k, v in {"rays": len(rays), "rays_terminated_early": 0, **(frame.span_work or {})}.items():
             counters[k] = counters.get(k, 0) + v
-    stats.samples = int(samples)
-    stats.counters.update(counters)
-    image = on_background(colour, alpha, scene.background).reshape(cam.height, cam.width, 3)
-    return image, alpha.reshape(cam.height, cam.width), None if depth is None else depth.reshape(cam.height, cam.width)
+        device = self.colour.device
+        size = _chunk_size(len(rays), opts.chunk_rays, opts.workers)
+        chunks = [torch.arange(start, min(start + size, len(rays)), device=device)
+                  for start in range(0, len(rays), size)]
+        for idx, (c, a_, d_, n, terminated, work) in zip(chunks, _map_chunks(lambda idx: march_chunk(frame, idx),
+                                                                              chunks, opts.workers)):
+            pixel = rays.pixel[idx]
+            self.colour[pixel] = c
+            self.alpha[pixel] = a_
+            if self.depth is not None:
+                self.depth[pixel] = d_
+            self.samples += n
+            counters["rays_terminated_early"] += terminated
+            for k, v in work.items():
+                counters[k] = counters.get(k, 0) + v
+
+    def finish(self, scene, stats):
+        """The frame: colour composited on the background (in place, band by band) as ``image (H, W, 3)``,
+        ``alpha (H, W)``, ``depth (H, W)`` or None; the samples and counters go to ``stats``."""
+        cam = scene.camera
+        stats.samples = int(self.samples)
+        stats.counters.update(self.counters)
+        for r0, r1 in row_bands(cam.height, cam.width, BAND_PIXELS):
+            p = slice(r0 * cam.width, r1 * cam.width)
+            self.colour[p] = on_background(self.colour[p], self.alpha[p], scene.background)
+        shape = (cam.height, cam.width)
+        return (self.colour.reshape(*shape, 3), self.alpha.reshape(shape),
+                None if self.depth is None else self.depth.reshape(shape))
 
 
 def _chunk_size(n_rays: int, chunk_rays: int, workers: int | None) -> int:
