@@ -4,7 +4,7 @@ import pytest
 import torch
 
 import toolkit
-from toolkit.methods import parc
+from toolkit.methods import _rays, parc
 from toolkit.metrics import max_abs_diff
 
 
@@ -79,3 +79,57 @@ def test_balanced_chunks_give_each_worker_several():
     assert parc.balanced_chunk(200000, opts) == opts.chunk_rays               # never above the option
     assert parc.balanced_chunk(20000, parc.ParcOptions(workers=1)) == opts.chunk_rays
     assert parc.balanced_chunk(3, opts) == 1
+
+
+def _banded_matches_one_band(monkeypatch, scene, **options):
+    """The frame cast in bands of a few rows is the one-band frame bit for bit, same counters."""
+    one = toolkit.render(scene, "parc", **options)
+    monkeypatch.setattr(parc, "ONE_BAND_PIXELS", 0)
+    monkeypatch.setattr(parc, "BAND_PIXELS", 5 * scene.camera.width)   # bands of 5 rows (the last shorter)
+    monkeypatch.setattr(parc, "SCATTER_PIXELS", 64)                     # many scatters per band too
+    banded = toolkit.render(scene, "parc", **options)
+    assert torch.equal(one.image, banded.image) and torch.equal(one.alpha, banded.alpha)
+    assert (one.depth is None) == (banded.depth is None)
+    if one.depth is not None:
+        assert torch.equal(one.depth, banded.depth)
+    assert one.stats.samples == banded.stats.samples > 0
+    for k in ("rays", "pixels_covered", "rays_bounded_out", "blocks_projected"):
+        assert one.stats.counters[k] == banded.stats.counters[k], k
+    return one
+
+
+@pytest.mark.parametrize("fov", [None, 40.0])
+def test_bands_of_rows_give_the_one_band_frame(monkeypatch, fov):
+    scene = _scene("small_blobs", fov, width=33)
+    _banded_matches_one_band(monkeypatch, scene)
+    _banded_matches_one_band(monkeypatch, scene.replace(shading=toolkit.BlinnPhong()), skipping="distance")
+    _banded_matches_one_band(monkeypatch, scene.replace(compositing="first_hit"))
+    centre = scene.volume.center.tolist()
+    inside = _scene("gaussian_blob", size=24, width=24, eye=centre, target=[c + 1.0 for c in centre], fov=70.0)
+    _banded_matches_one_band(monkeypatch, inside)
+
+
+def test_banded_depth_buffers_are_the_whole_images_rows(monkeypatch):
+    scene = _scene("nested_shells", 40.0, width=29)
+    near, far, n = parc.depth_bounds(scene, 4, 0)
+    fp = parc.block_footprints(scene, 4, 0)
+    monkeypatch.setattr(parc, "SCATTER_PIXELS", 50)   # scatters of a few blocks each
+    for r0, r1 in ((0, 29), (0, 3), (7, 19), (28, 29)):
+        n_, f_ = parc.depth_buffers(scene.camera, fp, (r0, r1))
+        assert torch.equal(n_, near[r0 * 29:r1 * 29]) and torch.equal(f_, far[r0 * 29:r1 * 29])
+        n_, f_, m = parc.depth_bounds(scene, 4, 0, rows=(r0, r1))
+        assert m == n == len(fp.near) and torch.equal(n_, near[r0 * 29:r1 * 29])
+
+
+def test_a_banded_frame_checks_the_whole_frames_work_first(monkeypatch):
+    scene = _scene("small_blobs", 30.0, width=30)
+    samples = toolkit.render(scene, "parc").stats.samples
+    monkeypatch.setattr(parc, "ONE_BAND_PIXELS", 0)
+    monkeypatch.setattr(parc, "BAND_PIXELS", 4 * 30)
+    monkeypatch.setattr(_rays, "RAY_SHARE", 1)   # the frame's total binds, not one ray's share
+    assert toolkit.render(scene, "parc", max_samples=samples).stats.samples == samples
+    marched = []
+    monkeypatch.setattr(parc.Canvas, "march", lambda *a, **k: marched.append(1))
+    with pytest.raises(ValueError, match="max_samples"):
+        toolkit.render(scene, "parc", max_samples=samples - 1)
+    assert not marched   # refused before any band was marched

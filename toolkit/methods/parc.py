@@ -7,12 +7,15 @@ rectangle). Only the shell of the occupied blocks is projected (:func:`shell_blo
 and last occupied points lie in it), unless the near plane cuts the volume. Rays are then cast
 only through the pixels some block covers and only between the two buffers, with the bounds
 snapped outward to the sample lattice's cell boundaries, so every sample taken is a sample brute
-force takes, with the same weight. Counters: ``blocks_projected``, ``pixels_covered``,
-``rays_bounded_out`` (pixels whose ray is not cast).
+force takes, with the same weight. An image of more than :data:`ONE_BAND_PIXELS` pixels is
+bounded, cast and marched in bands of rows (:data:`BAND_PIXELS`) written into one canvas, so the
+frame's working memory beyond its image is a band's. Counters: ``blocks_projected``,
+``pixels_covered``, ``rays_bounded_out`` (pixels whose ray is not cast).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
@@ -20,8 +23,10 @@ import torch.nn.functional as F
 from .. import acceleration
 from .. import reconstruction as rec
 from . import MethodSpec, register
-from ._rays import cast_rays
-from .raycast import RaycastOptions, render_rays, supports as raycast_supports
+from ..plan import plan as make_plan
+from ._rays import CameraRows, cast_rays, check_lattice_work, check_ray_work, row_bands
+from .raycast import RaycastOptions, supports as raycast_supports
+from .raycast.render import Canvas
 from .raycast.sources import bounding_scene
 
 
@@ -79,20 +84,27 @@ def _in_front(scene) -> bool:
     return bool(cam.project(box)[:, 2].min() > max(cam.near, 1e-9))
 
 
-def depth_bounds(scene, block: int, halo: int, chunk: int = 4096) -> tuple[torch.Tensor, torch.Tensor, int]:
-    """Near and far depth buffers ``(H·W,)`` (float64, +inf / -inf where no block projects) and the
-    number of projected blocks. Near is a lower bound on the ray parameter ``t`` (camera depth of the
-    nearest corner); far an upper bound (farthest corner distance from the eye).
+class Footprints(NamedTuple):
+    """The projected blocks' screen rectangles, each ``(N,)``: columns ``c0 .. c1`` and rows
+    ``r0 .. r1`` (int64, inclusive, clamped into the image), ``near`` the nearest corner's camera
+    depth (clamped at 0) and ``far`` the farthest corner's distance along the ray (float64)."""
+    c0: torch.Tensor
+    c1: torch.Tensor
+    r0: torch.Tensor
+    r1: torch.Tensor
+    near: torch.Tensor
+    far: torch.Tensor
+
+
+def block_footprints(scene, block: int, halo: int) -> Footprints:
+    """The screen rectangles and depth bounds of the blocks PARC projects.
 
     When the volume lies wholly beyond the near plane only the shell blocks are projected
     (:func:`shell_blocks`, cached with their corners per TF and operator); otherwise every occupied
     block is (a ray may then start inside the occupied region)."""
     vol, cam = scene.volume, scene.camera
     h, w = cam.height, cam.width
-    # one spare pixel past the end takes the padding of the blocks' rectangles (no masking)
     dev = vol.data.device
-    near = torch.full((h * w + 1,), float("inf"), dtype=torch.float64, device=dev)
-    far = torch.full((h * w + 1,), float("-inf"), dtype=torch.float64, device=dev)
     shell = _in_front(scene)
     key = acceleration.occupancy_key(scene.transfer, scene.compositing, block, halo) + ("parc_corners", shell)
 
@@ -100,8 +112,6 @@ def depth_bounds(scene, block: int, halo: int, chunk: int = 4096) -> tuple[torch
         occ = acceleration.occupancy(vol, scene.transfer, scene.compositing, block, halo)[0]
         return block_corners(vol, (shell_blocks(occ) if shell else occ).nonzero(), block)
     corners = vol.cached(key, corners_of_blocks)                        # (N, 8, 3)
-    if len(corners) == 0:
-        return near[:-1], far[:-1], 0
     pix = cam.project(corners)                                        # col, row, depth
     z_near = pix[..., 2].amin(1).clamp_min(0)
     if cam.orthographic:
@@ -115,35 +125,88 @@ def depth_bounds(scene, block: int, halo: int, chunk: int = 4096) -> tuple[torch
         corner = torch.arange(8, device=dev)
         pix[..., 0] = torch.where(behind[:, None], torch.where(corner % 2 == 0, -1e9, 1e9).double(), pix[..., 0])
         pix[..., 1] = torch.where(behind[:, None], torch.where(corner < 4, -1e9, 1e9).double(), pix[..., 1])
-    c0 = pix[..., 0].amin(1).floor().clamp(0, w - 1).long()
-    c1 = pix[..., 0].amax(1).ceil().clamp(0, w - 1).long()
-    r0 = pix[..., 1].amin(1).floor().clamp(0, h - 1).long()
-    r1 = pix[..., 1].amax(1).ceil().clamp(0, h - 1).long()
-    # one rectangle per block, padded to the chunk's largest (the padding lands on the spare pixel)
-    for s in range(0, len(corners), chunk):
-        sl = slice(s, s + chunk)
-        bw = int((c1[sl] - c0[sl]).max()) + 1
-        bh = int((r1[sl] - r0[sl]).max()) + 1
-        cols = c0[sl, None, None] + torch.arange(bw, device=dev)[None, None, :]
-        rows = r0[sl, None, None] + torch.arange(bh, device=dev)[None, :, None]
-        inside = (cols <= c1[sl, None, None]) & (rows <= r1[sl, None, None])
-        flat = torch.where(inside, rows * w + cols, h * w).reshape(-1)
-        near.scatter_reduce_(0, flat, z_near[sl, None].expand(-1, bh * bw).reshape(-1), reduce="amin")
-        far.scatter_reduce_(0, flat, t_far[sl, None].expand(-1, bh * bw).reshape(-1), reduce="amax")
-    return near[:-1], far[:-1], len(corners)
+    return Footprints(pix[..., 0].amin(1).floor().clamp(0, w - 1).long(),
+                      pix[..., 0].amax(1).ceil().clamp(0, w - 1).long(),
+                      pix[..., 1].amin(1).floor().clamp(0, h - 1).long(),
+                      pix[..., 1].amax(1).ceil().clamp(0, h - 1).long(), z_near, t_far)
+
+
+#: pixels of the blocks' rectangles written into the depth buffers per scatter (about 40 bytes
+#: each of index and value temporaries), padding included
+SCATTER_PIXELS = 1 << 20
+
+
+def depth_bounds(scene, block: int, halo: int, *, rows: tuple[int, int] | None = None
+                 ) -> tuple[torch.Tensor, torch.Tensor, int]:
+    """Near and far depth buffers ``((r1 - r0)·W,)`` of the image rows ``rows=(r0, r1)`` (default:
+    all), float64, +inf / -inf where no block projects, and the number of projected blocks. Near is
+    a lower bound on the ray parameter ``t`` (camera depth of the nearest corner); far an upper
+    bound (farthest corner distance from the eye). See :func:`block_footprints`."""
+    fp = block_footprints(scene, block, halo)
+    near, far = depth_buffers(scene.camera, fp, (0, scene.camera.height) if rows is None else rows)
+    return near, far, len(fp.near)
+
+
+def depth_buffers(camera, fp: Footprints, rows: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`depth_bounds`'s buffers ``((r1 - r0)·W,)`` for the image rows ``rows=(r0, r1)`` from
+    the blocks' footprints ``fp`` (a frame cast in bands projects its blocks once).
+
+    Each block's rectangle is clipped to the rows and written pixel by pixel (amin / amax, so the
+    order does not matter), in scatters of at most :data:`SCATTER_PIXELS` pixels (one block's
+    rectangle at least), each padded to its blocks' widest and tallest rectangle."""
+    w = camera.width
+    r_lo, r_hi = rows
+    dev = fp.near.device
+    # one spare pixel past the end takes the padding of the blocks' rectangles (no masking)
+    near = torch.full(((r_hi - r_lo) * w + 1,), float("inf"), dtype=torch.float64, device=dev)
+    far = torch.full(((r_hi - r_lo) * w + 1,), float("-inf"), dtype=torch.float64, device=dev)
+    take = ((fp.r1 >= r_lo) & (fp.r0 < r_hi)).nonzero()[:, 0]
+    n = len(take)
+    if n == 0:
+        return near[:-1], far[:-1]
+    c0, c1, z_near, t_far = fp.c0[take], fp.c1[take], fp.near[take], fp.far[take]
+    r0, r1 = fp.r0[take].clamp_min(r_lo) - r_lo, fp.r1[take].clamp_max(r_hi - 1) - r_lo   # rows in the band
+    bw, bh = c1 - c0 + 1, r1 - r0 + 1
+    many = n * int(bw.max()) * int(bh.max()) > SCATTER_PIXELS
+    if many:  # several scatters: largest rectangles first, so each scatter pads its blocks little
+        order = (bw * bh).argsort(descending=True)
+        c0, c1, r0, r1, bw, bh, z_near, t_far = (v[order] for v in (c0, c1, r0, r1, bw, bh, z_near, t_far))
+    s0 = 0
+    while s0 < n:
+        s1 = n
+        if many:  # the most blocks whose rectangles, padded to their widest and tallest, fit
+            padded = torch.cummax(bw[s0:], 0).values * torch.cummax(bh[s0:], 0).values \
+                * torch.arange(1, n - s0 + 1, device=dev)
+            s1 = s0 + max(1, int((padded <= SCATTER_PIXELS).sum()))
+        sl = slice(s0, s1)
+        pw, ph = int(bw[sl].max()), int(bh[sl].max())
+        cols = c0[sl, None, None] + torch.arange(pw, device=dev)[None, None, :]
+        rws = r0[sl, None, None] + torch.arange(ph, device=dev)[None, :, None]
+        inside = (cols <= c1[sl, None, None]) & (rws <= r1[sl, None, None])
+        flat = torch.where(inside, rws * w + cols, len(near) - 1).reshape(-1)
+        near.scatter_reduce_(0, flat, z_near[sl, None].expand(-1, ph * pw).reshape(-1), reduce="amin")
+        far.scatter_reduce_(0, flat, t_far[sl, None].expand(-1, ph * pw).reshape(-1), reduce="amax")
+        s0 = s1
+    return near[:-1], far[:-1]
 
 
 class _CoveredPixels:
-    """The camera's rays through the flat pixel indices ``pixels (M,)`` only, as the one-row image
-    :func:`cast_rays` reads (``rays()``, ``near``): PARC casts just the pixels a block covers."""
+    """The camera's rays through the pixels ``pixels (M,)`` (flat indices within the image rows
+    ``rows=(r0, r1)``, ascending) only, as the one-row image :func:`cast_rays` reads (``rays()``,
+    ``near``): PARC casts just the pixels a block covers, from the rows they span."""
 
-    def __init__(self, camera, pixels: torch.Tensor):
-        self.camera, self.pixels, self.near = camera, pixels, camera.near
+    def __init__(self, camera, pixels: torch.Tensor, rows: tuple[int, int]):
+        self.camera, self.pixels, self.rows, self.near = camera, pixels, rows, camera.near
 
     def rays(self, dtype=torch.float64, device=None):
-        o, d = self.camera.rays(dtype=dtype, device=device)
-        take = self.pixels.to(o.device)
-        return o.reshape(-1, 3)[take][None], d.reshape(-1, 3)[take][None]
+        w = self.camera.width
+        if len(self.pixels) == 0:
+            empty = torch.empty(1, 0, 3, dtype=dtype, device=device)
+            return empty, empty
+        first, last = int(self.pixels[0]) // w, int(self.pixels[-1]) // w
+        o, d = CameraRows(self.camera, self.rows[0] + first, self.rows[0] + last + 1).rays(dtype=dtype, device=device)
+        take = self.pixels.to(o.device) - first * w
+        return o.reshape(-1, 3).index_select(0, take)[None], d.reshape(-1, 3).index_select(0, take)[None]
 
 
 PER_WORKER = 2
@@ -159,6 +222,39 @@ def balanced_chunk(n_rays: int, opts: ParcOptions) -> int:
     return max(1, min(opts.chunk_rays, -(-n_rays // (PER_WORKER * workers))))
 
 
+#: pixels per band of image rows: an image of more than :data:`ONE_BAND_PIXELS` is bounded, cast
+#: and marched one band at a time, so its rays' set-up (about 0.3 kB a ray) and depth buffers are a
+#: band's, not the image's
+BAND_PIXELS = 1 << 16
+#: the largest image cast as one band: below it the bands' own cost (each band's set-up, and the
+#: work check's pass over all bands before any is marched) outweighs the memory they save
+ONE_BAND_PIXELS = 1 << 18
+
+
+def bounded_rays(scene, step: float, footprints: Footprints, rows: tuple[int, int]):
+    """The rays of the image rows ``rows=(r0, r1)`` that some projected block covers, clipped to
+    the depth buffers' bounds snapped outward to lattice cell boundaries (a :class:`RaySet`), and
+    the number of covered pixels."""
+    vol, cam = scene.volume, scene.camera
+    near, far = depth_buffers(cam, footprints, rows)
+    covered = torch.isfinite(near).nonzero()[:, 0]                         # within the rows
+    rays = cast_rays(_CoveredPixels(cam, covered, rows), vol, step, dtype=torch.float64, device=vol.data.device)
+    local = covered.index_select(0, rays.pixel)
+    # snap outward to lattice cell boundaries so the samples kept have brute force's weights
+    lo = (torch.floor(near.index_select(0, local) / step + 0.5) - 0.5) * step
+    hi = (torch.floor(far.index_select(0, local) / step + 0.5) + 0.5) * step
+    t0_, t1_ = torch.maximum(rays.t_near, lo), torch.minimum(rays.t_far, hi)
+    keep = (t0_ <= t1_).nonzero()[:, 0]
+    if len(keep) < len(local):
+        local, t0_, t1_ = local.index_select(0, keep), t0_.index_select(0, keep), t1_.index_select(0, keep)
+        rays.origin, rays.direction = rays.origin.index_select(0, keep), rays.direction.index_select(0, keep)
+    rays.pixel, rays.height, rays.width = local + rows[0] * cam.width, cam.height, cam.width
+    rays.t_near, rays.t_far = t0_, t1_
+    rays.k_first = torch.floor(t0_ / step + 0.5).to(torch.int64)
+    rays.count = (torch.floor(t1_ / step + 0.5).to(torch.int64) - rays.k_first + 1).clamp_min(1)
+    return rays, len(covered)
+
+
 def render(scene, opts: ParcOptions, stats):
     vol, cam = scene.volume, scene.camera
     step = opts.step * vol.min_spacing
@@ -169,25 +265,27 @@ def render(scene, opts: ParcOptions, stats):
     key = acceleration.occupancy_key(scene.transfer, scene.compositing, opts.block, halo)
     stats.timed_build(bounds.volume, key, lambda: acceleration.occupancy(bounds.volume, scene.transfer,
                                                                          scene.compositing, opts.block, halo))
-    near, far, blocks = depth_bounds(bounds, opts.block, halo)
-    covered = torch.isfinite(near).nonzero()[:, 0]
-    rays = cast_rays(_CoveredPixels(cam, covered), vol, step, dtype=torch.float64, device=vol.data.device)
-    rays.pixel, rays.height, rays.width = covered[rays.pixel], cam.height, cam.width
-    nb, fb = near[rays.pixel], far[rays.pixel]
-    # snap outward to lattice cell boundaries so the samples kept have brute force's weights
-    lo = (torch.floor(nb / step + 0.5) - 0.5) * step
-    hi = (torch.floor(fb / step + 0.5) + 0.5) * step
-    t0_, t1_ = torch.maximum(rays.t_near, lo), torch.minimum(rays.t_far, hi)
-    keep = (t0_ <= t1_).nonzero()[:, 0]
-    rays.pixel, rays.origin, rays.direction = rays.pixel[keep], rays.origin[keep], rays.direction[keep]
-    rays.t_near, rays.t_far = t0_[keep], t1_[keep]
-    rays.k_first = torch.floor(rays.t_near / step + 0.5).to(torch.int64)
-    rays.count = (torch.floor(rays.t_far / step + 0.5).to(torch.int64) - rays.k_first + 1).clamp_min(1)
-    chunk = balanced_chunk(len(rays), opts)
-    image, alpha, depth = render_rays(scene, opts if chunk == opts.chunk_rays else replace(opts, chunk_rays=chunk),
-                                      stats, rays)
-    stats.counters.update({"blocks_projected": blocks, "pixels_covered": len(covered),
-                           "rays_bounded_out": cam.height * cam.width - len(rays)})
+    footprints = block_footprints(bounds, opts.block, halo)
+    bands = [(0, cam.height)] if cam.height * cam.width <= ONE_BAND_PIXELS else \
+        row_bands(cam.height, cam.width, BAND_PIXELS)
+    if len(bands) > 1:  # the frame's work budget from every band's rays, before any is marched
+        total = longest = 0.0
+        for rows in bands:
+            count = bounded_rays(scene, step, footprints, rows)[0].count
+            if len(count):
+                total, longest = total + float(count.sum()), max(longest, float(count.max()))
+        check_lattice_work(total, longest, opts.max_samples, stats.method or "parc")
+    canvas, plan, covered = Canvas.empty(scene), make_plan(scene), 0
+    for rows in bands:
+        rays, n_covered = bounded_rays(scene, step, footprints, rows)
+        if len(bands) == 1:
+            check_ray_work(rays, opts.max_samples, stats.method or "parc")
+        chunk = balanced_chunk(len(rays), opts)
+        canvas.march(scene, opts if chunk == opts.chunk_rays else replace(opts, chunk_rays=chunk), stats, rays, plan)
+        covered += n_covered
+    image, alpha, depth = canvas.finish(scene, stats)
+    stats.counters.update({"blocks_projected": len(footprints.near), "pixels_covered": covered,
+                           "rays_bounded_out": cam.height * cam.width - stats.counters["rays"]})
     return image, alpha, depth
 
 
