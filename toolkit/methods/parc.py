@@ -112,7 +112,8 @@ def block_footprints(scene, block: int, halo: int) -> Footprints:
         occ = acceleration.occupancy(vol, scene.transfer, scene.compositing, block, halo)[0]
         return block_corners(vol, (shell_blocks(occ) if shell else occ).nonzero(), block)
     corners = vol.cached(key, corners_of_blocks)                        # (N, 8, 3)
-    pix = cam.project(corners)                                        # col, row, depth
+    # col, row, depth; projected as one (N·8, 3) matrix (a batch of N small products is slower)
+    pix = cam.project(corners.reshape(-1, 3)).reshape(corners.shape)
     z_near = pix[..., 2].amin(1).clamp_min(0)
     if cam.orthographic:
         t_far = pix[..., 2].amax(1)
@@ -153,17 +154,17 @@ def depth_buffers(camera, fp: Footprints, rows: tuple[int, int]) -> tuple[torch.
 
     Each block's rectangle is clipped to the rows and written pixel by pixel (amin / amax, so the
     order does not matter), in scatters of at most :data:`SCATTER_PIXELS` pixels (one block's
-    rectangle at least), each padded to its blocks' widest and tallest rectangle."""
+    rectangle at least), each padded to its blocks' widest and tallest rectangle (by repeating
+    pixels of the block's own rectangle)."""
     w = camera.width
     r_lo, r_hi = rows
     dev = fp.near.device
-    # one spare pixel past the end takes the padding of the blocks' rectangles (no masking)
-    near = torch.full(((r_hi - r_lo) * w + 1,), float("inf"), dtype=torch.float64, device=dev)
-    far = torch.full(((r_hi - r_lo) * w + 1,), float("-inf"), dtype=torch.float64, device=dev)
+    near = torch.full(((r_hi - r_lo) * w,), float("inf"), dtype=torch.float64, device=dev)
+    far = torch.full(((r_hi - r_lo) * w,), float("-inf"), dtype=torch.float64, device=dev)
     take = ((fp.r1 >= r_lo) & (fp.r0 < r_hi)).nonzero()[:, 0]
     n = len(take)
     if n == 0:
-        return near[:-1], far[:-1]
+        return near, far
     c0, c1, z_near, t_far = fp.c0[take], fp.c1[take], fp.near[take], fp.far[take]
     r0, r1 = fp.r0[take].clamp_min(r_lo) - r_lo, fp.r1[take].clamp_max(r_hi - 1) - r_lo   # rows in the band
     bw, bh = c1 - c0 + 1, r1 - r0 + 1
@@ -180,14 +181,14 @@ def depth_buffers(camera, fp: Footprints, rows: tuple[int, int]) -> tuple[torch.
             s1 = s0 + max(1, int((padded <= SCATTER_PIXELS).sum()))
         sl = slice(s0, s1)
         pw, ph = int(bw[sl].max()), int(bh[sl].max())
-        cols = c0[sl, None, None] + torch.arange(pw, device=dev)[None, None, :]
-        rws = r0[sl, None, None] + torch.arange(ph, device=dev)[None, :, None]
-        inside = (cols <= c1[sl, None, None]) & (rws <= r1[sl, None, None])
-        flat = torch.where(inside, rws * w + cols, len(near) - 1).reshape(-1)
+        # the padding repeats a rectangle's last column and row: amin / amax do not mind the repeats
+        cols = torch.minimum(c0[sl, None] + torch.arange(pw, device=dev), c1[sl, None])     # (n, pw)
+        rws = torch.minimum(r0[sl, None] + torch.arange(ph, device=dev), r1[sl, None])      # (n, ph)
+        flat = (rws.mul_(w)[:, :, None] + cols[:, None, :]).reshape(-1)
         near.scatter_reduce_(0, flat, z_near[sl, None].expand(-1, ph * pw).reshape(-1), reduce="amin")
         far.scatter_reduce_(0, flat, t_far[sl, None].expand(-1, ph * pw).reshape(-1), reduce="amax")
         s0 = s1
-    return near[:-1], far[:-1]
+    return near, far
 
 
 class _CoveredPixels:
