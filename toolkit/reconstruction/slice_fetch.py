@@ -152,19 +152,20 @@ class SliceFetchSampler(FetchSampler):
             pos = (base + t) * scale
             one = torch.ones_like(t)
             return torch.stack([pos, pos + scale, pos + 2 * scale]), torch.stack([one, -2 * one, one])
-        pos, wgt = [], []
-        for g in _GROUPS[(self.degree, order)]:
+        groups = _GROUPS[(self.degree, order)]
+        pos = t.new_empty(len(groups), *t.shape)      # written in place (no stacking copies)
+        wgt = t.new_empty(len(groups), *t.shape)
+        for i, g in enumerate(groups):
             at = base + g[0] if g[0] else base
             if len(g) == 1:
-                pos.append(at * scale)
-                wgt.append(w[g[0]])
+                torch.mul(at, scale, out=pos[i])
+                wgt[i].copy_(w[g[0]])
                 continue
-            total = w[g[0]] + w[g[1]]
+            total = torch.add(w[g[0]], w[g[1]], out=wgt[i])
             if self.degree == 5:  # the cubic pairs' totals are >= 1/6 (Catmull-Rom's middle pair: >= 1)
-                total = torch.where(total != 0, total, torch.ones_like(total))
-            pos.append(torch.addcdiv(at, w[g[1]], total).mul_(scale))
-            wgt.append(total)
-        return torch.stack(pos), torch.stack(wgt)
+                total.copy_(torch.where(total != 0, total, torch.ones_like(total)))
+            torch.addcdiv(at, w[g[1]], total, out=pos[i]).mul_(scale)
+        return pos, wgt
 
     def _cr_pair_blocks(self, t, base, w):
         """Catmull-Rom's value as 4 blocks (mosaic, x plan, y plan), one fetch per axis each: the
