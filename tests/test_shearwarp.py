@@ -437,9 +437,10 @@ def test_end_samples_on_transparent_faces_are_left_out_exactly(monkeypatch, face
 
 
 @pytest.mark.parametrize("warp", ["bilinear", "bicubic"])
-def test_warp_resamples_only_what_reads_the_intermediate_image(warp):
+def test_warp_resamples_only_what_reads_the_intermediate_image(warp, monkeypatch):
     """The warp restricted to the final pixels whose stencil reaches non-zero intermediate
-    pixels equals the warp of the whole image (zeros elsewhere, exactly)."""
+    pixels, band by band of rows, equals the warp of the whole image at once (zeros elsewhere,
+    exactly)."""
     import importlib
     import torch.nn.functional as F
     from toolkit.methods.shearwarp import factorize
@@ -450,17 +451,63 @@ def test_warp_resamples_only_what_reads_the_intermediate_image(warp):
     gen = torch.Generator().manual_seed(3)
     h, w = fac.final_iu.shape
     hit, edge = torch.ones(h, w, dtype=torch.bool), torch.zeros(h, w, dtype=torch.bool)
-    for r0, c0 in ((0, 0), (fac.padded_height // 2, fac.padded_width // 3)):
-        inter = torch.zeros(4, fac.padded_height, fac.padded_width)
-        inter[:, r0:r0 + 5, c0:c0 + 7] = torch.rand(4, 5, 7, generator=gen)
-        c_img, a_img = sw_render._warp(fac, opts, inter, hit, edge, None, None)
-        full = F.grid_sample(inter[None], fac.warp_grid.float(), mode=warp, padding_mode="zeros",
-                             align_corners=True)[0]
-        assert torch.equal(c_img, full[:3].clamp(min=0)) and torch.equal(a_img, full[3].clamp(0, 1))
-        assert 0 < int((a_img > 0).sum()) < h * w
-    c_img, a_img = sw_render._warp(fac, opts, torch.zeros(4, fac.padded_height, fac.padded_width), hit, edge,
-                                   None, None)
-    assert not bool(a_img.any()) and not bool(c_img.any())
+    for band_pixels in (1 << 20, 5 * w + 3):       # one band; bands of 5 rows
+        monkeypatch.setattr(sw_render, "_BAND_PIXELS", band_pixels)
+        assert len(sw_render._bands(fac)) == (1 if band_pixels > h * w else -(-h // 5))
+        for r0, c0 in ((0, 0), (fac.padded_height // 2, fac.padded_width // 3)):
+            inter = torch.zeros(4, fac.padded_height, fac.padded_width)
+            inter[:, r0:r0 + 5, c0:c0 + 7] = torch.rand(4, 5, 7, generator=gen)
+            image, a_img = sw_render._warp(fac, opts, inter, hit, edge, None, None, (0.0, 0.0, 0.0))
+            full = F.grid_sample(inter[None], fac.warp_grid.float(), mode=warp, padding_mode="zeros",
+                                 align_corners=True)[0]
+            assert torch.equal(image, full[:3].clamp(min=0).clamp(0, 1).permute(1, 2, 0))
+            assert torch.equal(a_img, full[3].clamp(0, 1))
+            assert 0 < int((a_img > 0).sum()) < h * w
+        image, a_img = sw_render._warp(fac, opts, torch.zeros(4, fac.padded_height, fac.padded_width), hit, edge,
+                                       None, None, (0.0, 0.0, 0.0))
+        assert not bool(a_img.any()) and not bool(image.any())
+
+
+@pytest.mark.parametrize("camera", ["orthographic", "perspective"])
+def test_banded_frame_equals_one_band(camera, monkeypatch):
+    """The silhouette test and the warp band by band of final rows (their per-pixel maps one band
+    at a time) give the same image as one band, silhouette rays included."""
+    import importlib
+    sw_render = importlib.import_module("toolkit.methods.shearwarp.render")
+    scene = _blob(60, 35, fov=40) if camera == "perspective" else _blob(60, 35)
+    one = toolkit.render(scene, "shearwarp")
+    monkeypatch.setattr(sw_render, "_BAND_PIXELS", 3 * 64 + 5)
+    banded = toolkit.render(scene, "shearwarp")
+    assert one.stats.counters["edge_rays"] > 0
+    assert torch.equal(one.image, banded.image) and torch.equal(one.alpha, banded.alpha)
+
+
+def test_shaded_gradient_from_the_data_equals_the_stack(monkeypatch):
+    """Where a shaded stack with its gradient channels would exceed the cache limit (a 512³ frame),
+    the gradient is differenced from the data per chunk and on the faces: element for element the
+    central differences of the whole volume (the same image as with the gradient in the stack),
+    pre- and post-classified, on and between slices."""
+    import importlib
+    from toolkit import reconstruction as rec
+    slices = importlib.import_module("toolkit.methods.shearwarp.slices")
+    vol = toolkit.scenes.load("marschner_lobb", size=21, width=32).volume
+    full = rec.central_differences(vol.data, vol.spacing)
+    for c, (a, b) in ((2, (0, 1)), (1, (0, 2)), (0, (1, 2))):
+        st = slices._slice_view(full, c, a, b)
+        n_c, _, n_b, n_a = st.shape
+        for k0, k1, (r0, r1, c0, c1) in ((0, 0, (0, n_b - 1, 0, n_a - 1)), (3, 7, (2, 9, 0, 4)),
+                                         (n_c - 2, n_c - 1, (n_b - 1, n_b - 1, 5, n_a - 1))):
+            g = slices._gradient_slices(vol.data, vol.spacing, c, a, b, k0, k1, (r0, r1, c0, c1))
+            assert torch.equal(g, st[k0:k1 + 1, :, r0:r1 + 1, c0:c1 + 1])
+    # the planes interpolated per chunk in both (a cached plane stack rounds its weights apart)
+    monkeypatch.setattr(slices, "_PLANES_MAX", 16)
+    for opts in ({}, {"classification": "pre"}, {"slice_oversampling": 1}, {"step": 3.0}):
+        want = toolkit.render(_blob(135, -30, shading=True), "shearwarp", **opts)
+        monkeypatch.setattr(slices, "_STACK_MAX", 16)
+        got = toolkit.render(_blob(135, -30, shading=True), "shearwarp", **opts)
+        monkeypatch.setattr(slices, "_STACK_MAX", 1 << 27)
+        assert torch.equal(got.image, want.image), opts
+
 
 def test_counters_and_frame_coherence():
     scene = _blob(shading=True)
@@ -525,3 +572,60 @@ def test_flat_volume_is_refused():
     with pytest.raises(ValueError, match="at least 2 samples"):
         cam = toolkit.Camera.orbit(flat, 10, 10, width=16, height=16)
         toolkit.render(scene.replace(volume=flat, camera=cam), "shearwarp")
+
+
+# -- smooth reconstruction filters (issue #15) --------------------------------------------------------
+SMOOTH = ["catmull_rom", "cubic_bspline", "cubic_bspline_interp", "cubic_bspline_quasi"]
+
+
+@pytest.mark.parametrize("filt", SMOOTH)
+def test_smooth_filters_agree_with_the_ray_caster(filt):
+    """Shear-warp's planes reconstructed through a smooth filter against the ray caster with the
+    same filter (step 0.25): on Marschner–Lobb (unshaded, 41³ → 64²) as close as trilinear
+    shear-warp is to the trilinear ray caster (measured: trilinear 0.949, the four filters 0.946-0.969;
+    at 96² 0.976 and 0.973-0.992: the gap is the warp's, it shrinks with the image size), and on
+    the shaded blob, where every filter nearly agrees with trilinear shear-warp too (a smooth field)."""
+    ml = toolkit.scenes.load("marschner_lobb", size=41, width=64, azimuth=30, elevation=20, shading=None)
+    sw = toolkit.render(ml, "shearwarp", filter=filt)
+    rc = toolkit.render(ml, "raycast", filter=filt, step=REF_STEP)
+    trilinear = ssim(toolkit.render(ml, "shearwarp").image, toolkit.render(ml, "raycast", step=REF_STEP).image)
+    assert ssim(sw.image, rc.image) >= max(0.93, trilinear - 0.01)
+    blob = toolkit.scenes.load("gaussian_blob", size=24, width=40, azimuth=30, elevation=20, shading=True)
+    sw = toolkit.render(blob, "shearwarp", filter=filt)
+    assert ssim(sw.image, toolkit.render(blob, "raycast", filter=filt, step=REF_STEP).image) >= 0.999
+    assert ssim(sw.image, toolkit.render(blob, "shearwarp").image) >= 0.999
+    assert sw.stats.counters["tile_chunks_empty"] >= 0 and torch.isfinite(sw.image).all()
+
+
+def test_a_smooth_filter_changes_the_image_where_the_field_is_not_smooth():
+    """The filter is applied, not ignored: on Marschner–Lobb the plain cubic B-spline blurs the
+    rings (it is not interpolating) and its image differs from trilinear shear-warp's, and from the
+    interpolating B-spline's."""
+    ml = toolkit.scenes.load("marschner_lobb", size=41, width=64, azimuth=30, elevation=20, shading=None)
+    tri = toolkit.render(ml, "shearwarp").image
+    plain = toolkit.render(ml, "shearwarp", filter="cubic_bspline").image
+    interp = toolkit.render(ml, "shearwarp", filter="cubic_bspline_interp").image
+    assert max_abs_diff(plain, tri) > 0.02 and max_abs_diff(plain, interp) > 0.02
+
+
+def test_smooth_filter_profiles_and_perspective():
+    """MIP and a perspective view through a smooth filter agree with the ray caster's."""
+    mip = _blob(compositing="mip")
+    assert ssim(toolkit.render(mip, "shearwarp", filter="cubic_bspline_interp").image,
+                toolkit.render(mip, "raycast", filter="cubic_bspline_interp", step=REF_STEP).image) >= 0.99
+    persp = _blob(fov=40)
+    assert ssim(toolkit.render(persp, "shearwarp", filter="catmull_rom").image,
+                toolkit.render(persp, "raycast", filter="catmull_rom", step=REF_STEP).image) >= 0.999
+
+
+def test_filters_it_does_not_take_are_refused():
+    with pytest.raises(ValueError, match="filter"):
+        toolkit.render(_blob(), "shearwarp", filter="nearest")
+    with pytest.raises(ValueError, match="classification='post'"):
+        toolkit.render(_blob(), "shearwarp", filter="cubic_bspline", classification="pre")
+    vol = _blob().volume
+    labelled = toolkit.Volume(vol.data, spacing=vol.spacing, origin=vol.origin,
+                              labels=(vol.data > 0.4).long() + 1)
+    tf = toolkit.LabelTransferFunction({1: (0.2, 0.3, 0.9, 0.02), 2: (0.9, 0.6, 0.2, 0.3)})
+    with pytest.raises(ValueError, match="label"):
+        toolkit.render(_blob().replace(volume=labelled, transfer=tf), "shearwarp", filter="catmull_rom")

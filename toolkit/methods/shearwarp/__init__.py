@@ -20,7 +20,10 @@ The viewing transform is factored into a *shear* of the volume's slices and a 2-
 
 Sampling along the rays. Sample planes sit ``dz`` slices apart (``dz = 1/m`` with ``m`` planes per
 slice, the in-between planes interpolated linearly from their two slices — trilinear
-reconstruction; or ``dz > 1`` for steps longer than a slice), chosen from ``step`` so that the
+reconstruction; or ``dz > 1`` for steps longer than a slice; with a smooth ``filter`` —
+Catmull-Rom, the cubic, interpolating and quasi-interpolating B-splines — each sample at the same
+sheared position is reconstructed through the filter's separable kernel instead, see
+:class:`.options.ShearWarpOptions`), chosen from ``step`` so that the
 distance between samples along the central ray is at most ``step`` (in units of the smallest
 spacing, as in the ray caster). Each ray is clipped to the volume's box exactly: in plane units
 its segment is ``[s_in, s_out]``. It samples the planes whose interval ``[j - 1/2, j + 1/2]``
@@ -41,6 +44,12 @@ misses the box, interpolation would blend the volume with the background. Those 
 instead, and pixels whose own ray misses the box stay empty: the outline is as sharp as a ray
 caster's.
 
+Memory. A frame holds the volume, the slice stack (the LUT coordinate for value TFs: one volume),
+its oversampled planes where they fit ``slices._PLANES_MAX`` elements, the per-chunk occupancy
+tables (built a few slices at a time) and working sets bounded per chunk of planes (``_GROUP_SAMPLES``), per piece of end samples
+(``rays._END_RAYS``) and per band of final rows in the warp (``render._BAND_PIXELS``): the
+per-pixel warp maps are computed band by band, never for the whole image at once.
+
 Work is organised in tiles of the intermediate image: per chunk of planes only the tiles that the
 chunk's non-transparent cells project onto (empty-space skipping, the torch analogue of Lacroute's
 run-length encoding: a summed-area table of non-transparent cells per chunk, cached per TF) and
@@ -58,7 +67,10 @@ fields it needs (value, central-difference gradient, Hessian, nearest labels, po
 normal), as the ray caster does. Pre-classification resamples RGBA classified on the grid.
 
 Shading (``scene.shading``): the central-difference gradient (``reconstruction.grid_gradient``)
-is resampled with the slices and normalized per sample, as the ray caster does; the headlight is
+is resampled with the slices and normalized per sample, as the ray caster does (where the slice
+stack with its three gradient channels would exceed ``slices._STACK_MAX`` elements, a 512³
+volume's, the gradient is differenced from the data for the slices each chunk reads instead of
+cached: the same values); the headlight is
 ``-forward`` (orthographic) or the direction to the eye of each ray (perspective).
 
 ``RenderResult.extras``: the intermediate image and the factorization (see

@@ -46,7 +46,8 @@ def _render_alpha(scene, opts, pl, fac, src, tiles, rays, edges, chunks, counter
     number of samples."""
     cls = _Classifier(scene, opts, pl, fac, src, dtype, device)
     sat = None
-    if opts.skip_empty and src.kind in ("lut", "rgba"):
+    # (the smooth filters reach a cell beyond and overshoot: no cell-range test bounds them)
+    if opts.skip_empty and src.kind in ("lut", "rgba") and src.sampler is None:
         sat = _occupancy(scene, opts, fac, src, chunks, stats)
         stats.ran("skipping")
     todo = _chunk_tiles(fac, tiles, chunks, sat).to(device)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import torch
 
@@ -29,8 +29,9 @@ class _Factor:
     Shape:
         column_scale, column_offset, row_scale, row_offset: ``(planes,)``.
         spacing: ``(3,)``; eye_index: ``(3,)`` or None.
-        final_iu, final_iv, final_meets_base: ``(H, W)`` of the final image.
-        warp_grid: ``(1, H, W, 2)``; warp_matrix: ``(3, 3)``.
+        warp_matrix: ``(3, 3)``; warp_affine: ``(2, 3)`` or None.
+        final_iu, final_iv, final_meets_base (properties): ``(H, W)`` of the final image; warp_grid
+        (property): ``(1, H, W, 2)``; :meth:`final_rows` gives the same for a band of rows.
 
     Fields:
         slice_axis: the principal axis (index axis 0, 1, 2 = x, y, z) the slices are perpendicular to.
@@ -57,12 +58,19 @@ class _Factor:
             perspective (per ray: :func:`_ray_steps`).
         eye_index: the eye in index space (perspective), None for orthographic cameras.
         spacing: the volume's spacing per index axis.
-        final_iu, final_iv: each final pixel's centre in intermediate pixel coordinates (where its
-            ray meets the base plane).
-        final_meets_base: whether the final pixel's ray meets the base plane going forward.
-        warp_grid: ``final_iu, final_iv`` normalized for ``grid_sample`` over the padded image
-            (align_corners=True), far outside where the ray does not meet the base plane.
         warp_matrix: ``(iu, iv, 1) ~ M·(col, row, 1)``, affine or projective.
+        warp_affine: orthographic views: ``(iu, iv) = A[:, 0] + A[:, 1]·col + A[:, 2]·row`` (the
+            warp from three pixels' rays); None for perspective views (per pixel, from the rays).
+        camera, base_plane: the view and the front slice (:class:`_BasePlane`) the per-pixel maps
+            are computed from.
+        device: where :meth:`final_rows` returns the per-pixel maps (set by :meth:`to`).
+
+    Per final pixel, computed on demand for a band of rows (:meth:`final_rows`; the properties
+    give the whole image): ``final_iu, final_iv``, its centre in intermediate pixel coordinates
+    (where its ray meets the base plane); ``final_meets_base``, whether its ray meets the base
+    plane going forward; ``warp_grid``, ``final_iu, final_iv`` normalized for ``grid_sample``
+    over the padded image (align_corners=True), far outside where the ray does not meet the base
+    plane. A 4096² image's maps in float64 are 0.5 GiB: the renderer takes them band by band.
     """
     slice_axis: int
     column_axis: int
@@ -90,11 +98,12 @@ class _Factor:
     world_step: float | None
     eye_index: torch.Tensor | None
     spacing: torch.Tensor
-    final_iu: torch.Tensor
-    final_iv: torch.Tensor
-    final_meets_base: torch.Tensor
-    warp_grid: torch.Tensor
     warp_matrix: torch.Tensor
+    warp_affine: torch.Tensor | None
+    camera: object
+    base_plane: _BasePlane
+    device: torch.device | str = "cpu"
+    _last_band: list = field(default_factory=list, repr=False)
 
     @property
     def last_plane(self) -> int:
@@ -107,14 +116,52 @@ class _Factor:
         return _plane_slice(j, self.planes_per_slice, self.plane_spacing, self.slices)
 
     def to(self, device) -> "_Factor":
-        """A copy whose per-plane maps, per-pixel warp and index-space vectors live on ``device``
-        (``warp_matrix`` stays where it is: it is only reported)."""
-        moved = ("column_scale", "column_offset", "row_scale", "row_offset", "spacing", "final_iu", "final_iv",
-                 "final_meets_base", "warp_grid")
+        """A copy whose per-plane maps and index-space vectors live on ``device``, and whose
+        per-pixel maps are returned there (``warp_matrix`` stays where it is: it is only reported)."""
+        moved = ("column_scale", "column_offset", "row_scale", "row_offset", "spacing")
         changes = {name: getattr(self, name).to(device) for name in moved}
         if self.eye_index is not None:
             changes["eye_index"] = self.eye_index.to(device)
-        return replace(self, **changes)
+        return replace(self, device=torch.device(device), _last_band=[], **changes)
+
+    def final_rows(self, y0: int, y1: int):
+        """The warp of final image rows ``y0 .. y1 - 1``: ``iu, iv (y1 - y0, W)`` float64, ``meets
+        (y1 - y0, W)`` bool and ``grid (1, y1 - y0, W, 2)`` float64 (see the class), on ``device``.
+        The last band asked for is kept (a frame of one band asks twice: silhouette and warp)."""
+        last = self._last_band
+        if last and last[0] == (y0, y1):
+            return last[1]
+        maps = self._final_rows(y0, y1)
+        last[:] = [(y0, y1), maps]
+        return maps
+
+    def _final_rows(self, y0: int, y1: int):
+        iu, iv, ok = _final_coords(self.camera, self.base_plane, self.warp_affine, self.base_column0,
+                                   self.column_step, self.base_row0, self.row_step, y0, y1)
+        gx = torch.where(ok, iu * (2.0 / (self.padded_width - 1)) - 1.0, torch.full_like(iu, _FAR))
+        gy = torch.where(ok, iv * (2.0 / (self.padded_height - 1)) - 1.0, torch.full_like(iv, _FAR))
+        dev = self.device
+        return iu.to(dev), iv.to(dev), ok.to(dev), torch.stack([gx, gy], -1)[None].to(dev)
+
+    @property
+    def final_iu(self) -> torch.Tensor:
+        """``(H, W)``: every final pixel's ``iu`` (see the class)."""
+        return self.final_rows(0, self.camera.height)[0]
+
+    @property
+    def final_iv(self) -> torch.Tensor:
+        """``(H, W)``: every final pixel's ``iv``."""
+        return self.final_rows(0, self.camera.height)[1]
+
+    @property
+    def final_meets_base(self) -> torch.Tensor:
+        """``(H, W)`` bool: whether every final pixel's ray meets the base plane going forward."""
+        return self.final_rows(0, self.camera.height)[2]
+
+    @property
+    def warp_grid(self) -> torch.Tensor:
+        """``(1, H, W, 2)``: the whole image's ``grid_sample`` grid."""
+        return self.final_rows(0, self.camera.height)[3]
 
 
 def _plane_slice(j: torch.Tensor, m: int | None, dz: float, n_c: int) -> torch.Tensor:
@@ -288,34 +335,39 @@ def _image_origin(cam, base: _BasePlane, extent, du: float, dv: float):
     return a_lo - _MARGIN * du, b_lo - _MARGIN * dv
 
 
-def _warp(cam, base: _BasePlane, a0, du, b0, dv, hp, wp):
-    """The warp: final pixel centres -> intermediate pixel coordinates ``pix_u``, ``pix_v``
-    ``(H, W)``, whether each pixel's ray meets the base plane, the ``grid_sample`` grid
-    ``(1, H, W, 2)`` and the ``(3, 3)`` matrix (affine, or projective for perspective)."""
+def _warp(cam, base: _BasePlane, a0, du, b0, dv):
+    """The warp's ``(3, 3)`` matrix (final pixel -> intermediate pixel, affine or projective for
+    perspective) and, orthographic, its affine coefficients ``(2, 3)`` (None for perspective)."""
     w, h = cam.width, cam.height
-    cols = torch.arange(w, dtype=torch.float64)
-    rows = torch.arange(h, dtype=torch.float64)
     if base.eye is None:    # orthographic: the map is affine, from three pixels
         pa, pb, _ = base.meet(*_pixel_rays(cam, torch.tensor([0.0, 1.0, 0.0], dtype=torch.float64),
                                            torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)))
         iu3, iv3 = (pa - a0) / du, (pb - b0) / dv
         matrix = torch.tensor([[iu3[1] - iu3[0], iu3[2] - iu3[0], iu3[0]],
                                [iv3[1] - iv3[0], iv3[2] - iv3[0], iv3[0]], [0.0, 0.0, 1.0]], dtype=torch.float64)
-        pix_u = iu3[0] + (iu3[1] - iu3[0]) * cols[None, :] + (iu3[2] - iu3[0]) * rows[:, None]
-        pix_v = iv3[0] + (iv3[1] - iv3[0]) * cols[None, :] + (iv3[2] - iv3[0]) * rows[:, None]
-        pok = torch.ones(h, w, dtype=torch.bool)
-    else:                   # perspective: projective, per pixel
-        pa, pb, pok = base.meet(*_pixel_rays(cam, cols[None, :].expand(h, w), rows[:, None].expand(h, w)))
-        pix_u, pix_v = (pa - a0) / du, (pb - b0) / dv
-        # the image's corners, not its corner pixels' centres: those coincide in an image one
-        # pixel wide or tall (a singular system); a projective map is fixed by any four points
-        corners = torch.tensor([[-0.5, -0.5], [w - 0.5, -0.5], [-0.5, h - 0.5], [w - 0.5, h - 0.5]],
-                               dtype=torch.float64)
-        ca_, cb_, _ = base.meet(*_pixel_rays(cam, corners[:, 0], corners[:, 1]))
-        matrix = _homography(corners, torch.stack([(ca_ - a0) / du, (cb_ - b0) / dv], -1))
-    gx = torch.where(pok, pix_u * (2.0 / (wp - 1)) - 1.0, torch.full_like(pix_u, _FAR))
-    gy = torch.where(pok, pix_v * (2.0 / (hp - 1)) - 1.0, torch.full_like(pix_v, _FAR))
-    return pix_u, pix_v, pok, torch.stack([gx, gy], -1)[None], matrix
+        affine = torch.stack([torch.stack([iu3[0], iu3[1] - iu3[0], iu3[2] - iu3[0]]),
+                              torch.stack([iv3[0], iv3[1] - iv3[0], iv3[2] - iv3[0]])])
+        return matrix, affine
+    # the image's corners, not its corner pixels' centres: those coincide in an image one
+    # pixel wide or tall (a singular system); a projective map is fixed by any four points
+    corners = torch.tensor([[-0.5, -0.5], [w - 0.5, -0.5], [-0.5, h - 0.5], [w - 0.5, h - 0.5]],
+                           dtype=torch.float64)
+    ca_, cb_, _ = base.meet(*_pixel_rays(cam, corners[:, 0], corners[:, 1]))
+    return _homography(corners, torch.stack([(ca_ - a0) / du, (cb_ - b0) / dv], -1)), None
+
+
+def _final_coords(cam, base: _BasePlane, affine, a0, du, b0, dv, y0: int, y1: int):
+    """Final pixel centres of rows ``y0 .. y1 - 1`` -> intermediate pixel coordinates ``pix_u``,
+    ``pix_v`` ``(y1 - y0, W)`` float64 and whether each pixel's ray meets the base plane (bool)."""
+    cols = torch.arange(cam.width, dtype=torch.float64)
+    rows = torch.arange(y0, y1, dtype=torch.float64)
+    if affine is not None:  # orthographic
+        pix_u = affine[0, 0] + affine[0, 1] * cols[None, :] + affine[0, 2] * rows[:, None]
+        pix_v = affine[1, 0] + affine[1, 1] * cols[None, :] + affine[1, 2] * rows[:, None]
+        return pix_u, pix_v, torch.ones(y1 - y0, cam.width, dtype=torch.bool)
+    shape = (y1 - y0, cam.width)
+    pa, pb, pok = base.meet(*_pixel_rays(cam, cols[None, :].expand(shape), rows[:, None].expand(shape)))
+    return (pa - a0) / du, (pb - b0) / dv, pok
 
 
 def factorize(scene, opts: ShearWarpOptions) -> _Factor:
@@ -351,7 +403,7 @@ def factorize(scene, opts: ShearWarpOptions) -> _Factor:
     step_world = None
     if eye is None:   # world distance between planes along every ray
         step_world = float(torch.linalg.vector_norm(d * s) / abs(float(d[c]))) * dz
-    pix_u, pix_v, pok, warp, matrix = _warp(cam, base, a0, du, b0, dv, hp, wp)
+    matrix, affine = _warp(cam, base, a0, du, b0, dv)
     # per-plane maps from intermediate pixels to slice coordinates
     return _Factor(slice_axis=c, column_axis=a, row_axis=b, slices=n_c, slice_columns=n_a, slice_rows=n_b,
                    plane_spacing=dz, planes_per_slice=m, planes=n_pos, front_slice=front,
@@ -359,8 +411,7 @@ def factorize(scene, opts: ShearWarpOptions) -> _Factor:
                    base_column0=a0, column_step=du, base_row0=b0, row_step=dv,
                    intermediate_height=hi, intermediate_width=wi, padded_height=hp, padded_width=wp,
                    opacity_unit=scene.transfer.unit_distance(vol), world_step=step_world, eye_index=eye,
-                   spacing=s, final_iu=pix_u, final_iv=pix_v, final_meets_base=pok, warp_grid=warp,
-                   warp_matrix=matrix)
+                   spacing=s, warp_matrix=matrix, warp_affine=affine, camera=cam, base_plane=base)
 
 
 def _ray_steps(fac: _Factor, iu: torch.Tensor, iv: torch.Tensor):

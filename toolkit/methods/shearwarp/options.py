@@ -16,6 +16,9 @@ from ...transfer import TransferFunction1D
 CLASSIFICATIONS = ("post", "pre")
 WARPS = ("bilinear", "bicubic")
 SUPPORTED_OPERATORS = ("alpha", "mip", "minip", "average", "xray")
+# the reconstructions of the plane samples: trilinear (bilinear slices, linear between them) and
+# the smooth separable filters through their samplers
+FILTERS = ("trilinear",) + rec.CUBIC
 _OPERATOR_TYPES = (Alpha, MIP, MinIP, Average, XRay)
 # a normalized grid coordinate far outside [-1, 1]: with zero padding every tap reads 0 (the
 # sentinel of "no sample here": LUT index 0 is transparent, pre-classified RGBA 0 is transparent)
@@ -69,9 +72,17 @@ class ShearWarpOptions:
         (planes × padded intermediate image, or × slice size for the planes' cache) than this, or
         with more than ``max_samples // 4096`` planes, is refused with the estimate in a ValueError
         before any plane is resampled (default 2^32; raise it for larger frames).
-    filter: the reconstruction, "trilinear" only: the slices are resampled bilinearly and the
-        planes between them interpolated linearly. The other filters (cubic, prefiltered
-        B-splines) are refused with a ValueError; raycast, parc and reference take them.
+    filter: the reconstruction. "trilinear" (default): the slices are resampled bilinearly and the
+        planes between them interpolated linearly (the classic method). The smooth filters
+        (:data:`FILTERS`: Catmull-Rom and the cubic, interpolating, quasi-interpolating and quintic
+        B-splines) reconstruct each sample of a plane, at the same sheared position, through the
+        filter's separable kernel over its taps in the neighbouring slices
+        (``toolkit.reconstruction.make_sampler`` over the data, or the B-spline coefficients of the
+        prefiltered filters), and shading's gradient is the central-difference gradient through the
+        same filter (as the ray caster's ``gradient="central"``). With them the slice stack, its
+        empty-space skipping and the transparent-face test are not used (a cubic kernel reaches a
+        cell beyond, and Catmull-Rom and the prefiltered splines overshoot the samples' range);
+        post-classification only, TFs without Hessians. "nearest" is refused.
     """
     step: float = 0.7
     slice_oversampling: int | None = None
@@ -100,10 +111,10 @@ class ShearWarpOptions:
         integer(self.slice_oversampling, "slice_oversampling", hi=256, allow_none=True)
         budget(self.max_samples)
         rec.check_filter(self.filter)
-        if self.filter != "trilinear":
-            raise ValueError(f"shearwarp supports filter='trilinear' only (bilinear slices, linear between "
-                             f"them), got {self.filter!r}; raycast, parc and reference take "
-                             f"{', '.join(f for f in rec.FILTERS if f != 'trilinear')}")
+        if self.filter not in FILTERS:
+            raise ValueError(f"shearwarp supports filter in {', '.join(FILTERS)}, got {self.filter!r} "
+                             f"(trilinear is the classic bilinear slices, linear between them); raycast, "
+                             f"parc and reference take it")
 
 
 # -- what is supported ------------------------------------------------------------------------------
@@ -111,6 +122,16 @@ def supports(scene, options: ShearWarpOptions) -> None:
     op, tf, vol = scene.compositing, scene.transfer, scene.volume
     if type(op) not in _OPERATOR_TYPES:
         raise ValueError(f"shearwarp supports compositing {', '.join(SUPPORTED_OPERATORS)}; got {op.name!r}")
+    if options.filter != "trilinear":
+        if options.classification != "post":
+            raise ValueError(f"filter={options.filter!r} takes classification='post' (a smooth filter of "
+                             f"pre-classified RGBA rings into empty space); use filter='trilinear' for 'pre'")
+        if "labels" in tf.needs:
+            raise ValueError(f"filter={options.filter!r}: label TFs read the nearest label, with "
+                             f"filter='trilinear' in shearwarp; raycast takes them with any filter")
+        if "curvature" in tf.needs:
+            raise ValueError(f"filter={options.filter!r}: shearwarp resamples no Hessian through the smooth "
+                             f"filters ({type(tf).__name__} needs curvatures); use filter='trilinear' or raycast")
     if isinstance(op, Alpha):
         if options.classification == "pre" and "normal_eye" in tf.needs:
             raise ValueError(f"classification='pre' supports TFs of view-independent fields; "

@@ -11,6 +11,8 @@ from .factorization import _Factor, _ray_steps
 
 # a ray parallel to a slice axis lies inside the slab when within this of its faces (index units)
 _TOL = 1e-6
+# end samples reconstructed per piece of rays (bounds their working set)
+_END_RAYS = 1 << 18
 
 
 def _axis_range(fac: _Factor, axis: str, pix: torch.Tensor):
@@ -131,43 +133,66 @@ def _make_rays(fac: _Factor, src, iu: torch.Tensor, iv: torch.Tensor, dtype, dev
             none = torch.zeros(0, dtype=torch.int64, device=device)
             ends.append(_End(none, none.to(dtype), src.faces[0].new_zeros(src.channels, 0), None, None))
             continue
-        idx = (w_ > 0).reshape(-1).nonzero()[:, 0]
-        pick = _picker(idx, shape)
-        z, slope_a, slope_b = pick(s), pick(sa), pick(sb)
-        pa = (pick(pa0) + slope_a * z).clamp_(0, fac.slice_columns - 1)
-        pb = (pick(pb0) + slope_b * z).clamp_(0, fac.slice_rows - 1)
-        # the face the point lies on: the bound of the segment (an end slice, or a side face)
-        la, lb = (pick(lo_a), pick(lo_b)) if entering else (pick(hi_a), pick(hi_b))
-        on_c = (z <= 0) if entering else (z >= last)
-        on_a = ~on_c & ((la >= lb) if entering else (la <= lb))
-        on_b = ~on_c & ~on_a
-        pa = torch.where(on_a, torch.where((slope_a > 0) == entering, 0.0, fac.slice_columns - 1.0), pa)
-        pb = torch.where(on_b, torch.where((slope_b > 0) == entering, 0.0, fac.slice_rows - 1.0), pb)
-        zs = (z * fac.plane_spacing).clamp_(0, fac.slices - 1)                      # slice coordinate
-        # the point on its face's own grid, placed in the atlas of faces (see _face_atlas)
-        face = torch.where(on_c, 4 + int(not entering), torch.where(on_a, (pa > 0).long(), 2 + (pb > 0).long()))
-        if transparent is not None:
-            keep = ~transparent[face]
-            if not bool(keep.all()):
-                idx, face, pa, pb, zs, on_a, on_c = (x[keep] for x in (idx, face, pa, pb, zs, on_a, on_c))
-                pick = _picker(idx, shape)
-        x = torch.where(on_a, pb, pa)
-        y = torch.where(on_c, pb, zs)
-        atlas, ox, aw, ah = src.faces
-        g = torch.stack([(x + ox.to(device)[face]) * (2.0 / (aw - 1)) - 1, y * (2.0 / (ah - 1)) - 1], -1)
-        g = g.to(dtype).reshape(1, 1, -1, 2)
-        vals = F.grid_sample(atlas, g, mode="bilinear", padding_mode="border", align_corners=True)[0, :, 0]
-        labels = None
-        if src.labels is not None:
-            labels = F.grid_sample(src.label_faces[0], g, mode="nearest", padding_mode="border",
-                                   align_corners=True)[0, 0, 0]
-        index = None
-        if "position" in src.tf_needs:
-            index = torch.zeros(len(idx), 3, dtype=dtype, device=device)
-            index[:, fac.column_axis], index[:, fac.row_axis] = pa.to(dtype), pb.to(dtype)
-            index[:, fac.slice_axis] = zs.to(dtype)
-        ends.append(_End(idx, pick(w_).to(dtype), vals, labels, index))
+        rays = (w_ > 0).reshape(-1).nonzero()[:, 0]
+        bounds = (lo_a, lo_b) if entering else (hi_a, hi_b)
+        # in pieces: each ray's end sample takes ~20 temporary words (a 4096² frame has ~10^7 rays)
+        parts = [_end_samples(fac, src, rays[i:i + _END_RAYS], shape, entering, s, w_, bounds, (pa0, sa),
+                              (pb0, sb), transparent, dtype, device)
+                 for i in range(0, max(len(rays), 1), _END_RAYS)]
+        ends.append(parts[0] if len(parts) == 1 else _End(
+            torch.cat([e.ray for e in parts]), torch.cat([e.w for e in parts]), torch.cat([e.vals for e in parts], 1),
+            None if parts[0].labels is None else torch.cat([e.labels for e in parts]),
+            None if parts[0].index is None else torch.cat([e.index for e in parts])))
     steps = _ray_steps(fac, iu, iv)
     step_world, to_eye = (None, None) if steps is None else (steps[0].expand(shape).to(dtype),
                                                               steps[1].expand(3, *shape).to(dtype))
     return _Rays(iu, iv, first_a, last_a, first_b, last_b, step_world, to_eye, s_in, s_out, j0, j1, tuple(ends))
+
+
+def _end_samples(fac: _Factor, src, idx: torch.Tensor, shape, entering: bool, s, w_, bounds, along_a, along_b,
+                 transparent, dtype, device) -> _End:
+    """The end samples (see :func:`_make_rays`) of the rays ``idx (N,)`` (flat indices into the batch
+    ``shape``) at segment ends ``s`` with weights ``w_`` (broadcasting to ``shape``); ``bounds``: the
+    segment's bounds along the two slice axes at that end; ``along_a``, ``along_b``: each axis's
+    ``(position at plane 0, slope)``."""
+    pick = _picker(idx, shape)
+    last = fac.last_plane
+    z, slope_a, slope_b = pick(s), pick(along_a[1]), pick(along_b[1])
+    pa = (pick(along_a[0]) + slope_a * z).clamp_(0, fac.slice_columns - 1)
+    pb = (pick(along_b[0]) + slope_b * z).clamp_(0, fac.slice_rows - 1)
+    # the face the point lies on: the bound of the segment (an end slice, or a side face)
+    la, lb = pick(bounds[0]), pick(bounds[1])
+    on_c = (z <= 0) if entering else (z >= last)
+    on_a = ~on_c & ((la >= lb) if entering else (la <= lb))
+    on_b = ~on_c & ~on_a
+    pa = torch.where(on_a, torch.where((slope_a > 0) == entering, 0.0, fac.slice_columns - 1.0), pa)
+    pb = torch.where(on_b, torch.where((slope_b > 0) == entering, 0.0, fac.slice_rows - 1.0), pb)
+    zs = (z * fac.plane_spacing).clamp_(0, fac.slices - 1)                      # slice coordinate
+    # the point on its face's own grid, placed in the atlas of faces (see _face_atlas)
+    face = torch.where(on_c, 4 + int(not entering), torch.where(on_a, (pa > 0).long(), 2 + (pb > 0).long()))
+    if transparent is not None:
+        keep = ~transparent[face]
+        if not bool(keep.all()):
+            idx, face, pa, pb, zs, on_a, on_c = (x[keep] for x in (idx, face, pa, pb, zs, on_a, on_c))
+            pick = _picker(idx, shape)
+    if src.sampler is not None:      # smooth filters: the point through the filter's sampler
+        index = torch.empty(len(idx), 3, dtype=dtype, device=device)
+        index[:, fac.column_axis], index[:, fac.row_axis], index[:, fac.slice_axis] = pa, pb, zs
+        vals = src.reconstruct(index) if len(idx) else index.new_zeros(src.channels, 0)
+        return _End(idx, pick(w_).to(dtype), vals, None, index if "position" in src.tf_needs else None)
+    x = torch.where(on_a, pb, pa)
+    y = torch.where(on_c, pb, zs)
+    atlas, ox, aw, ah = src.faces
+    g = torch.stack([(x + ox.to(device)[face]) * (2.0 / (aw - 1)) - 1, y * (2.0 / (ah - 1)) - 1], -1)
+    g = g.to(dtype).reshape(1, 1, -1, 2)
+    vals = F.grid_sample(atlas, g, mode="bilinear", padding_mode="border", align_corners=True)[0, :, 0]
+    labels = None
+    if src.labels is not None:
+        labels = F.grid_sample(src.label_faces[0], g, mode="nearest", padding_mode="border",
+                               align_corners=True)[0, 0, 0]
+    index = None
+    if "position" in src.tf_needs:
+        index = torch.zeros(len(idx), 3, dtype=dtype, device=device)
+        index[:, fac.column_axis], index[:, fac.row_axis] = pa.to(dtype), pb.to(dtype)
+        index[:, fac.slice_axis] = zs.to(dtype)
+    return _End(idx, pick(w_).to(dtype), vals, labels, index)

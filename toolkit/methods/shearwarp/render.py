@@ -15,6 +15,11 @@ from .skipping import _Tiles, _transparent_faces
 from .composite import _render_alpha, _render_profile
 
 
+# final pixels per band of rows in the warp and the silhouette test (their per-pixel maps are
+# float64: a 4096² image's would be 0.5 GiB at once)
+_BAND_PIXELS = 1 << 20
+
+
 def render(scene, opts: ShearWarpOptions, stats):
     """One frame: ``image (H, W, 3)``, ``alpha (H, W)``, no depth.
 
@@ -64,6 +69,7 @@ def render(scene, opts: ShearWarpOptions, stats):
     rays = _make_rays(fac, src, iu, iv, dtype, device, clear)
     covered = tiles.to_image((rays.s_out > rays.s_in)[None].to(dtype))[0]        # (hp, wp)
     hit, edge, edges = _silhouette(fac, opts, src, covered, dtype, device, clear)
+    del covered
     K = opts.chunk_slices
     chunks = [(j0, min(j0 + K, fac.planes) - 1) for j0 in range(0, fac.planes, K)]
     counters = _counters(scene, fac, tiles, rays, edges)
@@ -72,9 +78,14 @@ def render(scene, opts: ShearWarpOptions, stats):
                                                     counters, stats, dtype, device)
     stats.samples = int(samples)
     stats.counters.update(counters)
-    inter = torch.cat([tiles.to_image(colour), tiles.to_image(alpha[None])], 0)
-    c_img, a_img = _warp(fac, opts, inter, hit, edge, e_colour, e_alpha)
-    image = on_background(c_img.permute(1, 2, 0), a_img, scene.background)
+    # the rays' per-pixel segments and end samples are done with: a 4096² frame's take more
+    # memory than its intermediate image
+    del rays, edges
+    inter = colour.new_empty(4, fac.padded_height, fac.padded_width)
+    tiles.to_image(colour, inter[:3])
+    tiles.to_image(alpha[None], inter[3:])
+    del colour, alpha
+    image, a_img = _warp(fac, opts, inter, hit, edge, e_colour, e_alpha, scene.background)
     stats.extras = _extras(fac, inter)
     return image, a_img, None
 
@@ -95,39 +106,69 @@ def _counters(scene, fac, tiles, rays, edges) -> dict:
             "tile_chunks_sampled": 0, "tile_chunks_empty": 0, "tile_chunks_terminated": 0}
 
 
-def _warp(fac, opts, inter, hit, edge, e_colour, e_alpha):
-    """The warp of the intermediate image ``inter (4, hp, wp)`` (premultiplied colour and opacity,
-    one grid_sample) to the final ``colour (3, H, W)`` and ``alpha (H, W)``; the silhouette pixels
-    ``edge`` take their exact rays' ``e_colour (3, R)``, ``e_alpha (R,)`` (None: no edge rays),
-    pixels whose rays miss the box (``~hit``) are empty. Only the final pixels whose stencil reaches
-    a non-zero intermediate pixel are resampled (the rest read zeros: 0 exactly)."""
-    final = inter.new_zeros(4, *fac.final_iu.shape)
-    rect = _warp_rect(fac, inter, 2 if opts.warp == "bicubic" else 1)
-    if rect is not None:
-        y0, y1, x0, x1 = rect
-        grid = fac.warp_grid[:, y0:y1, x0:x1].to(device=inter.device, dtype=inter.dtype)
-        final[:, y0:y1, x0:x1] = F.grid_sample(inter[None], grid, mode=opts.warp, padding_mode="zeros",
-                                               align_corners=True)[0]
-    c_img, a_img = final[:3].clamp_(min=0), final[3].clamp_(0, 1)
-    if e_alpha is not None and e_alpha.numel():     # silhouette pixels: their exact rays
-        c_img[:, edge] = e_colour
-        a_img[edge] = e_alpha
-    a_img = torch.where(hit, a_img, torch.zeros_like(a_img))
-    c_img = torch.where(hit, c_img, torch.zeros_like(c_img))
-    return c_img, a_img
+def _bands(fac: _Factor):
+    """Bands of final image rows ``(y0, y1)`` (half-open) of about ``_BAND_PIXELS`` pixels: the
+    warp and the silhouette hold the per-pixel maps of one band at a time."""
+    h, w = fac.camera.height, fac.camera.width
+    rows = max(1, _BAND_PIXELS // max(w, 1))
+    return [(y0, min(y0 + rows, h)) for y0 in range(0, h, rows)]
 
 
-def _warp_rect(fac, inter: torch.Tensor, reach: int):
-    """The final pixels ``(y0, y1, x0, x1)`` (half-open) whose warp stencil (``reach`` taps each
-    side: 1 bilinear, 2 bicubic) can read a non-zero pixel of ``inter (4, hp, wp)``; None if none."""
+def _warp(fac, opts, inter, hit, edge, e_colour, e_alpha, background):
+    """The warp of the intermediate image ``inter (4, hp, wp)`` (premultiplied colour and opacity)
+    to the final ``image (H, W, 3)`` over ``background`` and ``alpha (H, W)``, band by band of
+    rows (one grid_sample each); the silhouette pixels ``edge`` take their exact rays'
+    ``e_colour (3, R)``, ``e_alpha (R,)`` (None: no edge rays, in row-major order), pixels whose
+    rays miss the box (``~hit``) are empty. Only the final pixels whose stencil reaches a non-zero
+    intermediate pixel are resampled (the rest read zeros: 0 exactly)."""
+    h, w = fac.camera.height, fac.camera.width
+    image = inter.new_empty(h, w, 3)
+    alpha = inter.new_empty(h, w)
+    box = _nonzero_box(inter)
+    reach = 2 if opts.warp == "bicubic" else 1
+    done = 0                                    # edge rays written so far
+    for y0, y1 in _bands(fac):
+        iu, iv, meets, grid = fac.final_rows(y0, y1)
+        final = inter.new_zeros(4, y1 - y0, w)
+        rect = None if box is None else _warp_rect(iu, iv, meets, box, reach)
+        if rect is not None:
+            r0, r1, x0, x1 = rect
+            g = grid[:, r0:r1, x0:x1].to(device=inter.device, dtype=inter.dtype)
+            final[:, r0:r1, x0:x1] = F.grid_sample(inter[None], g, mode=opts.warp, padding_mode="zeros",
+                                                   align_corners=True)[0]
+        c_img, a_img = final[:3].clamp_(min=0), final[3].clamp_(0, 1)
+        band_edge = edge[y0:y1]
+        if e_alpha is not None and e_alpha.numel():     # silhouette pixels: their exact rays
+            count = int(band_edge.sum())
+            if count:
+                c_img[:, band_edge] = e_colour[:, done:done + count]
+                a_img[band_edge] = e_alpha[done:done + count]
+                done += count
+        band_hit = hit[y0:y1]
+        a_img = torch.where(band_hit, a_img, torch.zeros_like(a_img))
+        c_img = torch.where(band_hit, c_img, torch.zeros_like(c_img))
+        image[y0:y1] = on_background(c_img.permute(1, 2, 0), a_img, background)
+        alpha[y0:y1] = a_img
+    return image, alpha
+
+
+def _nonzero_box(inter: torch.Tensor):
+    """``(r0, r1, c0, c1)`` (inclusive): the rows and columns of ``inter (4, hp, wp)`` holding a
+    non-zero pixel; None if none."""
     rows = inter.ne(0).any(0)                                   # (hp, wp)
     r_any, c_any = rows.any(1).nonzero()[:, 0], rows.any(0).nonzero()[:, 0]
     if len(r_any) == 0:
         return None
-    r0, r1, c0, c1 = int(r_any[0]), int(r_any[-1]), int(c_any[0]), int(c_any[-1])
-    u, v = fac.final_iu, fac.final_iv
+    return int(r_any[0]), int(r_any[-1]), int(c_any[0]), int(c_any[-1])
+
+
+def _warp_rect(u, v, meets, box, reach: int):
+    """The final pixels ``(y0, y1, x0, x1)`` (half-open, within the band of ``u``, ``v``, ``meets``
+    ``(rows, W)``) whose warp stencil (``reach`` taps each side: 1 bilinear, 2 bicubic) can read a
+    pixel of the intermediate image's non-zero ``box`` (:func:`_nonzero_box`); None if none."""
+    r0, r1, c0, c1 = box
     m = reach + 0.01             # and a margin for the grid's float32 rounding
-    near = fac.final_meets_base & (u >= c0 - m) & (u <= c1 + m) & (v >= r0 - m) & (v <= r1 + m)
+    near = meets & (u >= c0 - m) & (u <= c1 + m) & (v >= r0 - m) & (v <= r1 + m)
     ys, xs = near.any(1).nonzero()[:, 0], near.any(0).nonzero()[:, 0]
     if len(ys) == 0:
         return None
@@ -158,17 +199,39 @@ def _silhouette(fac, opts, src, covered, dtype, device, transparent=None):
     if cubic:   # one more tap on each side
         every = _shifted(_shifted(cov, torch.minimum, 0), torch.minimum, 1)
         some = _shifted(_shifted(cov, torch.maximum, 0), torch.maximum, 1)
-    warp = fac.warp_grid.to(device=device, dtype=dtype)
-    both = F.grid_sample(torch.stack([every, some])[None], warp, mode="bilinear", padding_mode="zeros",
-                         align_corners=True)[0]
-    inside = fac.final_meets_base & (both[0] >= 1 - 1e-6)
-    band = fac.final_meets_base & ~inside & (both[1] > 0)
-    hit = inside.clone()
-    edge = torch.zeros_like(inside)
-    cand = band.nonzero(as_tuple=True)
-    if len(cand[0]) == 0:
+    both_in = torch.stack([every, some])[None]
+    h, w = fac.camera.height, fac.camera.width
+    hit = torch.zeros(h, w, dtype=torch.bool, device=device)
+    edge = torch.zeros_like(hit)
+    edge_u, edge_v = [], []
+    for y0, y1 in _bands(fac):
+        iu, iv, meets_base, grid = fac.final_rows(y0, y1)
+        both = F.grid_sample(both_in, grid.to(device=device, dtype=dtype), mode="bilinear", padding_mode="zeros",
+                             align_corners=True)[0]
+        inside = meets_base & (both[0] >= 1 - 1e-6)
+        band = meets_base & ~inside & (both[1] > 0)
+        b_hit, b_edge = hit[y0:y1], edge[y0:y1]
+        b_hit.copy_(inside)
+        cand = band.nonzero(as_tuple=True)
+        if len(cand[0]) == 0:
+            continue
+        u, v = iu[cand], iv[cand]
+        meets, blended = _edge_test(fac, cov, u, v, cubic, device)
+        b_hit[cand] = meets
+        b_edge[cand] = meets & blended
+        edge_u.append(iu[b_edge])
+        edge_v.append(iv[b_edge])
+    if not edge_u or not bool(edge.any()):
         return hit, edge, None
-    u, v = fac.final_iu[cand], fac.final_iv[cand]
+    iu = torch.cat(edge_u).reshape(-1, 1, 1)
+    iv = torch.cat(edge_v).reshape(-1, 1, 1)
+    return hit, edge, _make_rays(fac, src, iu, iv, dtype, device, transparent)
+
+
+def _edge_test(fac, cov, u, v, cubic: bool, device):
+    """For candidate final pixels at intermediate coordinates ``u``, ``v`` ``(N,)``: whether their
+    rays meet the box and whether the warp's stencil there has a tap with non-zero weight on an
+    intermediate ray that misses it (``cov (hp, wp)`` 0), each ``(N,)`` bool."""
     lo_a, hi_a = _axis_range(fac, "a", u)[:2]
     lo_b, hi_b = _axis_range(fac, "b", v)[:2]
     meets = torch.minimum(hi_a, hi_b).clamp_(max=float(fac.last_plane)) > torch.maximum(lo_a, lo_b).clamp_(min=0.0)
@@ -184,14 +247,7 @@ def _silhouette(fac, opts, src, covered, dtype, device, transparent=None):
     uu, vv = u0.long()[:, None, None] + du, v0.long()[:, None, None] + dv
     ok = (uu >= 0) & (uu < wp) & (vv >= 0) & (vv < hp)
     tap = cov[vv.clamp(0, hp - 1), uu.clamp(0, wp - 1)] > 0
-    blended = (used & ~(ok & tap)).flatten(1).any(1)
-    hit[cand] = meets
-    edge[cand] = meets & blended
-    if not bool(edge.any()):
-        return hit, edge, None
-    iu = fac.final_iu[edge].reshape(-1, 1, 1)
-    iv = fac.final_iv[edge].reshape(-1, 1, 1)
-    return hit, edge, _make_rays(fac, src, iu, iv, dtype, device, transparent)
+    return meets, (used & ~(ok & tap)).flatten(1).any(1)
 
 
 def _extras(fac: _Factor, inter: torch.Tensor) -> dict:
@@ -203,8 +259,9 @@ def _extras(fac: _Factor, inter: torch.Tensor) -> dict:
         shear = (float(fac.column_offset[last] - fac.column_offset[0]) / (fac.slices - 1),
                  float(fac.row_offset[last] - fac.row_offset[0]) / (fac.slices - 1))
     hi, wi = fac.intermediate_height, fac.intermediate_width
-    return {"intermediate_image": inter[:3, :hi, :wi].permute(1, 2, 0).contiguous(),
-            "intermediate_alpha": inter[3, :hi, :wi].contiguous(),
+    # views of the image the warp read (a copy would be one more intermediate image)
+    return {"intermediate_image": inter[:3, :hi, :wi].permute(1, 2, 0),
+            "intermediate_alpha": inter[3, :hi, :wi],
             "principal_axis": _AXES[fac.slice_axis], "front_slice": fac.front_slice, "sample_planes": fac.planes,
             "plane_spacing": fac.plane_spacing, "shear": shear,
             "slice_scale": None if ortho else (fac.column_scale / fac.column_step).cpu(),

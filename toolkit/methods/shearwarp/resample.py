@@ -10,21 +10,28 @@ import torch.nn.functional as F
 from .options import _FAR
 from .factorization import _Factor
 from .rays import _Rays
-from .slices import _Source
+from .slices import _gradient_slices, _Source
 
 
-def _slab(stack, fac, j0: int, j1: int, rect):
+def _slab(stack, fac, j0: int, j1: int, rect, gradient_from=None):
     """Sample planes ``j0 .. j1`` ``(K, C, rows, cols)`` interpolated linearly between their
-    neighbouring slices, restricted to ``rect = (r0, r1, c0, c1)`` (when they are not cached)."""
+    neighbouring slices, restricted to ``rect = (r0, r1, c0, c1)`` (when they are not cached).
+    ``gradient_from``: see :class:`.slices._Source`; the gradient channels are then differenced
+    from the data for the slices these planes read and appended."""
     r0, r1, c0, c1 = rect
     j = torch.arange(j0, j1 + 1, dtype=torch.float64)
     z = fac.plane_slice(j)
     k = z.floor().clamp(max=fac.slices - 2)
-    f = (z - k).to(stack.dtype).to(stack.device)
+    f = (z - k).to(stack.dtype).to(stack.device)[:, None, None, None]
     k = k.long().to(stack.device)
     sub = stack[:, :, r0:r1 + 1, c0:c1 + 1]
-    lo = sub.index_select(0, k)
-    return lo.lerp_(sub.index_select(0, k + 1), f[:, None, None, None])
+    lo = sub.index_select(0, k).lerp_(sub.index_select(0, k + 1), f)
+    if gradient_from is None:
+        return lo
+    k0, k1 = int(k.min()), int(k.max()) + 1
+    g = _gradient_slices(*gradient_from, fac.slice_axis, fac.column_axis, fac.row_axis, k0, k1, rect).to(stack.dtype)
+    g_lo = g.index_select(0, k - k0).lerp_(g.index_select(0, k + 1 - k0), f)
+    return torch.cat([lo, g_lo], 1)
 
 
 @dataclass
@@ -56,6 +63,8 @@ def _resample(src: _Source, fac: _Factor, rays: _Rays, j0: int, j1: int, dtype) 
     vb = (ji >= rays.first_b[None]) & (ji <= rays.last_b[None])
     pa = pa.clamp_(0, fac.slice_columns - 1)
     pb = pb.clamp_(0, fac.slice_rows - 1)
+    if src.sampler is not None:
+        return _resample_filtered(src, fac, js, pa, pb, va, vb, dtype)
     if src.planes is not None:
         rect = (0, fac.slice_rows - 1, 0, fac.slice_columns - 1)
     else:  # interpolate only the part of the slices that these rays read
@@ -76,7 +85,8 @@ def _resample(src: _Source, fac: _Factor, rays: _Rays, j0: int, j1: int, dtype) 
     grid[..., 1].copy_(gb.expand(shape))
     # single rays go in one row: grid_sample vectorizes along the output's rows
     g2 = grid.reshape(K, 1, B, 2) if h == w == 1 else grid.reshape(K, B * h, w, 2)
-    slab = src.planes[j0:j1 + 1] if src.planes is not None else _slab(src.stack, fac, j0, j1, rect)
+    slab = src.planes[j0:j1 + 1] if src.planes is not None else _slab(src.stack, fac, j0, j1, rect,
+                                                                                  src.gradient_from)
     out = F.grid_sample(slab, g2, mode="bilinear", padding_mode="zeros", align_corners=True)
     out = out.reshape(K, src.channels, B, h, w)
     labels = index = None
@@ -93,3 +103,23 @@ def _resample(src: _Source, fac: _Factor, rays: _Rays, j0: int, j1: int, dtype) 
         index[..., fac.slice_axis] = (jf * fac.plane_spacing).clamp(max=fac.slices - 1).to(dtype).expand(shape)
     valid = (va & vb).expand(shape) if src.kind == "fields" else None
     return _Samples(out, labels, index, valid)
+
+
+def _resample_filtered(src: _Source, fac: _Factor, js, pa, pb, va, vb, dtype) -> _Samples:
+    """The smooth filters: planes ``js (K,)`` at the rays' slice positions ``pa``, ``pb``
+    (``(K, B, 1|h, w)``, ``(K, B, h|1, 1|w)``, float64, clamped into the slice) reconstructed through
+    the filter's sampler; off the rays' segments (``~(va & vb)``) the value reads 0 (kind "lut"
+    and "value": the transparent sentinel, no sample) or is marked invalid ("fields")."""
+    K = js.shape[0]
+    shape = (K, max(pa.shape[1], pb.shape[1]), max(pa.shape[2], pb.shape[2]), max(pa.shape[3], pb.shape[3]))
+    index = torch.empty(*shape, 3, dtype=dtype, device=pa.device)
+    index[..., fac.column_axis] = pa.expand(shape)
+    index[..., fac.row_axis] = pb.expand(shape)
+    z = fac.plane_slice(js.to(torch.float64)).reshape(K, 1, 1, 1)
+    index[..., fac.slice_axis] = z.expand(shape)
+    out = src.reconstruct(index.reshape(-1, 3)).reshape(src.channels, *shape).movedim(0, 1)   # (K, C, B, h, w)
+    valid = (va & vb).expand(shape)
+    if src.kind != "fields":
+        out[:, 0].masked_fill_(~valid, 0.0)
+    return _Samples(out, None, index if "position" in src.tf_needs else None,
+                    valid if src.kind == "fields" else None)

@@ -10,6 +10,9 @@ import torch.nn.functional as F
 from .factorization import _Factor
 from .slices import _lut_bins, _lut_table
 
+# slices per slab of the occupancy build (its working set: a few slices)
+_OCC_SLAB = 16
+
 
 def _opaque_between(scene, opts, kind: str, device):
     """A test ``occupied(lo, hi)`` (tensors of LUT coordinates, or pre-classified α) -> bool: is the
@@ -35,7 +38,7 @@ def _transparent_faces(scene, opts, fac, src, stats):
     sample on such a face adds nothing (transmittance 1, colour 0), so it is not taken. A face is
     transparent when no opaque LUT row lies between its smallest and largest coordinate (widened
     by a rounding margin; bilinear samples never leave that range), or its largest α is 0."""
-    if src.kind not in ("lut", "rgba"):
+    if src.kind not in ("lut", "rgba") or src.sampler is not None:   # (smooth filters overshoot)
         return None
     stack = src.stack
     key = ("shearwarp", "transparent_faces", src.kind, fac.slice_axis, _lut_bins(scene, opts), scene.transfer.key,
@@ -67,32 +70,25 @@ def _occupancy(scene, opts, fac, src, chunks, stats):
     def build():
         n_c, dev = stack.shape[0], stack.device
         occupied = _opaque_between(scene, opts, kind, dev)
-        # per slice: cell ranges (2-D), and between neighbouring slices (3-D)
-        occ2, occ3 = [], []
-        prev = None
-        for k0 in range(0, n_c, 32):
-            v = stack[k0:k0 + 32, 3:4] if kind == "rgba" else stack[k0:k0 + 32, :1]
-            hi = F.max_pool2d(v, 2, stride=1)[:, 0]
-            lo = -F.max_pool2d(-v, 2, stride=1)[:, 0] if kind == "lut" else hi
-            occ2.append(occupied(lo, hi))
-            if prev is not None:
-                lo = torch.cat([prev[0], lo])
-                hi = torch.cat([prev[1], hi])
-            occ3.append(occupied(torch.minimum(lo[:-1], lo[1:]), torch.maximum(hi[:-1], hi[1:])))
-            prev = (lo[-1:], hi[-1:])
-        occ2 = torch.cat(occ2)
-        occ3 = torch.cat(occ3)
-        sums = []
-        for j0, j1 in chunks:
+        ch = slice(3, 4) if kind == "rgba" else slice(0, 1)
+        sums = torch.zeros(len(chunks), stack.shape[2], stack.shape[3], dtype=torch.int32, device=dev)
+        # chunk by chunk, in slabs of a few slices: the working set stays a few slices (a 512³
+        # volume's per-slice tables for all slices at once were a quarter of the volume each)
+        for i, (j0, j1) in enumerate(chunks):
             k0 = int(math.floor(j0 * fac.plane_spacing + 1e-9))
             k1 = min(int(math.ceil(j1 * fac.plane_spacing - 1e-9)), n_c - 1)
-            occ = occ2[k0:k1 + 1].any(0)
-            if k1 > k0:
-                occ |= occ3[k0:k1].any(0)
-            sat = torch.zeros(occ.shape[0] + 1, occ.shape[1] + 1, dtype=torch.int32, device=dev)
-            sat[1:, 1:] = occ.to(torch.int32).cumsum(0).cumsum(1)
-            sums.append(sat)
-        return torch.stack(sums, 0)
+            occ = None
+            for s0 in range(k0, k1 + 1, _OCC_SLAB):
+                s1 = min(s0 + _OCC_SLAB, k1)            # slices s0 .. s1: the pairs up to s1 - 1, s1
+                v = stack[s0:s1 + 1, ch]
+                hi = F.max_pool2d(v, 2, stride=1)[:, 0]
+                lo = -F.max_pool2d(-v, 2, stride=1)[:, 0] if kind == "lut" else hi
+                part = occupied(lo, hi).any(0)          # cells of a slice (2-D)
+                if s1 > s0:                              # cells between neighbouring slices (3-D)
+                    part |= occupied(torch.minimum(lo[:-1], lo[1:]), torch.maximum(hi[:-1], hi[1:])).any(0)
+                occ = part if occ is None else occ.logical_or_(part)
+            sums[i, 1:, 1:] = occ.to(torch.int32).cumsum(0).cumsum(1)
+        return sums
 
     return stats.cached(vol, key, build)
 
@@ -107,11 +103,15 @@ class _Tiles:
         ids = torch.arange(self.n, device=device)
         self.tx, self.ty = ids % self.ntx, ids // self.ntx
 
-    def to_image(self, x: torch.Tensor) -> torch.Tensor:
-        """``(C, n, t, t)`` tile layout -> ``(C, Hp, Wp)``."""
+    def to_image(self, x: torch.Tensor, out: torch.Tensor | None = None) -> torch.Tensor:
+        """``(C, n, t, t)`` tile layout -> ``(C, Hp, Wp)`` (written into ``out`` when given: no
+        temporary)."""
         ch = x.shape[0]
-        return x.reshape(ch, self.nty, self.ntx, self.t, self.t).permute(0, 1, 3, 2, 4).reshape(
-            ch, self.nty * self.t, self.ntx * self.t)
+        tiles = x.reshape(ch, self.nty, self.ntx, self.t, self.t).permute(0, 1, 3, 2, 4)
+        if out is None:
+            return tiles.reshape(ch, self.nty * self.t, self.ntx * self.t)
+        out.view(ch, self.nty, self.t, self.ntx, self.t).copy_(tiles)
+        return out
 
     def from_image(self, x: torch.Tensor) -> torch.Tensor:
         """``(C, Hp, Wp)`` -> ``(C, n, t, t)``."""
