@@ -350,6 +350,7 @@ def test_a_frame_cast_in_bands_of_rows_is_the_whole_frame(monkeypatch, options):
     if "compositing" in options:
         scene = scene.replace(compositing=options.pop("compositing"))
     whole = toolkit.render(scene, "raycast", **options)
+    monkeypatch.setattr(render_mod, "ONE_BAND_PIXELS", 899)
     monkeypatch.setattr(render_mod, "BAND_PIXELS", 97)   # bands of 3 rows, the last one short
     banded = toolkit.render(scene, "raycast", **options)
     assert banded.stats.counters["rays"] == whole.stats.counters["rays"]

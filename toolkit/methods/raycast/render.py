@@ -17,20 +17,21 @@ from .frame import Frame
 from .march import march_chunk
 from .options import RaycastOptions
 
-#: pixels per band of rows in a frame cast band by band; an image of at most this many pixels
-#: (512²) is one band, cast once (a frame of several bands casts each band twice: its lattice
-#: counts go into the work budget before any band is marched). ≈ 80 MB of set-up per band.
-BAND_PIXELS = 1 << 18
+#: an image of at most this many pixels (512²) is one band, cast once; a larger one is cast in
+#: bands of :data:`BAND_PIXELS`, each twice (its lattice counts go into the work budget before any
+#: band is marched): ≈ 20 MB of set-up per band, a few ms of set-up per band against seconds of marching
+ONE_BAND_PIXELS = 1 << 18
+BAND_PIXELS = 1 << 16
 
 
 def render(scene, opts: RaycastOptions, stats):
     vol, cam = scene.volume, scene.camera
     step = opts.step * vol.min_spacing
     device = vol.data.device
-    bands = row_bands(cam.height, cam.width, BAND_PIXELS)
-    if len(bands) == 1:
+    if cam.height * cam.width <= ONE_BAND_PIXELS:
         return render_rays(scene, opts, stats, cast_rays(cam, vol, step, dtype=torch.float64, device=device))
     method = stats.method or "raycast"
+    bands = row_bands(cam.height, cam.width, BAND_PIXELS)
     total = longest = 0.0
     for rows in bands:  # the frame's work budget from every band's lattice, before any work starts
         count = cast_rays(cam, vol, step, dtype=torch.float64, device=device, rows=rows).count
