@@ -87,7 +87,7 @@ class SliceFetchSampler(FetchSampler):
     Catmull-Rom's value also pairs its two negative outer taps (``w0, w3 <= 0``), in three more
     mosaics that hold them side by side (:func:`_outer_pairs`: along x, along y, along both): one
     fetch per mosaic, 4 per value instead of 9, for about 8x the stack's memory more (a one-channel
-    256³ float32 stack: about 650 MB); where the four mosaics would exceed :attr:`pair_limit`
+    256³ float32 stack: about 760 MB); where the four mosaics would exceed :attr:`pair_limit`
     elements (2^28: a one-channel 512³ stack, a four-channel 256³ one) it keeps 9 fetches instead.
 
     Args: as :class:`FetchSampler`.
