@@ -24,6 +24,57 @@ from toolkit.plan import plan as make_plan
 from toolkit.scenes import gaussian_blob_field
 
 
+
+@pytest.mark.parametrize("dims", [(0, 1, 2), (1, 2)])
+def test_large_volume_prefilter_in_the_datas_dtype_matches_the_float64_one(monkeypatch, dims):
+    # above FLOAT64_PREFILTER_SAMPLES the partial transforms are stored in float32 (no float64 copy
+    # of the volume): the coefficients agree with the float64 working copy to float32 rounding
+    data = torch.rand(17, 23, 30, generator=torch.Generator().manual_seed(5))
+    data[4:9] += 3.0
+    table = fp.build_table("gaussian", 2.0, 0.6, 64)
+    exact = fp.prefilter(data, table, dims)
+    monkeypatch.setattr(fp, "FLOAT64_PREFILTER_SAMPLES", 0)
+    narrow = fp.prefilter(data, table, dims)
+    assert narrow.dtype == exact.dtype == torch.float32
+    assert float((narrow - exact).abs().max()) <= 2e-6 * float(exact.abs().max())
+    assert float((narrow - exact).abs().max()) > 0          # the float32 path did run
+
+
+@pytest.mark.parametrize("options", [{}, {"sheet_mode": "image_aligned"}, {"classification": "pre"}])
+def test_batching_changes_no_image(monkeypatch, options):
+    # voxel batches of the projection, the canvas splat and the compositor's runs of sheets bound
+    # the frame's memory; tiny batches give the same image up to float32 summation order
+    import importlib
+
+    render_module = importlib.import_module("toolkit.methods.splat.render")
+    scene = toolkit.scenes.load("marschner_lobb", size=20, width=32)
+    scene.volume.clear_cache()
+    whole = toolkit.render(scene, "splat", **options)
+    monkeypatch.setattr(render_module, "_PROJECT_CHUNK", 1000)
+    scene.volume.clear_cache()
+    batched = toolkit.render(scene, "splat", chunk_entries=1024, **options)
+    same = lambda c: {k: v for k, v in c.items() if k != "convolved_sheets"}   # noqa: E731 (per chunk)
+    assert same(batched.stats.counters) == same(whole.stats.counters)
+    # (image-aligned: 90 slabs composited in runs of a few, float32 log-space sums in another order)
+    assert float((batched.image - whole.image).abs().max()) < 3e-5
+    assert float((batched.alpha - whole.alpha).abs().max()) < 3e-5
+
+
+def test_voxel_sets_hold_compact_indices_and_no_positions():
+    # the cached voxel set: int16 lattice indices, int32 sources; world positions derived on demand
+    from toolkit.methods.splat.voxels import _make_voxels
+
+    vol = Volume(torch.rand(6, 7, 8), spacing=(0.5, 1.0, 2.0), origin=(1.0, -2.0, 3.0))
+    vox = _make_voxels(vol, vol.data > 0.5, torch.float32, 2.0, (2, 3, 1))
+    assert vox.ijk.dtype == torch.int16 and vox.src.dtype == torch.int32 and vox.sign.dtype == torch.int8
+    assert not hasattr(vox, "world")
+    ijk = vox.ijk.to(torch.float64)
+    expected = torch.tensor(vol.origin, dtype=torch.float64) + ijk.flip(1) * torch.tensor(vol.spacing, dtype=torch.float64)
+    assert torch.equal(vox.world_at(), expected)
+    some = torch.tensor([0, len(vox) - 1])
+    assert torch.equal(vox.world_at(some), expected[some])
+    assert torch.equal(vox.value, vol.data.reshape(-1)[vox.src.long()])
+
 # -- helpers ----------------------------------------------------------------------------------------
 def single_voxel(*, spacing=(1.0, 1.0, 1.0), n=9, at=None, value=0.05, camera=None, origin=(0.0, 0.0, 0.0),
                  **orbit):
@@ -780,6 +831,28 @@ def test_fft_footprint_convolution_equals_the_direct_one(dtype, shape, stride):
     assert float((fast - exact).abs().max()) <= (2e-6 if dtype == torch.float32 else 1e-12) * float(exact.abs().max())
     assert torch.equal(fast == 0, exact == 0)                 # untouched cells stay exactly 0
 
+
+
+@pytest.mark.parametrize("stride", [1, 2])
+def test_fft_convolution_in_bands_equals_the_direct_one(monkeypatch, stride):
+    # canvases too large for one FFT go through in bands of output rows: same result
+    from toolkit.methods.splat import raster
+
+    g = torch.Generator().manual_seed(6)
+    canvas = torch.zeros(2, 97, 61)
+    spots = torch.randint(0, canvas.numel(), (300,), generator=g)
+    canvas.view(-1)[spots] = torch.rand(300, generator=g) * 1e3
+    canvas[:, 40:60] = 0
+    kernel = torch.rand(11, 9, generator=g)
+    kernel /= kernel.sum()
+    exact = raster.convolve_canvases(canvas, kernel, stride, fft=False)
+    whole = raster.convolve_canvases(canvas, kernel, stride, fft=True)
+    monkeypatch.setattr(raster, "FFT_BAND_CELLS", 2 * 61 * 25)       # bands of a few output rows
+    banded = raster.convolve_canvases(canvas, kernel, stride, fft=True)
+    assert banded.shape == exact.shape
+    assert float((banded - exact).abs().max()) <= 2e-6 * float(exact.abs().max())
+    assert float((banded - whole).abs().max()) <= 2e-6 * float(exact.abs().max())
+    assert torch.equal(banded == 0, exact == 0)
 
 def test_neighbourhood_range_equals_max_pooling():
     import torch.nn.functional as F

@@ -281,11 +281,10 @@ def prefilter(data: torch.Tensor, table: FootprintTable, dims: tuple[int, ...] =
     dims = tuple(sorted(dims))
     off, val = table.lattice(len(dims))
     val = val / val.sum()          # DC gain 1: the coefficients keep the data's mean (and mass)
-    # one working copy in the data's dtype (at least float32), transformed in place slab by slab in
-    # float64: the frame's extra memory is one volume; storing the partial transforms in float32
-    # rounds each to 6e-8 of its size, which the division by the eigenvalues (≥ a few %) keeps far
-    # below the 1/255 an image resolves
-    x = data.to(torch.promote_types(data.dtype, torch.float32), copy=True)
+    # one working copy, transformed in place slab by slab in float64 (the slabs' temporaries are
+    # bounded): float64 up to FLOAT64_PREFILTER_SAMPLES, above that in the data's dtype (at least
+    # float32), so the frame's extra memory is one volume of the data's size (:func:`_work_dtype`)
+    x = data.to(_work_dtype(data), copy=True)
     shape = x.shape
     for d in dims:
         _dct1_(x, d)
@@ -315,6 +314,20 @@ def prefilter(data: torch.Tensor, table: FootprintTable, dims: tuple[int, ...] =
     for d in dims:
         _dct1_(x, d)
     return x.to(data.dtype)
+
+
+#: volumes up to this many samples are prefiltered in a float64 working copy (at most 128 MiB);
+#: larger ones store the partial transforms in the data's dtype (at least float32): each rounds to
+#: 6e-8 of its size, a relative error far below what an image resolves — but an exactly zero
+#: region of the data (a plateau's gradient) comes back as noise of that relative size instead of
+#: zeros of 1e-17, which a shading normal taken from it can tell
+FLOAT64_PREFILTER_SAMPLES = 1 << 24
+
+
+def _work_dtype(data: torch.Tensor) -> torch.dtype:
+    if data.numel() <= FLOAT64_PREFILTER_SAMPLES:
+        return torch.float64
+    return torch.promote_types(data.dtype, torch.float32)
 
 
 def _div_slabs_(x: torch.Tensor, lam: torch.Tensor) -> None:

@@ -29,7 +29,7 @@ class _Compositor:
         self.tf, self.shading = frame.scene.transfer, frame.scene.shading
         self.table = table      # a 1-D TF's post-classification table (``ln(1 - α)`` per world unit)
         self.ratio = 1.0 / self.tf.unit_distance(frame.vol)
-        self.origins, self.dirs = (t[r0:r1, c0:c1].to(frame.dtype) for t in frame.rays[:2])
+        self.window = window
         self.colour = torch.zeros(3, r1 - r0, c1 - c0, dtype=frame.dtype, device=frame.device)
         self.log_t = torch.zeros(r1 - r0, c1 - c0, dtype=frame.dtype, device=frame.device)
 
@@ -70,7 +70,7 @@ class _Compositor:
         else:
             fields = tf_inputs(tf.needs, gradient=grad, camera=self.frame.cam,
                                curvature=(aux[-2], aux[-1]) if self.has_curvature else None,
-                               position=lambda: self.origins[None] + t[..., None] * self.dirs[None])
+                               position=lambda: self._positions(t))
             rgba = tf.classify(value, **fields).reshape(-1, 4)
             rgb, lt = rgba[:, :3].T, log_transmittance(rgba[:, 3]) * self.ratio
         if self.shading is not None and grad is not None:
@@ -79,6 +79,15 @@ class _Compositor:
             rgb = self.shading.shade_planes(rgb, cos)
         lt = lt.reshape(s, h, w) * length                             # ln(1 - α') of each sample
         self.colour, self.log_t = alpha_planes(self.colour, self.log_t, rgb.reshape(3, s, h, w), lt)
+
+
+    def _positions(self, t):
+        """World positions ``(S, h, w, 3)`` of samples at ray parameters ``t (S, h, w)``, for
+        position-dependent TFs only (the window's ray origins and directions in the frame's dtype
+        are made here, not for every frame: at 4096² each is 200 MB)."""
+        r0, r1, c0, c1 = self.window
+        origins, dirs = (r[r0:r1, c0:c1].to(self.frame.dtype) for r in self.frame.rays[:2])
+        return origins[None] + t[..., None] * dirs[None]
 
 
 def _midpoint(lo: torch.Tensor, hi: torch.Tensor) -> torch.Tensor:

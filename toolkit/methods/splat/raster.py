@@ -149,7 +149,9 @@ def convolve_canvases(canvas: torch.Tensor, kernel: torch.Tensor, stride: int, *
     has ``1/stride²`` of the cells) and runs in float64 whatever the canvas dtype: a large stamp of
     small weights over a sparse canvas would lose three digits in float32. Outputs below the FFT's
     rounding (a bound from the canvas's and stamp's L2 norms) are set to 0, so cells no footprint
-    reaches stay exactly 0.
+    reaches stay exactly 0. Large canvases go through in bands of output rows (each band's canvas
+    rows and the stamp's overlap, about :data:`FFT_BAND_CELLS` cells), which bounds the float64
+    copies and spectra.
 
     Shape:
         canvas ``(P, Hc, Wc)``, kernel ``(kh, kw)`` -> ``(P, (Hc - kh) // stride + 1, (Wc - kw) // stride + 1)``.
@@ -161,6 +163,28 @@ def convolve_canvases(canvas: torch.Tensor, kernel: torch.Tensor, stride: int, *
     if not fft:
         weight = kernel[None, None].expand(p, 1, kh, kw).contiguous()
         return F.conv2d(canvas[None], weight, stride=stride, groups=p)[0]
+    rows = (hc - kh) // stride + 1                        # output rows
+    # bands of output rows, each from its own rows of the canvases plus the stamp's overlap: the
+    # float64 canvases and spectra of one band stay near FFT_BAND_CELLS (a 4096² frame's canvas
+    # is ~70 M cells a channel)
+    band = max((FFT_BAND_CELLS // max(p * wc, 1) - kh) // stride + 1, -(-kh // stride))   # overlap ≤ 1/2
+    if band >= rows:
+        return _fft_correlate(canvas, kernel, stride)
+    out = torch.empty(p, rows, (wc - kw) // stride + 1, dtype=canvas.dtype, device=canvas.device)
+    for o0 in range(0, rows, band):
+        o1 = min(o0 + band, rows)
+        out[:, o0:o1] = _fft_correlate(canvas[:, o0 * stride:(o1 - 1) * stride + kh], kernel, stride)
+    return out
+
+
+#: canvas cells (all canvases together) per band of :func:`convolve_canvases`' FFT route
+FFT_BAND_CELLS = 1 << 23
+
+
+def _fft_correlate(canvas: torch.Tensor, kernel: torch.Tensor, stride: int) -> torch.Tensor:
+    """The FFT route of :func:`convolve_canvases` on one band of canvases ``(P, Hc, Wc)``."""
+    p, hc, wc = canvas.shape
+    kh, kw = kernel.shape
     c64, k64 = canvas.to(torch.float64), kernel.to(torch.float64)
     size = (_smooth(hc, stride), _smooth(wc, stride))
     spectrum = torch.fft.rfft2(c64, s=size) * torch.fft.rfft2(k64, s=size).conj()

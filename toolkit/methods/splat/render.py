@@ -98,18 +98,25 @@ _PROJECT_CHUNK = 1 << 20
 
 def _project(vox: _Voxels, project) -> Geometry:
     """``project(world (n, 3)) -> Geometry`` over all voxels, a batch of :data:`_PROJECT_CHUNK` at a
-    time (positions and the projection's temporaries per batch only); shared fields (leading
-    dimension 1, orthographic cameras) are taken from the first batch."""
+    time into preallocated fields (positions and the projection's temporaries per batch only);
+    shared fields (leading dimension 1, orthographic cameras) are taken from the first batch."""
     n = len(vox)
     if n <= _PROJECT_CHUNK:
         return project(vox.world_at())
-    parts = [project(vox.world_at(torch.arange(s, min(s + _PROJECT_CHUNK, n), device=vox.ijk.device)))
-             for s in range(0, n, _PROJECT_CHUNK)]
-    fields = {}
-    for f in dataclasses.fields(Geometry):
-        ts = [getattr(p, f.name) for p in parts]
-        shared = f.name not in ("q", "z") and ts[0].shape[0] == 1
-        fields[f.name] = ts[0] if shared else torch.cat(ts)
+    fields = None
+    for s in range(0, n, _PROJECT_CHUNK):
+        e = min(s + _PROJECT_CHUNK, n)
+        part = project(vox.world_at(torch.arange(s, e, device=vox.ijk.device)))
+        if fields is None:
+            fields = {}
+            for f in dataclasses.fields(Geometry):
+                t = getattr(part, f.name)
+                shared = f.name not in ("q", "z") and t.shape[0] == 1
+                fields[f.name] = t if shared else t.new_empty((n, *t.shape[1:]))
+        for name, t in fields.items():
+            if t.shape[0] == n:
+                t[s:e] = getattr(part, name)
+        del part
     return Geometry(**fields)
 
 

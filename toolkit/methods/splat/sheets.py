@@ -22,14 +22,31 @@ class _AxisSheets:
         self.frame = frame
         self.axis, self.ascending = major_axis(frame.cam, vol)
         self.per = _slices_per_sheet(frame.opts, vol, self.axis)
-        along = vox.ijk[idx, 2 - self.axis].to(torch.int64)
+        along = vox.ijk[idx, 2 - self.axis].to(torch.int32)
         self.lo = min(int(along.min()), 0) if len(idx) else 0
         self.hi = max(int(along.max()), vol.dims[self.axis] - 1) if len(idx) else vol.dims[self.axis] - 1
         self.count = (self.hi - self.lo) // self.per + 1
-        sheet = (along - self.lo) // self.per
-        rank = sheet if self.ascending else self.count - 1 - sheet
-        self.rank, order = torch.sort(rank, stable=True)
-        self.order = idx[order]
+        # int32 ranks, one per voxel, kept for the frame. Voxel sets come in lattice order: sheets
+        # along the first index axis are in order already (a chunk of sheets is a slice of them);
+        # otherwise each chunk selects its voxels by rank, in their lattice order as a stable sort
+        # would, without a sorted copy of the voxel indices
+        rank = along.sub_(self.lo).div_(self.per, rounding_mode="floor")
+        if not self.ascending:
+            rank = rank.neg_().add_(self.count - 1)
+        self.rank, self.idx = rank, idx
+        self.ordered = len(rank) < 2 or bool((rank[1:] >= rank[:-1]).all())
+
+    def _chunk(self, s0: int, s1: int):
+        """The voxels (rows of the frame's voxel set) of sheets ``s0 .. s1-1`` and their local sheet
+        index ``(n,)`` int64, front to back within each sheet's lattice order."""
+        if self.ordered:
+            lo, hi = (int(torch.searchsorted(self.rank, torch.tensor(b, dtype=self.rank.dtype, device=self.rank.device)))
+                      for b in (s0, s1))
+            return self.idx[lo:hi], self.rank[lo:hi].to(torch.int64) - s0
+        if s0 == 0 and s1 >= self.count:
+            return self.idx, self.rank.to(torch.int64)
+        sel = ((self.rank >= s0) & (self.rank < s1)).nonzero()[:, 0]
+        return self.idx.index_select(0, sel), self.rank.index_select(0, sel).to(torch.int64) - s0
 
     def chunks(self, vals_all, chans: int, clip: bool = False):
         """Yield ``(buffers (C, n, h, w), s0, s1)`` for chunks of sheets ``s0 .. s1-1``, front to back."""
@@ -37,10 +54,8 @@ class _AxisSheets:
         per_chunk = _sheets_per_chunk(frame, chans)
         for s0 in range(0, self.count, per_chunk):
             s1 = min(s0 + per_chunk, self.count)
-            lo = int(torch.searchsorted(self.rank, torch.tensor(s0, device=self.rank.device)))
-            hi = int(torch.searchsorted(self.rank, torch.tensor(s1, device=self.rank.device)))
-            idx = self.order[lo:hi]
-            buf = _splat(frame, idx, self.rank[lo:hi] - s0, s1 - s0, vals_all[idx], True, clip)
+            idx, local = self._chunk(s0, s1)
+            buf = _splat(frame, idx, local, s1 - s0, vals_all[idx], True, clip)
             yield buf, s0, s1
 
     def _slices(self, s0, s1):
