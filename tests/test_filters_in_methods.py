@@ -160,10 +160,21 @@ def test_skipping_refuses_prefiltered_pre_classification(ml_scene):
         toolkit.render(ml_scene, method="parc", filter="quintic_bspline_interp", classification="pre")
 
 
-@pytest.mark.parametrize("filt", [f for f in rec.FILTERS if f != "trilinear"])
-def test_shearwarp_refuses_the_filters_it_cannot_resample_with(ml_scene, filt):
-    with pytest.raises(ValueError, match="trilinear"):
-        toolkit.render(ml_scene, method="shearwarp", filter=filt)
+def test_shearwarp_refuses_the_nearest_filter(ml_scene):
+    with pytest.raises(ValueError, match="nearest"):
+        toolkit.render(ml_scene, method="shearwarp", filter="nearest")
+
+
+@pytest.mark.parametrize("filt", SMOOTH)
+def test_shearwarp_resamples_its_slices_with_the_filter(ml_scene, filt):
+    # shear-warp's own approximations (sheared slices, the 2-D warp) keep it ~0.3 (max) from the
+    # reference at 20³ -> 20², but on average it is nearer the grid reference of the filter it was
+    # given than the trilinear one (measured mean errors: 0.011-0.017 against 0.016-0.023)
+    res = toolkit.render(ml_scene, method="shearwarp", filter=filt)
+    _check_image(res)
+    same = float((res.image - _grid_reference(ml_scene, filt, "central").image).abs().mean())
+    tri = float((res.image - _grid_reference(ml_scene, "trilinear", "central").image).abs().mean())
+    assert same < tri, (same, tri)
 
 
 def test_splat_refuses_a_filter_option_naming_its_kernels(ml_scene):
