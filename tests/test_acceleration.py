@@ -91,3 +91,17 @@ def test_distance_field_is_a_safe_bound():
     for cell in (~occ).nonzero()[::997][:20]:
         nearest = torch.linalg.vector_norm(occ_pts - cell.double() * h, dim=1).min()
         assert dist[tuple(cell)] <= nearest + 1e-9
+
+
+@pytest.mark.parametrize("skipping", ["octree", "distance", "auto"])
+def test_skipping_falls_back_to_brute_force_over_mostly_visible_volumes(skipping):
+    """Where half the cells or more are visible, a structure cannot pay: any skipping falls back."""
+    vol = toolkit.Volume(torch.linspace(0.3, 0.7, 8 ** 3).reshape(8, 8, 8))
+    tf = toolkit.TransferFunction1D([(0.0, 0, 0, 0, 0), (1.0, 1, 1, 1, 0.3)])
+    dense = toolkit.Scene(vol, tf, toolkit.Camera.orbit(vol, 30, 20, width=16, height=16))
+    brute = toolkit.render(dense, "raycast")
+    fell = toolkit.render(dense, "raycast", skipping=skipping)
+    assert torch.equal(brute.image, fell.image) and fell.stats.samples == brute.stats.samples
+    assert "skipping" not in fell.stats.stages and fell.stats.counters["skipping_fallback"] == 1
+    sparse = toolkit.render(_scene("small_blobs"), "raycast", skipping=skipping)
+    assert "skipping" in sparse.stats.stages and "skipping_fallback" not in sparse.stats.counters

@@ -40,8 +40,10 @@ class RaycastOptions:
         defaults to 0.999).
     skipping: None, "octree" (leap over the coarsest empty block of the min/max pyramid),
         "distance" (leap by the distance field); alpha and first_hit only. Same image, fewer samples.
-        "auto": the distance field where skipping applies and less than half the cells are visible
-        under the TF, else none (see ``sources.skipping_kind``); any operator. With alpha
+        "auto": the distance field where skipping applies, else none; any operator. Every
+        structure falls back to brute force where half the cells or more are visible under the TF
+        (there leaps cost more than the samples they remove; counter ``skipping_fallback``; see
+        ``sources.skipping_kind``). With alpha
         compositing of a post-classified 1-D TF, each ray samples densely from its first to its
         last sample outside empty space (empty stretches in between are sampled).
     block: cells per block of the octree's finest level (the distance field always works on cells).

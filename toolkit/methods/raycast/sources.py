@@ -140,21 +140,27 @@ def preintegration(scene, step, stats, dtype):
     return stats.cached(scene.volume, key, lambda: preintegration_table(tf, step, unit).to(dtype))
 
 
-#: ``skipping="auto"`` skips where fewer cells than this share are visible under the TF
+#: skipping (any structure, and ``"auto"``) runs only where fewer cells than this share are visible
+#: under the TF; over more, rays are brute forced
 AUTO_OCCUPANCY = 0.5
 
 
 def skipping_kind(scene, opts, stats) -> str | None:
-    """The skipping structure ``opts.skipping`` asks for: "octree", "distance" or None; "auto"
-    takes the distance field (one lookup per leap) where the scene allows skipping (alpha or
-    first hit, front to back, no prefiltered pre-classification) and fewer than
-    :data:`AUTO_OCCUPANCY` of the cells are visible under the TF (cached occupancy), else none:
-    over mostly visible volumes a leap saves too few samples to pay for itself."""
-    if opts.skipping != "auto":
-        return opts.skipping
+    """The skipping structure the frame uses: "octree", "distance" or None (brute force).
+
+    ``opts.skipping="auto"`` takes the distance field (one lookup per leap) where the scene allows
+    skipping (alpha or first hit, front to back, no prefiltered pre-classification). Every
+    structure, asked for by name or by "auto", falls back to brute force where at least
+    :data:`AUTO_OCCUPANCY` of the cells are visible under the TF (the cached occupancy, known
+    before any ray is cast; the ``skipping_fallback`` counter says so): leaps there remove too few
+    samples to pay for the leaps themselves (the 64³ → 128² sphere, frog and anisotropic frames
+    saved no samples and ran 3-14% slower with a structure)."""
+    if opts.skipping is None:
+        return None
     op = scene.compositing
-    if op.name not in ("alpha", "first_hit") or opts.order != "front_to_back" or \
-            (opts.classification in ("pre", "pre_weighted") and rec.is_prefiltered(opts.filter)):
+    if opts.skipping == "auto" and (
+            op.name not in ("alpha", "first_hit") or opts.order != "front_to_back" or
+            (opts.classification in ("pre", "pre_weighted") and rec.is_prefiltered(opts.filter))):
         return None
     bounded = bounding_scene(scene, opts.filter)
     halo = rec.halo_of(opts.filter)
@@ -162,7 +168,10 @@ def skipping_kind(scene, opts, stats) -> str | None:
                             lambda: acceleration.occupancy(bounded.volume, bounded.transfer, op, 1, halo))[0]
     share = bounded.volume.cached(("occupied_share", halo, bounded.transfer.key, op.key),
                                   lambda: float(occ.float().mean()))
-    return "distance" if share < AUTO_OCCUPANCY else None
+    if share >= AUTO_OCCUPANCY:
+        stats.counters["skipping_fallback"] = 1
+        return None
+    return "distance" if opts.skipping == "auto" else opts.skipping
 
 
 def make_skipper(scene, opts, rays, stats, kind: str | None = None):
