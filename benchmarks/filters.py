@@ -7,8 +7,8 @@
 For every filter (trilinear, Catmull-Rom, the plain cubic B-spline, the interpolating and the
 quasi-interpolating cubic B-spline, the interpolating quintic B-spline) the ray caster renders the
 shaded Marschner–Lobb scene at several steps with the filter's own gradient; PARC (which takes the
-same filters) and the methods that do not take them (shear-warp: trilinear slices; splatting: its
-kernels, here the prefiltered radial B-spline) add a row each; VTK's fixed-point caster renders the
+same filters) adds rows, shear-warp a row per filter (its slices resampled through it, central-difference
+gradients), splatting (its own kernels, here the prefiltered radial B-spline) one; VTK's fixed-point caster renders the
 same scene in the same run. SSIM is against the float64 reference over the analytic field. Every
 configuration is rendered once as a warm-up (view-independent precomputation, e.g. the B-spline
 coefficients, is cached then and reported apart), then ``--runs`` times: the median frame time.
@@ -54,6 +54,7 @@ def configurations(quick: bool):
             ("raycast", {**interp, "step": 0.33, "early_termination": 0.95, "skipping": "distance"}),
             ("parc", {**interp, "step": 0.33, "early_termination": 0.99})]
     out.append(("shearwarp", {}))
+    out += [("shearwarp", {"filter": f}) for f in FILTERS[1:]]   # its slices resampled through the filter
     out.append(("splat", {"kernel": "bspline"}))
     return out
 
@@ -149,8 +150,8 @@ def main(argv=None) -> None:
             "Median of the runs after a warm-up; precompute (B-spline coefficients, gradients, tables) is "
             "reported apart and excluded from the frame. SSIM against the float64 reference over the "
             "analytic field. Ray caster and PARC with a cubic filter use the filter's own gradient "
-            "(`gradient=\"filter\"`); shear-warp resamples trilinearly (it refuses the other filters) and "
-            "splatting reconstructs with its own kernel (here the radial cubic B-spline over prefiltered "
+            "(`gradient=\"filter\"`); shear-warp resamples its slices through the filter (central-difference "
+            "gradients) and splatting reconstructs with its own kernel (here the radial cubic B-spline over prefiltered "
             "coefficients).", ""]
     os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
     with open(args.out, "w") as fh:
