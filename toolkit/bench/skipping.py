@@ -4,8 +4,9 @@ and samples against the brute-force run (skipping off), and the SSIM change.
 The rows are the sweeps' own: a method's defaults and its ``knob="skipping"`` sweep rows (see
 :mod:`.knob_study`). A structure that does not pay on a scene shows a time ratio above 1 — the
 lecture's claim (slides 36–43) is that skipping cuts time, not only samples, so the table puts the
-two ratios side by side. Where a method decided by itself to march without its structure, its
-``skipping_used`` counter (when the method reports one) says so.
+two ratios side by side. Where a method decided by itself to march without its structure (the
+ray caster where half the cells or more are visible under the TF), its ``skipping_fallback``
+counter says so and the study prints it.
 """
 from __future__ import annotations
 
@@ -42,9 +43,11 @@ def derive(rows, scenes) -> None:
 
 def _used(row) -> str:
     c = row.get("counters") or {}
-    if "skipping_used" in c:
-        return str(c["skipping_used"])
-    return "–" if structure(row) is None else ("yes" if c.get("samples_skipped") else "no samples skipped")
+    if structure(row) is None:
+        return "–"
+    if c.get("skipping_fallback"):
+        return "fell back to brute force"
+    return "yes" if c.get("samples_skipped") else "no samples skipped"
 
 
 def scene_section(rows, methods: list[str]) -> list[str]:
@@ -55,7 +58,7 @@ def scene_section(rows, methods: list[str]) -> list[str]:
     if not names:
         return L + ["(no skipping sweep on this scene)", ""]
     L += ["Each method's defaults with `skipping` changed; × off: frame time or samples over the run without "
-          "skipping; skipped: what the method reports it did (`skipping_used`, else whether samples were "
+          "skipping; skipped: what the method did (fell back to brute force by itself, or whether samples were "
           "skipped); SSIM change: SSIM against the reference minus that run's.", ""]
     lines = []
     for m in names:
