@@ -190,9 +190,14 @@ class Camera:
         y = (rows - k[1, 2]) / k[1, 1]
         return x.to(dtype=dtype, device=device), y.to(dtype=dtype, device=device)
 
-    def rays(self, dtype=torch.float32, device=None) -> tuple[torch.Tensor, torch.Tensor]:
-        """Primary rays: origins and unit directions, each ``(H, W, 3)``, row 0 at the top."""
+    def rays(self, dtype=torch.float32, device=None, *,
+             rows: tuple[int, int] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Primary rays: origins and unit directions, each ``(H, W, 3)``, row 0 at the top.
+        ``rows=(r0, r1)``: those image rows only, ``(r1 - r0, W, 3)``, the same values bit for bit
+        (the formula is element-wise), so a large image can be cast band by band."""
         x, y = self.pixel_to_camera_plane(torch.float64)
+        if rows is not None:
+            y = y[int(rows[0]):int(rows[1])]
         right = torch.tensor(self.right, dtype=torch.float64)
         up = torch.tensor(self.up, dtype=torch.float64)
         fwd = torch.tensor(self.forward, dtype=torch.float64)

@@ -70,29 +70,15 @@ def lattice_samples(k: torch.Tensor, t_near: torch.Tensor, t_far: torch.Tensor, 
 
 class CameraRows:
     """Rows ``r0 .. r1-1`` of ``camera``'s image as the camera :func:`cast_rays` reads (``rays()``,
-    ``near``): the rays of :meth:`Camera.rays <toolkit.camera.Camera.rays>` for those rows only, the
-    same values bit for bit (the same element-wise float64 formula on the rows' camera-plane
-    coordinates), so a large image can be cast one band of rows at a time."""
+    ``near``): :meth:`Camera.rays <toolkit.camera.Camera.rays>` with ``rows=(r0, r1)``, so a large
+    image can be cast one band of rows at a time."""
 
     def __init__(self, camera, r0: int, r1: int):
         self.camera, self.r0, self.r1, self.near = camera, int(r0), int(r1), camera.near
 
     def rays(self, dtype=torch.float64, device=None) -> tuple[torch.Tensor, torch.Tensor]:
         """Origins and unit directions ``(r1 - r0, W, 3)``."""
-        cam = self.camera
-        x, y = cam.pixel_to_camera_plane(torch.float64)
-        y = y[self.r0:self.r1]
-        right, up, fwd, eye = (torch.tensor(v, dtype=torch.float64) for v in (cam.right, cam.up, cam.forward, cam.eye))
-        plane = x[None, :, None] * right + y[:, None, None] * up  # (rows, W, 3)
-        if cam.orthographic:
-            origins = eye + plane
-            dirs = fwd.expand_as(origins)
-        else:
-            d = plane + fwd
-            dirs = d / torch.linalg.vector_norm(d, dim=-1, keepdim=True)
-            origins = eye.expand_as(dirs)
-        return (origins.to(dtype=dtype, device=device).contiguous(),
-                dirs.to(dtype=dtype, device=device).contiguous())
+        return self.camera.rays(dtype, device, rows=(self.r0, self.r1))
 
 
 def row_bands(height: int, width: int, pixels: int) -> list[tuple[int, int]]:
