@@ -44,7 +44,8 @@ def _status_kib(field: str) -> int:
 def child(args) -> dict:
     """Build the scene, render one frame, return the memory figures (bytes) and the frame time."""
     os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
-    sys.path.insert(0, str(Path(__file__).parent))
+    here = Path(__file__).resolve().parent
+    sys.path[:0] = [str(here), str(here.parent)]  # frame_speed, and this checkout's toolkit
     import torch
     import toolkit
     from frame_speed import blob_scene
