@@ -56,8 +56,9 @@ def field_sampler(scene, opts, pl, stats, dtype):
     pre = opts.classification in ("pre", "pre_weighted")
     key = ("sampler", tuple(names), opts.filter, opts.classification if pre else "post", tf.key if pre else None,
            dtype)
-    sampler = stats.cached(vol, key, lambda: rec.make_sampler(torch.cat(parts, 0), opts.filter,
-                                                              coefficients=prefiltered))
+    # (torch.cat copies even one tensor: a second volume beside the sampler's own while it is built)
+    sampler = stats.cached(vol, key, lambda: rec.make_sampler(parts[0] if len(parts) == 1 else torch.cat(parts, 0),
+                                                              opts.filter, coefficients=prefiltered))
     label_sampler = None
     if ("labels" in tf.needs and opts.classification == "post" and per_sample) or scene.compositing.name == "two_level":
         label_sampler = stats.cached(vol, ("sampler", "labels", dtype), lambda: rec.GridSampler(
