@@ -50,47 +50,24 @@ class _Skipper:
         self.box = vol.cached(("occupied_box", block, halo, scene.transfer.key, scene.compositing.key),
                               lambda: occupied_box(self.occ[0], block, self.dims))
 
-    def position(self, ray, cursor, sign: float = 1.0):
-        """The cursor sample's ``t`` and a probe point just past it (``sign`` -1: just before it,
-        for leaps backward): the block the ray moves into there is the one whose emptiness decides
-        the leap (the sample itself lies in its closure)."""
-        take = torch.index_select
-        t = ((take(self.k_first, 0, ray) + cursor).to(torch.float64) * self.step)
-        t = torch.minimum(torch.maximum(t, take(self.t_near, 0, ray)), take(self.t_far, 0, ray))
-        probe = t + sign * 1e-6 * self.step
-        return t, torch.addcmul(take(self.o, 0, ray), probe[:, None], take(self.d, 0, ray))
-
     def interval(self, ray: torch.Tensor, count: torch.Tensor, counters: dict, max_leaps: int = 8):
         """The stretch ``[k0, k1)`` ``(R,)`` of each ray's lattice (``ray (R,)``, ``count (R,)``
         samples) from its first to its last sample outside empty blocks: leaps forward from the
         first sample and backward from the last, up to ``max_leaps`` each (fewer leave more
         samples, never fewer). An empty ray gets ``k0 == k1``; counts the work saved."""
-        take = torch.index_select
         k0, last = self.box_interval(ray, count)
         few = max(1, len(ray) // 256)  # a tail of fewer leaping rays is not worth another round
         # forward: k0 moves to the first sample that may be seen
-        leaps, _ = self._leap_forward(ray, k0, count, max_leaps, few)
+        leaps, _ = self._walk(ray, k0, count, 1.0, max_leaps, few)
+        # backward: last moves to the last sample that may be seen, never before k0
         last = torch.maximum(last, k0)
-        idx = (k0 < count).nonzero()[:, 0]
-        for _ in range(max_leaps):        # backward: last moves to the last sample that may be seen
-            if len(idx) < few:
-                break
-            r, c = take(ray, 0, idx), take(last, 0, idx)
-            t, p = self.position(r, c, -1.0)
-            t_back = self.exit(r, t, p, -1.0)
-            if t_back is None:
-                break
-            # every lattice sample after t_back lies in the closed empty block
-            k_new = torch.floor(t_back / self.step + 1e-9).to(torch.int64) - take(self.k_first, 0, r)
-            k_new = torch.maximum(k_new, take(k0, 0, idx))
-            moved = (t_back < t) & (k_new < c)
-            idx, k_new = idx[moved], k_new[moved]
-            leaps += len(idx)
-            last[idx] = k_new
-            idx = idx[k_new > take(k0, 0, idx)]
-        k1 = torch.maximum(last + 1, k0)
+        back, _ = self._walk(ray, last, k0, -1.0, max_leaps, few)
+        # a ray with no sample left (k0 == count: it misses the occupied box, or leaps past its
+        # end) gets the empty stretch k1 == k0, not one sample past its lattice
+        k1 = torch.minimum(last + 1, count)
+        k1 = torch.maximum(k1, k0)
         counters["samples_skipped"] = counters.get("samples_skipped", 0) + int((count - (k1 - k0)).sum())
-        counters["leaps"] = counters.get("leaps", 0) + leaps
+        counters["leaps"] = counters.get("leaps", 0) + leaps + back
         return k0, k1
 
     def box_interval(self, ray: torch.Tensor, count: torch.Tensor):
@@ -113,39 +90,59 @@ class _Skipper:
         last = torch.minimum(last.clamp(-1, None).to(torch.int64), count - 1)
         return torch.where(miss, count, k0), torch.where(miss, count - 1, last)
 
-    def _leap_forward(self, ray: torch.Tensor, k: torch.Tensor, count: torch.Tensor, max_leaps: int,
-                      few: int = 1) -> tuple[int, int]:
-        """Move the lattice cursors ``k (R,)`` of rays ``ray (R,)`` (``count (R,)`` samples each)
-        forward over empty blocks, in place, up to ``max_leaps`` rounds, stopping once fewer than
-        ``few`` rays still move. Returns (leaps, samples skipped)."""
+    def _walk(self, ray: torch.Tensor, k: torch.Tensor, bound: torch.Tensor, sign: float, max_leaps: int,
+              few: int = 1) -> tuple[int, int]:
+        """Move the lattice cursors ``k (R,)`` of rays ``ray (R,)`` over empty blocks, in place:
+        forward (``sign`` 1) up to ``bound (R,)`` (the lattice's end, exclusive: ``count``), or
+        backward (``sign`` -1) down to ``bound`` (a first sample that stays), up to ``max_leaps``
+        rounds, stopping once fewer than ``few`` rays still move. Returns (leaps, samples skipped).
+
+        Sample ``k`` sits at ``t = clamp((k_first + k)·Δ, t_near, t_far)``; the block whose
+        emptiness decides a leap is the one the ray moves into there, found at a probe just past
+        ``t`` (just before it, backward): the sample itself lies in its closure. Each round works
+        on the rays that still move, their constants carried along (compacted) rather than
+        gathered from the whole frame's again."""
         take = torch.index_select
-        idx = (k < count).nonzero()[:, 0]      # rays that may leap
+        fwd = sign > 0
+        pos = ((k < bound) if fwd else (k > bound)).nonzero()[:, 0]   # rows of k that may move
+        r = take(ray, 0, pos)
+        c, lim = take(k, 0, pos), take(bound, 0, pos)
+        kf = take(self.k_first, 0, r)
+        tn, tf = take(self.t_near, 0, r), take(self.t_far, 0, r)
+        o, d = take(self.o, 0, r), take(self.d, 0, r)
         skipped = leaps = 0
+        step = self.step
         for _ in range(max_leaps):
-            if len(idx) < few:
+            if len(pos) < few:
                 break
-            r, c = take(ray, 0, idx), take(k, 0, idx)
-            t, p = self.position(r, c)
-            t_exit = self.exit(r, t, p)
-            if t_exit is None:
+            t = torch.minimum(torch.maximum((kf + c).to(torch.float64) * step, tn), tf)
+            p = torch.addcmul(o, (t + sign * 1e-6 * step)[:, None], d)
+            t_new = self.exit(t, p, d, sign)
+            if t_new is None:
                 break
-            # every lattice sample up to the exit lies in the closed empty block: skip them all
-            k_new = torch.floor(t_exit / self.step - 1e-9).to(torch.int64) + 1 - take(self.k_first, 0, r)
-            k_new = torch.minimum(k_new, take(count, 0, idx))
-            moved = (t_exit > t) & (k_new > c)
-            idx, k_new, c = idx[moved], k_new[moved], c[moved]
-            skipped += int((k_new - c).sum())
-            leaps += len(idx)
-            k[idx] = k_new
-            idx = idx[k_new < take(count, 0, idx)]
+            # every lattice sample between t and t_new lies in the closed empty block: skip them all
+            if fwd:
+                k_new = torch.minimum(torch.floor(t_new / step - 1e-9).to(torch.int64) + 1 - kf, lim)
+                moved = (t_new > t) & (k_new > c)
+            else:
+                k_new = torch.maximum(torch.floor(t_new / step + 1e-9).to(torch.int64) - kf, lim)
+                moved = (t_new < t) & (k_new < c)
+            m = moved.nonzero()[:, 0]
+            if len(m) == 0:
+                break
+            km = take(k_new, 0, m)
+            skipped += int((km - take(c, 0, m)).abs().sum())
+            leaps += len(m)
+            k[take(pos, 0, m)] = km
+            keep = take(m, 0, (km != take(lim, 0, m)).nonzero()[:, 0])   # moved, and not at the bound yet
+            pos, c, lim, kf, tn, tf, o, d = (take(x, 0, keep) for x in (pos, k_new, lim, kf, tn, tf, o, d))
         return leaps, skipped
 
     def leap(self, ray: torch.Tensor, cursor: torch.Tensor, counters: dict) -> torch.Tensor:
         """New cursors ``(R,)`` for rays ``ray (R,)`` at ``cursor (R,)``; counts the work saved."""
-        take = torch.index_select
-        count = take(self.rays.count, 0, ray)
+        count = torch.index_select(self.rays.count, 0, ray)
         cursor = cursor.clone()
-        leaps, skipped = self._leap_forward(ray, cursor, count, self.max_leaps)
+        leaps, skipped = self._walk(ray, cursor, count, 1.0, self.max_leaps)
         counters["samples_skipped"] = counters.get("samples_skipped", 0) + skipped
         counters["leaps"] = counters.get("leaps", 0) + leaps
         return cursor
@@ -177,9 +174,10 @@ class OctreeSkipper(_Skipper):
                                              scene.compositing.key),
                                             lambda: coarsest_empty_level(self.occ)).reshape(-1)
 
-    def exit(self, ray, t, p, sign: float = 1.0):
-        """Exit ``t`` of the coarsest empty block holding each point (``t`` itself where none is
-        empty), moving along the ray (``sign`` -1: against it, the block's entry)."""
+    def exit(self, t, p, d, sign: float = 1.0):
+        """Exit ``t (R,)`` of the coarsest empty block holding each point ``p (R, 3)`` (``t`` itself
+        where none is empty), moving along the index-space direction ``d (R, 3)`` (``sign`` -1:
+        against it, the block's entry)."""
         level = self.coarsest.take(self.flat_block(p))
         empty = level >= 0
         if not bool(empty.any()):
@@ -187,7 +185,7 @@ class OctreeSkipper(_Skipper):
         size = (self.block * torch.pow(2.0, level.clamp_min(0).to(torch.float64)))[:, None]  # (R, 1)
         lo = torch.floor(p / size) * size
         hi = torch.minimum(lo + size, self.dims - 1)
-        d = torch.index_select(self.d, 0, ray) * sign
+        d = d * sign
         far = torch.where(d > 0, hi, lo)
         dt = ((far - p) / d).nan_to_num_(nan=math.inf, posinf=math.inf, neginf=math.inf)  # d = 0: never
         dt = torch.where(d == 0, math.inf, dt).amin(1).clamp_min(0)
@@ -217,9 +215,9 @@ class DistanceSkipper(_Skipper):
         super().__init__(scene, rays, halo, 1, max_leaps)
         self.dist = acceleration.distance_field(scene.volume, scene.transfer, scene.compositing, 1, halo).reshape(-1)
 
-    def exit(self, ray, t, p, sign: float = 1.0):
-        """``t`` plus (``sign`` -1: minus) the distance field's safe leap at each point (world
-        units; directions are unit)."""
+    def exit(self, t, p, d, sign: float = 1.0):
+        """``t (R,)`` plus (``sign`` -1: minus) the distance field's safe leap at each point
+        ``p (R, 3)`` (world units; directions are unit, so ``d`` is not needed)."""
         leap = self.dist.take(self.flat_block(p))
         if not bool((leap > 0).any()):
             return None

@@ -81,9 +81,16 @@ class Canvas:
         for k, v in {"rays": len(rays), "rays_terminated_early": 0, **(frame.span_work or {})}.items():
             counters[k] = counters.get(k, 0) + v
         device = self.colour.device
-        size = _chunk_size(len(rays), opts.chunk_rays, opts.workers)
-        chunks = [torch.arange(start, min(start + size, len(rays)), device=device)
-                  for start in range(0, len(rays), size)]
+        if frame.span is not None:
+            # rays whose stretch is empty see nothing: their pixels stay clear (colour and alpha 0,
+            # what marching them would give), and the chunks hold only rays that take samples
+            todo = (frame.span[1] > frame.span[0]).nonzero()[:, 0]
+            chunk_rays = _span_chunk_rays(opts.chunk_rays, rays.count, frame.span)
+        else:
+            todo = torch.arange(len(rays), device=device)
+            chunk_rays = opts.chunk_rays
+        size = _chunk_size(len(todo), chunk_rays, opts.workers)
+        chunks = [todo[start:start + size] for start in range(0, len(todo), size)]
         for idx, (c, a_, d_, n, terminated, work) in zip(chunks, _map_chunks(lambda idx: march_chunk(frame, idx),
                                                                               chunks, opts.workers)):
             pixel = rays.pixel[idx]
@@ -108,6 +115,21 @@ class Canvas:
         shape = (cam.height, cam.width)
         return (self.colour.reshape(*shape, 3), self.alpha.reshape(shape),
                 None if self.depth is None else self.depth.reshape(shape))
+
+
+#: how many times ``chunk_rays`` a chunk of rays that sample only their stretches may hold
+SPAN_CHUNK_WIDENING = 4
+
+
+def _span_chunk_rays(chunk_rays: int, count: torch.Tensor, span: tuple) -> int:
+    """Rays per chunk where each ray samples only its stretch ``span = (k0, k1)`` ``(N,)`` of its
+    ``count (N,)`` lattice samples: ``chunk_rays`` widened by the share of the lattice the
+    stretches leave out (at most :data:`SPAN_CHUNK_WIDENING` times), so a chunk's groups hold about
+    as many samples as brute force's and their fixed cost per call is spread over as many."""
+    taken = float((span[1] - span[0]).clamp_min(0).sum())
+    lattice = float(count.sum())
+    widen = 1.0 if taken <= 0 else min(float(SPAN_CHUNK_WIDENING), max(1.0, lattice / taken))
+    return max(1, int(chunk_rays * widen))
 
 
 def _chunk_size(n_rays: int, chunk_rays: int, workers: int | None) -> int:
