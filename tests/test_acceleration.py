@@ -105,3 +105,22 @@ def test_skipping_falls_back_to_brute_force_over_mostly_visible_volumes(skipping
     assert "skipping" not in fell.stats.stages and fell.stats.counters["skipping_fallback"] == 1
     sparse = toolkit.render(_scene("small_blobs"), "raycast", skipping=skipping)
     assert "skipping" in sparse.stats.stages and "skipping_fallback" not in sparse.stats.counters
+
+
+@pytest.mark.parametrize("kind", ["OctreeSkipper", "DistanceSkipper"])
+def test_skipping_stretches_lie_within_the_lattice(kind):
+    """Each ray's stretch ``[k0, k1)`` lies within its lattice, and a ray that sees nothing (it
+    misses the occupied box, or leaps past its last sample) gets an empty one (``k1 == k0``), so
+    it takes no sample at all; the counters add up to the lattice."""
+    from toolkit import reconstruction as rec
+    from toolkit.methods import _skipping
+    from toolkit.methods._rays import cast_rays
+    scene = _scene("small_blobs", size=32)
+    rays = cast_rays(scene.camera, scene.volume, 0.5 * scene.volume.min_spacing, dtype=torch.float64)
+    skipper = getattr(_skipping, kind)(scene, rays, rec.halo_of("trilinear"), 2)
+    counters = {}
+    k0, k1 = skipper.interval(torch.arange(len(rays)), rays.count, counters)
+    assert ((k0 >= 0) & (k0 <= k1) & (k1 <= rays.count)).all()
+    empty = k0 == rays.count
+    assert 0 < int(empty.sum()) < len(rays) and (k1[empty] == k0[empty]).all()
+    assert counters["samples_skipped"] == int((rays.count - (k1 - k0)).sum())
