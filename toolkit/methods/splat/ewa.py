@@ -21,6 +21,7 @@ class Geometry:
     midpoint per pixel offset; ``depth_scale (N,)``: voxel units per unit of camera depth along a
     ray; ``depth_extent (N,)``: camera-depth half-extent of the kernel per voxel unit of radius;
     ``mass (N,)``: the cell's ray-space volume ``|det M|·det S / cos θ`` (pixels² × world length).
+    ``q`` and ``z`` may be :class:`LazyRows` (computed per batch of voxels, orthographic cameras).
     """
     q: torch.Tensor
     z: torch.Tensor
@@ -33,6 +34,27 @@ class Geometry:
     def rows(self, name: str, idx):
         t = getattr(self, name)
         return t if t.shape[0] == 1 and name not in ("q", "z") else t[idx]
+
+
+class LazyRows:
+    """Per-voxel rows ``(N, ...)`` computed for the voxels asked for, not stored: ``rows[idx]`` or
+    ``rows.index_select(0, idx)`` with ``idx (n,)`` a tensor of voxel indices -> ``(n, ...)``.
+    An orthographic camera's centres ``q`` and depths ``z`` are affine in the lattice index, cheap
+    to recompute per batch of voxels, and 24 bytes a voxel to keep for a whole voxel set."""
+
+    def __init__(self, shape: tuple, rows):
+        self.shape, self._rows = tuple(shape), rows
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def __getitem__(self, idx: torch.Tensor) -> torch.Tensor:
+        return self._rows(idx)
+
+    def index_select(self, dim: int, idx: torch.Tensor) -> torch.Tensor:
+        if dim != 0:
+            raise ValueError(f"LazyRows.index_select: dim must be 0, got {dim}")
+        return self._rows(idx)
 
 
 def _ray_space(camera, world: torch.Tensor):

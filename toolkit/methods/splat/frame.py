@@ -33,12 +33,18 @@ class _Frame:
         self.n_sheets = 1
         self._rays = None
         self._window_rays = None
-        ext = table.radius * _expand(geom.depth_extent, len(vox))           # kernel half-depth (camera)
+        n = len(vox)
         start = self.cam.near if self.cam.orthographic else 0.0
-        self.ahead = geom.z + ext > start                                   # reaches past the rays' start
-        self.near = (geom.z < EXACT_DEPTH * ext) if not self.cam.orthographic else \
-            torch.zeros_like(self.ahead)
-        self.whole = vox.inside & (geom.z - ext >= self.cam.near)
+        self.ahead = torch.empty(n, dtype=torch.bool, device=device)    # reaches past the rays' start
+        self.near = torch.zeros(n, dtype=torch.bool, device=device)
+        self.whole = torch.empty(n, dtype=torch.bool, device=device)
+        for s, e, batch in _batches(n, device):   # depths may be computed per batch (LazyRows)
+            z = geom.z[batch]
+            ext = table.radius * geom.rows("depth_extent", batch)           # kernel half-depth (camera)
+            self.ahead[s:e] = z + ext > start
+            if not self.cam.orthographic:
+                self.near[s:e] = z < EXACT_DEPTH * ext
+            self.whole[s:e] = vox.inside[s:e] & (z - ext >= self.cam.near)
         self.window = (0, 0, 0, 0)
         self.slice_axis = None  # world axis of the slices when ``geom`` holds in-slice footprints
 
@@ -51,7 +57,13 @@ class _Frame:
             self.window = (0, self.h, 0, self.w)
         else:
             _, (hx, hy), _ = self.conic_for(idx, False)
-            self.window = _window(self.geom.q[idx], hx, hy, self.h, self.w)
+            lo, hi = None, None
+            for s, e, _ in _batches(len(idx), self.device, arange=False):  # centres per batch (LazyRows)
+                q = self.geom.q[idx[s:e]]
+                qlo, qhi = q.amin(0), q.amax(0)
+                lo = qlo if lo is None else torch.minimum(lo, qlo)
+                hi = qhi if hi is None else torch.maximum(hi, qhi)
+            self.window = _window(torch.stack([lo, hi]), hx, hy, self.h, self.w)
 
     @property
     def hw(self) -> int:
@@ -60,13 +72,29 @@ class _Frame:
 
     @property
     def rays(self):
-        """Per pixel ``origin, direction (H, W, 3)``, ``t_near, t_far (H, W)`` (box), float64."""
+        """Per pixel ``origin, direction (H, W, 3)``, ``t_near, t_far (H, W)`` (box), float64.
+
+        The camera's rays are cast and cut by the box a band of rows at a time (the box test's
+        temporaries are several ``(H, W, 3)`` arrays); what all pixels share — an orthographic
+        camera's direction, a perspective camera's eye — is one expanded (read-only) vector."""
         if self._rays is None:
-            origins, dirs = self.cam.rays(dtype=torch.float64, device=self.device)
+            h, w, dev, f64 = self.h, self.w, self.device, torch.float64
             lo, hi = self.vol.bounds
-            t0, t1 = ray_box(origins.reshape(-1, 3), dirs.reshape(-1, 3), lo, hi)
-            t0 = t0.clamp_min(self.cam.near)
-            self._rays = (origins, dirs, t0.reshape(self.h, self.w), t1.reshape(self.h, self.w))
+            ortho = self.cam.orthographic
+            own = torch.empty(h, w, 3, dtype=f64, device=dev)        # origins (orthographic) or directions
+            t0 = torch.empty(h, w, dtype=f64, device=dev)
+            t1 = torch.empty(h, w, dtype=f64, device=dev)
+            band = max(1, _BATCH // max(w, 1))
+            for a in range(0, h, band):
+                b = min(a + band, h)
+                origins, dirs = self.cam.rays(dtype=f64, device=dev, rows=(a, b))
+                n0, n1 = ray_box(origins.reshape(-1, 3), dirs.reshape(-1, 3), lo, hi)
+                t0[a:b] = n0.reshape(b - a, w).clamp_min(self.cam.near)
+                t1[a:b] = n1.reshape(b - a, w)
+                own[a:b] = origins if ortho else dirs
+            shared = torch.tensor(self.cam.forward if ortho else self.cam.eye, dtype=f64, device=dev)
+            shared = shared.expand(h, w, 3)
+            self._rays = (own, shared, t0, t1) if ortho else (shared, own, t0, t1)
         return self._rays
 
     def box_length(self) -> torch.Tensor:
@@ -297,6 +325,17 @@ def _window(q: torch.Tensor, hx: float, hy: float, h: int, w: int):
     r0 = max(int(math.floor(float(q[:, 1].min()) - hy)) - 1, 0)
     r1 = min(int(math.ceil(float(q[:, 1].max()) + hy)) + 2, h)
     return r0, max(r1, r0), c0, max(c1, c0)
+
+
+#: voxels per batch where the frame walks over all of them (per-voxel temporaries ~50 B each)
+_BATCH = 1 << 20
+
+
+def _batches(n: int, device, arange: bool = True):
+    """``(s, e, indices s..e-1 (e-s,) int64 or None)`` over ``n`` voxels in batches of :data:`_BATCH`."""
+    for s in range(0, n, _BATCH):
+        e = min(s + _BATCH, n)
+        yield s, e, torch.arange(s, e, device=device) if arange else None
 
 
 def _expand(t: torch.Tensor, n: int) -> torch.Tensor:

@@ -15,7 +15,7 @@ from ...shading import normal_dot_eye
 from .options import classification, SplatOptions
 from .axes import major_axis
 from .voxels import _coefficients, _post_voxels, _pre_voxels, _profile_voxels, _table, _Voxels, ghost_layers
-from .ewa import Geometry, project_footprints, project_slice_footprints
+from .ewa import Geometry, LazyRows, project_footprints, project_slice_footprints
 from .frame import _Frame, _to_image
 from .raster import _splat
 from .sheets import _make_sheets
@@ -57,7 +57,9 @@ def render(scene, opts: SplatOptions, stats):
         geom = _project(vox, lambda world: project_footprints(cam, vol.spacing, world))
     frame = _Frame(scene, opts, table, vox, geom, dtype, device)
     frame.slice_axis = axis if slices else None
-    idx = frame.ahead.nonzero()[:, 0]
+    # the splatted voxels, int32 (the voxel set has < 2^31): one index a voxel kept for the frame
+    idx = torch.arange(len(vox), dtype=torch.int32, device=device) if bool(frame.ahead.all()) else \
+        frame.ahead.nonzero()[:, 0].to(torch.int32)
     frame.set_window(idx)
 
     if isinstance(op, Alpha):
@@ -83,10 +85,16 @@ def render(scene, opts: SplatOptions, stats):
     image = on_background(colour, alpha, scene.background)
 
     stats.samples = int(idx.numel())
-    ghosts = ((vox.ijk[idx] < 0) | (vox.ijk[idx] >= torch.tensor(vol.shape, device=device))).any(1)
-    stats.counters.update({"voxels_splatted": int(idx.numel()), "ghost_voxels": int(ghosts.sum()),
-                           "exact_voxels": int(frame.near[idx].sum()),
-                           "clipped_voxels": int((~frame.whole[idx]).sum()) if accumulate else 0,
+    ghosts = exact = clipped = 0
+    shape = torch.tensor(vol.shape, device=device)
+    for s in range(0, len(idx), _PROJECT_CHUNK):   # per batch: no voxel-set-sized temporaries
+        part = idx[s:s + _PROJECT_CHUNK]
+        ijk = vox.ijk[part]
+        ghosts += int(((ijk < 0) | (ijk >= shape)).any(1).sum())
+        exact += int(frame.near[part].sum())
+        clipped += int((~frame.whole[part]).sum()) if accumulate else 0
+    stats.counters.update({"voxels_splatted": int(idx.numel()), "ghost_voxels": ghosts,
+                           "exact_voxels": exact, "clipped_voxels": clipped,
                            "sheets": int(frame.n_sheets), "footprint_entries": int(frame.entries),
                            "slice_entries": int(frame.pairs), "convolved_sheets": int(frame.convolutions)})
     return image.reshape(cam.height, cam.width, 3), alpha.reshape(cam.height, cam.width), None
@@ -97,22 +105,31 @@ _PROJECT_CHUNK = 1 << 20
 
 
 def _project(vox: _Voxels, project) -> Geometry:
-    """``project(world (n, 3)) -> Geometry`` over all voxels, a batch of :data:`_PROJECT_CHUNK` at a
-    time into preallocated fields (positions and the projection's temporaries per batch only);
-    shared fields (leading dimension 1, orthographic cameras) are taken from the first batch."""
+    """``project(world (n, 3)) -> Geometry`` over all voxels. Where every field but the centres and
+    depths is shared (orthographic cameras: leading dimension 1, from the first batch), ``q`` and
+    ``z`` are :class:`~.ewa.LazyRows` that project the voxels asked for when asked (affine in the
+    lattice index: no per-voxel arrays kept); otherwise a batch of :data:`_PROJECT_CHUNK` voxels at
+    a time into preallocated fields."""
     n = len(vox)
+    dev = vox.ijk.device
+    first = project(vox.world_at(torch.arange(min(n, _PROJECT_CHUNK), device=dev)))
+    shared = all(getattr(first, f.name).shape[0] == 1 for f in dataclasses.fields(Geometry)
+                 if f.name not in ("q", "z"))
+    if shared and n > 0:
+        fields = {f.name: getattr(first, f.name) for f in dataclasses.fields(Geometry)}
+        for name in ("q", "z"):
+            fields[name] = LazyRows((n, *fields[name].shape[1:]),
+                                    lambda idx, name=name: getattr(project(vox.world_at(idx)), name))
+        return Geometry(**fields)
     if n <= _PROJECT_CHUNK:
-        return project(vox.world_at())
-    fields = None
+        return first
+    fields = {}
+    for f in dataclasses.fields(Geometry):
+        t = getattr(first, f.name)
+        fields[f.name] = t if (f.name not in ("q", "z") and t.shape[0] == 1) else t.new_empty((n, *t.shape[1:]))
     for s in range(0, n, _PROJECT_CHUNK):
         e = min(s + _PROJECT_CHUNK, n)
-        part = project(vox.world_at(torch.arange(s, e, device=vox.ijk.device)))
-        if fields is None:
-            fields = {}
-            for f in dataclasses.fields(Geometry):
-                t = getattr(part, f.name)
-                shared = f.name not in ("q", "z") and t.shape[0] == 1
-                fields[f.name] = t if shared else t.new_empty((n, *t.shape[1:]))
+        part = first if s == 0 else project(vox.world_at(torch.arange(s, e, device=dev)))
         for name, t in fields.items():
             if t.shape[0] == n:
                 t[s:e] = getattr(part, name)
@@ -214,8 +231,9 @@ def _alpha_post(frame: _Frame, vox: _Voxels, idx, table: ValueTable | None = Non
     scene, dt, dev = frame.scene, frame.dtype, frame.device
     pl = make_plan(scene)
     # channels: the value, then (per the plan / TF) the gradient and the curvatures
-    vals = torch.cat([vox.value[:, None]] + ([vox.gradient] if pl.gradient else []) +
-                     ([vox.curvature] if vox.curvature is not None else []), 1)
+    extra = ([vox.gradient] if pl.gradient else []) + ([vox.curvature] if vox.curvature is not None else [])
+    # the value alone is a view (no copy of a voxel-set-sized array)
+    vals = torch.cat([vox.value[:, None]] + extra, 1) if extra else vox.value[:, None]
     chans = vals.shape[1]
     if len(idx) == 0 or frame.hw == 0:
         return torch.zeros(frame.h * frame.w, 3, dtype=dt, device=dev), torch.zeros(frame.h * frame.w, dtype=dt,

@@ -89,7 +89,7 @@ def _make_voxels(volume, keep: torch.Tensor, dtype, radius: float, pads=(0, 0, 0
     ijk_dtype = torch.int16 if max(dp, hp, wp) + max(pads) < 2 ** 15 else torch.int32
     lim = torch.tensor(volume.shape, dtype=torch.float64, device=dev) - 1 - radius
     data = (volume.data if values is None else values).reshape(-1)
-    per = max(1, _SLAB_SAMPLES // max(hp * wp, 1))
+    per = max(1, _VOXEL_SLAB_SAMPLES // max(hp * wp, 1))
     starts = range(0, dp, per)
 
     def slab_keep(z0):   # the padded mask's slices z0 .. z0 + per - 1
@@ -172,6 +172,10 @@ def _post_voxels(volume, tf, radius: float, dtype, coeffs: torch.Tensor, pads) -
 
 #: samples per slab of :func:`_post_voxels`' neighbourhood test (its temporaries are a few times this)
 _SLAB_SAMPLES = 1 << 22
+
+#: padded samples per slab of :func:`_make_voxels`: its int64 index temporaries are ~130 bytes per
+#: kept voxel of the slab, and a slab through a dense core keeps most of its samples
+_VOXEL_SLAB_SAMPLES = 1 << 20
 
 
 def _visible_in_range(tf, lo: torch.Tensor, hi: torch.Tensor) -> torch.Tensor:
