@@ -46,6 +46,21 @@ class KnobStudy:
         return list(dict.fromkeys(r["method"] for r in rows if r.get("scene") == scene and r["kind"] == "sweep"
                                   and r.get("knob") == self.knob and ok(r)))
 
+    def section(self, rows, methods: list[str], title: str, absent: str, intro: str,
+                header: list[str], cells) -> list[str]:
+        """One scene's study as report lines: ``### title``, then ``intro`` and a table of
+        ``cells(method, row)`` per study row of each method in ``methods`` (``absent`` where no
+        method has the knob's sweep on this scene)."""
+        from .fmt import table
+
+        scene = next((r["scene"] for r in rows if r.get("scene")), None)
+        names = [m for m in methods if m in self.methods(rows, scene)]
+        L = [f"### {title}", ""]
+        if not names:
+            return L + [absent, ""]
+        lines = [cells(m, r) for m in names for r in self.rows(rows, scene, m)]
+        return L + [intro, ""] + table(header, lines) + [""]
+
     def derive(self, rows, scenes) -> None:
         """On each study's rows: the baseline's id, frame time and samples over the baseline's, and
         SSIM minus the baseline's (fields named by :attr:`fields`)."""

@@ -52,24 +52,20 @@ def _used(row) -> str:
 
 def scene_section(rows, methods: list[str]) -> list[str]:
     """One scene's study: per method and structure, time and samples against brute force."""
-    scene = next((r["scene"] for r in rows if r.get("scene")), None)
-    names = [m for m in methods if m in STUDY.methods(rows, scene)]
-    L = ["### Empty-space skipping: what it saves and costs", ""]
-    if not names:
-        return L + ["(no skipping sweep on this scene)", ""]
-    L += ["Each method's defaults with `skipping` changed; × off: frame time or samples over the run without "
-          "skipping; skipped: what the method did (fell back to brute force by itself, or whether samples were "
-          "skipped); SSIM change: SSIM against the reference minus that run's.", ""]
-    lines = []
-    for m in names:
-        for r in STUDY.rows(rows, scene, m):
-            s = structure(r)
-            lines.append([m, ("off" if s is None else s) + (" (default)" if r.get("knob") == "default" else ""),
-                          sig(r["seconds"]), sig(r.get("skipping_time")) + "×", str(r.get("samples", "–")),
-                          sig(r.get("skipping_samples")) + "×" if r.get("skipping_samples") is not None else "–",
-                          _used(r), f4(r.get("ssim")), f4_change(r.get("skipping_ssim_change")), r["id"]])
-    return L + table(["method", "skipping", "frame (s)", "time × off", "samples", "samples × off", "skipped",
-                      "SSIM", "SSIM change", "row"], lines) + [""]
+    def cells(m, r):
+        s = structure(r)
+        return [m, ("off" if s is None else s) + (" (default)" if r.get("knob") == "default" else ""),
+                sig(r["seconds"]), sig(r.get("skipping_time")) + "×", str(r.get("samples", "–")),
+                sig(r.get("skipping_samples")) + "×" if r.get("skipping_samples") is not None else "–",
+                _used(r), f4(r.get("ssim")), f4_change(r.get("skipping_ssim_change")), r["id"]]
+
+    return STUDY.section(
+        rows, methods, "Empty-space skipping: what it saves and costs", "(no skipping sweep on this scene)",
+        "Each method's defaults with `skipping` changed; × off: frame time or samples over the run without "
+        "skipping; skipped: what the method did (fell back to brute force by itself, or whether samples were "
+        "skipped); SSIM change: SSIM against the reference minus that run's.",
+        ["method", "skipping", "frame (s)", "time × off", "samples", "samples × off", "skipped", "SSIM",
+         "SSIM change", "row"], cells)
 
 
 def summary_section(rows, scenes: list[str], methods: list[str]) -> list[str]:

@@ -92,23 +92,20 @@ def defaults_section(rows, methods: list[str]) -> list[str]:
 def scene_section(rows, methods: list[str]) -> list[str]:
     """One scene's study: per method and threshold, time and samples against the run without
     termination, and the SSIM it costs."""
-    scene = next((r["scene"] for r in rows if r.get("scene")), None)
-    names = [m for m in methods if m in studied(rows, scene)]
-    L = ["### Early ray termination: what each threshold saves and costs", ""]
-    if not names:
-        return L + ["(no early-termination sweep on this scene)", ""]
-    L += ["Each method's defaults with the early-termination threshold changed; × off: frame time or "
-          "samples over the run without termination (or the defaults' where that was not run); SSIM "
-          "change: SSIM against the reference minus that run's.", ""]
-    lines = []
-    for m in names:
-        for r in study_rows(rows, scene, m):
-            stopped = (r.get("counters") or {}).get("rays_terminated_early")
-            lines.append([m, _label(r) + (" (default)" if r.get("knob") == "default" else ""),
-                          sig(r["seconds"]), sig(r.get("termination_time")) + "×",
-                          str(r.get("samples", "–")), sig(r.get("termination_samples")) + "×"
-                          if r.get("termination_samples") is not None else "–",
-                          "–" if stopped is None else str(stopped), f4(r.get("ssim")),
-                          f4_change(r.get("termination_ssim_change")), r["id"]])
-    return L + table(["method", "threshold", "frame (s)", "time × off", "samples", "samples × off",
-                      "rays stopped early", "SSIM", "SSIM change", "row"], lines) + [""]
+    def cells(m, r):
+        stopped = (r.get("counters") or {}).get("rays_terminated_early")
+        return [m, _label(r) + (" (default)" if r.get("knob") == "default" else ""),
+                sig(r["seconds"]), sig(r.get("termination_time")) + "×",
+                str(r.get("samples", "–")), sig(r.get("termination_samples")) + "×"
+                if r.get("termination_samples") is not None else "–",
+                "–" if stopped is None else str(stopped), f4(r.get("ssim")),
+                f4_change(r.get("termination_ssim_change")), r["id"]]
+
+    return STUDY.section(
+        rows, methods, "Early ray termination: what each threshold saves and costs",
+        "(no early-termination sweep on this scene)",
+        "Each method's defaults with the early-termination threshold changed; × off: frame time or "
+        "samples over the run without termination (or the defaults' where that was not run); SSIM "
+        "change: SSIM against the reference minus that run's.",
+        ["method", "threshold", "frame (s)", "time × off", "samples", "samples × off",
+         "rays stopped early", "SSIM", "SSIM change", "row"], cells)
