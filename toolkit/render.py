@@ -115,8 +115,10 @@ def _unit_float32(x: torch.Tensor) -> torch.Tensor:
     """``x`` as a contiguous float32 tensor clamped to [0, 1], copied only where that changes it
     (a 4096² RGBA frame is 256 MiB: a method's own float32 output in range is returned as is)."""
     x = x.to(torch.float32).contiguous()
-    if x.numel() and not (x.min() >= 0 and x.max() <= 1):  # NaN fails both and is kept as NaN
-        x = x.clamp(0, 1)
+    if x.numel():
+        lo, hi = torch.aminmax(x)
+        if not (lo >= 0 and hi <= 1):  # NaN fails both and is kept as NaN
+            x = x.clamp(0, 1)
     return x
 
 

@@ -24,7 +24,7 @@ from .. import acceleration
 from .. import reconstruction as rec
 from . import MethodSpec, register
 from ..plan import plan as make_plan
-from ._rays import CameraRows, cast_rays, check_lattice_work, check_ray_work, row_bands
+from ._rays import CameraRows, cast_rays, check_bands_work, check_ray_work, row_bands
 from .raycast import RaycastOptions, supports as raycast_supports
 from .raycast.render import Canvas
 from .raycast.sources import bounding_scene
@@ -267,12 +267,8 @@ def render(scene, opts: ParcOptions, stats):
     footprints = block_footprints(bounds, opts.block, halo)
     bands = row_bands(cam.height, cam.width, BAND_PIXELS)
     if len(bands) > 1:  # the frame's work budget from every band's rays, before any is marched
-        total = longest = 0.0
-        for rows in bands:
-            count = bounded_rays(scene, step, footprints, rows)[0].count
-            if len(count):
-                total, longest = total + float(count.sum()), max(longest, float(count.max()))
-        check_lattice_work(total, longest, opts.max_samples, stats.method or "parc")
+        check_bands_work((bounded_rays(scene, step, footprints, rows)[0] for rows in bands), opts.max_samples,
+                         stats.method or "parc")
     canvas, plan, covered = Canvas.empty(scene), make_plan(scene), 0
     for rows in bands:
         rays, n_covered = bounded_rays(scene, step, footprints, rows)

@@ -12,7 +12,7 @@ import torch
 
 from ...compositing import FirstHit, on_background
 from ...plan import plan as make_plan
-from .._rays import RaySet, cast_rays, check_lattice_work, check_ray_work, row_bands
+from .._rays import RaySet, cast_rays, check_bands_work, check_ray_work, row_bands
 from .frame import Frame
 from .march import march_chunk
 from .options import RaycastOptions
@@ -33,12 +33,9 @@ def render(scene, opts: RaycastOptions, stats):
         return render_rays(scene, opts, stats, cast_rays(cam, vol, step, dtype=torch.float64, device=device))
     method = stats.method or "raycast"
     bands = row_bands(cam.height, cam.width, BAND_PIXELS)
-    total = longest = 0.0
-    for rows in bands:  # the frame's work budget from every band's lattice, before any work starts
-        count = cast_rays(cam, vol, step, dtype=torch.float64, device=device, rows=rows).count
-        if len(count):
-            total, longest = total + float(count.sum()), max(longest, float(count.max()))
-    check_lattice_work(total, longest, opts.max_samples, method)
+    # the frame's work budget from every band's lattice, before any work starts
+    check_bands_work((cast_rays(cam, vol, step, dtype=torch.float64, device=device, rows=rows) for rows in bands),
+                     opts.max_samples, method)
     canvas = Canvas.empty(scene)
     pl = make_plan(scene)
     for rows in bands:
