@@ -10,9 +10,11 @@ in a child process that builds the volume, resets the kernel's peak-RSS mark
 figure is the frame's own peak and not the volume's construction. The table gives that peak, the
 resident size of the interpreter with torch and the toolkit imported and one 8³ frame of the method
 rendered (lazy imports done; before the volume exists),
-the peak above that, and the budget the toolkit aims for: ``3 × volume + image buffers`` (image
-buffers: colour and alpha per pixel in the volume's dtype), so a frame may hold the volume and two
-more volume-sized arrays at once, and no more.
+the peak above that, and the budget the toolkit aims for: ``3 × volume + image buffers + working set``
+(image buffers: colour and alpha per pixel in the volume's dtype; working set: a fixed 64 MiB for what
+a frame holds per band, chunk or slice, independent of the volume's and the image's size), so a frame
+may hold the volume, two more volume-sized arrays and the finished image at once, and no more. The
+table also gives the ratio to the strict ``3 × volume + image buffers`` without the working set.
 
 Children run one at a time under an exclusive lock file (``--lock``; default
 ``$DVR_BIGMEM_LOCK`` or ``<tmp>/dvr_bigmem.lock``), so concurrent measurements on one machine do not
@@ -31,6 +33,7 @@ import time
 from pathlib import Path
 
 METHODS = ["raycast", "parc", "shearwarp", "splat", "reference"]
+WORKING_SET = 64 * 2**20  # bytes a frame may hold beyond the volume-sized and image-sized arrays
 
 
 def _status_kib(field: str) -> int:
@@ -67,7 +70,7 @@ def child(args) -> dict:
     return {"method": args.method, "size": args.size, "width": args.width, "shaded": args.shaded,
             "options": options, "peak": peak, "interpreter": interpreter, "before": before,
             "above_interpreter": peak - interpreter, "volume": vol_bytes, "image": image_bytes,
-            "budget": 3 * vol_bytes + image_bytes,
+            "budget": 3 * vol_bytes + image_bytes + WORKING_SET, "strict_budget": 3 * vol_bytes + image_bytes,
             "seconds": seconds, "samples": res.stats.samples, "threads": args.threads}
 
 
@@ -92,15 +95,17 @@ def _mib(n: int) -> str:
 
 
 def table(rows: list[dict]) -> str:
-    lines = ["| method | peak MiB | interpreter MiB | peak above interpreter MiB | budget MiB | ÷ budget | s |",
-             "|---|---:|---:|---:|---:|---:|---:|"]
+    lines = ["| method | peak MiB | interpreter MiB | peak above interpreter MiB | budget MiB | ÷ budget "
+             "| ÷ strict budget | s |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
         if "error" in r:
-            lines.append(f"| {r['method']} | failed: {r['error']} | | | | | |")
+            lines.append(f"| {r['method']} | failed: {r['error']} | | | | | | |")
             continue
         lines.append(f"| {r['method']} | {_mib(r['peak'])} | {_mib(r['interpreter'])} | "
                      f"{_mib(r['above_interpreter'])} | {_mib(r['budget'])} | "
-                     f"{r['above_interpreter'] / r['budget']:.2f} | {r['seconds']:.1f} |")
+                     f"{r['above_interpreter'] / r['budget']:.2f} | "
+                     f"{r['above_interpreter'] / r['strict_budget']:.2f} | {r['seconds']:.1f} |")
     return "\n".join(lines)
 
 
