@@ -204,7 +204,8 @@ def test_slice_fetches_equal_the_64_tap_gather(filt, dtype):
     assert vals.shape == (2, 40, 30) and grad.shape == (3, 2, 40, 30)
     assert torch.allclose(vals, rv, atol=1e-5) and torch.allclose(vals[1], -vals[0])
     assert torch.allclose(grad, rg, atol=1e-5 * max(1.0, float(rg.abs().max())))
-    assert torch.allclose(s2.sample_planes(grid.movedim(-1, 0)), vals)
+    # the value alone takes its own closed-form plan (SliceFetchSampler._value): the same taps, other rounding
+    assert torch.allclose(s2.sample_planes(grid.movedim(-1, 0)), vals, atol=1e-5 if dtype == torch.float32 else 1e-12)
 
 
 @pytest.mark.parametrize("shape", [(1, 2, 5), (2, 1, 1), (1, 1, 1), (3, 1, 2), (2, 2, 2), (4, 3, 2)])

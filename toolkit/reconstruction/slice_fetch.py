@@ -55,6 +55,7 @@ class _Mosaic:
         self.scale = torch.tensor([[sx], [sy], [1.0]], dtype=dtype, device=dev)
         self.slices = dp
         self.tile = (tw * sx, th * sy)     # one tile step along x and y, normalized
+        self.tile_pixels = (tw, th)        # the same in pixels
 
     def corners(self, col: torch.Tensor, row: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Normalized tile corners ``(x, y)`` of tiles at (float) tile column ``col`` and row ``row``."""
@@ -68,6 +69,63 @@ def _outer_pairs(padded: torch.Tensor, dim: int) -> torch.Tensor:
     n = padded.shape[dim]
     b = torch.arange(n - 3, device=padded.device)
     return padded.index_select(dim, torch.stack([b, b + 3], 1).reshape(-1))
+
+
+class _Cell:
+    """Index coordinates' cells ``base`` and offsets ``t`` ``(3, N)``, their first z tap's tile
+    ``col``, ``row`` ``(N,)``, and the point layout of the fetches for ``c`` channels: one channel's
+    points split into a batch of two over one image (``grid_sample`` threads over the batch only),
+    several channels as the batch over one grid."""
+
+    def __init__(self, base, t, col, row, c, tile_pixels):
+        self.base, self.t, self.col, self.row, self.c = base, t, col, row, c
+        n = self.n = t.shape[1]
+        # the cell's first padded sample, in pixels of the plain mosaic (x, y) (2, N)
+        self.pixels = t.new_empty(2, n)
+        torch.add(base[0], col, alpha=tile_pixels[0], out=self.pixels[0])
+        torch.add(base[1], row, alpha=tile_pixels[1], out=self.pixels[1])
+        self.split = c == 1 and n % 2 == 0 and n > 1 and torch.get_num_threads() > 1
+        self.m = n // 2 if self.split else n
+
+    def points(self, x: torch.Tensor) -> torch.Tensor:
+        """``(..., N)`` -> ``(b or 1, ..., m)``: the fetched values' point layout."""
+        return x.view(*x.shape[:-1], 2, self.m).movedim(-2, 0) if self.split else x[None]
+
+    def fetch(self, image: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
+        """Bilinear fetches of a mosaic ``image`` at a planar grid ``(2, F, N)`` -> ``(b, kz, F, m)``."""
+        if self.split:
+            image, view = image.expand(2, -1, -1, -1), grid.view(2, -1, 2, self.m).permute(2, 1, 3, 0)
+        else:
+            view = grid.permute(1, 2, 0)[None].expand(self.c, -1, -1, -1)
+        return F.grid_sample(image, view, mode="bilinear", padding_mode="border", align_corners=True)
+
+    def combine(self, vals: torch.Tensor, weights) -> list:
+        """Fetched ``vals (b, kz, 4·K, m)`` of K pair plans (y pair, x pair) weighted by their pair
+        weights ``(x weights, y weights)``, each ``(2 pairs, 2 axes, N)`` -> K sums over the fetches
+        ``(b, kz, m)``."""
+        out = []
+        for k, (wx, wy) in enumerate(weights):
+            wyx = self.points((wy[:, 1, None] * wx[None, :, 0]).view(4, -1))[:, None]   # (b|1, 1, 4, m)
+            acc = vals[:, :, 4 * k] * wyx[:, :, 0]
+            for f in range(1, 4):
+                acc.addcmul_(vals[:, :, 4 * k + f], wyx[:, :, f])
+            out.append(acc)
+        return out
+
+    def canonical(self, acc: torch.Tensor) -> torch.Tensor:
+        """Per-z-tap sums ``(b, kz, m)`` -> ``(kz, C, N)``."""
+        return acc.permute(1, 0, 2).reshape(acc.shape[1], self.c, self.n)
+
+    def from_canonical(self, taps: torch.Tensor) -> torch.Tensor:
+        """:meth:`canonical`'s inverse: ``(kz, C, N)`` -> ``(b, kz, m)``."""
+        return taps.reshape(taps.shape[0], -1, self.m).permute(1, 0, 2)
+
+    def weigh(self, acc: torch.Tensor, wz: torch.Tensor) -> torch.Tensor:
+        """The z taps ``acc (b, kz, m)`` weighted by ``wz`` (kz tensors ``(N,)``) -> ``(b, m)``."""
+        out = acc[:, 0] * self.points(wz[0])
+        for k in range(1, acc.shape[1]):
+            out.addcmul_(acc[:, k], self.points(wz[k]))
+        return out
 
 
 class SliceFetchSampler(FetchSampler):
@@ -92,7 +150,7 @@ class SliceFetchSampler(FetchSampler):
 
     Args: as :class:`FetchSampler`.
     """
-    chunk = 1 << 15
+    chunk = 1 << 16
     pair_limit = 1 << 28
 
     def __init__(self, stack: torch.Tensor, *, filter: str = "cubic_bspline", coefficients: bool = False):
@@ -107,6 +165,16 @@ class SliceFetchSampler(FetchSampler):
             cols = self.mosaic.cols     # the same tile grid: one slice -> tile map for all four
             self.pairs = tuple(_Mosaic(m, self._taps, cols) for m in (px, _outer_pairs(padded, 2), _outer_pairs(px, 2)))
         self.image = self.mosaic.image
+        self._bounds = {}       # (dtype, device) -> the clamp bounds of index coordinates and cells
+        # the closed-form plans' pixels -> normalized coordinates (see _bspline_pairs, _value)
+        sxy = self.mosaic.scale[:2]                                                # (2, 1)
+        self._pair_scales = sxy[:, None]
+        self._pair_shifts = torch.stack([-torch.ones_like(sxy), 2 * sxy - 1], 1)   # (2 axes, 2 pairs, 1)
+        if self.pairs is not None:
+            sc = torch.stack([self.mosaic.scale[0], self.pairs[0].scale[0], self.mosaic.scale[1],
+                              self.pairs[1].scale[1]])                             # (4, 1)
+            self._cr_scales = sc
+            self._cr_shifts = torch.stack([1 - sc[0], torch.ones_like(sc[1]), 1 - sc[2], torch.ones_like(sc[3])])
         self.scale = torch.tensor([2.0 / (n - 1) if n > 1 else 0.0 for n in self.sizes], dtype=dtype, device=dev)
         self.shift = (self.scale > 0).to(dtype)
 
@@ -123,24 +191,70 @@ class SliceFetchSampler(FetchSampler):
     def _chunked(self, q: torch.Tensor, orders) -> torch.Tensor:
         """Index coordinates as rows ``q (3, N)`` -> ``(len(orders), C, N)``, in chunks of :attr:`chunk`."""
         orders = _check_orders(orders)
-        n = q.shape[1]
+        grad = [(1, 0, 0), (0, 1, 0), (0, 0, 1)]
+        if orders == [(0, 0, 0)] and (self.degree == 3 or self.pairs is not None):
+            work = lambda part: self._value(part)[None]     # noqa: E731
+        elif self.degree == 3 and orders in (grad, [(0, 0, 0)] + grad):
+            work = lambda part: self._bspline_gradient(part, len(orders) == 4)     # noqa: E731
+        else:
+            work = lambda part: self._derivatives(part, orders)     # noqa: E731
+        return self._by_chunks(work, q)[0]
+
+    def _by_chunks(self, work, *rows) -> tuple:
+        """``work`` over chunks of :attr:`chunk` points of ``rows`` (tensors ``(..., N)``, sliced
+        along their last axis) -> its results (a tensor or a tuple of them, each ``(..., N)``), as a tuple."""
+        n = rows[0].shape[-1]
         if n <= self.chunk:
-            return self._derivatives(q, orders)
-        out = torch.empty(len(orders), self.channels, n, dtype=q.dtype, device=q.device)
+            out = work(*rows)
+            return out if isinstance(out, tuple) else (out,)
+        outs = None
         for start in range(0, n, self.chunk):
-            out[:, :, start:start + self.chunk] = self._derivatives(q[:, start:start + self.chunk], orders)
-        return out
+            part = work(*(r[..., start:start + self.chunk] for r in rows))
+            part = part if isinstance(part, tuple) else (part,)
+            if outs is None:
+                outs = tuple(p.new_empty(*p.shape[:-1], n) for p in part)
+            for o, p in zip(outs, part):
+                o[..., start:start + self.chunk] = p
+        return outs
 
     def __call__(self, grid: torch.Tensor) -> torch.Tensor:
         """Normalized coordinates ``(R, S, 3)`` -> values ``(C, R, S)``."""
         return self.sample_planes(grid.movedim(-1, 0))
 
-    def sample_planes(self, planes: torch.Tensor) -> torch.Tensor:
-        """Coordinates as planes ``(3, R, S)`` -> ``(C, R, S)`` (the ray caster's layout: no transposes)."""
+    def sample_planes(self, planes: torch.Tensor, *, taps: bool = False):
+        """Coordinates as planes ``(3, R, S)`` -> ``(C, R, S)`` (the ray caster's layout: no transposes).
+
+        ``taps``: the cubic B-splines only; also return the value's z taps ``(4, C, R·S)`` (its x and y
+        pairs summed per z tap), from which :meth:`gradient_index` takes d/dz and saves the value's
+        4 fetches of its 12."""
         _, r, s = planes.shape
         safe = torch.where(self.scale > 0, self.scale, torch.ones_like(self.scale))[:, None]
         q = (planes.reshape(3, -1).to(self.stack.dtype) + self.shift[:, None]).div_(safe)
-        return self._chunked(q, [(0, 0, 0)])[0].reshape(self.channels, r, s)
+        if not taps:
+            return self._chunked(q, [(0, 0, 0)])[0].reshape(self.channels, r, s)
+        self._check_taps()
+        values, kept = self._by_chunks(lambda part: self._value(part, keep=True), q)
+        return values.reshape(self.channels, r, s), kept
+
+    def gradient_index(self, index: torch.Tensor, taps: torch.Tensor | None = None) -> torch.Tensor:
+        """The gradient (d/dx, d/dy, d/dz in index units) at index coordinates ``index (..., 3)`` ->
+        ``(3, C, ...)``; ``taps`` ``(4, C, M)`` (M points): what :meth:`sample_planes` kept at the same
+        points (with ``taps=True``; cubic B-splines only), which spares the value's fetches."""
+        shape = index.shape[:-1]
+        q = index.reshape(-1, 3).to(self.stack.dtype).T
+        if taps is None:
+            out = self._chunked(q, [(1, 0, 0), (0, 1, 0), (0, 0, 1)])
+        else:
+            self._check_taps()
+            if taps.shape != (self._taps, self.channels, q.shape[1]):
+                raise ValueError(f"taps must be ({self._taps}, {self.channels}, {q.shape[1]}) for these "
+                                 f"points; got {tuple(taps.shape)}")
+            out = self._by_chunks(lambda part, kept: self._bspline_gradient(part, False, kept), q, taps)[0]
+        return out.reshape(3, self.channels, *shape)
+
+    def _check_taps(self):
+        if self.degree != 3:
+            raise ValueError(f"taps are kept for the cubic B-splines only; got filter {self.filter!r}")
 
     def _groups(self, t, base, w, order, scale):
         """Fetch positions and weights, each ``(k, A, N)``, along A axes at once (x and y): ``t``,
@@ -182,6 +296,125 @@ class SliceFetchSampler(FetchSampler):
             ay = (outer_pix if y_outer else mid_pix)[1:2] * mosaic.scale[1]
             blocks.append((mosaic, (ax, (outer if x_outer else mid)[0:1]), (ay, (outer if y_outer else mid)[1:2])))
         return blocks
+
+    def _cell(self, q: torch.Tensor) -> "_Cell":
+        """What the closed-form plans share: the cells and offsets of index coordinates ``q (3, N)``
+        and the point layout of the fetches."""
+        key = (q.dtype, q.device)
+        if key not in self._bounds:
+            hi = torch.tensor([[float(m - 1)] for m in self.sizes], dtype=q.dtype, device=q.device)
+            self._bounds[key] = (torch.zeros_like(hi), hi, (hi - 1).clamp_(min=0))
+        lo, hi, last_cell = self._bounds[key]
+        q = torch.clamp(q, min=lo, max=hi)                                         # (3, N)
+        base = q.floor().clamp_(max=last_cell)
+        cols = self.mosaic.cols
+        row = torch.div(base[2], cols, rounding_mode="floor")
+        col = torch.add(base[2], row, alpha=-cols)                                 # the first z tap's tile
+        return _Cell(base, q.sub_(base), col, row, self.channels, self.mosaic.tile_pixels)
+
+    def _value(self, q: torch.Tensor, keep: bool = False):
+        """The value alone of a 4-tap filter (the cubic B-splines; Catmull-Rom with its paired
+        mosaics) at index coordinates ``q (3, N)`` -> ``(C, N)``: the fetch plans of
+        :meth:`_derivatives` for ``(0, 0, 0)``, with the pair weights and positions in closed form
+        and the fetch grid written in place, so a chunk takes a few passes over its points.
+
+        Per axis at offset ``t``, in doubled or 6-fold weights (the scale is taken out at the end):
+        Catmull-Rom's outer pair ``2(w0 + w3) = t² - t =: u`` reads its side-by-side taps at ``t``,
+        the middle pair ``2(w1 + w2) = 2 - u`` at ``1 + 2w2 / (2 - u)`` with ``2w2 = t(1 + t - 3u)``
+        (``2w0 = u - ut``, ``2w3 = ut``); the B-spline: :meth:`_bspline_pairs`.
+
+        ``keep`` (B-splines): also return the z taps ``(4, C, N)`` (their 36-fold x and y pair sums)."""
+        cell = self._cell(q)
+        base, t, n = cell.base, cell.t, cell.n
+        if self.degree != "cr":
+            wz, pos, g = self._bspline_pairs(cell, 0)
+            acc = cell.combine(cell.fetch(self.mosaic.image, self._pair_grid(cell, [(pos, pos)])), [(g, g)])[0]
+            out = cell.weigh(acc, wz).mul_(1 / 216).view(cell.c, n)
+            return (out, cell.canonical(acc)) if keep else out
+        u = torch.mul(t, t).sub_(t)                                                # 2(w0 + w3)
+        w2 = torch.add(t, u, alpha=-3).add_(1).mul_(t)                             # 2 w2
+        mid = torch.rsub(u, 2)                                                     # 2(w1 + w2)
+        w3z = u[2] * t[2]
+        wz = (u[2] - w3z, mid[2] - w2[2], w2[2], w3z)                              # 2 wz
+        # x and y positions, normalized: middle pair in the plain tiles, outer pair in the paired ones
+        mosaics = (self.mosaic,) + self.pairs                       # plain, outer x, outer y, outer x and y
+        xy = t.new_empty(4, n)                                      # rows: x middle, x outer, y middle, y outer
+        torch.addcdiv(base[:2], w2[:2], mid[:2], out=xy[0::2])
+        torch.add(t[:2], base[:2], alpha=2, out=xy[1::2])
+        for r, (mo, a, rc) in enumerate(((mosaics[0], 0, cell.col), (mosaics[1], 0, cell.col),
+                                         (mosaics[0], 1, cell.row), (mosaics[2], 1, cell.row))):
+            xy[r].add_(rc, alpha=mo.tile_pixels[a])                                # mosaic pixels
+        xy.mul_(self._cr_scales).sub_(self._cr_shifts)                             # normalized (+1 middle tap)
+        wxy = (mid[0] * mid[1], u[0] * mid[1], mid[0] * u[1], u[0] * u[1])         # 4 wxy
+        acc = None
+        for k, (mo, (rx, ry)) in enumerate(zip(mosaics, ((0, 2), (1, 2), (0, 3), (1, 3)))):
+            grid = xy.as_strided((2, 1, n), ((ry - rx) * n, n, 1), xy.storage_offset() + rx * n)
+            vals = cell.fetch(mo.image, grid)[:, :, 0]                             # (b, kz, m)
+            w = cell.points(wxy[k])[:, None]
+            acc = vals.mul_(w) if acc is None else acc.addcmul_(vals, w)
+        return cell.weigh(acc, wz).mul_(0.125).view(cell.c, n)
+
+    def _bspline_pairs(self, cell: "_Cell", order: int):
+        """The cubic B-spline's pairs at the offsets of ``cell``, in closed form: z tap weights (4
+        tensors ``(N,)``), the x and y pairs' positions ``(2 axes, 2 pairs, N)`` (normalized
+        mosaic coordinates) and weights ``(2 pairs, 2 axes, N)``; weights 6-fold for the value
+        (``order`` 0), doubled for the first derivative (1).
+
+        Value: ``6w = ((1-t)³, 3t³ - 6t² + 4, ·, t³)``, pairs ``g0 = 6w0 + 6w1`` at ``6w1 / g0`` and
+        ``g1 = 6 - g0`` at ``2 + t³ / g1``. Derivative: ``2w' = (-(1-t)², 3t² - 4t, ·, t²)``, pairs
+        ``g0 = 2u - 1`` (``u = t² - t``) at ``(3t² - 4t) / g0`` and ``-g0`` at ``2 + t² / -g0``."""
+        t, n = cell.t, cell.n
+        t2 = t * t
+        g = t.new_empty(2, 3, n)                                                   # (pair, axis, N)
+        if order == 0:
+            last = t2 * t                                                          # t³
+            w0 = torch.rsub(t, 1)
+            w0 = (w0 * w0).mul_(w0)
+            w1 = torch.add(last, t2, alpha=-2).mul_(3).add_(4)
+            torch.add(w0, w1, out=g[0])
+            torch.neg(g[0], out=g[1]).add_(6)
+        else:
+            last = t2
+            w1 = torch.add(t2, t, alpha=-4 / 3).mul_(3)                            # 3t² - 4t
+            torch.sub(t2, t, out=g[0]).mul_(2).sub_(1)                             # 2u - 1
+            torch.neg(g[0], out=g[1])
+            w0 = g[0] - w1
+        wz = (w0[2], w1[2], g[1, 2] - last[2], last[2])
+        pos = t.new_empty(2, 2, n)
+        torch.addcdiv(cell.pixels, w1[:2], g[0, :2], out=pos[:, 0])
+        torch.addcdiv(cell.pixels, last[:2], g[1, :2], out=pos[:, 1])
+        pos.mul_(self._pair_scales).add_(self._pair_shifts)                         # (+2 second pair) normalized
+        return wz, pos, g[:, :2]
+
+    def _pair_grid(self, cell: "_Cell", plans) -> torch.Tensor:
+        """The planar fetch grid ``(2, 4·K, N)`` of K plans ``(x positions, y positions)``, each
+        :meth:`_bspline_pairs`' ``(2 axes, 2 pairs, N)``: per plan the fetches (y pair, x pair)."""
+        n = cell.n
+        grid = cell.t.new_empty(2, len(plans), 2, 2, n)
+        for k, (px, py) in enumerate(plans):
+            grid[0, k].copy_(px[0][None].expand(2, 2, n))
+            grid[1, k].copy_(py[1][:, None].expand(2, 2, n))
+        return grid.view(2, -1, n)
+
+    def _bspline_gradient(self, q: torch.Tensor, value: bool, taps: torch.Tensor | None = None) -> torch.Tensor:
+        """The cubic B-splines' gradient (d/dx, d/dy, d/dz, index units) at index coordinates ``q (3,
+        N)``, after the value with ``value`` -> ``(3 or 4, C, N)``: 12 fetches of one ``grid_sample``
+        call (the value's plan, which d/dz and the value share, the x and the y derivative's plans),
+        weights in closed form (:meth:`_bspline_pairs`). ``taps`` ``(4, C, N)``: the value's z taps
+        at these points (:meth:`_value` with ``keep``): 8 fetches."""
+        cell = self._cell(q)
+        wz, pv, gv = self._bspline_pairs(cell, 0)
+        wdz, pd, gd = self._bspline_pairs(cell, 1)
+        plans, weights = [(pd, pv), (pv, pd)], [(gd, gv), (gv, gd)]
+        if taps is None:
+            plans, weights = [(pv, pv)] + plans, [(gv, gv)] + weights
+        acc = cell.combine(cell.fetch(self.mosaic.image, self._pair_grid(cell, plans)), weights)
+        if taps is not None:
+            acc.insert(0, cell.from_canonical(taps))
+        out = [cell.weigh(acc[1], wz), cell.weigh(acc[2], wz), cell.weigh(acc[0], wdz)]
+        if value:
+            out.insert(0, cell.weigh(acc[0], wz).mul_(1 / 3))                       # 216 -> 72
+        return torch.stack(out).mul_(1 / 72).view(len(out), cell.c, cell.n)
 
     def _derivatives(self, q: torch.Tensor, orders: list) -> torch.Tensor:
         """``q (3, N)`` index coordinates -> ``(len(orders), C, N)``: one ``grid_sample`` call per
