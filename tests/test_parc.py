@@ -84,6 +84,7 @@ def test_balanced_chunks_give_each_worker_several():
 def _banded_matches_one_band(monkeypatch, scene, **options):
     """The frame cast in bands of a few rows is the one-band frame bit for bit, same counters."""
     one = toolkit.render(scene, "parc", **options)
+    monkeypatch.setattr(parc, "ONE_BAND_PIXELS", 0)
     monkeypatch.setattr(parc, "BAND_PIXELS", 5 * scene.camera.width)   # bands of 5 rows (the last shorter)
     monkeypatch.setattr(parc, "SCATTER_PIXELS", 64)                     # many scatters per band too
     banded = toolkit.render(scene, "parc", **options)
@@ -123,6 +124,7 @@ def test_banded_depth_buffers_are_the_whole_images_rows(monkeypatch):
 def test_a_banded_frame_checks_the_whole_frames_work_first(monkeypatch):
     scene = _scene("small_blobs", 30.0, width=30)
     samples = toolkit.render(scene, "parc").stats.samples
+    monkeypatch.setattr(parc, "ONE_BAND_PIXELS", 0)
     monkeypatch.setattr(parc, "BAND_PIXELS", 4 * 30)
     monkeypatch.setattr(_rays, "RAY_SHARE", 1)   # the frame's total binds, not one ray's share
     assert toolkit.render(scene, "parc", max_samples=samples).stats.samples == samples

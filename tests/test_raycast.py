@@ -364,3 +364,43 @@ def test_a_frame_cast_in_bands_of_rows_is_the_whole_frame(monkeypatch, options):
     total = int(cast_rays(scene.camera, scene.volume, 0.5 * scene.volume.min_spacing).count.sum())
     with pytest.raises(ValueError, match=re.escape(f"about {float(total):.3g} ray samples, beyond max_samples")):
         toolkit.render(scene, "raycast", max_samples=total - 1, **options)
+
+
+@pytest.mark.parametrize("shape", [(7, 1, 5), (2, 9, 4), (11, 13, 17)])
+def test_value_differences_are_the_interpolated_central_gradient(shape):
+    """Large volumes shade with gradients differenced from the values at each point: the trilinear
+    interpolation of the grid's central differences (one-sided at the faces, zero on a one-sample
+    axis), computed from 32 values, equal to sampling the cached gradient grid."""
+    from toolkit import reconstruction as rec
+    from toolkit.methods.raycast.sources import ValueDifferences
+    gen = torch.Generator().manual_seed(3)
+    data = torch.rand(shape, dtype=torch.float64, generator=gen)
+    spacing = (1.0, 0.7, 1.3)
+    hi = torch.tensor([shape[2] - 1, shape[1] - 1, shape[0] - 1], dtype=torch.float64)
+    p = torch.rand(4000, 3, dtype=torch.float64, generator=gen) * hi * 1.1 - 0.05 * hi  # a few beyond the faces
+    p[:200] = p[:200].round()                                                           # grid nodes and faces
+    expected = rec.sample_index(rec.central_differences(data, spacing), p, filter="trilinear")
+    values = rec.make_sampler(data, "trilinear")
+    diff = ValueDifferences(values, spacing)
+    diff.BLOCK = 999                                                                    # several blocks
+    got = diff.sample_planes((p.clamp_min(0).minimum(hi) * values.scale - values.shift).T[:, None, :])[:, 0]
+    assert float((got - expected).abs().max()) < 1e-12
+
+
+@pytest.mark.parametrize("method", ["raycast", "parc"])
+@pytest.mark.parametrize("options", [{}, {"skipping": "distance"}, {"early_termination": 0.99},
+                                     {"order": "back_to_front"}])
+def test_large_volumes_shade_without_a_gradient_cache(monkeypatch, method, options):
+    """Above GRADIENT_CACHE_VOXELS the shaded frame differences the values at its visible samples:
+    the cached frame's image (to float32 rounding), and no gradient volume is built."""
+    import importlib
+    sources = importlib.import_module("toolkit.methods.raycast.sources")
+    scene = toolkit.scenes.load("marschner_lobb", size=20, width=32)
+    cached = toolkit.render(scene, method, **options)
+    assert any(k[0] == "gradient" for k in scene.volume._cache)
+    scene = toolkit.scenes.load("marschner_lobb", size=20, width=32)
+    monkeypatch.setattr(sources, "GRADIENT_CACHE_VOXELS", 0)
+    diffed = toolkit.render(scene, method, **options)
+    assert not any(k[0] == "gradient" for k in scene.volume._cache)
+    assert max_abs_diff(cached.image, diffed.image) < 1e-5
+    assert torch.equal(cached.alpha, diffed.alpha) and cached.stats.samples == diffed.stats.samples

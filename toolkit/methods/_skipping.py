@@ -149,8 +149,11 @@ class _Skipper:
 
     def flat_block(self, p):
         """Flat level-0 block index ``(R,)`` of index-space points ``p (R, 3)``."""
-        b = torch.floor(p / self.block).to(torch.int64)
-        return (torch.minimum(b.clamp_min(0), self.n_blocks - 1) * self.strides).sum(1)
+        b = torch.floor(p if self.block == 1 else p / self.block).to(torch.int64)
+        b = torch.minimum(b.clamp_min_(0), self.n_blocks - 1)
+        # the three terms written out: a sum over a dimension of 3 is a slow reduction here
+        nx, nxy = int(self.strides[1]), int(self.strides[2])
+        return b[:, 2].mul(nxy).add_(b[:, 1], alpha=nx).add_(b[:, 0])
 
 
 def occupied_box(occ: torch.Tensor, block: int, dims: torch.Tensor):

@@ -7,8 +7,8 @@ rectangle). Only the shell of the occupied blocks is projected (:func:`shell_blo
 and last occupied points lie in it), unless the near plane cuts the volume. Rays are then cast
 only through the pixels some block covers and only between the two buffers, with the bounds
 snapped outward to the sample lattice's cell boundaries, so every sample taken is a sample brute
-force takes, with the same weight. An image of more than :data:`BAND_PIXELS` pixels is bounded,
-cast and marched in bands of rows of at most that many pixels, written into one canvas, so the
+force takes, with the same weight. An image of more than :data:`ONE_BAND_PIXELS` pixels is bounded,
+cast and marched in bands of rows of at most :data:`BAND_PIXELS`, written into one canvas, so the
 frame's working memory beyond its image is a band's. Counters: ``blocks_projected``,
 ``pixels_covered``, ``rays_bounded_out`` (pixels whose ray is not cast).
 """
@@ -223,11 +223,12 @@ def balanced_chunk(n_rays: int, opts: ParcOptions) -> int:
     return max(1, min(opts.chunk_rays, -(-n_rays // (PER_WORKER * workers))))
 
 
-#: pixels per band of image rows (a larger image is bounded, cast and marched one band at a time,
-#: so its rays' set-up, about 0.3 kB a ray, and its depth buffers are a band's, not the image's):
-#: the ray caster's band; smaller bands cost more in per-band set-up (and the work check's pass
-#: over all bands before any is marched) than their memory is worth
-BAND_PIXELS = 1 << 18
+#: an image of at most this many pixels (512²) is one band; a larger one is bounded, cast and
+#: marched in bands of :data:`BAND_PIXELS` pixels of rows, one at a time, so its rays' set-up (about
+#: 0.3 kB a covered ray) and its depth buffers are a band's, not the image's: ≈ 20 MB per band,
+#: the ray caster's band (bands of 2^18 pixels held ≈ 80 MB, over the frame's working set)
+ONE_BAND_PIXELS = 1 << 18
+BAND_PIXELS = 1 << 16
 
 
 def bounded_rays(scene, step: float, footprints: Footprints, rows: tuple[int, int]):
@@ -265,7 +266,8 @@ def render(scene, opts: ParcOptions, stats):
     stats.timed_build(bounds.volume, key, lambda: acceleration.occupancy(bounds.volume, scene.transfer,
                                                                          scene.compositing, opts.block, halo))
     footprints = block_footprints(bounds, opts.block, halo)
-    bands = row_bands(cam.height, cam.width, BAND_PIXELS)
+    bands = [(0, cam.height)] if cam.height * cam.width <= ONE_BAND_PIXELS else \
+        row_bands(cam.height, cam.width, BAND_PIXELS)
     if len(bands) > 1:  # the frame's work budget from every band's rays, before any is marched
         check_bands_work((bounded_rays(scene, step, footprints, rows)[0] for rows in bands), opts.max_samples,
                          stats.method or "parc")

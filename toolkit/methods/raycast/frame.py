@@ -129,7 +129,7 @@ class Frame:
             t_first=t_first.to(dtype), t_entry=t_in.to(dtype), t_exit=t_out.to(dtype),
             first_length=len_first.to(dtype), last_length=len_last.to(dtype),
             preintegration=preint, value_table=table, visible_only=visible_only,
-            gradient_sampler=gradient_sampler(scene, opts, stats, dtype)
+            gradient_sampler=gradient_sampler(scene, opts, stats, dtype, values=sampler)
             if visible_only and opts.gradient == "central" else None,
             skipper=skipper, span=span, span_work=span_work,
             derivative_sampler=derivative_sampler(scene, opts, stats, dtype)

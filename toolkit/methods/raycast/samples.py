@@ -70,38 +70,80 @@ def classify_premultiplied(frame, f, idx, partial, masked):
         log_t[i0:].mul_(keep)
         prem[:, i0:].mul_(keep)
     if frame.visible_only:
-        shade_visible_premultiplied(frame, prem, log_t, f["coords"], idx)
+        prem = shade_visible_premultiplied(frame, prem, log_t, f["coords"], idx)
     return prem, log_t
 
 
+#: a run whose visible samples are at least this share of its samples is shaded whole (the
+#: transparent samples' shaded colour is weighted by α' = 0): compacting the visible samples (their
+#: indices, coordinates, eye directions and the write back) costs about 0.6 of a gradient sample
+#: per visible sample, so below this share compacting is cheaper, above it sampling every slot is
+DENSE_SHADING = 0.6
+
+
 def shade_visible_premultiplied(frame, prem, log_t, coords, idx):
-    """:func:`shade_visible` for premultiplied colours ``prem (3, R, S)`` (in place): the visible
-    samples get ``α'·shade(c)`` from ``α'·c`` (:meth:`BlinnPhong.shade_premultiplied`)."""
+    """:func:`shade_visible` for premultiplied colours ``prem (3, R, S)``: the visible samples get
+    ``α'·shade(c)`` from ``α'·c`` (:meth:`BlinnPhong.shade_premultiplied`); returns the shaded
+    colours (``prem`` itself, written in place, where the visible samples are compacted)."""
+    shading = frame.scene.shading
     visible, cos = _visible_headlight(frame, log_t, coords, idx)
     if visible is None:
         return prem
+    if cos is None:  # every slot shaded: a transparent sample's α'·c and α' are 0, so it stays 0
+        cos = _headlight_all(frame, coords, idx)
+        return shading.shade_premultiplied(prem, None, cos, opacity=torch.expm1(log_t).neg_())
     flat = prem.reshape(3, -1)
     opacity = torch.expm1(log_t.reshape(-1).index_select(0, visible)).neg_()
-    flat[:, visible] = frame.scene.shading.shade_premultiplied(flat.index_select(1, visible), None, cos,
-                                                               opacity=opacity)
+    flat.index_copy_(1, visible, shading.shade_premultiplied(flat.index_select(1, visible), None, cos,
+                                                             opacity=opacity))
     return prem
 
 
 def _visible_headlight(frame, log_t, coords, idx):
     """The visible samples (``log_t (R, S) < 0``) as flat indices ``(M,)`` and their headlight
-    cosines ``(M,)`` from gradients sampled at ``coords (3, R, S)`` there; ``(None, None)`` if none."""
+    cosines ``(M,)`` from gradients sampled at ``coords (3, R, S)`` there; ``(None, None)`` if none;
+    ``(M, None)`` where they are at least :data:`DENSE_SHADING` of the run (shade every slot:
+    :func:`_headlight_all`)."""
     s_ = log_t.shape[1]
-    visible = (log_t.reshape(-1) < 0).nonzero()[:, 0]
-    if len(visible) == 0:
+    mask = log_t.reshape(-1) < 0
+    m = int(mask.sum())
+    if m == 0:
         return None, None
+    if m >= DENSE_SHADING * mask.numel():
+        return m, None
+    visible = mask.nonzero()[:, 0]
     pts = coords.reshape(3, -1).index_select(1, visible)[:, None, :]          # (3, 1, M)
+    grad = _gradients(frame, pts)[:, 0]                                         # (3, M)
+    to_eye = _parallel_to_eye(frame)
+    if to_eye is None:
+        ray = torch.div(visible, s_, rounding_mode="floor")
+        to_eye = -frame.rays.direction.index_select(0, idx.index_select(0, ray)).to(frame.dtype).T  # (3, M)
+    return visible, headlight_cos(grad, to_eye)
+
+
+def _headlight_all(frame, coords, idx):
+    """Headlight cosines ``(R, S)`` at every sample ``coords (3, R, S)`` of the rays ``idx (R,)``."""
+    grad = _gradients(frame, coords)                                            # (3, R, S)
+    to_eye = _parallel_to_eye(frame)
+    if to_eye is None:
+        to_eye = -frame.rays.direction.index_select(0, idx).to(frame.dtype).T[:, :, None]   # (3, R, 1)
+    return headlight_cos(grad, to_eye)
+
+
+def _parallel_to_eye(frame):
+    """The one direction ``(3,)`` to the eye of an orthographic camera's rays (all parallel), or
+    None (perspective: one per ray)."""
+    rays = frame.rays
+    if not frame.scene.camera.orthographic or len(rays.direction) == 0:
+        return None
+    return -rays.direction[0].to(frame.dtype)
+
+
+def _gradients(frame, pts):
+    """Shading gradients ``(3, R, S)`` at sampler coordinates ``pts (3, R, S)``."""
     if frame.gradient_sampler is not None:
-        grad = frame.gradient_sampler.sample_planes(pts)[:, 0]                  # (3, M)
-    else:
-        grad = frame.filter_gradient(frame.sampler.to_index(pts.movedim(0, -1)))[:, 0]
-    ray = torch.div(visible, s_, rounding_mode="floor")
-    to_eye = -frame.rays.direction.index_select(0, idx.index_select(0, ray)).to(frame.dtype)  # (M, 3)
-    return visible, headlight_cos(grad, to_eye.T)
+        return frame.gradient_sampler.sample_planes(pts)
+    return frame.filter_gradient(frame.sampler.to_index(pts.movedim(0, -1)))
 
 
 def extra_fields(frame, f, idx) -> dict:
@@ -114,13 +156,16 @@ def extra_fields(frame, f, idx) -> dict:
 
 
 def shade_visible(frame, rgb, log_t, coords, idx):
-    """Shade ``rgb (3, R, S)`` (in place) at the samples with ``log_t (R, S) < 0`` only, their
-    gradients sampled at ``coords (3, R, S)`` there; the others have α' = 0 and add nothing."""
+    """Shade ``rgb (3, R, S)`` at the samples with ``log_t (R, S) < 0`` only (in place where they
+    are compacted; every slot where they are most of the run), their gradients sampled at
+    ``coords (3, R, S)``; the others have α' = 0 and add nothing."""
     visible, cos = _visible_headlight(frame, log_t, coords, idx)
     if visible is None:
         return rgb
+    if cos is None:
+        return frame.scene.shading.shade_planes(rgb, _headlight_all(frame, coords, idx))
     flat = rgb.reshape(3, -1)
-    flat[:, visible] = frame.scene.shading.shade_planes(flat.index_select(1, visible), cos)
+    flat.index_copy_(1, visible, frame.scene.shading.shade_planes(flat.index_select(1, visible), cos))
     return rgb
 
 

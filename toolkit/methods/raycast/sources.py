@@ -94,13 +94,101 @@ def central_gradients(vol, opts, stats):
     return stats.timed_build(vol, key, lambda: rec.central_gradient_source(vol, opts.filter))
 
 
-def gradient_sampler(scene, opts, stats, dtype):
-    """The sampler of the grid's central-difference gradients alone ``(3, D, H, W)``."""
+#: above this many voxels the trilinear ray caster does not cache the central-difference gradient
+#: (three volumes) and its sampler (six more: the slice-pair image) for shading, but differences
+#: the values at each visible sample (:class:`ValueDifferences`, about twice the sampler's time)
+GRADIENT_CACHE_VOXELS = 1 << 25
+
+
+def gradient_sampler(scene, opts, stats, dtype, values=None):
+    """The sampler of the grid's central-difference gradients alone ``(3, D, H, W)``; for a
+    trilinear volume of more than :data:`GRADIENT_CACHE_VOXELS` voxels, a
+    :class:`ValueDifferences` over the value sampler ``values`` (same coordinates, no cache)."""
     vol = scene.volume
+    if values is not None and opts.filter == "trilinear" and getattr(values, "channels", 0) == 1 \
+            and vol.data.numel() > GRADIENT_CACHE_VOXELS:
+        return ValueDifferences(values, vol.spacing)
     grad = central_gradients(vol, opts, stats)
     return stats.cached(vol, ("sampler", ("gx", "gy", "gz"), opts.filter, "post", None, dtype),
                         lambda: rec.make_sampler(grad.to(dtype), opts.filter,
                                                  coefficients=rec.is_prefiltered(opts.filter)))
+
+
+class ValueDifferences:
+    """The trilinear interpolation of the grid's central-difference gradient, computed at each point
+    from the 32 values around it, never stored for the grid: equal (to rounding) to sampling
+    ``rec.central_differences`` (one-sided at the faces) with the trilinear filter.
+
+    ``values``: the value :class:`~toolkit.reconstruction.SlabSampler` (one channel; its stack is
+    gathered from and its coordinate convention read); ``spacing``: (x, y, z) world spacing.
+    Points are taken in blocks of :data:`BLOCK` (about 0.5 kB of temporaries each).
+    """
+
+    #: points per block of gathers
+    BLOCK = 1 << 15
+
+    def __init__(self, values, spacing):
+        self.values = values
+        self.spacing = tuple(float(s) for s in spacing)
+        stack = values.stack[0]
+        self.shape = tuple(stack.shape)                                # (D, H, W)
+        self.flat = stack.reshape(-1)                                  # a view: the sampler's own copy
+        d, h, w = self.shape
+        self.itype = torch.int32 if stack.numel() < 1 << 31 else torch.int64
+        # the 32 values' offsets from the cell's (x0, y0, z0) corner, as (dz, dy, dx) rows: the four
+        # x taps of the cell's four x edges (16), then the y taps -1, 2 (8), then the z taps -1, 2 (8)
+        taps = [(z, y, x) for z in (0, 1) for y in (0, 1) for x in (-1, 0, 1, 2)] + \
+            [(z, y, x) for z in (0, 1) for y in (-1, 2) for x in (0, 1)] + \
+            [(z, y, x) for z in (-1, 2) for y in (0, 1) for x in (0, 1)]
+        self.taps = torch.tensor(taps, dtype=self.itype, device=stack.device)   # (32, 3)
+        self.offsets = self.taps[:, 0] * (h * w) + self.taps[:, 1] * w + self.taps[:, 2]
+
+    def sample_planes(self, planes: torch.Tensor) -> torch.Tensor:
+        """Coordinates as planes ``(3, R, S)`` in the value sampler's convention -> world
+        gradients ``(3, R, S)``."""
+        index = self.values.to_index(planes.movedim(0, -1)).reshape(-1, 3).T   # (3, M) x, y, z
+        out = torch.empty(3, index.shape[1], dtype=self.flat.dtype, device=self.flat.device)
+        for s in range(0, index.shape[1], self.BLOCK):
+            out[:, s:s + self.BLOCK] = self.gradient_at(index[:, s:s + self.BLOCK])
+        return out.reshape(3, *planes.shape[1:])
+
+    def gradient_at(self, p: torch.Tensor) -> torch.Tensor:
+        """Index coordinates ``(3, M)`` (x, y, z; clamped to the grid) -> world gradients ``(3, M)``."""
+        d, h, w = self.shape
+        frac, base, inv, near_face = [], 0, [], None
+        for a, (n, stride, sp) in enumerate(zip((w, h, d), (1, w, h * w), self.spacing)):
+            u = p[a].clamp(0, n - 1)
+            i0 = u.floor().clamp_(max=max(n - 2, 0))      # the cell [i0, i0+1] (the last one at u = n-1)
+            frac.append(u - i0)
+            # per-node 1 / (world distance of its difference): 1/(2s) inside, 1/s at a face, 0 on
+            # a one-sample axis (no derivative)
+            nodes = torch.stack([i0, i0 + 1])
+            den = ((nodes + 1).clamp_(max=n - 1) - (nodes - 1).clamp_(min=0)).mul_(sp)
+            inv.append(torch.where(den > 0, den.reciprocal(), torch.zeros_like(den)))
+            face = (i0 < 1) | (i0 > n - 3)                # a tap -1 or +2 lies outside the grid
+            near_face = face if near_face is None else near_face.logical_or_(face)
+            base = base + i0.to(self.itype) * stride
+        # per point its 32 values in a row (the gathers of one point lie together in memory)
+        ind = base[:, None] + self.offsets                                      # (M, 32)
+        edge = near_face.nonzero()[:, 0]
+        if len(edge):  # taps outside the grid take the face's value (the differences go one-sided)
+            lo = [p[a].index_select(0, edge).clamp(0, n - 1).floor().clamp_(max=max(n - 2, 0)).to(self.itype)
+                  for a, n in enumerate((w, h, d))]
+            cz = (lo[2][:, None] + self.taps[:, 0]).clamp_(0, d - 1)
+            cy = (lo[1][:, None] + self.taps[:, 1]).clamp_(0, h - 1)
+            cx = (lo[0][:, None] + self.taps[:, 2]).clamp_(0, w - 1)
+            ind[edge] = (cz * h + cy) * w + cx
+        v = self.flat.index_select(0, ind.reshape(-1)).reshape(ind.shape).T.contiguous()   # (32, M)
+        xs, ys, zs = v[:16].reshape(2, 2, 4, -1), v[16:24].reshape(2, 2, 2, -1), v[24:].reshape(2, 2, 2, -1)
+        corner = xs[:, :, 1:3]                                                   # (z, y, x, M)
+        gx = (xs[:, :, 2:] - xs[:, :, :2]) * inv[0]
+        gy = torch.stack([(corner[:, 1] - ys[:, 0]) * inv[1][0], (ys[:, 1] - corner[:, 0]) * inv[1][1]], 1)
+        gz = torch.stack([(corner[1] - zs[0]) * inv[2][0], (zs[1] - corner[0]) * inv[2][1]], 0)
+        g = torch.stack([gx, gy, gz])                                            # (3, z, y, x, M) at the nodes
+        fx, fy, fz = frac
+        g = torch.lerp(g[:, :, :, 0], g[:, :, :, 1], fx)
+        g = torch.lerp(g[:, :, 0], g[:, :, 1], fy)
+        return torch.lerp(g[:, 0], g[:, 1], fz)
 
 
 def derivative_sampler(scene, opts, stats, dtype):
