@@ -208,6 +208,43 @@ def test_slice_fetches_equal_the_64_tap_gather(filt, dtype):
     assert torch.allclose(s2.sample_planes(grid.movedim(-1, 0)), vals, atol=1e-5 if dtype == torch.float32 else 1e-12)
 
 
+@pytest.mark.parametrize("threads", [1, 2])
+def test_kept_taps_give_the_gradient_of_the_64_tap_gather(threads):
+    # the value's z taps kept by sample_planes(taps=True) stand in for the gradient's value plan
+    # (d/dz): at a subset of the same coordinates the gradient equals the gather's, with or without
+    # them (points on samples included: there a rounding apart would be another cell)
+    old = torch.get_num_threads()
+    torch.set_num_threads(threads)        # 2: the points split into a batch of two
+    try:
+        torch.manual_seed(5)
+        data = torch.rand(7, 8, 9, dtype=torch.float64)
+        for filt in ("cubic_bspline", "cubic_bspline_interp", "cubic_bspline_quasi"):
+            co = rec.is_prefiltered(filt)
+            src = rec.prefilter(data, rec.PREFILTERED[filt]) if co else data
+            for stack in (src, torch.stack([src, 2 * src])):
+                sampler = rec.SliceFetchSampler(stack, filter=filt, coefficients=co)
+                sampler.chunk = 300                                     # several chunks, a short last one
+                idx = torch.rand(1000, 3, dtype=torch.float64) * torch.tensor([8.0, 7.0, 6.0])
+                idx[:50] = idx[:50].round()
+                planes = (idx * sampler.scale - sampler.shift).T.reshape(3, 25, 40)
+                values, taps = sampler.sample_planes(planes.clone(), taps=True)
+                assert torch.equal(values, sampler.sample_planes(planes.clone()))
+                sel = torch.randperm(1000)[:600]
+                pts = planes.reshape(3, -1)[:, sel]
+                grad = sampler.gradient_planes(pts, taps.index_select(2, sel))
+                exact = torch.stack([rec.sample_index(stack, idx[sel], filter=filt, derivative=o, coefficients=co)
+                                     for o in ORDERS[1:4]]).reshape(grad.shape)
+                assert torch.allclose(grad, exact, atol=1e-12), filt
+                assert torch.allclose(sampler.gradient_planes(pts), exact, atol=1e-12), filt
+    finally:
+        torch.set_num_threads(old)
+    cr = rec.SliceFetchSampler(data, filter="catmull_rom")
+    with pytest.raises(ValueError, match="cubic B-splines"):
+        cr.sample_planes(torch.zeros(3, 2, 2), taps=True)
+    with pytest.raises(ValueError, match="taps must be"):
+        sampler.gradient_planes(pts[:, :5], taps[:, :, :4])
+
+
 @pytest.mark.parametrize("shape", [(1, 2, 5), (2, 1, 1), (1, 1, 1), (3, 1, 2), (2, 2, 2), (4, 3, 2)])
 def test_slice_fetches_on_one_and_two_sample_axes(shape):
     torch.manual_seed(2)

@@ -225,23 +225,23 @@ class SliceFetchSampler(FetchSampler):
         """Coordinates as planes ``(3, R, S)`` -> ``(C, R, S)`` (the ray caster's layout: no transposes).
 
         ``taps``: the cubic B-splines only; also return the value's z taps ``(4, C, R·S)`` (its x and y
-        pairs summed per z tap), from which :meth:`gradient_index` takes d/dz and saves the value's
-        4 fetches of its 12."""
+        pairs summed per z tap), from which :meth:`gradient_planes` takes d/dz at the same
+        coordinates and saves the value's 4 fetches of its 12."""
         _, r, s = planes.shape
-        safe = torch.where(self.scale > 0, self.scale, torch.ones_like(self.scale))[:, None]
-        q = (planes.reshape(3, -1).to(self.stack.dtype) + self.shift[:, None]).div_(safe)
+        q = self._planes_index(planes)
         if not taps:
             return self._chunked(q, [(0, 0, 0)])[0].reshape(self.channels, r, s)
         self._check_taps()
         values, kept = self._by_chunks(lambda part: self._value(part, keep=True), q)
         return values.reshape(self.channels, r, s), kept
 
-    def gradient_index(self, index: torch.Tensor, taps: torch.Tensor | None = None) -> torch.Tensor:
-        """The gradient (d/dx, d/dy, d/dz in index units) at index coordinates ``index (..., 3)`` ->
-        ``(3, C, ...)``; ``taps`` ``(4, C, M)`` (M points): what :meth:`sample_planes` kept at the same
-        points (with ``taps=True``; cubic B-splines only), which spares the value's fetches."""
-        shape = index.shape[:-1]
-        q = index.reshape(-1, 3).to(self.stack.dtype).T
+    def gradient_planes(self, planes: torch.Tensor, taps: torch.Tensor | None = None) -> torch.Tensor:
+        """The gradient (d/dx, d/dy, d/dz in index units) at coordinates as planes ``planes (3, ...)``
+        -> ``(3, C, ...)``. ``taps`` ``(4, C, M)`` (M points): what :meth:`sample_planes` kept with
+        ``taps=True`` at these very coordinates (the same floats, columns picked alike: a point a
+        rounding away would sit in another cell), which spares the value's fetches."""
+        shape = planes.shape[1:]
+        q = self._planes_index(planes)
         if taps is None:
             out = self._chunked(q, [(1, 0, 0), (0, 1, 0), (0, 0, 1)])
         else:
@@ -251,6 +251,11 @@ class SliceFetchSampler(FetchSampler):
                                  f"points; got {tuple(taps.shape)}")
             out = self._by_chunks(lambda part, kept: self._bspline_gradient(part, False, kept), q, taps)[0]
         return out.reshape(3, self.channels, *shape)
+
+    def _planes_index(self, planes: torch.Tensor) -> torch.Tensor:
+        """Normalized coordinates as planes ``(3, ...)`` -> index coordinates ``(3, N)``."""
+        safe = torch.where(self.scale > 0, self.scale, torch.ones_like(self.scale))[:, None]
+        return (planes.reshape(3, -1).to(self.stack.dtype) + self.shift[:, None]).div_(safe)
 
     def _check_taps(self):
         if self.degree != 3:
