@@ -36,7 +36,9 @@ class Frame:
     preintegration: the pre-integrated table (classification="preintegrated") or None;
     value_table: the post-classification table of a 1-D TF or None; visible_only: gradients are
     sampled at visible samples only (see :func:`shades_visible_only`), through gradient_sampler
-    (central differences) or the filter's derivative (None); skipper: ``.leap(...)`` or None.
+    (central differences: a sampler of the cached gradient grid or, for large volumes, the values
+    differenced at each point, :class:`.sources.ValueDifferences`) or the filter's derivative
+    (None); skipper: ``.leap(...)`` or None.
     derivative_sampler: the value-only fetch sampler of the cubic filters (their kernel gradients
     and, for the prefiltered filters, Hessians), or None.
     step_table: the premultiplied per-step table of the alpha fast path (front-to-back alpha
