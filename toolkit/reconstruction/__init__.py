@@ -38,7 +38,8 @@ Where the samples come from (the prefiltered filters sample coefficients, never 
   (central-difference gradients) need the same prefilter: :func:`central_gradient_source`.
 - Filter-derivative gradients and Hessians over the same stack: ``BSplineSampler.gradient`` /
   ``.value_and_gradient`` / ``.hessian`` (index units: divide by the spacing), or
-  ``sample_index(..., derivative=...)`` exactly.
+  ``sample_index(..., derivative=...)`` exactly. ``SliceFetchSampler.sample_planes(planes, taps=True)``
+  and ``.gradient_planes(planes, taps)`` share a cubic B-spline value's fetches with its gradient.
 
 Example::
 

@@ -139,8 +139,15 @@ class SliceFetchSampler(FetchSampler):
     (about ``6e-8`` of the side, in pixels), grows like ``sqrt(D)·H`` rather than ``D·H`` (one tall
     column): about 4e-5 voxel at 64³ (603 pixels), 3e-4 at 256³ (4403 pixels). Each tile row carries
     ``taps - 1`` more tiles (the z taps' channels, :class:`_Mosaic`): (1 + 3 / cols)× the padded
-    stack for the cubics, 1.2× at 256³. Points are evaluated in chunks of :attr:`chunk` so the fetch
-    grid (``2 x fetches x chunk``) and the fetched taps stay in cache.
+    stack for the cubics, 1.2× at 256³. Points are evaluated in chunks of :attr:`chunk`, which bounds
+    the fetch grid (``2 x fetches x chunk``) and the fetched taps (``taps x fetches x chunk``: about
+    13 MB for a float32 gradient) and is large enough that a chunk's few dozen tensor operations cost
+    little beside its points (a ray caster's run of samples is one chunk).
+
+    The value of the cubic B-splines and of paired Catmull-Rom, and the B-splines' gradient, take
+    closed-form plans (:meth:`_value`, :meth:`_bspline_gradient`); the other derivative sets the
+    general one (:meth:`_derivatives`). ``sample_planes(..., taps=True)`` keeps a B-spline value's z
+    taps for :meth:`gradient_planes` at the same coordinates (8 fetches instead of 12).
 
     Catmull-Rom's value also pairs its two negative outer taps (``w0, w3 <= 0``), in three more
     mosaics that hold them side by side (:func:`_outer_pairs`: along x, along y, along both): one
