@@ -404,3 +404,21 @@ def test_large_volumes_shade_without_a_gradient_cache(monkeypatch, method, optio
     assert not any(k[0] == "gradient" for k in scene.volume._cache)
     assert max_abs_diff(cached.image, diffed.image) < 1e-5
     assert torch.equal(cached.alpha, diffed.alpha) and cached.stats.samples == diffed.stats.samples
+
+
+@pytest.mark.parametrize("method", ["raycast", "parc"])
+@pytest.mark.parametrize("options", [{}, {"fov": 40.0}, {"order": "back_to_front"}, {"early_termination": 0.95}])
+def test_shading_every_slot_equals_shading_the_visible_samples(monkeypatch, method, options):
+    """A run mostly visible is shaded whole (transparent slots keep α'·c = 0), a sparse one through
+    its compacted visible samples: the same image, perspective and orthographic, both marches."""
+    import importlib
+    samples = importlib.import_module("toolkit.methods.raycast.samples")
+    options = dict(options)
+    scene = toolkit.scenes.load("nested_shells", size=20, width=28, fov=options.pop("fov", None))
+    scene = scene.replace(shading=toolkit.BlinnPhong())
+    monkeypatch.setattr(samples, "DENSE_SHADING", 2.0)     # never: compact the visible samples
+    compact = toolkit.render(scene, method, **options)
+    monkeypatch.setattr(samples, "DENSE_SHADING", 0.0)     # always: shade every slot
+    whole = toolkit.render(scene, method, **options)
+    assert max_abs_diff(compact.image, whole.image) < 1e-6
+    assert torch.equal(compact.alpha, whole.alpha)
