@@ -275,3 +275,70 @@ def test_shearwarp_is_mirror_symmetric(width, compositing):
     # the ray caster is symmetric to float32 rounding: the scene pair is a true mirror pair
     assert _mirrored_pair(width, compositing, "raycast") < 1e-5
     assert _mirrored_pair(width, compositing, "shearwarp") < 1e-4
+
+
+# -- scales beyond float32, images beyond memory ---------------------------------------------------
+@pytest.mark.parametrize("method", METHODS)
+def test_huge_images_are_refused_before_any_work(method):
+    # a 20000² image of a 5³ volume: the image buffers alone would take 6 GiB
+    scene = _scene(width=20000)
+    t0 = time.perf_counter()
+    with pytest.raises(ValueError, match=r"width=20000 × height=20000.*max_pixels"):
+        toolkit.render(scene, method)
+    assert time.perf_counter() - t0 < 5.0
+
+
+def test_max_pixels_bounds_and_raises_the_image_limit():
+    with pytest.raises(ValueError, match="max_pixels"):
+        toolkit.render(_scene(width=6), "raycast", max_pixels=35)
+    _finite_image(toolkit.render(_scene(width=6), "raycast", max_pixels=36))
+    with pytest.raises(ValueError, match="max_pixels"):
+        toolkit.render(_scene(width=6), "raycast", max_pixels=0)
+
+
+@pytest.mark.parametrize("build, name", [
+    (lambda: Volume(torch.rand(4, 4, 4), spacing=(1.0, 1e-300, 1.0)), "spacing"),
+    (lambda: Volume(torch.rand(4, 4, 4), spacing=(1.0, 1e300, 1.0)), "spacing"),
+    (lambda: Volume(torch.rand(4, 4, 4), origin=(1e300, 0.0, 0.0)), "origin"),
+    (lambda: Camera.orbit(Volume(torch.rand(4, 4, 4)), zoom=1e300), "zoom"),
+    (lambda: Camera.orbit(Volume(torch.rand(4, 4, 4)), zoom=1e-300), "zoom"),
+    (lambda: TransferFunction1D([(0.0, 1, 1, 1, 0.0), (1.0, 1, 1, 1, 1.0)], opacity_unit_distance=1e-40),
+     "opacity_unit_distance"),
+])
+def test_scales_that_overflow_float32_name_their_argument(build, name):
+    # each rendered NaN images (or a division by zero deep in a method) before it was refused
+    with pytest.raises(ValueError, match=rf"^{name} must"):
+        build()
+
+
+@pytest.mark.parametrize("method", ["raycast", "parc"])
+def test_a_step_beyond_float32_is_refused_by_name(method):
+    with pytest.raises(ValueError, match=r"step must be a finite number in \(0, 1e\+06\]"):
+        toolkit.render(_scene(), method, step=1e39)
+
+
+def test_extreme_but_valid_scales_render_finite_images():
+    for method in METHODS:
+        _finite_image(toolkit.render(_scene(spacing=(1e-6, 1e-6, 2e-6)), method))
+        _finite_image(toolkit.render(_scene(spacing=(1e6, 1e6, 1e6)), method))
+
+
+@pytest.mark.parametrize("size", [100000, 1500, 2.5, True, 0])
+def test_scene_size_is_bounded_and_an_integer(size):
+    with pytest.raises(ValueError, match="size must be an integer in"):
+        toolkit.scenes.load("sphere", size=size)
+
+
+@pytest.mark.parametrize("threads", ["abc", math.inf, 2 ** 31, [1], 0])
+def test_vtk_peer_threads_name_themselves(threads):
+    pytest.importorskip("pyvista")
+    with pytest.raises(ValueError, match="threads must be an integer"):
+        toolkit.peers.render_vtk(_scene(), threads=threads)
+
+
+def test_vtk_peer_refuses_huge_images_and_steps():
+    pytest.importorskip("pyvista")
+    with pytest.raises(ValueError, match="max_pixels"):
+        toolkit.peers.render_vtk(_scene(width=20000))
+    with pytest.raises(ValueError, match="sample_distance"):
+        toolkit.peers.render_vtk(_scene(), sample_distance=1e308)

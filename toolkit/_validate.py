@@ -18,10 +18,41 @@ def as_triple(value, name: str) -> tuple[float, float, float]:
     return vals
 
 
+#: the range of world lengths (spacings, opacity unit distances) and of the camera's zoom: the
+#: methods work in float32, where products and ratios of lengths beyond it overflow to inf or NaN
+WORLD_LENGTH_RANGE = (1e-12, 1e12)
+#: the largest |world coordinate| (a volume's origin, a camera's eye or target): beyond it rays lose
+#: their direction in float64
+WORLD_COORDINATE_MAX = 1e12
+
+
 def as_positive_triple(value, name: str) -> tuple[float, float, float]:
     vals = as_triple(value, name)
     if not all(v > 0 for v in vals):
         raise ValueError(f"{name} must be positive, got {vals}")
+    return vals
+
+
+def as_world_lengths(value, name: str) -> tuple[float, float, float]:
+    """Three positive lengths within :data:`WORLD_LENGTH_RANGE`, else a ValueError naming ``name``."""
+    vals = as_positive_triple(value, name)
+    lo, hi = WORLD_LENGTH_RANGE
+    if not all(lo <= v <= hi for v in vals):
+        raise ValueError(f"{name} must lie in [{lo:g}, {hi:g}] (world units; rescale the units), got {vals}")
+    return vals
+
+
+def as_world_length(value, name: str) -> float:
+    """A positive length within :data:`WORLD_LENGTH_RANGE`, else a ValueError naming ``name``."""
+    lo, hi = WORLD_LENGTH_RANGE
+    return number(value, name, lo=lo, hi=hi)
+
+
+def as_world_point(value, name: str) -> tuple[float, float, float]:
+    """Three finite coordinates of magnitude at most :data:`WORLD_COORDINATE_MAX`."""
+    vals = as_triple(value, name)
+    if not all(abs(v) <= WORLD_COORDINATE_MAX for v in vals):
+        raise ValueError(f"{name} must have coordinates within ±{WORLD_COORDINATE_MAX:g}, got {vals}")
     return vals
 
 
@@ -72,9 +103,13 @@ def opacity_threshold(value, name: str = "early_termination"):
     return number(value, name, lo=0.0, hi=1.0, open_lo=True, allow_none=True)
 
 
+#: the longest sample distance in voxels: far beyond any volume's diagonal, far below float32's range
+MAX_STEP_VOXELS = 1e6
+
+
 def step_voxels(value, name: str = "step") -> float:
-    """A sample distance in units of the smallest voxel spacing: a positive finite number."""
-    return number(value, name, lo=0.0, open_lo=True)
+    """A sample distance in units of the smallest voxel spacing: a number in (0, MAX_STEP_VOXELS]."""
+    return number(value, name, lo=0.0, hi=MAX_STEP_VOXELS, open_lo=True)
 
 
 #: the default work budget of a method's ``max_samples`` option: the samples (ray samples, resampled
@@ -145,4 +180,20 @@ def within_budget(estimate: float, limit: int, *, what: str, method: str, knobs:
     the option that raises the limit. NaN and inf estimates are refused too."""
     if not float(estimate) <= float(limit):
         raise ValueError(f"{method}: this frame needs about {float(estimate):.3g} {what}, beyond "
-                         f"{name}={int(limit):,} (the work budget); {knobs}, or raise {name}")
+                         f"{name} (here a limit of {int(limit):,}: the work budget); {knobs}, or raise {name}")
+
+
+#: the default largest image (pixels) a frame may have: 8192², whose colour and alpha alone take 1 GiB
+#: in float32; ``render(..., max_pixels=N)`` raises it
+MAX_PIXELS = 1 << 26
+
+
+def check_image_size(camera, max_pixels: int = MAX_PIXELS) -> None:
+    """Refuse an image of more than ``max_pixels`` pixels before any work: a ValueError naming the
+    camera's width and height, the image buffers' size and the option that raises the limit."""
+    max_pixels = budget(max_pixels, "max_pixels")
+    pixels = camera.width * camera.height
+    if pixels > max_pixels:
+        raise ValueError(f"an image of width={camera.width} × height={camera.height} = {pixels:,} pixels "
+                         f"(about {pixels * 16 / 2**30:.3g} GiB of colour and alpha alone) is beyond "
+                         f"max_pixels={max_pixels:,}; lower width and height, or pass max_pixels=")

@@ -13,13 +13,15 @@ from dataclasses import dataclass
 
 import torch
 
-from ._validate import as_positive_float, as_positive_int, as_triple
+from ._validate import WORLD_COORDINATE_MAX, as_positive_float, as_positive_int, as_triple, number
 
 #: the narrowest perspective field of view (degrees): below it the pixel scale ``1/tan(fov/2)``
 #: overflows in projections of ordinary world coordinates
 MIN_FOV = 1e-6
 #: the largest |coordinate| of an eye or target: beyond it rays lose their direction in float64
-MAX_COORDINATE = 1e12
+MAX_COORDINATE = WORLD_COORDINATE_MAX
+#: the zoom range of an orbit: beyond it the view's scale leaves the world-length range
+MIN_ZOOM, MAX_ZOOM = 1e-6, 1e6
 
 
 def _finite(value, name: str) -> float:
@@ -110,7 +112,7 @@ class Camera:
         """
         width = as_positive_int(width, "width")
         height = as_positive_int(height, "height")
-        zoom = as_positive_float(zoom, "zoom")
+        zoom = number(zoom, "zoom", lo=MIN_ZOOM, hi=MAX_ZOOM)
         fov = check_fov(fov)
         az, el = (math.radians(_finite(v, n)) for v, n in ((azimuth, "azimuth"), (elevation, "elevation")))
         target = volume.center

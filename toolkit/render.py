@@ -9,6 +9,7 @@ import time
 import torch
 
 from . import methods as _methods
+from ._validate import MAX_PIXELS, check_image_size
 from .scene import RenderResult, RenderStats, Scene
 
 
@@ -122,8 +123,11 @@ def _unit_float32(x: torch.Tensor) -> torch.Tensor:
     return x
 
 
-def render(scene: Scene, method: str = "raycast", **options) -> RenderResult:
+def render(scene: Scene, method: str = "raycast", *, max_pixels: int = MAX_PIXELS, **options) -> RenderResult:
     """Render ``scene`` with the registered ``method``; ``options`` are the method's knobs.
+
+    ``max_pixels`` bounds the image (default :data:`MAX_PIXELS`, 8192²): a larger camera image is
+    refused with a ValueError before any work starts.
 
     Returns a :class:`RenderResult` whose ``stats.seconds`` is the frame time without
     view-independent precomputation (``stats.precompute_seconds``, e.g. gradients or footprint
@@ -138,6 +142,7 @@ def render(scene: Scene, method: str = "raycast", **options) -> RenderResult:
         raise ValueError(f"scene must be a toolkit.Scene, got {type(scene).__name__}")
     spec = _methods.get(method)
     opts = make_options(spec, options)
+    check_image_size(scene.camera, max_pixels)
     scene.volume.check_data()  # stale caches after NumPy writes; NaN written after construction
     spec.supports(scene, opts)
     stats = RenderStats(method=method, options=dataclasses.asdict(opts), threads=torch.get_num_threads())

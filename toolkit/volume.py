@@ -5,7 +5,7 @@ from typing import Callable, Hashable
 
 import torch
 
-from ._validate import as_positive_triple, as_triple
+from ._validate import as_world_lengths, as_world_point
 
 Field = Callable[[torch.Tensor], torch.Tensor]
 
@@ -69,8 +69,8 @@ class Volume:
         if not torch.isfinite(data).all():
             raise ValueError("data contains NaN or inf values")
         self.data = data.contiguous()
-        self.spacing = as_positive_triple(spacing, "spacing")
-        self.origin = as_triple(origin, "origin")
+        self.spacing = as_world_lengths(spacing, "spacing")
+        self.origin = as_world_point(origin, "origin")
         if field is not None and not callable(field):
             raise ValueError("field must be callable: world points (..., 3) -> values (...)")
         self.field = field

@@ -6,7 +6,7 @@ import time
 
 import torch
 
-from .._validate import step_voxels
+from .._validate import check_image_size, integer, step_voxels
 from ..compositing import Alpha, Average, MIP, MinIP
 from ..scene import RenderResult, RenderStats, Scene
 from ..transfer import TransferFunction1D
@@ -136,6 +136,10 @@ def render_vtk(scene: Scene, mapper: str = "fixed_point", sample_distance: float
                         stats=stats, extras=extras)
 
 
+#: VTK's multithreader holds at most this many threads (``VTK_MAX_THREADS``)
+MAX_THREADS = 4096
+
+
 def _check_options(scene: Scene, mapper: str, sample_distance, threads, readback: str) -> tuple[float, int | None]:
     """Validate :func:`render_vtk`'s arguments; returns ``(sample_distance, threads)`` as numbers."""
     check_supported(scene, mapper)
@@ -144,8 +148,6 @@ def _check_options(scene: Scene, mapper: str, sample_distance, threads, readback
         raise ValueError(f"unknown readback {readback!r}; supported: {', '.join(READBACKS)}")
     if readback == "ray_image" and mapper != "fixed_point":
         raise ValueError("readback='ray_image' needs mapper='fixed_point' (only it keeps a ray image)")
-    if threads is not None:
-        if isinstance(threads, bool) or int(threads) != threads or int(threads) < 1:
-            raise ValueError(f"threads must be a positive integer or None, got {threads!r}")
-        threads = int(threads)
+    threads = integer(threads, "threads", lo=1, hi=MAX_THREADS, allow_none=True)
+    check_image_size(scene.camera)
     return sample_distance, threads

@@ -7,6 +7,7 @@ from __future__ import annotations
 import re
 from typing import Callable
 
+from .._validate import integer
 from ..camera import Camera
 from ..compositing import as_compositing
 from ..scene import Scene
@@ -43,13 +44,17 @@ def describe(name: str) -> str:
     return (first[:1].upper() + first[1:]) or name
 
 
+#: the largest ``size`` (samples per axis) a catalogue scene is built at: 1024³ float32 voxels are
+#: 4 GiB, and ``toolkit.io.MAX_VOXELS`` (2³⁰) caps a volume file the same way
+MAX_SCENE_SIZE = 1024
+
+
 def load(name: str, *, size: int | None = None, width: int = 128, height: int | None = None,
          azimuth: float = 30.0, elevation: float = 20.0, fov: float | None = None, **changes) -> Scene:
     """Build the scene ``name``; ``size`` is the volume's samples per axis (scene default if None)."""
     if name not in _CATALOGUE:
         raise ValueError(f"unknown scene {name!r}; available scenes: {', '.join(names())}")
-    if size is not None and (int(size) < 1):
-        raise ValueError(f"size must be a positive integer, got {size}")
+    size = integer(size, "size", lo=1, hi=MAX_SCENE_SIZE, allow_none=True)
     height = width if height is None else height
     volume, transfer, extra = _CATALOGUE[name](size)
     extra = dict(extra)

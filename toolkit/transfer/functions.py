@@ -8,6 +8,7 @@ from typing import Mapping, Sequence
 import torch
 import torch.nn.functional as F
 
+from .._validate import as_world_length
 from .opacity import log_transmittance
 
 
@@ -42,10 +43,7 @@ class TransferFunction:
 def _check_unit_distance(value) -> float | None:
     if value is None:
         return None
-    value = float(value)
-    if not math.isfinite(value) or value <= 0:
-        raise ValueError(f"opacity_unit_distance must be positive, got {value}")
-    return value
+    return as_world_length(value, "opacity_unit_distance")
 
 
 class TransferFunction1D(TransferFunction):
