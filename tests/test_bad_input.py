@@ -6,6 +6,7 @@ C++ console output would show up in ``err`` too.
 from __future__ import annotations
 
 import gzip
+import re
 
 import pytest
 import torch
@@ -63,6 +64,16 @@ def files(tmp_path_factory):
     # within the voxel cap but far beyond what the compressed payload can expand to
     raw = (d / "v.mha").read_bytes()
     (d / "lying.mha").write_bytes(raw.replace(b"DimSize = 8 7 6", b"DimSize = 1000 1000 1000"))
+    # compressed MetaImage whose stream does not inflate to what the header declares
+    assert b"CompressedData = True" in raw and b"ElementType = MET_FLOAT" in raw
+    (d / "double_dims.mha").write_bytes(raw.replace(b"DimSize = 8 7 6", b"DimSize = 8 7 12"))
+    (d / "double_type.mha").write_bytes(raw.replace(b"ElementType = MET_FLOAT", b"ElementType = MET_DOUBLE"))
+    (d / "short_stream.mha").write_bytes(re.sub(rb"CompressedDataSize = \d+", b"CompressedDataSize = 10", raw))
+    vti = (d / "v.vti").read_bytes()
+    spacing = re.search(rb'Spacing="[^"]*"', vti).group(0)
+    (d / "nan_spacing.vti").write_bytes(vti.replace(spacing, b'Spacing="nan 1 1"'))
+    (d / "zero_spacing.vti").write_bytes(vti.replace(spacing, b'Spacing="1 0 1"'))
+    (d / "nan_spacing.mha").write_bytes(re.sub(rb"ElementSpacing = [^\n]*", b"ElementSpacing = 1 nan 1", raw))
     raw = (d / "v.nrrd").read_bytes()
     (d / "bad_origin.nrrd").write_bytes(raw.replace(b"space origin: (0.0,0.0,0.0)", b"space origin: (a,0.0,0.0)"))
     (d / "bad_dim.nrrd").write_bytes(raw.replace(b"dimension: 3", b"dimension: three"))
@@ -99,6 +110,21 @@ def test_compressed_payload_that_cannot_hold_the_header_is_refused(files):
         tio.load(files / "lying.mha")
 
 
+@pytest.mark.parametrize("name", ["double_dims.mha", "double_type.mha", "short_stream.mha"])
+def test_compressed_stream_must_inflate_to_the_header_size(files, name):
+    # VTK's reader would fill the missing half with zeros (or leftover memory) and load it
+    with pytest.raises(ValueError, match=rf"{name}.*inflates to \d+ bytes, the header declares"):
+        tio.load(files / name)
+
+
+@pytest.mark.parametrize("name, field", [("nan_spacing.vti", "Spacing"), ("zero_spacing.vti", "Spacing"),
+                                         ("nan_spacing.mha", "ElementSpacing")])
+def test_unreadable_spacing_is_refused_not_defaulted(files, name, field):
+    # VTK's readers replace a spacing they cannot parse with 1 1 1
+    with pytest.raises(ValueError, match=rf"{name}.*{field} must hold finite nonzero numbers"):
+        tio.load(files / name)
+
+
 def test_the_voxel_cap_can_be_lowered(files):
     with pytest.raises(ValueError, match="max_voxels"):
         tio.load(files / "v.vti", max_voxels=100)
@@ -118,6 +144,14 @@ def test_folder_given_as_volume(capfd, files):
 
 def test_nifti_read_error_is_one_line(capfd, files):
     one_line_error(capfd, "render", "--volume", files / "garbage.nii.gz", word="garbage.nii.gz")
+
+
+def test_nifti_unknown_datatype_is_one_line(capfd, files, tmp_path):
+    # nibabel logs its header check's finding beside the error it raises
+    raw = bytearray((files / "v.nii").read_bytes())
+    raw[70:72] = (9999).to_bytes(2, "little")  # the header's datatype code
+    (tmp_path / "dtype.nii").write_bytes(bytes(raw))
+    one_line_error(capfd, "render", "--volume", tmp_path / "dtype.nii", word="dtype.nii")
 
 
 def test_good_files_still_load_quietly(capfd, files):

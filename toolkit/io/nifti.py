@@ -1,6 +1,7 @@
 """NIfTI-1 (``.nii``, ``.nii.gz``) through nibabel, else VTK's reader and writer."""
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +17,13 @@ def _read_nifti(p: Path, *, max_voxels: int = MAX_VOXELS) -> tuple[np.ndarray, n
     except ImportError:
         nibabel = None
     if nibabel is not None:
-        img = nibabel.load(str(p))  # reads the header only
+        quiet = logging.getLogger("nibabel")  # it logs a bad header's findings beside the error we raise
+        level = quiet.level
+        quiet.setLevel(logging.CRITICAL)
+        try:
+            img = nibabel.load(str(p))  # reads the header only
+        finally:
+            quiet.setLevel(level)
         count = _check_voxels(p, [int(n) for n in img.shape], max_voxels, "dim")
         if _ending(p) == ".nii":
             offset = int(img.header.get("vox_offset", 352))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import re
+import zlib
 from pathlib import Path
 
 from .checks import VolumeFileNotFoundError, _check_bytes, _check_voxels, _int_fields
@@ -28,25 +29,31 @@ def _check_vtk_header(p: Path, ending: str, max_voxels: int) -> None:
         _check_legacy_vtk(p, max_voxels)
 
 
+#: the longest MetaImage header read (its ``key = value`` lines, a long comment included)
+_MAX_META_HEADER = 64 << 20
+
+
 def _check_metaimage(p: Path, max_voxels: int) -> None:
     size = p.stat().st_size
-    with p.open("rb") as f:
-        head = f.read(1 << 16)
     fields: dict[str, str] = {}
     header_end = None
     pos = 0
-    for raw_line in head.splitlines(keepends=True):
-        pos += len(raw_line)
-        line = raw_line.decode("latin-1").strip()
-        key, sep, value = line.partition("=")
-        if not sep:
-            if line:
+    with p.open("rb") as f:
+        while pos < _MAX_META_HEADER:
+            raw_line = f.readline(_MAX_META_HEADER - pos)
+            if not raw_line:
                 break
-            continue
-        fields[key.strip().lower()] = value.strip()
-        if key.strip().lower() == "elementdatafile":
-            header_end = pos
-            break
+            pos += len(raw_line)
+            line = raw_line.decode("latin-1").strip()
+            key, sep, value = line.partition("=")
+            if not sep:
+                if line:
+                    break
+                continue
+            fields[key.strip().lower()] = value.strip()
+            if key.strip().lower() == "elementdatafile":
+                header_end = pos
+                break
     if "ndims" not in fields or "dimsize" not in fields:
         raise ValueError(f"{str(p)!r} is not a MetaImage file (its header lacks NDims or DimSize)")
     ndims = _int_fields(p, fields["ndims"], "NDims", 1)[0]
@@ -71,10 +78,59 @@ def _check_metaimage(p: Path, max_voxels: int) -> None:
         if not data_path.is_file():
             raise VolumeFileNotFoundError(f"{str(p)!r}: its data file {str(data_path)!r} does not exist")
         have = data_path.stat().st_size
+    _check_real_fields(p, fields, ("elementspacing", "ElementSpacing", True), ("offset", "Offset", False), ("origin", "Origin", False), ("position", "Position", False))
+    declared = None
     if compressed and "compresseddatasize" in fields:
         declared = _int_fields(p, fields["compresseddatasize"], "CompressedDataSize", 1)[0]
         _check_bytes(p, have, declared, False, "compressed data")
     _check_bytes(p, have, need, compressed)
+    if compressed and target.upper() == "LOCAL":
+        _check_inflated(p, header_end or 0, have if declared is None else declared, need)
+
+
+def _check_inflated(p: Path, start: int, length: int, need: int) -> None:
+    """Inflate the ``length`` compressed bytes at ``start`` (streamed, nothing kept) and refuse a
+    payload that does not expand to exactly the ``need`` bytes the header declares: VTK fills a short
+    stream with zeros or leftover memory and reads a type or size mismatch as other values."""
+    inflater = zlib.decompressobj()
+    got = 0
+    with p.open("rb") as f:
+        f.seek(start)
+        left = length
+        try:
+            while left > 0 and got <= need:
+                chunk = f.read(min(left, 1 << 20))
+                if not chunk:
+                    break
+                left -= len(chunk)
+                got += len(inflater.decompress(chunk, need + 1 - got))
+                while inflater.unconsumed_tail and got <= need:
+                    got += len(inflater.decompress(inflater.unconsumed_tail, need + 1 - got))
+            if got <= need:
+                got += len(inflater.flush())
+        except zlib.error as exc:
+            raise ValueError(f"{str(p)!r}: its compressed data is corrupt ({exc})") from None
+    if got != need:
+        amount = f"more than {need}" if got > need else f"{got}"
+        raise ValueError(f"{str(p)!r}: its compressed data inflates to {amount} bytes, the header declares "
+                         f"{need} (DimSize × ElementType × channels)")
+
+
+def _check_real_fields(p: Path, fields: dict[str, str], *specs: tuple[str, str, bool]) -> None:
+    """Each ``(key, field, nonzero)`` present in ``fields`` must hold finite numbers (nonzero ones
+    where ``nonzero``; a negative spacing flips its axis): VTK's readers replace what they cannot
+    parse with defaults, silently."""
+    for key, field, nonzero in specs:
+        text = fields.get(key)
+        if text is None:
+            continue
+        try:
+            values = [float(v) for v in text.split()]
+        except ValueError:
+            values = []
+        if not values or not all(math.isfinite(v) and (v != 0 or not nonzero) for v in values):
+            raise ValueError(f"{str(p)!r}: header field {field} must hold finite "
+                             f"{'nonzero ' if nonzero else ''}numbers, got {text.strip()!r}")
 
 
 def _check_vti(p: Path, max_voxels: int) -> None:
@@ -89,6 +145,10 @@ def _check_vti(p: Path, max_voxels: int) -> None:
     if m is None:
         raise ValueError(f"{str(p)!r}: no <ImageData WholeExtent=...> (not a VTK image data file)")
     ext = _int_fields(p, m.group(1), "WholeExtent", 6)
+    image_tag = re.search(r"<ImageData[^>]*>", head).group(0)
+    attrs = dict(re.findall(r'(\w+)="([^"]*)"', image_tag))
+    _check_real_fields(p, {k.lower(): v for k, v in attrs.items()}, ("spacing", "Spacing", True),
+                       ("origin", "Origin", False))
     dims = [ext[2 * a + 1] - ext[2 * a] + 1 for a in range(3)]
     count = _check_voxels(p, dims, max_voxels, "WholeExtent")
     if "</VTKFile>" not in tail:
