@@ -96,7 +96,7 @@ def central_gradients(vol, opts, stats):
 
 #: above this many voxels the trilinear ray caster does not cache the central-difference gradient
 #: (three volumes) and its sampler (six more: the slice-pair image) for shading, but differences
-#: the values at each visible sample (:class:`ValueDifferences`, about twice the sampler's time)
+#: the values at each visible sample (:class:`ValueDifferences`: 2-3 times the sampler's time per gradient)
 GRADIENT_CACHE_VOXELS = 1 << 25
 
 
