@@ -865,3 +865,84 @@ def test_neighbourhood_range_equals_max_pooling():
         lo = -F.max_pool3d(-data[None, None], k, stride=1, padding=reach)[0, 0]
         assert torch.equal(_neighbourhood_range(data, reach)[0], lo)
         assert torch.equal(_neighbourhood_range(data, reach)[1], hi)
+
+
+_REGION_CASES = [({}, {}, 1e-6), ({}, {"classification": "pre"}, 1e-6), ({"compositing": "mip"}, {}, 1e-6),
+                 ({"compositing": "xray"}, {}, 1e-6), ({"compositing": "average"}, {}, 1e-6),
+                 ({"shading": "phong"}, {}, 1e-6), ({"fov": 40}, {}, 1e-6),
+                 ({"fov": 40}, {"classification": "pre"}, 1e-6), ({}, {"rasterize": "stamp"}, 1e-6),
+                 ({}, {"fft": True}, 1e-6), ({}, {"classification": "pre", "fft": True}, 1e-6),
+                 # image-aligned: slabs composited in runs of another length (float32 log-space sums)
+                 ({}, {"sheet_mode": "image_aligned"}, 3e-5),
+                 ({"compositing": "mip"}, {"sheet_mode": "image_aligned"}, 1e-6)]
+
+
+@pytest.mark.parametrize("change, options, tol", _REGION_CASES)
+def test_a_frame_in_regions_equals_the_frame_at_once(monkeypatch, change, options, tol):
+    # a large image is rendered region by region (each region splats the voxels whose footprints
+    # touch it, its sheets composited into the finished image's pixels): forced here on a small one
+    import importlib
+
+    render_module = importlib.import_module("toolkit.methods.splat.render")
+    raster = importlib.import_module("toolkit.methods.splat.raster")
+    options, change = dict(options), dict(change)
+    if options.pop("fft", False):      # the convolution's FFT route, its stamp spectrum cached per size
+        monkeypatch.setattr(raster, "FFT_TAPS", {torch.float32: 10, torch.float64: 10})
+    scene = toolkit.scenes.load("marschner_lobb", size=20, width=48)
+    if "fov" in change:
+        scene = scene.replace(camera=Camera.orbit(scene.volume, 30, 20, width=48, height=40, fov=change.pop("fov")))
+    if change.pop("shading", None):
+        scene = scene.replace(shading=toolkit.BlinnPhong())
+    scene = scene.replace(**change)
+    whole = toolkit.render(scene, "splat", **options)
+    monkeypatch.setattr(render_module, "ONE_REGION_PIXELS", 0)
+    monkeypatch.setattr(render_module, "REGION_PIXELS", 17 * 13)
+    monkeypatch.setattr(render_module, "MIN_REGION_SIDE", 4)
+    parts = toolkit.render(scene, "splat", **options)
+    assert whole.stats.counters["regions"] == 1
+    assert parts.stats.counters["regions"] > 9                     # 14-pixel squares (and the edges)
+    assert float(whole.alpha.max()) > 0.2
+    assert float((parts.image - whole.image).abs().max()) <= tol
+    assert float((parts.alpha - whole.alpha).abs().max()) <= tol
+
+
+def test_regions_tile_the_image_and_shrink_for_wide_footprints(monkeypatch):
+    import importlib
+
+    render_module = importlib.import_module("toolkit.methods.splat.render")
+    scene = toolkit.scenes.load("gaussian_blob", size=12, width=40)
+    monkeypatch.setattr(render_module, "ONE_REGION_PIXELS", 0)
+    monkeypatch.setattr(render_module, "MIN_REGION_SIDE", 2)
+    seen = []
+    real = render_module._regions
+    monkeypatch.setattr(render_module, "_regions", lambda frame: seen.append(real(frame)) or seen[-1])
+    toolkit.render(scene, "splat")
+    cover = torch.zeros(40, 40, dtype=torch.int64)
+    for r0, r1, c0, c1 in seen[0]:
+        cover[r0:r1, c0:c1] += 1
+    assert torch.equal(cover, torch.ones_like(cover))            # every pixel once
+    side = seen[0][0][1] - seen[0][0][0]
+    # a canvas of REGION_CANVAS_CELLS half-pixel cells holds a region and the footprint's margins
+    monkeypatch.setattr(render_module, "REGION_CANVAS_CELLS", (2 * side) ** 2)
+    seen.clear()
+    toolkit.render(scene, "splat")
+    assert seen[0][0][1] - seen[0][0][0] < side
+
+
+@pytest.mark.parametrize("options", [{}, {"classification": "pre"}, {"sheet_mode": "image_aligned"}])
+def test_large_volume_gradients_one_component_at_a_time_equal_the_cached_grids(monkeypatch, options):
+    # above COEFFICIENT_CACHE_SAMPLES the voxels' gradients are taken one component of the grid at
+    # a time (no cached (3, D, H, W) gradient and prefiltered copy beside the data): same values
+    import importlib
+
+    render_module = importlib.import_module("toolkit.methods.splat.render")
+    scene = toolkit.scenes.load("marschner_lobb", size=20, width=40).replace(shading=toolkit.BlinnPhong())
+    scene.volume.clear_cache()
+    cached = toolkit.render(scene, "splat", **options)
+    assert scene.volume.is_cached(("gradient", "central", scene.volume.data.dtype))
+    scene.volume.clear_cache()
+    monkeypatch.setattr(render_module, "COEFFICIENT_CACHE_SAMPLES", 0)
+    parts = toolkit.render(scene, "splat", **options)
+    assert not scene.volume.is_cached(("gradient", "central", scene.volume.data.dtype))
+    assert torch.equal(parts.image, cached.image)
+    assert torch.equal(parts.alpha, cached.alpha)

@@ -265,7 +265,8 @@ def _dct1_(x: torch.Tensor, dim: int) -> torch.Tensor:
     return x
 
 
-def prefilter(data: torch.Tensor, table: FootprintTable, dims: tuple[int, ...] = (0, 1, 2)) -> torch.Tensor:
+def prefilter(data: torch.Tensor, table: FootprintTable, dims: tuple[int, ...] = (0, 1, 2), *,
+              overwrite: bool = False) -> torch.Tensor:
     """Splat coefficients ``c (D, H, W)`` whose reconstruction interpolates ``data`` at the voxels
     (as B-spline prefiltering does for cubic B-splines), with whole-sample mirrored boundaries. The
     lattice weights are normalized to sum 1, so the coefficients keep the data's mean and the line
@@ -277,6 +278,9 @@ def prefilter(data: torch.Tensor, table: FootprintTable, dims: tuple[int, ...] =
     sheets reconstruct, the footprint sampled at in-slice offsets). Solved exactly in the DCT-I
     basis, which diagonalizes the mirrored convolution with the lattice weights
     (:meth:`FootprintTable.lattice`): one transform per axis, a division, and back.
+
+    ``overwrite``: ``data`` may be transformed in place where it is in the working dtype (a
+    temporary the caller drops: no second copy of a large volume); the result is then ``data``.
     """
     dims = tuple(sorted(dims))
     off, val = table.lattice(len(dims))
@@ -284,7 +288,7 @@ def prefilter(data: torch.Tensor, table: FootprintTable, dims: tuple[int, ...] =
     # one working copy, transformed in place slab by slab in float64 (the slabs' temporaries are
     # bounded): float64 up to FLOAT64_PREFILTER_SAMPLES, above that in the data's dtype (at least
     # float32), so the frame's extra memory is one volume of the data's size (:func:`_work_dtype`)
-    x = data.to(_work_dtype(data), copy=True)
+    x = data if overwrite and data.dtype == _work_dtype(data) else data.to(_work_dtype(data), copy=True)
     shape = x.shape
     for d in dims:
         _dct1_(x, d)

@@ -71,6 +71,14 @@ centres are splatted into the sheet image (at half-pixel cells, quadratic B-spli
 is then convolved once with the footprint (depthwise ``conv2d``, or an FFT for large stamps: magnified
 views, anisotropic voxels); otherwise every voxel gets its own elliptical stamp, evaluated in batches.
 
+**Large images** (more than ``render.ONE_REGION_PIXELS`` pixels) are rendered region by region:
+square regions of the image, each compositing the sheets of the voxels whose footprints touch it
+into the finished image's pixels, so the rays, sheet buffers, canvases and compositor planes are
+those of one region (a fixed working set) and the finished image is the only image-sized array.
+The regions shrink where the convolution's footprint is wide (its canvas carries the footprint's
+width as margins on every side). Every pixel sees the same voxels through the same footprints as
+in one piece: the image is the same up to the order of float sums.
+
 The package, along the method's seams: :mod:`.options`, :mod:`.voxels`, :mod:`.ewa`, :mod:`.frame`,
 :mod:`.raster`, :mod:`.sheets`, :mod:`.composite`, :mod:`.render`.
 """

@@ -85,8 +85,7 @@ class _Compositor:
         """World positions ``(S, h, w, 3)`` of samples at ray parameters ``t (S, h, w)``, for
         position-dependent TFs only (the window's ray origins and directions in the frame's dtype
         are made here, not for every frame: at 4096² each is 200 MB)."""
-        r0, r1, c0, c1 = self.window
-        origins, dirs = (r[r0:r1, c0:c1].to(self.frame.dtype) for r in self.frame.rays[:2])
+        origins, dirs = (self.frame.window_part(k).to(self.frame.dtype) for k in range(2))
         return origins[None] + t[..., None] * dirs[None]
 
 
@@ -109,7 +108,7 @@ def _mip(frame: _Frame, vox: _Voxels, idx):
     dt = frame.dtype
     best = torch.full((r1 - r0, c1 - c0), -math.inf, dtype=dt, device=frame.device)
     if len(idx) and frame.hw:
-        t_near, t_far = (t[r0:r1, c0:c1].to(dt) for t in frame.rays[2:])
+        t_near, t_far = (frame.window_part(k).to(dt) for k in (2, 3))
         sheets = _make_sheets(frame, vox, idx)
         prev = None                                                  # (value, t) of the last sheet
         for buf, s0, s1 in sheets.chunks(vox.value[:, None], 1):

@@ -27,6 +27,16 @@ class _Frame:
         self.cam, self.vol = scene.camera, scene.volume
         self.h, self.w = scene.camera.height, scene.camera.width
         self.dtype, self.device = dtype, device
+        # the image rectangle ``(R0, R1, C0, C1)`` rendered now: the whole image, or one region of a
+        # large image (:meth:`set_region`); the rays, the window and the images are over it
+        self.region = (0, self.h, 0, self.w)
+        # batches' sizes (see ``SplatOptions.chunk_entries``); a region of a large image takes smaller
+        # ones so that what it holds at once stays within a fixed working set (:meth:`set_region`)
+        self.chunk_entries = int(opts.chunk_entries)
+        self.banded = False
+        self.sheet_extent = None   # the whole frame's sheet range when it is rendered region by region
+        self.canvas_origin = None  # the whole frame's window corner (r0, c0) then (see raster._splat_convolve)
+        self.fft_cache = {}        # footprint spectra per canvas size (the FFT route of the convolution)
         self.entries = 0
         self.pairs = 0
         self.convolutions = 0
@@ -49,12 +59,13 @@ class _Frame:
         self.slice_axis = None  # world axis of the slices when ``geom`` holds in-slice footprints
 
     def set_window(self, idx) -> None:
-        """The pixels ``(r0, r1, c0, c1)`` the footprints of voxels ``idx`` can touch (every sheet
-        shares it, so sheets chain up along the rays); the whole image for exact footprints."""
+        """The pixels ``(r0, r1, c0, c1)`` of the region the footprints of voxels ``idx`` can touch
+        (every sheet shares it, so sheets chain up along the rays); the whole region for exact
+        footprints."""
         if len(idx) == 0:
             self.window = (0, 0, 0, 0)
         elif bool(self.near[idx].any()):
-            self.window = (0, self.h, 0, self.w)
+            self.window = self.region
         else:
             _, (hx, hy), _ = self.conic_for(idx, False)
             lo, hi = None, None
@@ -63,7 +74,34 @@ class _Frame:
                 qlo, qhi = q.amin(0), q.amax(0)
                 lo = qlo if lo is None else torch.minimum(lo, qlo)
                 hi = qhi if hi is None else torch.maximum(hi, qhi)
-            self.window = _window(torch.stack([lo, hi]), hx, hy, self.h, self.w)
+            self.window = _window(torch.stack([lo, hi]), hx, hy, self.region)
+
+    def set_region(self, region, chunk_entries: int) -> None:
+        """Render the image rectangle ``region = (R0, R1, C0, C1)`` next, in batches of
+        ``chunk_entries`` (the window is set by :meth:`set_window` after this)."""
+        self.region = tuple(int(v) for v in region)
+        self.chunk_entries = int(chunk_entries)
+        self.banded = True
+        self._rays = None
+        self._window_rays = None
+        self.window = (0, 0, 0, 0)
+
+    def touching(self, idx, region) -> torch.Tensor:
+        """The voxels of ``idx`` whose footprints can touch the pixels of ``region`` (a superset:
+        the largest footprint's bounds, widened by :func:`_window`'s margins and a pixel more)."""
+        if len(idx) == 0:
+            return idx
+        r0, r1, c0, c1 = region
+        if bool(self.near[idx].any()):   # exact footprints may cover the whole image
+            return idx
+        _, (hx, hy), _ = self.conic_for(idx, False)
+        keep = []
+        for s, e, _ in _batches(len(idx), self.device, arange=False):
+            q = self.geom.q[idx[s:e]]
+            x, y = q[:, 0], q[:, 1]
+            ok = (x - hx - 3 < c1) & (x + hx + 3 > c0) & (y - hy - 3 < r1) & (y + hy + 3 > r0)
+            keep.append(idx[s:e][ok])
+        return keep[0] if len(keep) == 1 else torch.cat(keep)
 
     @property
     def hw(self) -> int:
@@ -72,22 +110,29 @@ class _Frame:
 
     @property
     def rays(self):
-        """Per pixel ``origin, direction (H, W, 3)``, ``t_near, t_far (H, W)`` (box), float64.
+        """Per pixel of the region ``origin, direction (h, w, 3)``, ``t_near, t_far (h, w)`` (box),
+        float64 (``h, w``: the region's rows and columns; the whole image unless it is rendered
+        region by region).
 
         The camera's rays are cast and cut by the box a band of rows at a time (the box test's
-        temporaries are several ``(H, W, 3)`` arrays); what all pixels share — an orthographic
+        temporaries are several ``(h, w, 3)`` arrays); what all pixels share — an orthographic
         camera's direction, a perspective camera's eye — is one expanded (read-only) vector."""
         if self._rays is None:
-            h, w, dev, f64 = self.h, self.w, self.device, torch.float64
+            dev, f64 = self.device, torch.float64
+            rr0, rr1, cc0, cc1 = self.region
+            h, w = rr1 - rr0, cc1 - cc0
             lo, hi = self.vol.bounds
             ortho = self.cam.orthographic
             own = torch.empty(h, w, 3, dtype=f64, device=dev)        # origins (orthographic) or directions
             t0 = torch.empty(h, w, dtype=f64, device=dev)
             t1 = torch.empty(h, w, dtype=f64, device=dev)
-            band = max(1, _BATCH // max(w, 1))
+            # the camera casts whole rows (element-wise: a region's rays are the image's bit for bit)
+            band = max(1, (_BATCH if not self.banded else _REGION_RAY_BATCH) // max(self.w, 1))
             for a in range(0, h, band):
                 b = min(a + band, h)
-                origins, dirs = self.cam.rays(dtype=f64, device=dev, rows=(a, b))
+                origins, dirs = self.cam.rays(dtype=f64, device=dev, rows=(rr0 + a, rr0 + b))
+                if w != self.w:
+                    origins, dirs = origins[:, cc0:cc1], dirs[:, cc0:cc1]
                 n0, n1 = ray_box(origins.reshape(-1, 3), dirs.reshape(-1, 3), lo, hi)
                 t0[a:b] = n0.reshape(b - a, w).clamp_min(self.cam.near)
                 t1[a:b] = n1.reshape(b - a, w)
@@ -97,13 +142,19 @@ class _Frame:
             self._rays = (own, shared, t0, t1) if ortho else (shared, own, t0, t1)
         return self._rays
 
+    def window_part(self, k: int) -> torch.Tensor:
+        """The window's pixels of :attr:`rays` ``[k]``: ``(r1 - r0, c1 - c0, ...)``."""
+        r0, r1, c0, c1 = self.window
+        rr0, _, cc0, _ = self.region
+        return self.rays[k][r0 - rr0:r1 - rr0, c0 - cc0:c1 - cc0]
+
     def box_length(self) -> torch.Tensor:
-        """Length ``(H, W)`` of every pixel's ray inside the volume box (float64)."""
+        """Length ``(h, w)`` of every region pixel's ray inside the volume box (float64)."""
         _, _, t0, t1 = self.rays
         return (t1 - t0).clamp_min(0)
 
     def hits(self) -> torch.Tensor:
-        """``(H, W)`` 1 where the pixel's ray meets the box, else 0: the low-pass and the
+        """``(h, w)`` 1 where the region pixel's ray meets the box, else 0: the low-pass and the
         convolution's B-spline spread footprints by up to a pixel beyond the kernels, and a ray that
         misses the volume sees nothing of it."""
         return (self.box_length() > 0).to(self.dtype)
@@ -112,8 +163,7 @@ class _Frame:
         """Directions ``(hw, 3)`` and the camera depths ``z_near, z_far (hw,)`` of the segment of
         every window pixel's ray inside the box (equal where the ray misses it), float64."""
         if self._window_rays is None or self._window_rays[0] != self.window:
-            r0, r1, c0, c1 = self.window
-            _, dirs, t0, t1 = (t[r0:r1, c0:c1] for t in self.rays)
+            _, dirs, t0, t1 = (self.window_part(k) for k in range(4))
             dirs = dirs.reshape(-1, 3)
             t0, t1 = t0.reshape(-1), t1.reshape(-1)
             hit = (t1 >= t0) & torch.isfinite(t0) & torch.isfinite(t1)
@@ -235,7 +285,7 @@ class _Frame:
             shear = _expand(geom.rows("shear", idx), count)
             dscale = _expand(geom.rows("depth_scale", idx), count)
             z = geom.z[idx]
-        step = max(1, int(self.opts.chunk_entries) // ((2 * hx + 1) * (2 * hy + 1)))
+        step = max(1, self.chunk_entries // ((2 * hx + 1) * (2 * hy + 1)))
         for s in range(0, count, step):
             e = min(s + step, count)
             out = self.stamps(q[s:e], tuple(t[s:e] for t in conic), (hx, hy), amp[s:e], geometry=geometry)
@@ -269,7 +319,7 @@ class _Frame:
         v = (self.vox.world_at(idx) - eye) / sp                  # (N, 3) voxel offsets from the eye
         vv = (v * v).sum(-1)
         radius2 = self.table.radius ** 2
-        step = max(1, int(self.opts.chunk_entries) // p)
+        step = max(1, self.chunk_entries // p)
         for s in range(0, count, step):
             e = min(s + step, count)
             if self.slice_axis is not None:
@@ -316,19 +366,26 @@ class _Frame:
         return frac
 
 
-def _window(q: torch.Tensor, hx: float, hy: float, h: int, w: int):
-    """Pixel rows/columns ``(r0, r1, c0, c1)`` the footprints of voxels at ``q (N, 2)`` can touch."""
+def _window(q: torch.Tensor, hx: float, hy: float, region):
+    """Pixel rows/columns ``(r0, r1, c0, c1)`` of ``region = (R0, R1, C0, C1)`` the footprints of
+    voxels at ``q (N, 2)`` can touch (empty where they miss it)."""
     if q.numel() == 0:
         return 0, 0, 0, 0
-    c0 = max(int(math.floor(float(q[:, 0].min()) - hx)) - 1, 0)
-    c1 = min(int(math.ceil(float(q[:, 0].max()) + hx)) + 2, w)
-    r0 = max(int(math.floor(float(q[:, 1].min()) - hy)) - 1, 0)
-    r1 = min(int(math.ceil(float(q[:, 1].max()) + hy)) + 2, h)
-    return r0, max(r1, r0), c0, max(c1, c0)
+    rr0, rr1, cc0, cc1 = region
+    c0 = max(int(math.floor(float(q[:, 0].min()) - hx)) - 1, cc0)
+    c1 = min(int(math.ceil(float(q[:, 0].max()) + hx)) + 2, cc1)
+    r0 = max(int(math.floor(float(q[:, 1].min()) - hy)) - 1, rr0)
+    r1 = min(int(math.ceil(float(q[:, 1].max()) + hy)) + 2, rr1)
+    if r1 <= r0 or c1 <= c0:
+        return 0, 0, 0, 0
+    return r0, r1, c0, c1
 
 
 #: voxels per batch where the frame walks over all of them (per-voxel temporaries ~50 B each)
 _BATCH = 1 << 20
+
+#: rays cast per batch for a region of a large image (the camera casts whole image rows)
+_REGION_RAY_BATCH = 1 << 16
 
 
 def _batches(n: int, device, arange: bool = True):
@@ -343,9 +400,12 @@ def _expand(t: torch.Tensor, n: int) -> torch.Tensor:
 
 
 def _to_image(frame: _Frame, window_tensor: torch.Tensor, fill: float = 0.0) -> torch.Tensor:
-    """A ``(..., h, w)`` tensor over the frame's window placed into a ``(..., H, W)`` image."""
+    """A ``(..., h, w)`` tensor over the frame's window placed into a ``(..., H, W)`` image of the
+    frame's region (the whole image unless it is rendered region by region)."""
     r0, r1, c0, c1 = frame.window
-    out = torch.full((*window_tensor.shape[:-2], frame.h, frame.w), fill, dtype=window_tensor.dtype,
+    rr0, rr1, cc0, cc1 = frame.region
+    out = torch.full((*window_tensor.shape[:-2], rr1 - rr0, cc1 - cc0), fill, dtype=window_tensor.dtype,
                      device=window_tensor.device)
-    out[..., r0:r1, c0:c1] = window_tensor
+    if r1 > r0 and c1 > c0:
+        out[..., r0 - rr0:r1 - rr0, c0 - cc0:c1 - cc0] = window_tensor
     return out

@@ -69,7 +69,8 @@ class SplatOptions:
     cull: mip / average / xray skip voxels with ``|value| <= cull·max|value|`` (0: exact zeros only).
         Alpha compositing skips voxels whose classified opacity is zero (pre) or whose whole kernel
         neighbourhood classifies to zero opacity (post).
-    chunk_entries: voxel-pixel contributions evaluated per batch (memory only, never the image).
+    chunk_entries: voxel-pixel contributions evaluated per batch (memory only, never the image); a
+        large image's regions take at most ``render.REGION_CHUNK_ENTRIES``.
     max_samples: the work budget: a frame whose sheets would hold more buffer cells (sheets ×
         window pixels) plus voxel pieces (voxels × the slabs each kernel is cut into) than this,
         or more than ``max_samples // 4096`` sheets, is refused with the estimate in a ValueError

@@ -68,6 +68,25 @@ def _splat_pairs(frame: _Frame, pairs, local, n, vals, clip: bool):
     return buf.reshape(chans, n, r1 - r0, c1 - c0)
 
 
+def _canvas(frame: _Frame):
+    """The shared footprint's conic (of :meth:`_Frame.conic_for`), its half-widths ``(kx, ky)`` in
+    canvas cells and the canvas ``(hc, wc)`` of the window: its half-pixel cells and the stamp's
+    margins."""
+    conic, (px, py), _ = frame.conic_for(torch.zeros(1, dtype=torch.int64, device=frame.device), True)
+    r0, r1, c0, c1 = frame.window
+    sub = SUPERSAMPLE
+    kx, ky = sub * px, sub * py
+    return conic, (kx, ky), (sub * (r1 - r0 - 1) + 1 + 2 * ky, sub * (c1 - c0 - 1) + 1 + 2 * kx)
+
+
+def canvas_cells(frame: _Frame) -> tuple[int, bool]:
+    """Cells of one canvas of :func:`_splat_convolve` over the frame's window (margins included)
+    and whether it goes through the FFT (orthographic cameras: one shared footprint)."""
+    _, (kx, ky), (hc, wc) = _canvas(frame)
+    taps = (2 * kx + 1) * (2 * ky + 1)
+    return hc * wc, taps > FFT_TAPS.get(frame.dtype, FFT_TAPS[torch.float32])
+
+
 def _quadratic_bspline(d: torch.Tensor):
     """Weights of the quadratic B-spline at offsets ``-1, 0, 1`` from the nearest cell, for
     positions ``d (N,)`` in ``[-1/2, 1/2]`` relative to it: three ``(N,)`` tensors summing to 1."""
@@ -86,16 +105,14 @@ def _splat_convolve(frame: _Frame, idx, local, n, vals):
     (:meth:`_Frame.low_pass`: the low-pass needs that much less, stamps sharing a sheet that much
     more)."""
     dt = frame.dtype
-    conic, (px, py), _ = frame.conic_for(idx[:1], True)
     r0, r1, c0, c1 = frame.window
     chans = vals.shape[1]
     if r1 <= r0 or c1 <= c0 or len(idx) == 0:
         return torch.zeros(chans, n, r1 - r0, c1 - c0, dtype=dt, device=frame.device)
     sub = SUPERSAMPLE
-    kx, ky = sub * px, sub * py                                        # kernel half-widths (canvas cells)
+    conic, (kx, ky), (hc, wc) = _canvas(frame)
     a, b, c = (float(t[0]) / sub ** 2 for t in conic)
     kernel = frame.table.stamp((a, b, c), (kx, ky), normalize=True).to(dtype=dt, device=frame.device) * sub ** 2
-    hc, wc = sub * (r1 - r0 - 1) + 1 + 2 * ky, sub * (c1 - c0 - 1) + 1 + 2 * kx
     size = hc * wc
     planes = n * size                                    # cells of one channel's canvases
     # every channel's canvases in one flat buffer (the last cell takes what falls outside), so one
@@ -106,14 +123,18 @@ def _splat_convolve(frame: _Frame, idx, local, n, vals):
     # voxels in batches of about chunk_entries taps: the per-tap index and weight temporaries are
     # bounded whatever the voxel count (a 512³ volume splats millions of voxels into one chunk of
     # sheets where the footprints cover few pixels)
-    step = max(1, int(frame.opts.chunk_entries) // (9 * chans))
+    step = max(1, frame.chunk_entries // (9 * chans))
+    # canvas positions are rounded to the frame's dtype relative to the whole frame's window, so a
+    # region's canvas holds the same weights as the whole frame's (shifted by whole cells)
+    g_r0, g_c0 = frame.canvas_origin if frame.canvas_origin is not None else (r0, c0)
+    shift_x, shift_y = sub * (c0 - g_c0), sub * (r0 - g_r0)
     for s in range(0, len(idx), step):
         qs = frame.geom.q.index_select(0, idx[s:s + step])                      # (n, 2) float64
-        x = ((qs[:, 0] - c0) * sub + kx).to(dt)
-        y = ((qs[:, 1] - r0) * sub + ky).to(dt)
+        x = ((qs[:, 0] - g_c0) * sub + kx).to(dt)
+        y = ((qs[:, 1] - g_r0) * sub + ky).to(dt)
         xi, yi = torch.round(x), torch.round(y)
         wx, wy = _quadratic_bspline(x - xi), _quadratic_bspline(y - yi)
-        xi, yi = xi.to(torch.int64), yi.to(torch.int64)
+        xi, yi = xi.to(torch.int64) - shift_x, yi.to(torch.int64) - shift_y
         scaled = (vals[s:s + step] * mass).T.contiguous()                       # (C, n)
         base = local[s:s + step] * size
         for ddy in (-1, 0, 1):
@@ -126,7 +147,7 @@ def _splat_convolve(frame: _Frame, idx, local, n, vals):
                 buf.index_add_(0, flat.reshape(-1), (scaled * wb[None]).reshape(-1))
     frame.entries += 9 * len(idx)
     canvas = buf[:-1].view(chans * n, hc, wc)
-    out = convolve_canvases(canvas, kernel, sub)
+    out = convolve_canvases(canvas, kernel, sub, cache=frame.fft_cache if frame.banded else None)
     frame.convolutions += n
     return out.reshape(chans, n, r1 - r0, c1 - c0)
 
@@ -138,7 +159,8 @@ def _splat_convolve(frame: _Frame, idx, local, n, vals):
 FFT_TAPS = {torch.float32: 2048, torch.float64: 32}
 
 
-def convolve_canvases(canvas: torch.Tensor, kernel: torch.Tensor, stride: int, *, fft: bool | None = None):
+def convolve_canvases(canvas: torch.Tensor, kernel: torch.Tensor, stride: int, *, fft: bool | None = None,
+                      cache: dict | None = None):
     """Cross-correlate every canvas with one footprint stamp, evaluated every ``stride`` cells
     ("valid" positions only, as ``conv2d`` without padding).
 
@@ -151,7 +173,8 @@ def convolve_canvases(canvas: torch.Tensor, kernel: torch.Tensor, stride: int, *
     rounding (a bound from the canvas's and stamp's L2 norms) are set to 0, so cells no footprint
     reaches stay exactly 0. Large canvases go through in bands of output rows (each band's canvas
     rows and the stamp's overlap, about :data:`FFT_BAND_CELLS` cells), which bounds the float64
-    copies and spectra.
+    copies and spectra. ``cache``: a dict that keeps the stamp's spectrum per padded size (a frame
+    rendered region by region convolves many canvases of one size with one stamp).
 
     Shape:
         canvas ``(P, Hc, Wc)``, kernel ``(kh, kw)`` -> ``(P, (Hc - kh) // stride + 1, (Wc - kw) // stride + 1)``.
@@ -169,11 +192,11 @@ def convolve_canvases(canvas: torch.Tensor, kernel: torch.Tensor, stride: int, *
     # is ~70 M cells a channel)
     band = max((FFT_BAND_CELLS // max(p * wc, 1) - kh) // stride + 1, -(-kh // stride))   # overlap ≤ 1/2
     if band >= rows:
-        return _fft_correlate(canvas, kernel, stride)
+        return _fft_correlate(canvas, kernel, stride, cache)
     out = torch.empty(p, rows, (wc - kw) // stride + 1, dtype=canvas.dtype, device=canvas.device)
     for o0 in range(0, rows, band):
         o1 = min(o0 + band, rows)
-        out[:, o0:o1] = _fft_correlate(canvas[:, o0 * stride:(o1 - 1) * stride + kh], kernel, stride)
+        out[:, o0:o1] = _fft_correlate(canvas[:, o0 * stride:(o1 - 1) * stride + kh], kernel, stride, cache)
     return out
 
 
@@ -181,18 +204,30 @@ def convolve_canvases(canvas: torch.Tensor, kernel: torch.Tensor, stride: int, *
 FFT_BAND_CELLS = 1 << 23
 
 
-def _fft_correlate(canvas: torch.Tensor, kernel: torch.Tensor, stride: int) -> torch.Tensor:
-    """The FFT route of :func:`convolve_canvases` on one band of canvases ``(P, Hc, Wc)``."""
+def _fft_correlate(canvas: torch.Tensor, kernel: torch.Tensor, stride: int, cache: dict | None = None) -> torch.Tensor:
+    """The FFT route of :func:`convolve_canvases` on one band of canvases ``(P, Hc, Wc)`` (the
+    float64 copy is dropped once transformed and the product taken in place: about 16 bytes a
+    cell at once beside the stamp's spectrum)."""
     p, hc, wc = canvas.shape
     kh, kw = kernel.shape
     c64, k64 = canvas.to(torch.float64), kernel.to(torch.float64)
     size = (_smooth(hc, stride), _smooth(wc, stride))
-    spectrum = torch.fft.rfft2(c64, s=size) * torch.fft.rfft2(k64, s=size).conj()
+    bound = torch.linalg.vector_norm(c64.flatten(1), dim=1) * torch.linalg.vector_norm(k64)
+    spectrum = torch.fft.rfft2(c64, s=size)
+    del c64
+    key = (size, tuple(kernel.shape), kernel.dtype, str(kernel.device))
+    kspec = cache.get(key) if cache is not None else None
+    if kspec is None or not torch.equal(kspec[0], kernel):
+        kspec = (kernel.clone(), torch.fft.rfft2(k64, s=size).conj())
+        if cache is not None:
+            cache.clear()              # one stamp and size at a time
+            cache[key] = kspec
+    spectrum.mul_(kspec[1])
     if stride > 1:   # evaluated every stride-th cell: the spectrum folded onto the coarser grid
         spectrum = _fold(spectrum, size, stride)
     out = torch.fft.irfft2(spectrum, s=(size[0] // stride, size[1] // stride))
+    del spectrum
     out = out[:, :(hc - kh) // stride + 1, :(wc - kw) // stride + 1]
-    bound = torch.linalg.vector_norm(c64.flatten(1), dim=1) * torch.linalg.vector_norm(k64)
     tol = (16 * math.log2(size[0] * size[1]) * torch.finfo(torch.float64).eps) * bound
     return out.masked_fill(out.abs() <= tol[:, None, None], 0.0).to(canvas.dtype).contiguous()
 

@@ -14,10 +14,11 @@ from ...transfer import TransferFunction1D, ValueTable
 from ...shading import normal_dot_eye
 from .options import classification, SplatOptions
 from .axes import major_axis
-from .voxels import _coefficients, _post_voxels, _pre_voxels, _profile_voxels, _table, _Voxels, ghost_layers
-from .ewa import Geometry, LazyRows, project_footprints, project_slice_footprints
+from .voxels import (_coefficients, _component_gradients, _post_voxels, _pre_voxels, _profile_voxels, _table,
+                     _Voxels, COEFFICIENT_CACHE_SAMPLES, ghost_layers)
+from .ewa import _ray_space, Geometry, LazyRows, project_footprints, project_slice_footprints
 from .frame import _Frame, _to_image
-from .raster import _splat
+from .raster import _canvas, _splat
 from .sheets import _make_sheets
 from .composite import _Compositor, _mip
 
@@ -50,23 +51,68 @@ def render(scene, opts: SplatOptions, stats):
         stats.ran("shading")
 
     slices = opts.sheet_mode == "axis_aligned" and (isinstance(op, MIP) or (isinstance(op, Alpha) and not pre))
+    centres = lambda world: _ray_space(cam, world)[:2]   # noqa: E731 (the geometries' q and z)
     if slices:   # sheets of values reconstruct each slice where the rays cross it
         axis, _ = major_axis(cam, vol)
-        geom = _project(vox, lambda world: project_slice_footprints(cam, vol.spacing, world, axis))
+        geom = _project(vox, lambda world: project_slice_footprints(cam, vol.spacing, world, axis), centres)
     else:
-        geom = _project(vox, lambda world: project_footprints(cam, vol.spacing, world))
+        geom = _project(vox, lambda world: project_footprints(cam, vol.spacing, world), centres)
     frame = _Frame(scene, opts, table, vox, geom, dtype, device)
     frame.slice_axis = axis if slices else None
     # the splatted voxels, int32 (the voxel set has < 2^31): one index a voxel kept for the frame
     idx = torch.arange(len(vox), dtype=torch.int32, device=device) if bool(frame.ahead.all()) else \
         frame.ahead.nonzero()[:, 0].to(torch.int32)
     frame.set_window(idx)
+    table_1d = _value_table(scene, stats) if isinstance(op, Alpha) and not pre else None
 
+    regions = _regions(frame)
+    if regions is None:   # the whole image at once
+        colour, alpha = _region_image(frame, vox, idx, pre, table_1d)
+        image = on_background(colour, alpha, scene.background)
+    else:                 # region by region into the finished image (see _regions)
+        if isinstance(op, (Alpha, MIP)):   # the whole frame's sheets: the work budget and their range
+            frame.sheet_extent = _make_sheets(frame, vox, idx).extent
+        frame.canvas_origin = frame.window[0], frame.window[2]
+        image = torch.empty(cam.height, cam.width, 3, dtype=dtype, device=device)
+        alpha = torch.empty(cam.height, cam.width, dtype=dtype, device=device)
+        chunk = min(int(opts.chunk_entries), REGION_CHUNK_ENTRIES)
+        for region in regions:
+            frame.set_region(region, chunk)
+            part = frame.touching(idx, region)
+            frame.set_window(part)
+            colour_r, alpha_r = _region_image(frame, vox, part, pre, table_1d)
+            r0, r1, c0, c1 = region
+            image[r0:r1, c0:c1] = on_background(colour_r, alpha_r, scene.background).reshape(r1 - r0, c1 - c0, 3)
+            alpha[r0:r1, c0:c1] = alpha_r.reshape(r1 - r0, c1 - c0)
+            del colour_r, alpha_r
+
+    stats.samples = int(idx.numel())
+    ghosts = exact = clipped = 0
+    shape = torch.tensor(vol.shape, device=device)
+    for s in range(0, len(idx), _PROJECT_CHUNK):   # per batch: no voxel-set-sized temporaries
+        part = idx[s:s + _PROJECT_CHUNK]
+        ijk = vox.ijk[part]
+        ghosts += int(((ijk < 0) | (ijk >= shape)).any(1).sum())
+        exact += int(frame.near[part].sum())
+        clipped += int((~frame.whole[part]).sum()) if accumulate else 0
+    stats.counters.update({"voxels_splatted": int(idx.numel()), "ghost_voxels": ghosts,
+                           "exact_voxels": exact, "clipped_voxels": clipped,
+                           "sheets": int(frame.n_sheets), "regions": 1 if regions is None else len(regions),
+                           "footprint_entries": int(frame.entries),
+                           "slice_entries": int(frame.pairs), "convolved_sheets": int(frame.convolutions)})
+    return image.reshape(cam.height, cam.width, 3), alpha.reshape(cam.height, cam.width), None
+
+
+def _region_image(frame: _Frame, vox: _Voxels, idx, pre: bool, table_1d):
+    """The frame's region (the whole image unless it is rendered region by region) from voxels
+    ``idx``: colour ``(h·w, 3)`` and opacity ``(h·w,)`` in the volume's dtype, before the background."""
+    scene, dtype = frame.scene, frame.dtype
+    op, tf = scene.compositing, scene.transfer
     if isinstance(op, Alpha):
         if pre:
             colour, alpha = _alpha_pre(frame, vox, idx)
         else:
-            colour, alpha = _alpha_post(frame, vox, idx, _value_table(scene, stats))
+            colour, alpha = _alpha_post(frame, vox, idx, table_1d)
     elif isinstance(op, MIP):
         value = _mip(frame, vox, idx)
         colour, alpha = classify_profile(value.reshape(-1), frame.box_length().reshape(-1) > 0, tf)
@@ -80,35 +126,64 @@ def render(scene, opts: SplatOptions, stats):
             hit = length > 0
             value = integral / torch.where(hit, length, torch.ones_like(length))
             colour, alpha = classify_profile(value, hit, tf)
-    colour = colour.reshape(-1, 3).to(dtype)
-    alpha = alpha.reshape(-1).to(dtype)
-    image = on_background(colour, alpha, scene.background)
+    return colour.reshape(-1, 3).to(dtype), alpha.reshape(-1).to(dtype)
 
-    stats.samples = int(idx.numel())
-    ghosts = exact = clipped = 0
-    shape = torch.tensor(vol.shape, device=device)
-    for s in range(0, len(idx), _PROJECT_CHUNK):   # per batch: no voxel-set-sized temporaries
-        part = idx[s:s + _PROJECT_CHUNK]
-        ijk = vox.ijk[part]
-        ghosts += int(((ijk < 0) | (ijk >= shape)).any(1).sum())
-        exact += int(frame.near[part].sum())
-        clipped += int((~frame.whole[part]).sum()) if accumulate else 0
-    stats.counters.update({"voxels_splatted": int(idx.numel()), "ghost_voxels": ghosts,
-                           "exact_voxels": exact, "clipped_voxels": clipped,
-                           "sheets": int(frame.n_sheets), "footprint_entries": int(frame.entries),
-                           "slice_entries": int(frame.pairs), "convolved_sheets": int(frame.convolutions)})
-    return image.reshape(cam.height, cam.width, 3), alpha.reshape(cam.height, cam.width), None
+
+#: images of more pixels than this are rendered region by region (:func:`_regions`); smaller ones
+#: at once (a region's set-up repeats per region, and the whole image is the fastest)
+ONE_REGION_PIXELS = 1 << 20
+
+#: pixels of one region at most; fewer where the convolution's canvas margins (the footprint's
+#: size in half-pixel cells) would make a region's canvas larger than :data:`REGION_CANVAS_CELLS`
+REGION_PIXELS = 1 << 16
+
+#: half-pixel canvas cells of one region's canvas (margins included) at most, unless the footprint
+#: alone is larger (then regions of :data:`MIN_REGION_SIDE` pixels)
+REGION_CANVAS_CELLS = 1 << 20
+
+#: the least side of a region in pixels
+MIN_REGION_SIDE = 32
+
+#: batch sizes (``chunk_entries``) in a region: its buffers, canvases and compositing temporaries
+#: are bounded by a few times this many cells whatever the option says, so that what one region
+#: holds stays within a fixed working set
+REGION_CHUNK_ENTRIES = 1 << 18
+
+
+def _regions(frame: _Frame):
+    """The image rectangles ``(R0, R1, C0, C1)`` a large frame is rendered in, row by row, or None
+    for one at once (images of at most :data:`ONE_REGION_PIXELS`).
+
+    Each region composites the sheets of the voxels whose footprints touch it into the finished
+    image's pixels, so the rays, the sheet buffers and canvases, and the compositor's planes are
+    those of one region; the image is the same as at once (up to the order of float sums): every
+    pixel sees the same voxels through the same footprints. Square regions: the convolution's canvas
+    adds the footprint's width on every side, so a region's canvas over its pixels is smallest for
+    a square, of side ``√REGION_PIXELS`` or less where the margins would make the canvas larger
+    than :data:`REGION_CANVAS_CELLS`."""
+    h, w = frame.h, frame.w
+    if h * w <= ONE_REGION_PIXELS:
+        return None
+    side = int(REGION_PIXELS ** 0.5)
+    if frame.use_convolution(True) and frame.hw:
+        _, (kx, ky), _ = _canvas(frame)
+        margin = 2 * max(kx, ky) + 1
+        fit = (int(REGION_CANVAS_CELLS ** 0.5) - margin) // 2
+        side = min(side, max(fit, MIN_REGION_SIDE))
+    side = max(side, MIN_REGION_SIDE)
+    return [(r0, min(r0 + side, h), c0, min(c0 + side, w)) for r0 in range(0, h, side) for c0 in range(0, w, side)]
 
 
 #: voxels projected per batch by :func:`_project` (its float64 temporaries are ~50 times this in bytes)
 _PROJECT_CHUNK = 1 << 20
 
 
-def _project(vox: _Voxels, project) -> Geometry:
+def _project(vox: _Voxels, project, centres) -> Geometry:
     """``project(world (n, 3)) -> Geometry`` over all voxels. Where every field but the centres and
     depths is shared (orthographic cameras: leading dimension 1, from the first batch), ``q`` and
     ``z`` are :class:`~.ewa.LazyRows` that project the voxels asked for when asked (affine in the
-    lattice index: no per-voxel arrays kept); otherwise a batch of :data:`_PROJECT_CHUNK` voxels at
+    lattice index: no per-voxel arrays kept) through ``centres(world) -> (q, z)``, the geometry's
+    own centres and depths without the rest; otherwise a batch of :data:`_PROJECT_CHUNK` voxels at
     a time into preallocated fields."""
     n = len(vox)
     dev = vox.ijk.device
@@ -117,9 +192,11 @@ def _project(vox: _Voxels, project) -> Geometry:
                  if f.name not in ("q", "z"))
     if shared and n > 0:
         fields = {f.name: getattr(first, f.name) for f in dataclasses.fields(Geometry)}
-        for name in ("q", "z"):
-            fields[name] = LazyRows((n, *fields[name].shape[1:]),
-                                    lambda idx, name=name: getattr(project(vox.world_at(idx)), name))
+        if n <= _PROJECT_CHUNK:   # a small set: its centres and depths kept (the frame reads them often)
+            fields["q"], fields["z"] = centres(vox.world_at(torch.arange(n, device=dev)))
+            return Geometry(**fields)
+        for k, name in enumerate(("q", "z")):
+            fields[name] = LazyRows((n, *fields[name].shape[1:]), lambda idx, k=k: centres(vox.world_at(idx))[k])
         return Geometry(**fields)
     if n <= _PROJECT_CHUNK:
         return first
@@ -161,6 +238,11 @@ def _voxels(scene, opts: SplatOptions, pl, table, pre: bool, dims, pads, stats) 
         # the voxels' gradients, kept with the cached voxel set (built once per volume and TF);
         # a ghost carries its image's gradient with the mirrored components negated
         def voxel_gradients():
+            dims_or_none = dims if (not pre and opts.prefilter) else None
+            if vol.data.numel() > COEFFICIENT_CACHE_SAMPLES and not vol.is_cached(("gradient", "central", vol.data.dtype)):
+                # a large volume: one component at a time (the cached grid and its prefiltered copy
+                # would be six volumes at once)
+                return _component_gradients(vol, vox, table, dims_or_none, dtype)
             grad = rec.grid_gradient(vol)
             if not pre and opts.prefilter:   # splatted like the values: prefiltered to interpolate
                 grad = torch.stack([prefilter(g, table, dims) for g in grad], 0)
@@ -236,11 +318,12 @@ def _alpha_post(frame: _Frame, vox: _Voxels, idx, table: ValueTable | None = Non
     vals = torch.cat([vox.value[:, None]] + extra, 1) if extra else vox.value[:, None]
     chans = vals.shape[1]
     if len(idx) == 0 or frame.hw == 0:
-        return torch.zeros(frame.h * frame.w, 3, dtype=dt, device=dev), torch.zeros(frame.h * frame.w, dtype=dt,
-                                                                                     device=dev)
+        rr0, rr1, cc0, cc1 = frame.region
+        n = (rr1 - rr0) * (cc1 - cc0)
+        return torch.zeros(n, 3, dtype=dt, device=dev), torch.zeros(n, dtype=dt, device=dev)
     r0, r1, c0, c1 = frame.window
-    t_near, t_far = (t[r0:r1, c0:c1].to(dt) for t in frame.rays[2:])
-    to_eye = -frame.rays[1][r0:r1, c0:c1].to(dt) if pl.shading else None
+    t_near, t_far = (frame.window_part(k).to(dt) for k in (2, 3))
+    to_eye = -frame.window_part(1).to(dt) if pl.shading else None
     comp = _Compositor(frame, frame.window, to_eye, gradient=pl.gradient, curvature=vox.curvature is not None,
                        table=table)
     m = int(frame.opts.subsamples)
@@ -260,7 +343,7 @@ def _alpha_post(frame: _Frame, vox: _Voxels, idx, table: ValueTable | None = Non
             grad = None if grad is None else torch.cat([prev[1], grad], 1)
         # the compositor's temporaries hold ~10 planes per sample: runs of sheets bounded by
         # chunk_entries / 4 samples (consecutive runs share their boundary sheet)
-        run = max(1, int(frame.opts.chunk_entries) // (4 * m * frame.hw))
+        run = max(1, frame.chunk_entries // (4 * m * frame.hw))
         for i in range(0, value.shape[0] - 1, run):
             j = min(i + run, value.shape[0] - 1) + 1
             comp.intervals(value[i:j], None if grad is None else grad[:, i:j], t[i:j], m, t_near, t_far)

@@ -9,7 +9,7 @@ from .options import SUPERSAMPLE
 from .axes import _slices_per_sheet, major_axis
 from .voxels import _Voxels
 from .frame import _Frame
-from .raster import _splat, _splat_convolve
+from .raster import _splat, _splat_convolve, canvas_cells
 
 
 class _AxisSheets:
@@ -23,8 +23,11 @@ class _AxisSheets:
         self.axis, self.ascending = major_axis(frame.cam, vol)
         self.per = _slices_per_sheet(frame.opts, vol, self.axis)
         along = vox.ijk[idx, 2 - self.axis].to(torch.int32)
-        self.lo = min(int(along.min()), 0) if len(idx) else 0
-        self.hi = max(int(along.max()), vol.dims[self.axis] - 1) if len(idx) else vol.dims[self.axis] - 1
+        if frame.sheet_extent is not None:   # a region of a large frame: the whole frame's sheets
+            self.lo, self.hi = frame.sheet_extent
+        else:
+            self.lo = min(int(along.min()), 0) if len(idx) else 0
+            self.hi = max(int(along.max()), vol.dims[self.axis] - 1) if len(idx) else vol.dims[self.axis] - 1
         self.count = (self.hi - self.lo) // self.per + 1
         # int32 ranks, one per voxel, kept for the frame. Voxel sets come in lattice order: sheets
         # along the first index axis are in order already (a chunk of sheets is a slice of them);
@@ -35,6 +38,11 @@ class _AxisSheets:
             rank = rank.neg_().add_(self.count - 1)
         self.rank, self.idx = rank, idx
         self.ordered = len(rank) < 2 or bool((rank[1:] >= rank[:-1]).all())
+
+    @property
+    def extent(self):
+        """What fixes the sheets whatever voxels they hold: the first and last slice index."""
+        return self.lo, self.hi
 
     def _chunk(self, s0: int, s1: int):
         """The voxels (rows of the frame's voxel set) of sheets ``s0 .. s1-1`` and their local sheet
@@ -73,13 +81,12 @@ class _AxisSheets:
         i0, i1 = self._slices(s0, s1)
         if self.frame.slice_axis is not None:   # in-slice footprints: each slice adds its value
             return (i1 - i0 + 1)[:, None, None].expand(-1, r1 - r0, c1 - c0)
-        d_a = self.frame.rays[1][r0:r1, c0:c1, self.axis].abs().clamp_min(1e-12)
+        d_a = self.frame.window_part(1)[..., self.axis].abs().clamp_min(1e-12)
         return ((i1 - i0 + 1) * self.frame.vol.spacing[self.axis])[:, None, None] / d_a[None]
 
     def crossings(self, s0: int, s1: int) -> torch.Tensor:
         """Ray parameter ``t (n, h, w)`` where each window pixel's ray crosses each sheet's centre plane."""
-        r0, r1, c0, c1 = self.frame.window
-        origins, dirs = (t[r0:r1, c0:c1, self.axis] for t in self.frame.rays[:2])
+        origins, dirs = (self.frame.window_part(k)[..., self.axis] for k in range(2))
         i0, i1 = self._slices(s0, s1)
         plane = self.frame.vol.origin[self.axis] + (i0 + i1) / 2 * self.frame.vol.spacing[self.axis]
         safe = torch.where(dirs.abs() > 1e-12, dirs, torch.full_like(dirs, 1e-12))
@@ -98,13 +105,22 @@ class _ImageSheets:
         self.delta = thickness * frame.vol.min_spacing
         z = geom.z[idx]
         ext = table.radius * geom.rows("depth_extent", idx)
-        self.z0 = float((z - ext).min()) if len(z) else 0.0
+        if frame.sheet_extent is not None:   # a region of a large frame: the whole frame's slabs
+            self.z0, self.count = frame.sheet_extent
+        else:
+            self.z0 = float((z - ext).min()) if len(z) else 0.0
         k_lo = torch.floor((z - ext - self.z0) / self.delta).to(torch.int64)
         k_hi = torch.floor((z + ext - self.z0) / self.delta).to(torch.int64)
-        self.count = int(k_hi.max()) + 1 if len(z) else 0
+        if frame.sheet_extent is None:
+            self.count = int(k_hi.max()) + 1 if len(z) else 0
         self.span = int((k_hi - k_lo).max()) + 1 if len(z) else 1
         self.k_lo, order = torch.sort(k_lo, stable=True)
         self.order = idx[order]
+
+    @property
+    def extent(self):
+        """What fixes the slabs whatever voxels they hold: the first slab's depth and the count."""
+        return self.z0, self.count
 
     def chunks(self, vals_all, chans: int, clip: bool = False):
         frame = self.frame
@@ -194,9 +210,8 @@ class _ImageSheets:
         return buf[:, :-1].reshape(chans, n, r1 - r0, c1 - c0)
 
     def _cos(self):
-        r0, r1, c0, c1 = self.frame.window
         fwd = torch.tensor(self.frame.cam.forward, dtype=torch.float64, device=self.frame.device)
-        return (self.frame.rays[1][r0:r1, c0:c1] @ fwd).clamp_min(1e-12)   # camera depth per ray length
+        return (self.frame.window_part(1) @ fwd).clamp_min(1e-12)   # camera depth per ray length
 
     def path(self, s0: int, s1: int) -> torch.Tensor:
         return (self.delta / self._cos())[None].expand(s1 - s0, -1, -1)
@@ -208,15 +223,28 @@ class _ImageSheets:
 
 def _sheets_per_chunk(frame: _Frame, chans: int) -> int:
     """Sheets buffered at once: about ``4·chunk_entries`` buffer cells (a half-pixel canvas has
-    ``SUPERSAMPLE²`` cells per pixel)."""
-    cells = chans * max(frame.hw, 1) * (SUPERSAMPLE ** 2 if frame.use_convolution(True) else 1)
-    return max(1, int(frame.opts.chunk_entries) * 4 // max(cells, 1))
+    ``SUPERSAMPLE²`` cells per pixel; in a region of a large frame the canvas's margins count too,
+    and the FFT route's float64 copy and spectra, about :data:`FFT_CELL_FACTOR` cells a cell)."""
+    if frame.banded and frame.use_convolution(True):
+        cells, fft = canvas_cells(frame)
+        cells *= chans * (FFT_CELL_FACTOR if fft else 1)
+    else:
+        cells = chans * max(frame.hw, 1) * (SUPERSAMPLE ** 2 if frame.use_convolution(True) else 1)
+    return max(1, frame.chunk_entries * 4 // max(cells, 1))
+
+
+#: float32 canvas cells' worth of memory the FFT route holds per canvas cell (a float64 copy, its
+#: spectrum and the footprint's: about 7)
+FFT_CELL_FACTOR = 7
 
 
 def _make_sheets(frame: _Frame, vox: _Voxels, idx):
+    """The frame's sheets of voxels ``idx``, the work budget checked first (a frame rendered region
+    by region checks the whole frame's sheets once, before its first region)."""
     sheets = _AxisSheets(frame, vox, idx) if frame.opts.sheet_mode == "axis_aligned" \
         else _ImageSheets(frame, vox, idx)
-    _check_work(frame, sheets, len(idx))
+    if not frame.banded:
+        _check_work(frame, sheets, len(idx))
     frame.n_sheets = sheets.count
     return sheets
 

@@ -246,6 +246,32 @@ def _coefficients(volume, opts: SplatOptions, table: FootprintTable, dims, stats
     return stats.cached(volume, key, build)
 
 
+def _component_gradients(volume, vox: _Voxels, table: FootprintTable, dims, dtype) -> torch.Tensor:
+    """The voxels' central-difference gradients ``(N, 3)`` (d/dx, d/dy, d/dz; a ghost's mirrored
+    components negated), one component of the grid at a time: what the volume's cached
+    ``(3, D, H, W)`` gradient (``reconstruction.grid_gradient``) gives, value for value, without
+    holding three volumes. ``dims``: each component prefiltered over those dims (in place), or None.
+    For volumes too large to cache a gradient beside the data (see :data:`COEFFICIENT_CACHE_SAMPLES`)."""
+    data = volume.data
+    out = torch.empty(len(vox), 3, dtype=dtype, device=data.device)
+    for c, (axis, s) in enumerate(zip((2, 1, 0), volume.spacing)):
+        if data.shape[axis] == 1:      # a 1-sample axis has zero derivative
+            out[:, c] = 0
+            continue
+        g = torch.empty_like(data)
+        across = 0 if axis != 0 else 1            # slabs across another axis: whole lines along ``axis``
+        per = max(1, _SLAB_SAMPLES * data.shape[across] // max(data.numel(), 1))
+        for i in range(0, data.shape[across], per):
+            n = min(per, data.shape[across] - i)
+            g.narrow(across, i, n).copy_(torch.gradient(data.narrow(across, i, n), spacing=float(s), dim=axis,
+                                                        edge_order=1)[0])
+        if dims is not None:
+            g = prefilter(g, table, tuple(dims), overwrite=True)
+        out[:, c] = g.reshape(-1)[vox.src] * vox.sign[:, c]
+        del g
+    return out
+
+
 def ghost_layers(scene, opts: SplatOptions, accumulate: bool) -> tuple[int, int, int]:
     """Ghost layers ``(z, y, x)`` mirrored beyond each face of the box.
 
