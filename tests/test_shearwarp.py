@@ -437,10 +437,9 @@ def test_end_samples_on_transparent_faces_are_left_out_exactly(monkeypatch, face
 
 
 @pytest.mark.parametrize("warp", ["bilinear", "bicubic"])
-def test_warp_resamples_only_what_reads_the_intermediate_image(warp, monkeypatch):
+def test_warp_resamples_only_what_reads_the_intermediate_image(warp):
     """The warp restricted to the final pixels whose stencil reaches non-zero intermediate
-    pixels, band by band of rows, equals the warp of the whole image at once (zeros elsewhere,
-    exactly)."""
+    pixels equals the warp of the whole image at once (zeros elsewhere, exactly)."""
     import importlib
     import torch.nn.functional as F
     from toolkit.methods.shearwarp import factorize
@@ -450,22 +449,47 @@ def test_warp_resamples_only_what_reads_the_intermediate_image(warp, monkeypatch
     fac = factorize(scene, opts)
     gen = torch.Generator().manual_seed(3)
     h, w = fac.final_iu.shape
-    hit, edge = torch.ones(h, w, dtype=torch.bool), torch.zeros(h, w, dtype=torch.bool)
-    for band_pixels in (1 << 20, 5 * w + 3):       # one band; bands of 5 rows
-        monkeypatch.setattr(sw_render, "_BAND_PIXELS", band_pixels)
-        assert len(sw_render._bands(fac)) == (1 if band_pixels > h * w else -(-h // 5))
-        for r0, c0 in ((0, 0), (fac.padded_height // 2, fac.padded_width // 3)):
-            inter = torch.zeros(4, fac.padded_height, fac.padded_width)
-            inter[:, r0:r0 + 5, c0:c0 + 7] = torch.rand(4, 5, 7, generator=gen)
-            image, a_img = sw_render._warp(fac, opts, inter, hit, edge, None, None, (0.0, 0.0, 0.0))
-            full = F.grid_sample(inter[None], fac.warp_grid.float(), mode=warp, padding_mode="zeros",
-                                 align_corners=True)[0]
-            assert torch.equal(image, full[:3].clamp(min=0).clamp(0, 1).permute(1, 2, 0))
-            assert torch.equal(a_img, full[3].clamp(0, 1))
-            assert 0 < int((a_img > 0).sum()) < h * w
-        image, a_img = sw_render._warp(fac, opts, torch.zeros(4, fac.padded_height, fac.padded_width), hit, edge,
-                                       None, None, (0.0, 0.0, 0.0))
-        assert not bool(a_img.any()) and not bool(image.any())
+    u, v = fac.final_iu.reshape(-1), fac.final_iv.reshape(-1)
+    reach = 2 if warp == "bicubic" else 1
+    for r0, c0 in ((0, 0), (fac.padded_height // 2, fac.padded_width // 3)):
+        inter = torch.zeros(4, fac.padded_height, fac.padded_width)
+        inter[:, r0:r0 + 5, c0:c0 + 7] = torch.rand(4, 5, 7, generator=gen)
+        c_img, a_img = sw_render._warp(opts, inter, u, v, sw_render._nonzero_box(inter), reach)
+        full = F.grid_sample(inter[None], fac.warp_grid.float(), mode=warp, padding_mode="zeros",
+                             align_corners=True)[0]
+        assert torch.equal(c_img.reshape(3, h, w), full[:3].clamp(min=0))
+        assert torch.equal(a_img.reshape(h, w), full[3].clamp(0, 1))
+        assert 0 < int((a_img > 0).sum()) < h * w
+    empty = torch.zeros(4, fac.padded_height, fac.padded_width)
+    c_img, a_img = sw_render._warp(opts, empty, u, v, sw_render._nonzero_box(empty), reach)
+    assert not bool(a_img.any()) and not bool(c_img.any())
+
+
+@pytest.mark.parametrize("case", ["orthographic", "perspective", "bilinear", "mip", "shaded"])
+def test_intermediate_bands_equal_one_band(case, monkeypatch):
+    """A large intermediate image is composited in bands of tile rows, each warped to the final
+    pixels that read it before the next (it never exists whole): forced on a small frame, bands
+    of a few tile rows give the one-band image, with the same samples and silhouette rays. (Not
+    bit for bit: each band's warp grid is normalized over the band, so the float32 grid
+    coordinates round differently, by ~1e-6 of a pixel.)"""
+    import importlib
+    sw_render = importlib.import_module("toolkit.methods.shearwarp.render")
+    scene = {"perspective": _blob(60, 35, fov=40), "mip": _blob(compositing="mip"),
+             "shaded": _blob(shading=toolkit.BlinnPhong())}.get(case, _blob(135, -30))
+    opts = {"warp": "bilinear"} if case == "bilinear" else {}
+    one = toolkit.render(scene, "shearwarp", **opts)
+    assert one.stats.counters["intermediate_bands"] == 1 and one.extras["intermediate_image"] is not None
+    monkeypatch.setattr(sw_render, "_ONE_BAND_PIXELS", 0)
+    monkeypatch.setattr(sw_render, "_INTER_BAND_PIXELS", 700)         # 2 tile rows a band
+    banded = toolkit.render(scene, "shearwarp", **opts)
+    c1, c2 = one.stats.counters, banded.stats.counters
+    assert c2["intermediate_bands"] > 3 and banded.extras["intermediate_image"] is None
+    assert one.stats.samples == banded.stats.samples and c1["edge_rays"] == c2["edge_rays"] > 0
+    for key in ("tile_chunks_sampled", "tile_chunks_empty", "tile_chunks_terminated", "face_samples"):
+        assert c1[key] == c2[key], key
+    assert float((one.image - banded.image).abs().max()) < 1e-5
+    assert float((one.alpha - banded.alpha).abs().max()) < 1e-5
+    assert float(one.alpha.max()) > 0.5
 
 
 @pytest.mark.parametrize("camera", ["orthographic", "perspective"])
@@ -629,3 +653,22 @@ def test_filters_it_does_not_take_are_refused():
     tf = toolkit.LabelTransferFunction({1: (0.2, 0.3, 0.9, 0.02), 2: (0.9, 0.6, 0.2, 0.3)})
     with pytest.raises(ValueError, match="label"):
         toolkit.render(_blob().replace(volume=labelled, transfer=tf), "shearwarp", filter="catmull_rom")
+
+
+def test_occupancy_in_blocks_keeps_the_image(monkeypatch):
+    """Occupancy tables too large to keep per cell (``_OCC_MAX``) are kept per block of cells: a
+    coarser, still conservative test that resamples a few more tiles and gives the same image."""
+    import importlib
+    skipping = importlib.import_module("toolkit.methods.shearwarp.skipping")
+    scene = _blob()
+    fine = toolkit.render(scene, "shearwarp")
+    monkeypatch.setattr(skipping, "_OCC_MAX", 1)
+    assert skipping._occupancy_block(4, 32, 32) == 32
+    monkeypatch.setattr(skipping, "_OCC_MAX", 4 * 9 * 9)
+    assert skipping._occupancy_block(4, 32, 32) == 4
+    scene.volume.clear_cache()                  # (the fine tables are cached on the volume)
+    coarse = toolkit.render(scene, "shearwarp")
+    scene.volume.clear_cache()
+    c1, c2 = fine.stats.counters, coarse.stats.counters
+    assert c1["tile_chunks_sampled"] < c2["tile_chunks_sampled"] < c1["tile_chunks_sampled"] + c1["tile_chunks_empty"]
+    assert torch.equal(fine.image, coarse.image) and torch.equal(fine.alpha, coarse.alpha)

@@ -46,9 +46,13 @@ caster's.
 
 Memory. A frame holds the volume, the slice stack (the LUT coordinate for value TFs: one volume),
 its oversampled planes where they fit ``slices._PLANES_MAX`` elements, the per-chunk occupancy
-tables (built a few slices at a time) and working sets bounded per chunk of planes (``_GROUP_SAMPLES``), per piece of end samples
-(``rays._END_RAYS``) and per band of final rows in the warp (``render._BAND_PIXELS``): the
-per-pixel warp maps are computed band by band, never for the whole image at once.
+tables (built a few slices at a time), the finished image and working sets bounded per chunk of
+planes (``_GROUP_SAMPLES``), per piece of end samples (``rays._END_RAYS``) and per piece of final
+pixels in the warp (``render._BAND_PIXELS``). A padded intermediate image over
+``render._ONE_BAND_PIXELS`` pixels (a large final image) is composited in bands of whole tile rows
+(``render._INTER_BAND_PIXELS``), each band warped to the final pixels whose warp stencil it holds
+(it keeps the last rows of the band before it) before the next is composited: the intermediate
+image and its rays' segments and end samples never exist whole. Smaller images are one band.
 
 Work is organised in tiles of the intermediate image: per chunk of planes only the tiles that the
 chunk's non-transparent cells project onto (empty-space skipping, the torch analogue of Lacroute's

@@ -14,7 +14,7 @@ from .resample import _resample
 from .samples import _Classifier
 
 # samples resampled per batched grid_sample call (the working set; never changes the image)
-_GROUP_SAMPLES = 1 << 21
+_GROUP_SAMPLES = 1 << 20
 
 
 def _groups(act: torch.Tensor, planes: int, tile: int):
@@ -40,30 +40,35 @@ def _edge_batch(edges: _Rays, j0: int, j1: int, alive=None):
     return sel.nonzero()[:, 0]
 
 
-def _render_alpha(scene, opts, pl, fac, src, tiles, rays, edges, chunks, counters, stats, dtype, device):
-    """Front-to-back alpha compositing: premultiplied colour ``(3, n, t, t)`` and opacity
-    ``(n, t, t)`` of the intermediate image, the same ``(3, R)``, ``(R,)`` of the edge rays, and the
-    number of samples."""
+def _alpha_setup(scene, opts, pl, fac, src, tiles, chunks, stats, dtype, device):
+    """What every band of a frame's alpha compositing shares: the classifier and, per chunk of
+    planes, the tiles to resample ``(n_chunks, n)`` bool (footprint and empty-space skipping)."""
     cls = _Classifier(scene, opts, pl, fac, src, dtype, device)
     sat = None
     # (the smooth filters reach a cell beyond and overshoot: no cell-range test bounds them)
     if opts.skip_empty and src.kind in ("lut", "rgba") and src.sampler is None:
         sat = _occupancy(scene, opts, fac, src, chunks, stats)
         stats.ran("skipping")
-    todo = _chunk_tiles(fac, tiles, chunks, sat).to(device)
-    n, t = tiles.n, tiles.t
+    return cls, _chunk_tiles(fac, tiles, chunks, sat).to(device)
+
+
+def _alive_threshold(opts):
+    """The transmittance above which a ray still composites (None: no early termination)."""
+    thr = opts.early_termination
+    return None if thr is None or thr >= 1 else 1.0 - float(thr)
+
+
+def _render_alpha(cls, todo, opts, fac, src, rays: _Rays, t: int, chunks, counters, dtype, device):
+    """Front-to-back alpha compositing of the tiles of ``rays`` (``B`` tiles of ``t × t`` pixels;
+    ``todo (n_chunks, B)``: the tiles each chunk of planes resamples): premultiplied colour
+    ``(3, B, t, t)``, opacity ``(B, t, t)`` and the number of samples."""
+    n = rays.s_in.shape[0]
     trans = torch.ones(n, t, t, dtype=dtype, device=device)
     colour = torch.zeros(3, n, t, t, dtype=dtype, device=device)          # channels first
-    R = 0 if edges is None else edges.s_in.shape[0]
-    e_trans = torch.ones(R, 1, 1, dtype=dtype, device=device)
-    e_colour = torch.zeros(3, R, 1, 1, dtype=dtype, device=device)
-    thr = opts.early_termination
-    t_alive = None if thr is None or thr >= 1 else 1.0 - float(thr)
+    t_alive = _alive_threshold(opts)
     order = range(len(chunks)) if fac.front_slice == 0 else range(len(chunks) - 1, -1, -1)
     near, far = (0, 1) if fac.front_slice == 0 else (1, 0)        # the ends' order along the view
     samples = _composite_ends(cls, rays, rays.ends[near], trans, colour)
-    if R:
-        samples += _composite_ends(cls, edges, edges.ends[near], e_trans, e_colour)
     # each tile's largest transmittance, updated where a group composites (not read per chunk)
     tile_max = None if t_alive is None else trans.reshape(n, -1).amax(1)
     for i in order:
@@ -82,7 +87,20 @@ def _render_alpha(scene, opts, pl, fac, src, tiles, rays, edges, chunks, counter
             trans[act], colour[:, act] = tr_a, c_a
             if tile_max is not None:
                 tile_max[act] = tr_a.reshape(len(act), -1).amax(1)
-    # the silhouette's exact rays: few, with short segments; wider windows of planes save calls
+    samples += _composite_ends(cls, rays, rays.ends[far], trans, colour)
+    return colour, 1.0 - trans, samples
+
+
+def _render_alpha_rays(cls, opts, fac, src, edges: _Rays, dtype, device):
+    """Front-to-back alpha compositing of ``R`` single rays (the silhouette's exact rays, ``(R, 1,
+    1)``): colour ``(3, R)``, opacity ``(R,)`` and the number of samples."""
+    R = edges.s_in.shape[0]
+    e_trans = torch.ones(R, 1, 1, dtype=dtype, device=device)
+    e_colour = torch.zeros(3, R, 1, 1, dtype=dtype, device=device)
+    t_alive = _alive_threshold(opts)
+    near, far = (0, 1) if fac.front_slice == 0 else (1, 0)
+    samples = _composite_ends(cls, edges, edges.ends[near], e_trans, e_colour)
+    # few rays with short segments: wider windows of planes save calls
     windows = _edge_windows(fac, opts, R)
     for j0, j1 in (windows if fac.front_slice == 0 else windows[::-1]):
         idx = _edge_batch(edges, j0, j1, None if t_alive is None else e_trans[:, 0, 0] > t_alive)
@@ -90,10 +108,8 @@ def _render_alpha(scene, opts, pl, fac, src, tiles, rays, edges, chunks, counter
             tr_e, c_e = e_trans[idx], e_colour[:, idx]
             samples += _composite_chunk(src, cls, fac, edges, idx, j0, j1, tr_e, c_e, dtype)
             e_trans[idx], e_colour[:, idx] = tr_e, c_e
-    samples += _composite_ends(cls, rays, rays.ends[far], trans, colour)
-    if R:
-        samples += _composite_ends(cls, edges, edges.ends[far], e_trans, e_colour)
-    return colour, 1.0 - trans, e_colour.reshape(3, R), 1.0 - e_trans.reshape(R), samples
+    samples += _composite_ends(cls, edges, edges.ends[far], e_trans, e_colour)
+    return e_colour.reshape(3, R), 1.0 - e_trans.reshape(R), samples
 
 
 def _composite_chunk(src, cls, fac, rays: _Rays, group, j0, j1, trans, colour, dtype) -> int:
@@ -123,21 +139,25 @@ def _composite_ends(cls, rays: _Rays, end: _End, trans, colour) -> int:
     return len(flat)
 
 
-def _render_profile(scene, opts, pl, fac, src, tiles, rays, edges, chunks, counters, stats, dtype, device):
-    """mip / minip / average / xray: order-independent reductions over the planes; returns what
-    :func:`_render_alpha` does."""
-    op, tf = scene.compositing, scene.transfer
-    extremum = isinstance(op, (MIP, MinIP))
-    todo = _chunk_tiles(fac, tiles, chunks, None).to(device)
-    n, t = tiles.n, tiles.t
-    R = 0 if edges is None else edges.s_in.shape[0]
-    empty = 0.0 if isinstance(op, MIP) else (math.inf if extremum else 0.0)
-    acc = torch.full((n, t, t), empty, dtype=dtype, device=device)     # max / min / sum per ray
-    e_acc = torch.full((R, 1, 1), empty, dtype=dtype, device=device)
+def _profile_setup(fac, tiles, chunks, device):
+    """Per chunk of planes, the tiles its planes project onto ``(n_chunks, n)`` bool."""
+    return _chunk_tiles(fac, tiles, chunks, None).to(device)
+
+
+def _profile_empty(op) -> float:
+    """The reduction's start value: 0 for max and sums, inf for min."""
+    return 0.0 if isinstance(op, MIP) else (math.inf if isinstance(op, MinIP) else 0.0)
+
+
+def _render_profile(scene, opts, fac, src, rays: _Rays, t: int, todo, chunks, counters, dtype, device):
+    """mip / minip / average / xray: order-independent reductions over the planes of the tiles of
+    ``rays`` (see :func:`_render_alpha`); returns what it does."""
+    op = scene.compositing
+    n = rays.s_in.shape[0]
+    acc = torch.full((n, t, t), _profile_empty(op), dtype=dtype, device=device)     # max / min / sum per ray
     samples = 0
-    for batch, a_ in ((rays, acc), (edges, e_acc)):
-        for end in () if batch is None else batch.ends:     # the rays' first and last samples
-            samples += _reduce_ends(end, op, a_)
+    for end in rays.ends:     # the rays' first and last samples
+        samples += _reduce_ends(end, op, acc)
     for i, (j0, j1) in enumerate(chunks):
         active = todo[i]
         counters["tile_chunks_empty"] += int(n - int(active.sum()))
@@ -147,40 +167,49 @@ def _render_profile(scene, opts, pl, fac, src, tiles, rays, edges, chunks, count
             a_ = acc[act]
             samples += _reduce_chunk(src, fac, rays, act, j0, j1, op, a_, dtype)
             acc[act] = a_
+    c, a_ = _profile_finish(scene, opts, fac, acc, rays, dtype)
+    return c.reshape(3, n, t, t), a_.reshape(n, t, t), samples
+
+
+def _render_profile_rays(scene, opts, fac, src, edges: _Rays, dtype, device):
+    """The reductions of ``R`` single rays (see :func:`_render_alpha_rays`); returns what it does."""
+    op = scene.compositing
+    R = edges.s_in.shape[0]
+    e_acc = torch.full((R, 1, 1), _profile_empty(op), dtype=dtype, device=device)
+    samples = 0
+    for end in edges.ends:
+        samples += _reduce_ends(end, op, e_acc)
     for j0, j1 in _edge_windows(fac, opts, R):
         idx = _edge_batch(edges, j0, j1)
         if len(idx):
             a_ = e_acc[idx]
             samples += _reduce_chunk(src, fac, edges, idx, j0, j1, op, a_, dtype)
             e_acc[idx] = a_
+    e_c, e_a = _profile_finish(scene, opts, fac, e_acc, edges, dtype)
+    return e_c, e_a, samples
 
-    def finish(acc, rays):
-        length = rays.s_out - rays.s_in                              # plane steps inside the box
-        if extremum:
-            lo, sc = _lut_map(scene.volume, _lut_bins(scene, opts))
-            hit = (acc > 0) & torch.isfinite(acc)
-            value = lo + (acc - 1.5) / sc if sc > 0 else torch.full_like(acc, lo)
-            value = torch.where(hit, value, torch.zeros_like(value))
-        else:
-            hit = length > 0
-            if isinstance(op, Average):
-                value = acc / torch.where(hit, length, torch.ones_like(length)).to(dtype)
-            else:
-                step = fac.world_step if rays.step_world is None else rays.step_world
-                value = acc * step
-        if isinstance(op, XRay):
-            c, a_ = op.finish({"integral": value.reshape(-1)})
-        else:
-            c, a_ = classify_profile(value.reshape(-1), hit.reshape(-1), tf)
-        return c.to(dtype).T, a_.to(dtype)
 
-    c, a_ = finish(acc, rays)
-    colour, alpha = c.reshape(3, n, t, t), a_.reshape(n, t, t)
-    if R:
-        e_c, e_a = finish(e_acc, edges)
+def _profile_finish(scene, opts, fac, acc, rays: _Rays, dtype):
+    """The reduced profiles ``acc (*S)`` classified: colour ``(3, N)`` and opacity ``(N,)``."""
+    op, tf = scene.compositing, scene.transfer
+    length = rays.s_out - rays.s_in                              # plane steps inside the box
+    if isinstance(op, (MIP, MinIP)):
+        lo, sc = _lut_map(scene.volume, _lut_bins(scene, opts))
+        hit = (acc > 0) & torch.isfinite(acc)
+        value = lo + (acc - 1.5) / sc if sc > 0 else torch.full_like(acc, lo)
+        value = torch.where(hit, value, torch.zeros_like(value))
     else:
-        e_c, e_a = torch.zeros(3, 0, dtype=dtype, device=device), torch.zeros(0, dtype=dtype, device=device)
-    return colour, alpha, e_c, e_a, samples
+        hit = length > 0
+        if isinstance(op, Average):
+            value = acc / torch.where(hit, length, torch.ones_like(length)).to(dtype)
+        else:
+            step = fac.world_step if rays.step_world is None else rays.step_world
+            value = acc * step
+    if isinstance(op, XRay):
+        c, a_ = op.finish({"integral": value.reshape(-1)})
+    else:
+        c, a_ = classify_profile(value.reshape(-1), hit.reshape(-1), tf)
+    return c.to(dtype).T, a_.to(dtype)
 
 
 def _reduce_chunk(src, fac, rays: _Rays, group, j0, j1, op, acc, dtype) -> int:

@@ -135,6 +135,15 @@ class _Factor:
         last[:] = [(y0, y1), maps]
         return maps
 
+    def final_coords(self, y0: int, y1: int, x0: int = 0, x1: int | None = None):
+        """``iu, iv (y1 - y0, x1 - x0)`` float64 and ``meets`` (bool, the same shape) of the final
+        pixels in rows ``y0 .. y1 - 1`` and columns ``x0 .. x1 - 1`` (all by default; see the
+        class), on ``device``; not kept."""
+        iu, iv, ok = _final_coords(self.camera, self.base_plane, self.warp_affine, self.base_column0,
+                                   self.column_step, self.base_row0, self.row_step, y0, y1, x0, x1)
+        dev = self.device
+        return iu.to(dev), iv.to(dev), ok.to(dev)
+
     def _final_rows(self, y0: int, y1: int):
         iu, iv, ok = _final_coords(self.camera, self.base_plane, self.warp_affine, self.base_column0,
                                    self.column_step, self.base_row0, self.row_step, y0, y1)
@@ -356,16 +365,19 @@ def _warp(cam, base: _BasePlane, a0, du, b0, dv):
     return _homography(corners, torch.stack([(ca_ - a0) / du, (cb_ - b0) / dv], -1)), None
 
 
-def _final_coords(cam, base: _BasePlane, affine, a0, du, b0, dv, y0: int, y1: int):
-    """Final pixel centres of rows ``y0 .. y1 - 1`` -> intermediate pixel coordinates ``pix_u``,
-    ``pix_v`` ``(y1 - y0, W)`` float64 and whether each pixel's ray meets the base plane (bool)."""
-    cols = torch.arange(cam.width, dtype=torch.float64)
+def _final_coords(cam, base: _BasePlane, affine, a0, du, b0, dv, y0: int, y1: int, x0: int = 0,
+                  x1: int | None = None):
+    """Final pixel centres of rows ``y0 .. y1 - 1`` and columns ``x0 .. x1 - 1`` (all by default)
+    -> intermediate pixel coordinates ``pix_u``, ``pix_v`` ``(y1 - y0, x1 - x0)`` float64 and
+    whether each pixel's ray meets the base plane (bool)."""
+    x1 = cam.width if x1 is None else x1
+    cols = torch.arange(x0, x1, dtype=torch.float64)
     rows = torch.arange(y0, y1, dtype=torch.float64)
     if affine is not None:  # orthographic
         pix_u = affine[0, 0] + affine[0, 1] * cols[None, :] + affine[0, 2] * rows[:, None]
         pix_v = affine[1, 0] + affine[1, 1] * cols[None, :] + affine[1, 2] * rows[:, None]
-        return pix_u, pix_v, torch.ones(y1 - y0, cam.width, dtype=torch.bool)
-    shape = (y1 - y0, cam.width)
+        return pix_u, pix_v, torch.ones(y1 - y0, x1 - x0, dtype=torch.bool)
+    shape = (y1 - y0, x1 - x0)
     pa, pb, pok = base.meet(*_pixel_rays(cam, cols[None, :].expand(shape), rows[:, None].expand(shape)))
     return (pa - a0) / du, (pb - b0) / dv, pok
 

@@ -12,7 +12,7 @@ from .factorization import _Factor, _ray_steps
 # a ray parallel to a slice axis lies inside the slab when within this of its faces (index units)
 _TOL = 1e-6
 # end samples reconstructed per piece of rays (bounds their working set)
-_END_RAYS = 1 << 18
+_END_RAYS = 1 << 16
 
 
 def _axis_range(fac: _Factor, axis: str, pix: torch.Tensor):

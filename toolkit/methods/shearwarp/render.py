@@ -2,6 +2,8 @@
 rays."""
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn.functional as F
 
@@ -12,12 +14,25 @@ from .factorization import _Factor, factorize
 from .rays import _axis_range, _make_rays
 from .slices import _source
 from .skipping import _Tiles, _transparent_faces
-from .composite import _render_alpha, _render_profile
+from .composite import (_alpha_setup, _profile_setup, _render_alpha, _render_alpha_rays, _render_profile,
+                        _render_profile_rays)
 
 
-# final pixels per band of rows in the warp and the silhouette test (their per-pixel maps are
-# float64: a 4096² image's would be 0.5 GiB at once)
-_BAND_PIXELS = 1 << 20
+# final pixels per piece of final rows in the warp and the silhouette test (their per-pixel maps
+# are float64)
+_BAND_PIXELS = 1 << 18
+# padded intermediate images up to this many pixels are composited in one piece; larger ones in
+# bands of whole tile rows of about _INTER_BAND_PIXELS pixels each, each band warped to the final
+# pixels that read it before the next is composited (the rays' segments and end samples take
+# ~64 bytes per intermediate pixel: a 4096² frame's would be ~0.7 GB at once)
+_ONE_BAND_PIXELS = 1 << 20
+_INTER_BAND_PIXELS = 1 << 17
+# intermediate rows a band keeps of the band before it: the bicubic stencil of a final pixel at
+# row v reads rows floor(v) - 1 .. floor(v) + 2, so a band owns the final pixels whose
+# floor(v) lies in [R0 - 2, R1 - 2) of its rows [R0, R1)
+_HALO = 3
+# final pixels (rows, columns) per block of the index that finds a band's final pixels
+_BLOCK = (32, 64)
 
 
 def render(scene, opts: ShearWarpOptions, stats):
@@ -27,14 +42,17 @@ def render(scene, opts: ShearWarpOptions, stats):
     face samples. ``stats.counters``: ``principal_axis`` ("x", "y", "z"), ``slices`` (along it),
     ``sample_planes``, ``plane_spacing`` (slices between planes), ``sample_distance`` (along the
     central ray, smallest-spacing units), ``intermediate_height`` / ``_width``, ``tiles``,
-    ``edge_rays`` (silhouette pixels cast as exact rays), ``face_samples`` (end samples between
-    planes), and per (chunk of planes, tile) pair: ``tile_chunks_sampled``, ``tile_chunks_empty``
-    (nothing non-transparent, or outside the chunk's footprint: not resampled) and
-    ``tile_chunks_terminated`` (all pixels opaque: early ray termination).
+    ``intermediate_bands`` (bands of tile rows composited one after the other: 1 unless the
+    padded intermediate image exceeds ``_ONE_BAND_PIXELS``), ``edge_rays`` (silhouette pixels
+    cast as exact rays), ``face_samples`` (end samples between planes), and per (chunk of planes,
+    tile) pair: ``tile_chunks_sampled``, ``tile_chunks_empty`` (nothing non-transparent, or
+    outside the chunk's footprint: not resampled) and ``tile_chunks_terminated`` (all pixels
+    opaque: early ray termination).
 
     ``stats.extras`` (the method interface returns only images; ``render`` moves it into
     ``RenderResult.extras``): ``intermediate_image (hi, wi, 3)`` premultiplied colour and
-    ``intermediate_alpha (hi, wi)``, and the factorization: ``principal_axis``, ``front_slice``,
+    ``intermediate_alpha (hi, wi)`` (None where the image was composited in bands: it never exists
+    whole), and the factorization: ``principal_axis``, ``front_slice``,
     ``sample_planes``, ``plane_spacing``, ``shear`` (slice-coordinate shift per slice along the
     intermediate image's columns and rows; orthographic) or ``slice_scale (n_pos,)`` (perspective),
     ``slice_maps (n_pos, 4)`` (au, ab, bv, bb: plane j samples column ``au·iu + ab``, row
@@ -63,35 +81,50 @@ def render(scene, opts: ShearWarpOptions, stats):
         kind = "lut" if isinstance(op, (MIP, MinIP)) else "value"
     src = _source(scene, opts, pl, fac, kind, stats, dtype)
     tiles = _Tiles(fac, opts.tile, device)
-    iu, iv = tiles.coords()
     # alpha compositing: end samples on transparent faces add nothing (profiles fold every sample)
     clear = _transparent_faces(scene, opts, fac, src, stats) if alpha_op else None
-    rays = _make_rays(fac, src, iu, iv, dtype, device, clear)
-    covered = tiles.to_image((rays.s_out > rays.s_in)[None].to(dtype))[0]        # (hp, wp)
-    hit, edge, edges = _silhouette(fac, opts, src, covered, dtype, device, clear)
-    del covered
     K = opts.chunk_slices
     chunks = [(j0, min(j0 + K, fac.planes) - 1) for j0 in range(0, fac.planes, K)]
-    counters = _counters(scene, fac, tiles, rays, edges)
-    run = _render_alpha if alpha_op else _render_profile
-    colour, alpha, e_colour, e_alpha, samples = run(scene, opts, pl, fac, src, tiles, rays, edges, chunks,
-                                                    counters, stats, dtype, device)
-    stats.samples = int(samples)
-    stats.counters.update(counters)
-    # the rays' per-pixel segments and end samples are done with: a 4096² frame's take more
-    # memory than its intermediate image
-    del rays, edges
-    inter = colour.new_empty(4, fac.padded_height, fac.padded_width)
-    tiles.to_image(colour, inter[:3])
-    tiles.to_image(alpha[None], inter[3:])
-    del colour, alpha
-    image, a_img = _warp(fac, opts, inter, hit, edge, e_colour, e_alpha, scene.background)
-    stats.extras = _extras(fac, inter)
-    return image, a_img, None
+    if alpha_op:
+        cls, todo = _alpha_setup(scene, opts, pl, fac, src, tiles, chunks, stats, dtype, device)
+    else:
+        cls, todo = None, _profile_setup(fac, tiles, chunks, device)
+    frame = _Frame(scene, opts, fac, src, tiles, chunks, cls, todo, clear, dtype, device)
+    bands = _inter_bands(fac, tiles)
+    frame.counters["intermediate_bands"] = len(bands)
+    h, w = fac.camera.height, fac.camera.width
+    # pixels whose rays miss the base plane stay empty: the background; the rest are written by
+    # the band that owns them
+    alpha = torch.zeros(h, w, dtype=dtype, device=device)
+    image = on_background(torch.zeros(1, 1, 3, dtype=dtype, device=device), alpha[:1, :1],
+                          scene.background).expand(h, w, 3).contiguous()
+    blocks = None if len(bands) == 1 else _final_blocks(fac)
+    iu_t, iv_t = tiles.coords()
+    carry, inter = None, None
+    t, ntx, wp = tiles.t, tiles.ntx, fac.padded_width
+    for k, (ty0, ty1) in enumerate(bands):
+        ids = torch.arange(ty0 * ntx, ty1 * ntx, device=device)
+        colour, a_band = frame.composite_tiles(iu_t[ids], iv_t[ids], todo[:, ids])
+        c = 0 if carry is None else carry.shape[1]
+        inter = colour.new_empty(4, c + (ty1 - ty0) * t, wp)
+        if carry is not None:
+            inter[:, :c] = carry
+        tiles.to_image(colour, inter[:3, c:], ty1 - ty0)
+        tiles.to_image(a_band[None], inter[3:, c:], ty1 - ty0)
+        del colour, a_band
+        lo = -math.inf if k == 0 else float(ty0 * t - (_HALO - 1))
+        hi = math.inf if k == len(bands) - 1 else float(ty1 * t - (_HALO - 1))
+        frame.finish_band(inter, ty0 * t - c, lo, hi, blocks, image, alpha)
+        if k < len(bands) - 1:
+            carry = inter[:, -_HALO:].clone()
+    stats.samples = int(frame.samples)
+    stats.counters.update(frame.counters)
+    stats.extras = _extras(fac, inter if len(bands) == 1 else None)
+    return image, alpha, None
 
 
-def _counters(scene, fac, tiles, rays, edges) -> dict:
-    """The frame's work counters (see :func:`render`), the per-chunk ones at 0."""
+def _counters(scene, fac, tiles) -> dict:
+    """The frame's work counters (see :func:`render`), those summed over its bands at 0."""
     d_centre = _principal(scene.camera, scene.volume)[1]
     return {"principal_axis": _AXES[fac.slice_axis], "slices": fac.slices, "sample_planes": fac.planes,
             "plane_spacing": fac.plane_spacing,
@@ -99,57 +132,191 @@ def _counters(scene, fac, tiles, rays, edges) -> dict:
                                      / abs(float(d_centre[fac.slice_axis]))) * fac.plane_spacing
             / scene.volume.min_spacing,
             "intermediate_height": fac.intermediate_height, "intermediate_width": fac.intermediate_width,
-            "tiles": tiles.n,
-            "edge_rays": 0 if edges is None else int(edges.s_in.shape[0]),
-            "face_samples": sum(len(e.ray) for e in rays.ends) +
-            (0 if edges is None else sum(len(e.ray) for e in edges.ends)),
+            "tiles": tiles.n, "edge_rays": 0, "face_samples": 0,
             "tile_chunks_sampled": 0, "tile_chunks_empty": 0, "tile_chunks_terminated": 0}
 
 
-def _bands(fac: _Factor):
-    """Bands of final image rows ``(y0, y1)`` (half-open) of about ``_BAND_PIXELS`` pixels: the
-    warp and the silhouette hold the per-pixel maps of one band at a time."""
-    h, w = fac.camera.height, fac.camera.width
-    rows = max(1, _BAND_PIXELS // max(w, 1))
-    return [(y0, min(y0 + rows, h)) for y0 in range(0, h, rows)]
+def _inter_bands(fac: _Factor, tiles: _Tiles) -> list[tuple[int, int]]:
+    """Bands of tile rows ``(ty0, ty1)`` (half-open) composited one after the other: one band up
+    to ``_ONE_BAND_PIXELS`` padded intermediate pixels, else about ``_INTER_BAND_PIXELS`` each (at
+    least ``_HALO`` pixel rows)."""
+    if fac.padded_height * fac.padded_width <= _ONE_BAND_PIXELS:
+        return [(0, tiles.nty)]
+    rows = max(_INTER_BAND_PIXELS // (tiles.t * fac.padded_width), -(-_HALO // tiles.t), 1)
+    return [(y0, min(y0 + rows, tiles.nty)) for y0 in range(0, tiles.nty, rows)]
 
 
-def _warp(fac, opts, inter, hit, edge, e_colour, e_alpha, background):
-    """The warp of the intermediate image ``inter (4, hp, wp)`` (premultiplied colour and opacity)
-    to the final ``image (H, W, 3)`` over ``background`` and ``alpha (H, W)``, band by band of
-    rows (one grid_sample each); the silhouette pixels ``edge`` take their exact rays'
-    ``e_colour (3, R)``, ``e_alpha (R,)`` (None: no edge rays, in row-major order), pixels whose
-    rays miss the box (``~hit``) are empty. Only the final pixels whose stencil reaches a non-zero
-    intermediate pixel are resampled (the rest read zeros: 0 exactly)."""
+def _pieces(fac: _Factor):
+    """Pieces of whole final image rows ``(y0, y1, 0, W)`` of about ``_BAND_PIXELS`` pixels: the
+    per-pixel maps of one piece at a time."""
     h, w = fac.camera.height, fac.camera.width
-    image = inter.new_empty(h, w, 3)
-    alpha = inter.new_empty(h, w)
-    box = _nonzero_box(inter)
-    reach = 2 if opts.warp == "bicubic" else 1
-    done = 0                                    # edge rays written so far
-    for y0, y1 in _bands(fac):
-        iu, iv, meets, grid = fac.final_rows(y0, y1)
-        final = inter.new_zeros(4, y1 - y0, w)
-        rect = None if box is None else _warp_rect(iu, iv, meets, box, reach)
-        if rect is not None:
-            r0, r1, x0, x1 = rect
-            g = grid[:, r0:r1, x0:x1].to(device=inter.device, dtype=inter.dtype)
-            final[:, r0:r1, x0:x1] = F.grid_sample(inter[None], g, mode=opts.warp, padding_mode="zeros",
-                                                   align_corners=True)[0]
-        c_img, a_img = final[:3].clamp_(min=0), final[3].clamp_(0, 1)
-        band_edge = edge[y0:y1]
-        if e_alpha is not None and e_alpha.numel():     # silhouette pixels: their exact rays
-            count = int(band_edge.sum())
-            if count:
-                c_img[:, band_edge] = e_colour[:, done:done + count]
-                a_img[band_edge] = e_alpha[done:done + count]
-                done += count
-        band_hit = hit[y0:y1]
-        a_img = torch.where(band_hit, a_img, torch.zeros_like(a_img))
-        c_img = torch.where(band_hit, c_img, torch.zeros_like(c_img))
-        image[y0:y1] = on_background(c_img.permute(1, 2, 0), a_img, background)
-        alpha[y0:y1] = a_img
-    return image, alpha
+    step = max(1, _BAND_PIXELS // max(w, 1))
+    return [(y0, min(y0 + step, h), 0, w) for y0 in range(0, h, step)]
+
+
+def _final_blocks(fac: _Factor):
+    """Per block of ``_BLOCK`` final pixels (rows, columns), the smallest and largest intermediate
+    row coordinate ``iv`` of its pixels whose rays meet the base plane: ``(lo, hi)``, each
+    ``(n_block_rows, n_block_columns)`` float64 (+inf, -inf for blocks with none)."""
+    h, w = fac.camera.height, fac.camera.width
+    by, bx = _BLOCK
+    nbx = -(-w // bx)
+    lo = torch.empty(-(-h // by), nbx, dtype=torch.float64, device=fac.device)
+    hi = torch.empty_like(lo)
+    rows = max(by, (_BAND_PIXELS // max(w, 1)) // by * by)
+    for y0 in range(0, h, rows):
+        y1 = min(y0 + rows, h)
+        _, iv, ok = fac.final_coords(y0, y1)
+        pad = (0, nbx * bx - w, 0, -(-(y1 - y0) // by) * by - (y1 - y0))
+        for out, fill, op in ((lo, math.inf, torch.amin), (hi, -math.inf, torch.amax)):
+            x = F.pad(torch.where(ok, iv, fill), pad, value=fill)
+            out[y0 // by:y0 // by + x.shape[0] // by] = op(x.reshape(-1, by, nbx, bx), (1, 3))
+    return lo, hi
+
+
+def _band_rects(fac: _Factor, blocks, lo: float, hi: float):
+    """The final pixels a band with ``iv`` in ``[lo, hi)`` may own, as rectangles ``(y0, y1, x0,
+    x1)`` (half-open): per row of :func:`_final_blocks`' blocks, the columns from its first to its
+    last block whose ``iv`` range meets the band."""
+    h, w = fac.camera.height, fac.camera.width
+    by, bx = _BLOCK
+    touched = (blocks[1] >= lo) & (blocks[0] < hi)
+    rects = []
+    for r in touched.any(1).nonzero()[:, 0].tolist():
+        cols = touched[r].nonzero()[:, 0]
+        rects.append((r * by, min((r + 1) * by, h), int(cols[0]) * bx, min((int(cols[-1]) + 1) * bx, w)))
+    return rects
+
+
+class _Frame:
+    """One frame's compositing and warp, band by band of the intermediate image: the parts every
+    band shares and the counters and samples summed over them."""
+
+    def __init__(self, scene, opts, fac, src, tiles, chunks, cls, todo, clear, dtype, device):
+        self.scene, self.opts, self.fac, self.src, self.tiles, self.chunks = scene, opts, fac, src, tiles, chunks
+        self.cls, self.todo, self.clear, self.dtype, self.device = cls, todo, clear, dtype, device
+        self.alpha_op = cls is not None
+        self.cubic = opts.warp == "bicubic"
+        self.counters = _counters(scene, fac, tiles)
+        self.samples = 0
+
+    def _make(self, iu, iv):
+        rays = _make_rays(self.fac, self.src, iu, iv, self.dtype, self.device, self.clear)
+        self.counters["face_samples"] += sum(len(e.ray) for e in rays.ends)
+        return rays
+
+    def composite_tiles(self, iu, iv, todo):
+        """The tiles at ``iu (B, 1, t)``, ``iv (B, t, 1)`` composited: colour ``(3, B, t, t)``,
+        opacity ``(B, t, t)``; ``todo (n_chunks, B)``: see :func:`.composite._alpha_setup`."""
+        rays = self._make(iu, iv)
+        args = (self.opts, self.fac, self.src, rays, self.tiles.t)
+        if self.alpha_op:
+            colour, alpha, samples = _render_alpha(self.cls, todo, *args, self.chunks, self.counters, self.dtype,
+                                                   self.device)
+        else:
+            colour, alpha, samples = _render_profile(self.scene, *args, todo, self.chunks, self.counters,
+                                                     self.dtype, self.device)
+        self.samples += samples
+        return colour, alpha
+
+    def composite_rays(self, iu, iv):
+        """Exact single rays at intermediate coordinates ``iu``, ``iv`` ``(R,)``: colour ``(3, R)``,
+        opacity ``(R,)``."""
+        edges = self._make(iu.reshape(-1, 1, 1), iv.reshape(-1, 1, 1))
+        self.counters["edge_rays"] += len(iu)
+        if self.alpha_op:
+            c, a, samples = _render_alpha_rays(self.cls, self.opts, self.fac, self.src, edges, self.dtype,
+                                               self.device)
+        else:
+            c, a, samples = _render_profile_rays(self.scene, self.opts, self.fac, self.src, edges, self.dtype,
+                                                 self.device)
+        self.samples += samples
+        return c, a
+
+    def finish_band(self, inter, row0: int, lo: float, hi: float, blocks, image, alpha):
+        """Write the final pixels that intermediate rows ``row0 ..`` of ``inter (4, R, wp)`` own
+        (their ``iv`` in ``[lo, hi)``; ``blocks``: :func:`_final_blocks`, or None: every pixel)
+        into ``image (H, W, 3)`` and ``alpha (H, W)``: the silhouette test, its exact rays and the
+        warp of the rest (see :func:`_silhouette`, :func:`_warp`)."""
+        fac = self.fac
+        rects = _pieces(fac) if blocks is None else _band_rects(fac, blocks, lo, hi)
+        if not rects:
+            return
+        cov, both_in = _covered(fac, row0, inter.shape[1], self.cubic, self.dtype, self.device)
+        box = _nonzero_box(inter)
+        reach = 2 if self.cubic else 1
+        w = fac.camera.width
+        for y0, y1, x0, x1 in rects:
+            iu, iv, ok = fac.final_coords(y0, y1, x0, x1)
+            own = ok
+            if lo > -math.inf:
+                own = own & (iv >= lo)
+            if hi < math.inf:
+                own = own & (iv < hi)
+            flat = own.reshape(-1).nonzero()[:, 0]
+            if len(flat) == 0:
+                continue
+            u, v = iu.reshape(-1)[flat], iv.reshape(-1)[flat]
+            del iu, iv, ok, own
+            hit, edge = _silhouette(fac, cov, both_in, u, v, row0, self.cubic, self.dtype, self.device)
+            c_img, a_img = _warp(self.opts, inter, u, v - row0, box, reach)
+            if bool(edge.any()):        # silhouette pixels: their exact rays
+                e_colour, e_alpha = self.composite_rays(u[edge], v[edge])
+                c_img[:, edge] = e_colour
+                a_img[edge] = e_alpha
+            a_img = torch.where(hit, a_img, torch.zeros_like(a_img))
+            c_img = torch.where(hit, c_img, torch.zeros_like(c_img))
+            at = (flat // (x1 - x0) + y0) * w + flat % (x1 - x0) + x0
+            image.view(-1, 3)[at] = on_background(c_img.T, a_img, self.scene.background)
+            alpha.view(-1)[at] = a_img
+
+
+def _covered(fac, row0: int, rows: int, cubic: bool, dtype, device):
+    """Which intermediate rays of rows ``row0 .. row0 + rows - 1`` (every column of the padded
+    image) meet the box: ``cov (rows, wp)`` (1 or 0, in ``dtype``), and the silhouette's stencil
+    test images ``(1, 2, rows, wp)``: every / some tap covered (the 3x3 neighbourhood's min / max
+    for the bicubic warp, else ``cov`` itself). The same as the rays' ``s_out > s_in``."""
+    hp, wp = fac.padded_height, fac.padded_width
+    r_lo, r_hi = (max(row0 - 1, 0), min(row0 + rows + 1, hp)) if cubic else (row0, row0 + rows)
+    iu = torch.arange(wp, dtype=torch.float64, device=device)[None, :]
+    iv = torch.arange(r_lo, r_hi, dtype=torch.float64, device=device)[:, None]
+    lo_a, hi_a = _axis_range(fac, "a", iu)[:2]
+    lo_b, hi_b = _axis_range(fac, "b", iv)[:2]
+    s_in = torch.maximum(lo_a, lo_b).clamp_(min=0.0)
+    s_out = torch.minimum(hi_a, hi_b).clamp_(max=float(fac.last_plane))
+    full = (s_out > s_in).to(dtype)
+    every = some = full
+    if cubic:   # one more tap on each side
+        every = _shifted(_shifted(full, torch.minimum, 0), torch.minimum, 1)
+        some = _shifted(_shifted(full, torch.maximum, 0), torch.maximum, 1)
+    crop = slice(row0 - r_lo, row0 - r_lo + rows)
+    return full[crop], torch.stack([every[crop], some[crop]])[None]
+
+
+def _grid(inter_shape, u, v, dtype):
+    """``grid_sample``'s grid ``(1, 1, N, 2)`` (align_corners=True) of points ``u``, ``v`` ``(N,)``
+    (pixel coordinates) over an image ``(..., R, wp)``."""
+    rows, wp = inter_shape[-2], inter_shape[-1]
+    g = torch.stack([u * (2.0 / (wp - 1)) - 1.0, v * (2.0 / max(rows - 1, 1)) - 1.0], -1)
+    return g.to(dtype)[None, None]
+
+
+def _warp(opts, inter, u, v, box, reach: int):
+    """The warp at final pixels whose intermediate coordinates are ``u``, ``v`` ``(N,)`` (``v``
+    relative to the first row of ``inter (4, R, wp)``, premultiplied colour and opacity): colour
+    ``(3, N)`` (clamped at 0) and opacity ``(N,)`` (clamped to [0, 1]). Only the pixels whose
+    stencil (``reach`` taps each side: 1 bilinear, 2 bicubic) can read a pixel of ``inter``'s
+    non-zero ``box`` (:func:`_nonzero_box`) are resampled (the rest read zeros: 0 exactly)."""
+    final = inter.new_zeros(4, len(u))
+    if box is not None:
+        r0, r1, c0, c1 = box
+        m = reach + 0.01             # and a margin for the grid's float32 rounding
+        near = ((u >= c0 - m) & (u <= c1 + m) & (v >= r0 - m) & (v <= r1 + m)).nonzero()[:, 0]
+        if len(near):
+            g = _grid(inter.shape, u[near], v[near], inter.dtype)
+            final[:, near] = F.grid_sample(inter[None], g, mode=opts.warp, padding_mode="zeros",
+                                           align_corners=True)[0, :, 0]
+    return final[:3].clamp_(min=0), final[3].clamp_(0, 1)
 
 
 def _nonzero_box(inter: torch.Tensor):
@@ -162,19 +329,6 @@ def _nonzero_box(inter: torch.Tensor):
     return int(r_any[0]), int(r_any[-1]), int(c_any[0]), int(c_any[-1])
 
 
-def _warp_rect(u, v, meets, box, reach: int):
-    """The final pixels ``(y0, y1, x0, x1)`` (half-open, within the band of ``u``, ``v``, ``meets``
-    ``(rows, W)``) whose warp stencil (``reach`` taps each side: 1 bilinear, 2 bicubic) can read a
-    pixel of the intermediate image's non-zero ``box`` (:func:`_nonzero_box`); None if none."""
-    r0, r1, c0, c1 = box
-    m = reach + 0.01             # and a margin for the grid's float32 rounding
-    near = meets & (u >= c0 - m) & (u <= c1 + m) & (v >= r0 - m) & (v <= r1 + m)
-    ys, xs = near.any(1).nonzero()[:, 0], near.any(0).nonzero()[:, 0]
-    if len(ys) == 0:
-        return None
-    return int(ys[0]), int(ys[-1]) + 1, int(xs[0]), int(xs[-1]) + 1
-
-
 def _shifted(x: torch.Tensor, op, axis: int) -> torch.Tensor:
     """``op`` (min or max) of ``x (H, W)`` and its neighbours along ``axis``, outside counting 0."""
     pad = [0, 0, 0, 0]
@@ -184,74 +338,52 @@ def _shifted(x: torch.Tensor, op, axis: int) -> torch.Tensor:
     return op(op(p.narrow(axis, 0, n), p.narrow(axis, 1, n)), p.narrow(axis, 2, n))
 
 
-def _silhouette(fac, opts, src, covered, dtype, device, transparent=None):
-    """Which final pixels' rays meet the box (``hit (H, W)``), which of them the warp would blend with
-    uncovered intermediate pixels (``edge (H, W)``: a tap of its stencil with a non-zero weight, 2x2
-    bilinear or 4x4 bicubic, is a ray that misses the box) and those edge pixels as exact rays
-    (``(R, 1, 1)``, or None).
+def _silhouette(fac, cov, both_in, u, v, row0: int, cubic: bool, dtype, device):
+    """For final pixels at intermediate coordinates ``u``, ``v`` ``(N,)`` (rays meeting the base
+    plane): whether their rays meet the box (``hit (N,)``) and which of them the warp would blend
+    with uncovered intermediate pixels (``edge (N,)``: a tap of its stencil with a non-zero weight,
+    2x2 bilinear or 4x4 bicubic, is a ray that misses the box). ``cov``, ``both_in``: see
+    :func:`_covered`, for intermediate rows from ``row0``.
 
-    ``covered (hp, wp)``: 1 where an intermediate ray meets the box. The rays that meet a convex
-    box form a convex set, so a pixel inside a covered stencil hits; only pixels in the band where
-    covered and uncovered stencils meet are tested exactly. ``transparent``: see :func:`._make_rays`."""
-    cubic = opts.warp == "bicubic"
-    cov = covered
-    every, some = cov, cov
-    if cubic:   # one more tap on each side
-        every = _shifted(_shifted(cov, torch.minimum, 0), torch.minimum, 1)
-        some = _shifted(_shifted(cov, torch.maximum, 0), torch.maximum, 1)
-    both_in = torch.stack([every, some])[None]
-    h, w = fac.camera.height, fac.camera.width
-    hit = torch.zeros(h, w, dtype=torch.bool, device=device)
+    The rays that meet a convex box form a convex set, so a pixel inside a covered stencil hits;
+    only pixels in the band where covered and uncovered stencils meet are tested exactly."""
+    both = F.grid_sample(both_in, _grid(both_in.shape, u, v - row0, dtype), mode="bilinear",
+                         padding_mode="zeros", align_corners=True)[0, :, 0]
+    hit = both[0] >= 1 - 1e-6
     edge = torch.zeros_like(hit)
-    edge_u, edge_v = [], []
-    for y0, y1 in _bands(fac):
-        iu, iv, meets_base, grid = fac.final_rows(y0, y1)
-        both = F.grid_sample(both_in, grid.to(device=device, dtype=dtype), mode="bilinear", padding_mode="zeros",
-                             align_corners=True)[0]
-        inside = meets_base & (both[0] >= 1 - 1e-6)
-        band = meets_base & ~inside & (both[1] > 0)
-        b_hit, b_edge = hit[y0:y1], edge[y0:y1]
-        b_hit.copy_(inside)
-        cand = band.nonzero(as_tuple=True)
-        if len(cand[0]) == 0:
-            continue
-        u, v = iu[cand], iv[cand]
-        meets, blended = _edge_test(fac, cov, u, v, cubic, device)
-        b_hit[cand] = meets
-        b_edge[cand] = meets & blended
-        edge_u.append(iu[b_edge])
-        edge_v.append(iv[b_edge])
-    if not edge_u or not bool(edge.any()):
-        return hit, edge, None
-    iu = torch.cat(edge_u).reshape(-1, 1, 1)
-    iv = torch.cat(edge_v).reshape(-1, 1, 1)
-    return hit, edge, _make_rays(fac, src, iu, iv, dtype, device, transparent)
+    cand = (~hit & (both[1] > 0)).nonzero()[:, 0]
+    if len(cand):
+        meets, blended = _edge_test(fac, cov, u[cand], v[cand], row0, cubic, device)
+        hit[cand] = meets
+        edge[cand] = meets & blended
+    return hit, edge
 
 
-def _edge_test(fac, cov, u, v, cubic: bool, device):
+def _edge_test(fac, cov, u, v, row0: int, cubic: bool, device):
     """For candidate final pixels at intermediate coordinates ``u``, ``v`` ``(N,)``: whether their
     rays meet the box and whether the warp's stencil there has a tap with non-zero weight on an
-    intermediate ray that misses it (``cov (hp, wp)`` 0), each ``(N,)`` bool."""
+    intermediate ray that misses it (``cov (rows, wp)`` 0: intermediate rows from ``row0``, the
+    stencil's rows among them or outside the image), each ``(N,)`` bool."""
     lo_a, hi_a = _axis_range(fac, "a", u)[:2]
     lo_b, hi_b = _axis_range(fac, "b", v)[:2]
     meets = torch.minimum(hi_a, hi_b).clamp_(max=float(fac.last_plane)) > torch.maximum(lo_a, lo_b).clamp_(min=0.0)
     # the stencil's taps with non-zero weight: 1 along an axis where the coordinate is whole,
     # else 2 (bilinear) or 4 (bicubic); any uncovered one makes the pixel an edge pixel
     offsets = torch.arange(-1, 3, device=device) if cubic else torch.arange(0, 2, device=device)
-    hp, wp = cov.shape
+    rows, wp = cov.shape
     whole_u, whole_v = (u - u.round()).abs() < 1e-6, (v - v.round()).abs() < 1e-6
     u0, v0 = torch.where(whole_u, u.round(), u.floor()), torch.where(whole_v, v.round(), v.floor())
     # every tap of every candidate at once: (N, taps_v, taps_u)
     du, dv = offsets[None, None, :], offsets[None, :, None]
     used = (~whole_u[:, None, None] | (du == 0)) & (~whole_v[:, None, None] | (dv == 0))
-    uu, vv = u0.long()[:, None, None] + du, v0.long()[:, None, None] + dv
-    ok = (uu >= 0) & (uu < wp) & (vv >= 0) & (vv < hp)
-    tap = cov[vv.clamp(0, hp - 1), uu.clamp(0, wp - 1)] > 0
+    uu, vv = u0.long()[:, None, None] + du, v0.long()[:, None, None] + dv - row0
+    ok = (uu >= 0) & (uu < wp) & (vv >= 0) & (vv < rows)
+    tap = cov[vv.clamp(0, rows - 1), uu.clamp(0, wp - 1)] > 0
     return meets, (used & ~(ok & tap)).flatten(1).any(1)
 
 
-def _extras(fac: _Factor, inter: torch.Tensor) -> dict:
-    """The intermediate image and the factorization (see :func:`render`)."""
+def _extras(fac: _Factor, inter: torch.Tensor | None) -> dict:
+    """The intermediate image (None: composited in bands) and the factorization (see :func:`render`)."""
     ortho = fac.eye_index is None
     last = fac.last_plane
     shear = None
@@ -260,8 +392,8 @@ def _extras(fac: _Factor, inter: torch.Tensor) -> dict:
                  float(fac.row_offset[last] - fac.row_offset[0]) / (fac.slices - 1))
     hi, wi = fac.intermediate_height, fac.intermediate_width
     # views of the image the warp read (a copy would be one more intermediate image)
-    return {"intermediate_image": inter[:3, :hi, :wi].permute(1, 2, 0),
-            "intermediate_alpha": inter[3, :hi, :wi],
+    return {"intermediate_image": None if inter is None else inter[:3, :hi, :wi].permute(1, 2, 0),
+            "intermediate_alpha": None if inter is None else inter[3, :hi, :wi],
             "principal_axis": _AXES[fac.slice_axis], "front_slice": fac.front_slice, "sample_planes": fac.planes,
             "plane_spacing": fac.plane_spacing, "shear": shear,
             "slice_scale": None if ortho else (fac.column_scale / fac.column_step).cpu(),

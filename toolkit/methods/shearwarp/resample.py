@@ -22,16 +22,21 @@ def _slab(stack, fac, j0: int, j1: int, rect, gradient_from=None):
     j = torch.arange(j0, j1 + 1, dtype=torch.float64)
     z = fac.plane_slice(j)
     k = z.floor().clamp(max=fac.slices - 2)
-    f = (z - k).to(stack.dtype).to(stack.device)[:, None, None, None]
-    k = k.long().to(stack.device)
+    f = (z - k).to(stack.dtype).to(stack.device)
+    ks = k.long().tolist()
     sub = stack[:, :, r0:r1 + 1, c0:c1 + 1]
-    lo = sub.index_select(0, k).lerp_(sub.index_select(0, k + 1), f)
-    if gradient_from is None:
-        return lo
-    k0, k1 = int(k.min()), int(k.max()) + 1
-    g = _gradient_slices(*gradient_from, fac.slice_axis, fac.column_axis, fac.row_axis, k0, k1, rect).to(stack.dtype)
-    g_lo = g.index_select(0, k - k0).lerp_(g.index_select(0, k + 1 - k0), f)
-    return torch.cat([lo, g_lo], 1)
+    n = stack.shape[1]
+    out = stack.new_empty(len(ks), n + (0 if gradient_from is None else 3), r1 - r0 + 1, c1 - c0 + 1)
+    # plane by plane into the output's channels: no temporaries of the chunk's size
+    for p, kp in enumerate(ks):
+        torch.lerp(sub[kp], sub[kp + 1], f[p], out=out[p, :n])
+    if gradient_from is not None:
+        k0, k1 = min(ks), max(ks) + 1
+        g = _gradient_slices(*gradient_from, fac.slice_axis, fac.column_axis, fac.row_axis, k0, k1, rect)
+        g = g.to(stack.dtype)
+        for p, kp in enumerate(ks):
+            torch.lerp(g[kp - k0], g[kp + 1 - k0], f[p], out=out[p, n:])
+    return out
 
 
 @dataclass

@@ -12,6 +12,9 @@ from .slices import _lut_bins, _lut_table
 
 # slices per slab of the occupancy build (its working set: a few slices)
 _OCC_SLAB = 16
+# entries of a frame's occupancy tables (int32) beyond which their cells are taken in blocks (a
+# 512³ volume's 64 chunks of 512² cells would be 64 MiB; a 256³ volume's stay whole)
+_OCC_MAX = 1 << 22
 
 
 def _opaque_between(scene, opts, kind: str, device):
@@ -56,13 +59,25 @@ def _transparent_faces(scene, opts, fac, src, stats):
     return stats.cached(scene.volume, key, build)
 
 
+def _occupancy_block(chunks: int, n_b: int, n_a: int) -> int:
+    """Cells per side of the occupancy tables' blocks: 1, or the smallest power of 2 that keeps the
+    tables within ``_OCC_MAX`` entries."""
+    f = 1
+    while f < max(n_a, n_b) and chunks * (-(-(n_b - 1) // f) + 1) * (-(-(n_a - 1) // f) + 1) > _OCC_MAX:
+        f *= 2
+    return f
+
+
 def _occupancy(scene, opts, fac, src, chunks, stats):
-    """Summed-area tables ``(n_chunks, n_b, n_a)`` int32 of the chunks' non-transparent cells.
+    """Summed-area tables ``(n_chunks, rows + 1, columns + 1)`` int32 of the chunks' non-transparent
+    cells (or blocks of ``f × f`` cells, :func:`_occupancy_block`) and ``f``.
 
     A cell (the square between four neighbouring samples of a slice; between two slices, the cube
     of eight) is non-transparent when the TF is non-zero anywhere in its value range (post, via the
     LUT) or any corner's α > 0 (pre); bilinear and trilinear interpolation never leave that range.
-    A chunk's table ORs the cells of every slice and slice pair that its planes can read."""
+    A chunk's table ORs the cells of every slice and slice pair that its planes can read; a block
+    is non-transparent when any of its cells is (the test stays conservative: a tile that reads
+    only transparent cells adds nothing, whether resampled or not)."""
     vol, tf, kind, stack = scene.volume, scene.transfer, src.kind, src.stack
     key = ("shearwarp", "occupancy", kind, fac.slice_axis, tuple(chunks), fac.planes, _lut_bins(scene, opts), tf.key,
            stack.dtype)
@@ -71,7 +86,10 @@ def _occupancy(scene, opts, fac, src, chunks, stats):
         n_c, dev = stack.shape[0], stack.device
         occupied = _opaque_between(scene, opts, kind, dev)
         ch = slice(3, 4) if kind == "rgba" else slice(0, 1)
-        sums = torch.zeros(len(chunks), stack.shape[2], stack.shape[3], dtype=torch.int32, device=dev)
+        n_b, n_a = stack.shape[2], stack.shape[3]
+        f = _occupancy_block(len(chunks), n_b, n_a)
+        rows, cols = -(-(n_b - 1) // f), -(-(n_a - 1) // f)
+        sums = torch.zeros(len(chunks), rows + 1, cols + 1, dtype=torch.int32, device=dev)
         # chunk by chunk, in slabs of a few slices: the working set stays a few slices (a 512³
         # volume's per-slice tables for all slices at once were a quarter of the volume each)
         for i, (j0, j1) in enumerate(chunks):
@@ -87,8 +105,10 @@ def _occupancy(scene, opts, fac, src, chunks, stats):
                 if s1 > s0:                              # cells between neighbouring slices (3-D)
                     part |= occupied(torch.minimum(lo[:-1], lo[1:]), torch.maximum(hi[:-1], hi[1:])).any(0)
                 occ = part if occ is None else occ.logical_or_(part)
+            if f > 1:   # OR over blocks of f x f cells
+                occ = F.max_pool2d(occ[None].float(), f, ceil_mode=True)[0] > 0
             sums[i, 1:, 1:] = occ.to(torch.int32).cumsum(0).cumsum(1)
-        return sums
+        return sums, f
 
     return stats.cached(vol, key, build)
 
@@ -103,14 +123,15 @@ class _Tiles:
         ids = torch.arange(self.n, device=device)
         self.tx, self.ty = ids % self.ntx, ids // self.ntx
 
-    def to_image(self, x: torch.Tensor, out: torch.Tensor | None = None) -> torch.Tensor:
+    def to_image(self, x: torch.Tensor, out: torch.Tensor | None = None, rows: int | None = None) -> torch.Tensor:
         """``(C, n, t, t)`` tile layout -> ``(C, Hp, Wp)`` (written into ``out`` when given: no
-        temporary)."""
+        temporary); ``rows``: the tiles of that many tile rows only (a band), ``(C, rows·t, Wp)``."""
         ch = x.shape[0]
-        tiles = x.reshape(ch, self.nty, self.ntx, self.t, self.t).permute(0, 1, 3, 2, 4)
+        nty = self.nty if rows is None else rows
+        tiles = x.reshape(ch, nty, self.ntx, self.t, self.t).permute(0, 1, 3, 2, 4)
         if out is None:
-            return tiles.reshape(ch, self.nty * self.t, self.ntx * self.t)
-        out.view(ch, self.nty, self.t, self.ntx, self.t).copy_(tiles)
+            return tiles.reshape(ch, nty * self.t, self.ntx * self.t)
+        out.view(ch, nty, self.t, self.ntx, self.t).copy_(tiles)
         return out
 
     def from_image(self, x: torch.Tensor) -> torch.Tensor:
@@ -144,7 +165,7 @@ def _tile_ranges(fac: _Factor, tiles: _Tiles, j0, j1, ids=None):
 
 def _chunk_tiles(fac, tiles, chunks, sat):
     """Per chunk of planes, the tiles to resample ``(n_chunks, n)`` bool: those the chunk's planes
-    project onto and, with ``sat``, that see a non-transparent cell."""
+    project onto and, with ``sat`` (:func:`_occupancy`), that see a non-transparent cell."""
     tol = 1e-9
     dev = tiles.tx.device
     j0 = torch.tensor([c[0] for c in chunks], device=dev)
@@ -153,10 +174,11 @@ def _chunk_tiles(fac, tiles, chunks, sat):
     inside = ((a_hi >= -tol) & (a_lo <= fac.slice_columns - 1 + tol)
               & (b_hi >= -tol) & (b_lo <= fac.slice_rows - 1 + tol))
     if sat is not None:
-        i0 = a_lo.floor().clamp(0, fac.slice_columns - 2).long()
-        i1 = a_hi.floor().clamp(0, fac.slice_columns - 2).long()
-        k0 = b_lo.floor().clamp(0, fac.slice_rows - 2).long()
-        k1 = b_hi.floor().clamp(0, fac.slice_rows - 2).long()
+        sat, f = sat
+        i0 = a_lo.floor().clamp(0, fac.slice_columns - 2).long() // f
+        i1 = a_hi.floor().clamp(0, fac.slice_columns - 2).long() // f
+        k0 = b_lo.floor().clamp(0, fac.slice_rows - 2).long() // f
+        k1 = b_hi.floor().clamp(0, fac.slice_rows - 2).long() // f
         m = torch.arange(len(chunks), device=sat.device)[:, None]
         count = sat[m, k1 + 1, i1 + 1] - sat[m, k0, i1 + 1] - sat[m, k1 + 1, i0] + sat[m, k0, i0]
         inside = inside & (count > 0)
