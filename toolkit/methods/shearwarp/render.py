@@ -253,10 +253,11 @@ class _Frame:
                 own = own & (iv >= lo)
             if hi < math.inf:
                 own = own & (iv < hi)
-            flat = own.reshape(-1).nonzero()[:, 0]
-            if len(flat) == 0:
+            whole = bool(own.all())         # (one band, orthographic: every pixel, no gather)
+            flat = None if whole else own.reshape(-1).nonzero()[:, 0]
+            if flat is not None and len(flat) == 0:
                 continue
-            u, v = iu.reshape(-1)[flat], iv.reshape(-1)[flat]
+            u, v = (iu.reshape(-1), iv.reshape(-1)) if whole else (iu.reshape(-1)[flat], iv.reshape(-1)[flat])
             del iu, iv, ok, own
             hit, edge = _silhouette(fac, cov, both_in, u, v, row0, self.cubic, self.dtype, self.device)
             c_img, a_img = _warp(self.opts, inter, u, v - row0, box, reach)
@@ -266,6 +267,10 @@ class _Frame:
                 a_img[edge] = e_alpha
             a_img = torch.where(hit, a_img, torch.zeros_like(a_img))
             c_img = torch.where(hit, c_img, torch.zeros_like(c_img))
+            if whole:
+                image[y0:y1, x0:x1] = on_background(c_img.T, a_img, self.scene.background).reshape(y1 - y0, x1 - x0, 3)
+                alpha[y0:y1, x0:x1] = a_img.reshape(y1 - y0, x1 - x0)
+                continue
             at = (flat // (x1 - x0) + y0) * w + flat % (x1 - x0) + x0
             image.view(-1, 3)[at] = on_background(c_img.T, a_img, self.scene.background)
             alpha.view(-1)[at] = a_img
