@@ -293,6 +293,7 @@ register(MethodSpec("parc", ParcOptions, render, supports, "hybrid",
             "skipping": ("octree", "distance", "auto"), "block": (2, 8)},
     combos=({"step": 0.25, "early_termination": 0.99, "skipping": "distance"},
             {"step": 0.25, "filter": "cubic_bspline_interp", "gradient": "filter", "early_termination": 0.99},
-            {"step": 0.33, "filter": "cubic_bspline_interp", "gradient": "filter", "early_termination": 0.99}),
+            {"step": 0.33, "filter": "cubic_bspline_interp", "gradient": "filter", "early_termination": 0.99},
+            {"step": 0.36, "filter": "cubic_bspline_interp", "gradient": "filter", "early_termination": 0.95}),
     quick_sweeps={"step": (1.0, 0.25), "skipping": ("distance",), "early_termination": (0.99,)},
 ))
