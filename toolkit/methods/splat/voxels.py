@@ -267,8 +267,11 @@ def _component_gradients(volume, vox: _Voxels, table: FootprintTable, dims, dtyp
                                                         edge_order=1)[0])
         if dims is not None:
             g = prefilter(g, table, tuple(dims), overwrite=True)
-        out[:, c] = g.reshape(-1)[vox.src] * vox.sign[:, c]
-        del g
+        flat = g.reshape(-1)
+        for s0 in range(0, len(vox), _SLAB_SAMPLES):   # gathered in batches: no voxel-set-sized temporaries
+            s1 = min(s0 + _SLAB_SAMPLES, len(vox))
+            out[s0:s1, c] = flat[vox.src[s0:s1]] * vox.sign[s0:s1, c]
+        del g, flat
     return out
 
 
