@@ -148,3 +148,36 @@ def test_extreme_steps_and_spacings_are_refused_or_rendered(vol, method, step):
     scene = Scene(volume=vol, transfer=tf, camera=cam)
     options = {} if method == "splat" else {"step": step}
     _check(scene, method, options)
+
+
+
+#: hostile values for any option: wrong types, non-finite, out of every range, absurd sizes
+HOSTILE_VALUES = [None, "abc", [1], {}, math.inf, -math.inf, math.nan, -1, 0, 0.5, 2 ** 31, 2 ** 62, 1e300,
+                  -1e300, 1e-300, True]
+FAST_METHODS = ["raycast", "parc", "splat", "shearwarp", "reference"]
+
+
+def _option_names(method):
+    import dataclasses
+    from toolkit.methods import get
+    return sorted(f.name for f in dataclasses.fields(get(method).options))
+
+
+def _tiny_scene():
+    vol = Volume(torch.rand(4, 4, 4, generator=torch.Generator().manual_seed(1)), spacing=(1.0, 2.0, 0.5))
+    tf = TransferFunction1D([(0.0, 1.0, 1.0, 1.0, 0.0), (1.0, 1.0, 0.5, 0.2, 0.8)])
+    return Scene(volume=vol, transfer=tf, camera=Camera.orbit(vol, azimuth=30, elevation=20, width=5, height=4))
+
+
+@pytest.mark.parametrize("method, name", [(m, n) for m in FAST_METHODS for n in _option_names(m)])
+def test_a_hostile_option_value_is_refused_by_name_or_rendered(method, name):
+    """Every documented option × every hostile value (a grid, not a sample: each pair once)."""
+    scene = _tiny_scene()
+    for value in HOSTILE_VALUES:
+        try:
+            res = toolkit.render(scene, method, **{name: value})
+        except ValueError as exc:
+            assert name in str(exc), f"{method} {name}={value!r}: the message does not name {name}: {exc}"
+            continue
+        assert torch.isfinite(res.image).all() and torch.isfinite(res.alpha).all(), f"{method} {name}={value!r}"
+        assert float(res.image.min()) >= 0 and float(res.image.max()) <= 1, f"{method} {name}={value!r}"

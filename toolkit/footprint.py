@@ -218,7 +218,9 @@ def build_table(kernel: str, radius: float, sigma: float | None, resolution: int
     profile[-1] = 0.0                                                            # zero chord at the rim
     scale = _radial_moment(profile, radius, 1)
     if not scale > 0:
-        raise ValueError(f"kernel {kernel!r} with radius {radius} has no support at table resolution {n}")
+        width = f", sigma={sigma:g}" if kernel == "gaussian" and sigma is not None else ""
+        raise ValueError(f"kernel {kernel!r} with radius={radius}{width} has no support at table_resolution={n} "
+                         f"(the kernel is narrower than the table's spacing)")
     profile = profile / scale
     variance = float(_radial_moment(profile, radius, 3) / 2)
     # footprint slices: fraction of each line integral before depth zeta (zeta in [-R, R])

@@ -225,10 +225,10 @@ def balanced_chunk(n_rays: int, opts: ParcOptions) -> int:
 
 #: an image of at most this many pixels (512²) is one band; a larger one is bounded, cast and
 #: marched in bands of :data:`BAND_PIXELS` pixels of rows, one at a time, so its rays' set-up (about
-#: 0.3 kB a covered ray) and its depth buffers are a band's, not the image's: ≈ 20 MB per band,
+#: 0.3 kB a covered ray) and its depth buffers are a band's, not the image's: ≈ 10 MB per band,
 #: the ray caster's band (bands of 2^18 pixels held ≈ 80 MB, over the frame's working set)
 ONE_BAND_PIXELS = 1 << 18
-BAND_PIXELS = 1 << 16
+BAND_PIXELS = 1 << 15
 
 
 def bounded_rays(scene, step: float, footprints: Footprints, rows: tuple[int, int]):

@@ -19,10 +19,10 @@ from .options import RaycastOptions
 
 #: an image of at most this many pixels (1024²) is one band, cast once (≈ 0.3 GB of set-up at
 #: most); a larger one is cast in bands of :data:`BAND_PIXELS`, each twice (its lattice counts go
-#: into the work budget before any band is marched): ≈ 20 MB of set-up per band. Bands cost time:
+#: into the work budget before any band is marched): ≈ 10 MB of set-up per band. Bands cost time:
 #: a 128³ → 1024² frame in 16 bands took 1.2–1.3× the one-band frame's wall time (2 threads, quiet)
 ONE_BAND_PIXELS = 1 << 20
-BAND_PIXELS = 1 << 16
+BAND_PIXELS = 1 << 15
 
 
 def render(scene, opts: RaycastOptions, stats):

@@ -26,7 +26,7 @@ _BAND_PIXELS = 1 << 18
 # pixels that read it before the next is composited (the rays' segments and end samples take
 # ~64 bytes per intermediate pixel: a 4096² frame's would be ~0.7 GB at once)
 _ONE_BAND_PIXELS = 1 << 20
-_INTER_BAND_PIXELS = 1 << 17
+_INTER_BAND_PIXELS = 1 << 16
 # intermediate rows a band keeps of the band before it: the bicubic stencil of a final pixel at
 # row v reads rows floor(v) - 1 .. floor(v) + 2, so a band owns the final pixels whose
 # floor(v) lies in [R0 - 2, R1 - 2) of its rows [R0, R1)
