@@ -929,8 +929,10 @@ def test_regions_tile_the_image_and_shrink_for_wide_footprints(monkeypatch):
     assert seen[0][0][1] - seen[0][0][0] < side
 
 
-@pytest.mark.parametrize("options", [{}, {"classification": "pre"}, {"sheet_mode": "image_aligned"}])
-def test_large_volume_gradients_one_component_at_a_time_equal_the_cached_grids(monkeypatch, options):
+@pytest.mark.parametrize("slab", [None, 1])
+@pytest.mark.parametrize("options", [{}, {"classification": "pre"}, {"sheet_mode": "image_aligned"},
+                                     {"prefilter": False}])
+def test_large_volume_gradients_one_component_at_a_time_equal_the_cached_grids(monkeypatch, options, slab):
     # above COEFFICIENT_CACHE_SAMPLES the voxels' gradients are taken one component of the grid at
     # a time (no cached (3, D, H, W) gradient and prefiltered copy beside the data): same values
     import importlib
@@ -942,6 +944,8 @@ def test_large_volume_gradients_one_component_at_a_time_equal_the_cached_grids(m
     assert scene.volume.is_cached(("gradient", "central", scene.volume.data.dtype))
     scene.volume.clear_cache()
     monkeypatch.setattr(render_module, "COEFFICIENT_CACHE_SAMPLES", 0)
+    if slab is not None:   # slabs of one slice across the sheet axis (within-slice prefilters, no prefilter)
+        monkeypatch.setattr(importlib.import_module("toolkit.methods.splat.voxels"), "_GRADIENT_SLAB_SAMPLES", slab)
     parts = toolkit.render(scene, "splat", **options)
     assert not scene.volume.is_cached(("gradient", "central", scene.volume.data.dtype))
     assert torch.equal(parts.image, cached.image)

@@ -251,28 +251,83 @@ def _component_gradients(volume, vox: _Voxels, table: FootprintTable, dims, dtyp
     components negated), one component of the grid at a time: what the volume's cached
     ``(3, D, H, W)`` gradient (``reconstruction.grid_gradient``) gives, value for value, without
     holding three volumes. ``dims``: each component prefiltered over those dims (in place), or None.
-    For volumes too large to cache a gradient beside the data (see :data:`COEFFICIENT_CACHE_SAMPLES`)."""
+    For volumes too large to cache a gradient beside the data (see :data:`COEFFICIENT_CACHE_SAMPLES`).
+
+    Without a prefilter, or with one within slices (two ``dims``: it works slice by slice across the
+    third axis), a component is built in slabs across that axis of about :data:`_GRADIENT_SLAB_SAMPLES`
+    samples (one slice of halo where the derivative runs across the slabs), so not even one whole
+    component is held; a 3-D prefilter needs the whole component."""
     data = volume.data
     out = torch.empty(len(vox), 3, dtype=dtype, device=data.device)
+    slab_axis = None if dims is not None and len(dims) == 3 else \
+        (0 if dims is None else ({0, 1, 2} - set(dims)).pop())
     for c, (axis, s) in enumerate(zip((2, 1, 0), volume.spacing)):
         if data.shape[axis] == 1:      # a 1-sample axis has zero derivative
             out[:, c] = 0
             continue
-        g = torch.empty_like(data)
-        across = 0 if axis != 0 else 1            # slabs across another axis: whole lines along ``axis``
-        per = max(1, _SLAB_SAMPLES * data.shape[across] // max(data.numel(), 1))
-        for i in range(0, data.shape[across], per):
-            n = min(per, data.shape[across] - i)
-            g.narrow(across, i, n).copy_(torch.gradient(data.narrow(across, i, n), spacing=float(s), dim=axis,
-                                                        edge_order=1)[0])
-        if dims is not None:
-            g = prefilter(g, table, tuple(dims), overwrite=True)
-        flat = g.reshape(-1)
-        for s0 in range(0, len(vox), _SLAB_SAMPLES):   # gathered in batches: no voxel-set-sized temporaries
-            s1 = min(s0 + _SLAB_SAMPLES, len(vox))
-            out[s0:s1, c] = flat[vox.src[s0:s1]] * vox.sign[s0:s1, c]
-        del g, flat
+        if slab_axis is None:
+            _gather_component(out[:, c], vox, c, _component_slab(data, axis, s, table, dims, 0, data.shape[0], 0),
+                              data.shape, 0, 0)
+            continue
+        n = data.shape[slab_axis]
+        per = max(1, _GRADIENT_SLAB_SAMPLES * n // max(data.numel(), 1))
+        for i0 in range(0, n, per):
+            i1 = min(i0 + per, n)
+            g = _component_slab(data, axis, s, table, dims, i0, i1, slab_axis)
+            _gather_component(out[:, c], vox, c, g, data.shape, slab_axis, i0)
+            del g
     return out
+
+
+#: samples per slab of :func:`_component_gradients` (its slab and the gradient's temporaries)
+_GRADIENT_SLAB_SAMPLES = 1 << 23
+
+
+def _component_slab(data, axis: int, spacing: float, table, dims, i0: int, i1: int, slab_axis: int) -> torch.Tensor:
+    """The central-difference derivative along ``axis`` of ``data``'s slices ``[i0, i1)`` across
+    ``slab_axis`` (one-sided at the volume's faces only), prefiltered over ``dims`` (or not: None)."""
+    halo = 1 if axis == slab_axis else 0
+    n = data.shape[slab_axis]
+    h0, h1 = max(i0 - halo, 0), min(i1 + halo, n)
+    part = data.narrow(slab_axis, h0, h1 - h0)
+    g = torch.empty_like(part)
+    across = 0 if axis != 0 else 1            # pieces across another axis: whole lines along ``axis``
+    per = max(1, _SLAB_SAMPLES * part.shape[across] // max(part.numel(), 1))
+    for j in range(0, part.shape[across], per):
+        m = min(per, part.shape[across] - j)
+        g.narrow(across, j, m).copy_(torch.gradient(part.narrow(across, j, m), spacing=float(spacing), dim=axis,
+                                                    edge_order=1)[0])
+    g = g.narrow(slab_axis, i0 - h0, i1 - i0)
+    if halo:
+        g = g.contiguous()
+    if dims is not None:
+        g = prefilter(g, table, tuple(dims), overwrite=True)
+    return g
+
+
+def _gather_component(out_c: torch.Tensor, vox: _Voxels, c: int, g: torch.Tensor, shape, slab_axis: int,
+                      i0: int) -> None:
+    """``out_c[k] = grid[vox.src[k]] * sign`` for the voxels whose source lies in the slab ``g`` of the
+    grid of ``shape`` (its slices ``[i0, i0 + g.shape[slab_axis])`` across ``slab_axis``)."""
+    flat = g.reshape(-1)
+    whole = tuple(g.shape) == tuple(shape)
+    i1 = i0 + g.shape[slab_axis]
+    stride = (shape[1] * shape[2], shape[2], 1)
+    for s0 in range(0, len(vox), _SLAB_SAMPLES):   # gathered in batches: no voxel-set-sized temporaries
+        s1 = min(s0 + _SLAB_SAMPLES, len(vox))
+        if whole:
+            out_c[s0:s1] = flat[vox.src[s0:s1]] * vox.sign[s0:s1, c]
+            continue
+        src = vox.src[s0:s1].long()
+        along = (src // stride[slab_axis]) % shape[slab_axis]
+        keep = ((along >= i0) & (along < i1)).nonzero().squeeze(1)
+        if keep.numel() == 0:
+            continue
+        src = src.index_select(0, keep)
+        coords = [src // stride[0], (src // stride[1]) % shape[1], src % shape[2]]
+        coords[slab_axis] = coords[slab_axis] - i0
+        local = (coords[0] * g.shape[1] + coords[1]) * g.shape[2] + coords[2]
+        out_c.index_copy_(0, keep + s0, flat[local] * vox.sign[s0:s1, c].index_select(0, keep))
 
 
 def ghost_layers(scene, opts: SplatOptions, accumulate: bool) -> tuple[int, int, int]:
