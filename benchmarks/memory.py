@@ -12,7 +12,9 @@ resident size of the interpreter with torch and the toolkit imported and one 8³
 rendered (lazy imports done; before the volume exists),
 the peak above that, and the budget the toolkit aims for: ``3 × volume + image buffers + working set``
 (image buffers: colour and alpha per pixel in the volume's dtype; working set: a fixed 64 MiB for what
-a frame holds per band, chunk or slice, independent of the volume's and the image's size), so a frame
+a frame holds per band, chunk or slice, independent of the volume's and the image's size: those are
+sized for speed, and a 16³ → 128² frame peaks 3–43 MiB above the interpreter where the strict formula
+allows 0.3 MiB, so a budget without a constant term could not be met by small frames), so a frame
 may hold the volume, two more volume-sized arrays and the finished image at once, and no more. The
 table also gives the ratio to the strict ``3 × volume + image buffers`` without the working set.
 

@@ -64,3 +64,33 @@ def test_version_and_mip_switch_is_visible(tmp_path):
                "-o", "step=1.0", "--out", str(target))
     assert out.returncode == 0, out.stderr
     assert np.asarray(Image.open(target)).max() > 200  # 38/255 with the alpha-compositing TF
+
+
+def test_the_console_script_starts_from_the_launcher():
+    from importlib.metadata import entry_points
+
+    (dvr,) = [e for e in entry_points(group="console_scripts") if e.name == "dvr"]
+    assert dvr.value == "dvr_launcher:main"
+
+
+def test_ctrl_c_while_torch_imports_prints_one_line():
+    # a KeyboardInterrupt raised where the package imports torch, as a Ctrl-C in those seconds would
+    code = ("import builtins, sys\n"
+            "real = builtins.__import__\n"
+            "def interrupted(name, *args, **kwargs):\n"
+            "    if name == 'torch' or name.startswith('torch.'):\n"
+            "        raise KeyboardInterrupt\n"
+            "    return real(name, *args, **kwargs)\n"
+            "builtins.__import__ = interrupted\n"
+            "import dvr_launcher\n"
+            "sys.exit(dvr_launcher.main(['scenes']))\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 130
+    assert r.stderr == "dvr: interrupted\n"
+
+
+def test_the_launcher_runs_the_cli(capsys):
+    import dvr_launcher
+
+    assert dvr_launcher.main(["methods"]) == 0
+    assert "raycast" in capsys.readouterr().out
