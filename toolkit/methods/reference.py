@@ -26,13 +26,20 @@ from ..plan import plan as make_plan
 from ..shading import normal_dot_eye
 from ..transfer import TransferFunction1D, correct_opacity
 from . import MethodSpec, register
-from ._rays import cast_rays, check_ray_work, check_step, lattice_samples
+from ._rays import cast_rays, check_lattice_work, check_step, lattice_samples, row_bands
 
 
 #: the adaptive mode's first step (units of the smallest spacing); each refinement halves it
 ADAPTIVE_START = 0.2
 #: the reference's default work budget: its samples are float64 and exact, a few minutes' worth
 REFERENCE_MAX_SAMPLES = 1 << 28
+#: the default bound on the float64 arrays a frame builds beside the volume (``max_bytes``)
+REFERENCE_MAX_BYTES = 1 << 31
+#: an image of more pixels is marched one band of rows at a time: each band's rays and float64
+#: per-ray state (≈ 0.3 kB a ray with the step's temporaries) exist only while it is marched
+BAND_PIXELS = 1 << 15
+#: taps a gather holds at once (points × taps³): ≈ 28 bytes each for indices, weights and values
+GATHER_TAPS = 1 << 20
 
 
 @dataclass(frozen=True)
@@ -55,7 +62,14 @@ class ReferenceOptions:
     2^28), estimated from the rays' lattice before each; one ray may take ``max_samples // 4096``.
     A fixed step or the adaptive mode's first two steps beyond it is refused with the estimate in
     a ValueError; a later refinement beyond it is not taken (the image stays at the last step,
-    "converged" 0)."""
+    "converged" 0).
+    max_bytes: the memory budget for the float64 arrays the frame builds beside the volume
+    (default 2^31): the prefiltered filters' float64 coefficients (8 bytes a voxel), and with
+    ``gradient="central"`` where the frame needs gradients (shading, gradient TFs) the float64
+    coefficients of the three central-difference components and their build (48 more). A frame
+    beyond it is refused before any work with the estimate in a ValueError. The filters over
+    samples build nothing: their taps (and central differences at the taps) are gathered from the
+    volume's own data and summed in float64."""
     step: float | None = None
     tolerance: float = 1e-3
     max_refinements: int = 5
@@ -64,6 +78,7 @@ class ReferenceOptions:
     gradient: str = "central"
     order: str = "front_to_back"
     max_samples: int = REFERENCE_MAX_SAMPLES
+    max_bytes: int = REFERENCE_MAX_BYTES
 
     def __post_init__(self):
         if self.step is not None:
@@ -75,6 +90,7 @@ class ReferenceOptions:
         one_of(self.gradient, rec.GRADIENTS, "gradient")
         one_of(self.order, ("front_to_back", "back_to_front"), "order")
         budget(self.max_samples)
+        budget(self.max_bytes, "max_bytes")
 
 
 def supports(scene, options: ReferenceOptions) -> None:
@@ -87,27 +103,37 @@ def supports(scene, options: ReferenceOptions) -> None:
 
 
 class _Field:
-    """Exact float64 value / gradient / labels at world points ``(N, 3)``."""
+    """Exact float64 value / gradient / labels at world points ``(N, 3)``.
+
+    The grid is never copied to float64: the filters over samples gather their taps from the
+    volume's data (a float32 tap cast to float64 is exact) and sum them with float64 weights, and
+    the central-difference gradient and Hessian are differenced at the gathered taps
+    (:func:`~toolkit.reconstruction.central_gradient_at`), with the grid functions' boundary rule.
+    The prefiltered filters sample float64 coefficients, built in slabs and cached on the volume
+    (:func:`~toolkit.reconstruction.bspline_coefficients` with ``dtype``)."""
 
     def __init__(self, volume, opts):
         self.volume = volume
         self.opts = opts
         self.analytic = volume.field is not None and opts.use_field
-        self.data = volume.data.to(torch.float64)
-        # a float64 copy, cached on the volume, so the prefiltered filters' coefficients (and the
-        # central-difference gradients) are computed once, in float64, and cached on the copy
-        self.grid = volume if volume.data.dtype == torch.float64 else volume.cached(
-            ("float64_copy",), lambda: volume.to(torch.float64))
+        self.filter = opts.filter
+        self.prefiltered = opts.filter in rec.PREFILTERED
         self.spacing = torch.tensor(volume.spacing, dtype=torch.float64)
         self.origin = torch.tensor(volume.origin, dtype=torch.float64)
+        self.chunk = max(1, GATHER_TAPS // rec.taps_of(opts.filter)[1] ** 3)
 
     def index(self, p):
         return (p - self.origin) / self.spacing
 
+    def source(self):
+        """What the filter sums: the data, or the float64 B-spline coefficients (cached)."""
+        return rec.source_for(self.volume, self.filter, dtype=torch.float64)
+
     def value(self, p):
         if self.analytic:
             return self.volume.field(p).to(torch.float64)
-        return rec.sample(self.grid, p, filter=self.opts.filter)
+        return rec.sample_index(self.source(), self.index(p), filter=self.filter, coefficients=self.prefiltered,
+                                dtype=torch.float64, chunk=self.chunk)
 
     def gradient(self, p):
         if self.analytic:
@@ -118,8 +144,21 @@ class _Field:
                 e[a] = h
                 parts.append((self.volume.field(p + e) - self.volume.field(p - e)).to(torch.float64) / (2 * h))
             return torch.stack(parts, -1)
-        # the exact gathers over the samples or (prefiltered filters) their coefficients
-        return rec.gradient(self.grid, p, filter=self.opts.filter, estimator=self.opts.gradient)
+        idx = self.index(p)
+        if self.opts.gradient == "central":
+            if self.prefiltered:
+                src = _central_coefficients(self.volume, self.filter)
+                g = rec.sample_index(src, idx, filter=self.filter, coefficients=True, chunk=self.chunk)
+            else:
+                g = rec.central_gradient_at(self.volume.data, idx, self.volume.spacing, filter=self.filter,
+                                            dtype=torch.float64, chunk=self.chunk)
+            return g.movedim(0, -1)
+        # the filter's own derivative over what it sums
+        src = self.source()
+        parts = [rec.sample_index(src, idx, filter=self.filter, derivative=tuple(int(a == b) for b in range(3)),
+                                  coefficients=self.prefiltered, dtype=torch.float64, chunk=self.chunk)
+                 for a in range(3)]
+        return torch.stack(parts, -1) / self.spacing
 
     def hessian(self, p):
         """``(N, 3, 3)``: the analytic field's by central differences, else the grid's (interpolated)."""
@@ -129,10 +168,65 @@ class _Field:
             rows = [(self.gradient(p + eye[a]) - self.gradient(p - eye[a])) / (2 * h) for a in range(3)]
             out = torch.stack(rows, -2)
             return (out + out.transpose(-1, -2)) / 2
-        return rec.hessian(self.grid, p, filter=self.opts.filter)
+        idx = self.index(p)
+        if self.filter in ("trilinear", "nearest"):
+            # their own second derivative is zero almost everywhere: the grid's central-difference
+            # Hessian, differenced at the taps (as rec.hessian interpolates grid_hessian)
+            h = rec.central_hessian_at(self.volume.data, idx, self.volume.spacing, filter=self.filter,
+                                       dtype=torch.float64, chunk=self.chunk)
+            return h.movedim(0, -1).movedim(0, -1)
+        src, s = self.source(), self.spacing
+        out = torch.empty(*idx.shape[:-1], 3, 3, dtype=torch.float64)
+        for a in range(3):
+            for b in range(a, 3):
+                order = [0, 0, 0]
+                order[a] += 1
+                order[b] += 1
+                v = rec.sample_index(src, idx, filter=self.filter, derivative=tuple(order),
+                                     coefficients=self.prefiltered, dtype=torch.float64,
+                                     chunk=self.chunk) / (s[a] * s[b])
+                out[..., a, b] = v
+                out[..., b, a] = v
+        return out
 
     def labels(self, p):
-        return rec.sample_index(self.volume.labels.to(torch.float64), self.index(p), filter="nearest")
+        return rec.sample_index(self.volume.labels, self.index(p), filter="nearest", dtype=torch.float64)
+
+
+def _central_coefficients(volume, filter: str) -> torch.Tensor:
+    """``(3, D, H, W)`` float64 B-spline coefficients of the central-difference gradient (the
+    prefiltered filters' ``gradient="central"``), cached on the volume."""
+    kind = rec.PREFILTERED[filter]
+
+    def build():
+        g = rec.central_differences(volume.data.to(torch.float64), volume.spacing)
+        return rec.prefilter_slabs(g, kind, dtype=torch.float64)
+    if volume.data.dtype == torch.float64:
+        return rec.central_gradient_source(volume, filter)
+    return volume.cached(("bspline_coefficients", kind, "central_gradient", torch.float64), build)
+
+
+def check_memory(scene, opts: ReferenceOptions, *, gradient: bool) -> None:
+    """Refuse, before any work, a frame whose float64 arrays beside the volume would exceed
+    ``opts.max_bytes`` (see :class:`ReferenceOptions`), with the estimate in the ValueError."""
+    vol = scene.volume
+    if (vol.field is not None and opts.use_field) or opts.filter not in rec.PREFILTERED \
+            or vol.data.dtype == torch.float64:
+        return
+    voxels = vol.data.numel()
+    need = 8 * voxels        # the value's float64 coefficients
+    what = "float64 B-spline coefficients (8 bytes a voxel)"
+    if gradient and opts.gradient == "central":
+        need += 48 * voxels  # the three components' coefficients, and the differences they are built from
+        what = ("float64 B-spline coefficients of the value and of its 3 central-difference gradient "
+                "components, and their build (56 bytes a voxel)")
+    if need > opts.max_bytes:
+        alt = (f"; gradient='filter' differentiates the value's coefficients ({8 * voxels / 2**30:.2f} GiB)"
+               if gradient and opts.gradient == "central" else "")
+        raise ValueError(f"reference: filter={opts.filter!r} on {tuple(vol.data.shape)} voxels needs about "
+                         f"{need / 2**30:.2f} GiB of {what} beyond max_bytes (here {opts.max_bytes:,} bytes: "
+                         f"the memory budget){alt}; a filter over samples (trilinear, catmull_rom, "
+                         f"cubic_bspline) needs none, or raise max_bytes")
 
 
 def _classify(scene, field, p, v, need):
@@ -146,50 +240,113 @@ def _classify(scene, field, p, v, need):
 
 def render(scene, opts: ReferenceOptions, stats):
     """The frame at ``opts.step``, or (step None) refined by halving until two successive images
-    agree (see :class:`ReferenceOptions`); ``stats.samples`` counts every render's samples."""
+    agree (see :class:`ReferenceOptions`); ``stats.samples`` counts every render's samples.
+
+    The image is held in the volume's dtype (float32 for a float32 volume: what ``render``
+    returns), written band by band; a refinement overwrites the previous image band by band,
+    measuring the difference as it goes, so the adaptive mode holds one image, not two."""
+    check_memory(scene, opts, gradient=make_plan(scene).gradient)
     if opts.step is not None:
-        out = _render_at(scene, opts, stats, float(opts.step))
+        canvas, _ = _render_at(scene, opts, stats, float(opts.step))
         stats.counters["step"] = float(opts.step)
-        return out
+        return canvas.result()
     step = ADAPTIVE_START
-    prev = _render_at(scene, opts, stats, step)
+    canvas, _ = _render_at(scene, opts, stats, step)
     error, done = math.inf, 0
     while done < opts.max_refinements:
         try:
-            cur = _render_at(scene, opts, stats, step / 2)
+            _, error = _render_at(scene, opts, stats, step / 2, canvas)
         except _OverBudget:
             if done == 0:       # not even one halving: no error estimate, so no oracle
                 raise
             break
         step, done = step / 2, done + 1
-        error = max(float((cur[0] - prev[0]).abs().max()), float((cur[1] - prev[1]).abs().max()))
-        prev = cur
         if error <= opts.tolerance:
             break
     stats.counters.update({"step": step, "error_estimate": error, "refinements": done,
                            "converged": int(error <= opts.tolerance)})
-    return prev
+    return canvas.result()
 
 
 class _OverBudget(ValueError):
     """A render of the reference that would exceed what is left of its work budget."""
 
 
-def _render_at(scene, opts: ReferenceOptions, stats, step_voxels: float):
+class _Canvas:
+    """The frame's image ``(H·W, 3)``, alpha ``(H·W,)`` and (first hit) depth, in ``dtype``."""
+
+    def __init__(self, cam, dtype, first_hit: bool):
+        n = cam.height * cam.width
+        self.height, self.width = cam.height, cam.width
+        self.image = torch.zeros(n, 3, dtype=dtype)
+        self.alpha = torch.zeros(n, dtype=dtype)
+        self.depth = torch.full((n,), math.inf, dtype=dtype) if first_hit else None
+
+    def write(self, rows, image, alpha, depth, compare: bool) -> float:
+        """Band ``rows`` ``(r0, r1)`` gets float64 ``image (n, 3)``, ``alpha (n,)``, ``depth``;
+        with ``compare`` returns the max abs change of the stored image or alpha (else 0)."""
+        sl = slice(rows[0] * self.width, rows[1] * self.width)
+        image, alpha = image.to(self.image.dtype), alpha.to(self.alpha.dtype)
+        change = 0.0
+        if compare and len(alpha):
+            change = max(float((image - self.image[sl]).abs().max()), float((alpha - self.alpha[sl]).abs().max()))
+        self.image[sl] = image
+        self.alpha[sl] = alpha
+        if self.depth is not None:
+            self.depth[sl] = depth
+        return change
+
+    def result(self):
+        h, w = self.height, self.width
+        return (self.image.reshape(h, w, 3), self.alpha.reshape(h, w),
+                None if self.depth is None else self.depth.reshape(h, w))
+
+
+def _render_at(scene, opts: ReferenceOptions, stats, step_voxels: float, canvas: _Canvas | None = None):
     """One brute-force render at ``step_voxels``, refused (:class:`_OverBudget`) where it would take
     the frame's samples (``stats.samples`` so far, to which it adds its own) beyond
-    ``opts.max_samples``. Returns ``(image, alpha, depth or None)``."""
+    ``opts.max_samples``. Images over :data:`BAND_PIXELS` are marched one band of rows at a time.
+    Returns ``(canvas, change)``: the image written into ``canvas`` (a new one if None), and the
+    max abs difference from what ``canvas`` held before (0 for a new one)."""
     vol, cam, op = scene.volume, scene.camera, scene.compositing
     pl = make_plan(scene)
     for stage in pl.stages:
         stats.ran(stage)
     field = _Field(vol, opts)
     step = step_voxels * vol.min_spacing
-    rays = cast_rays(cam, vol, step, dtype=torch.float64)
+    bands = row_bands(cam.height, cam.width, BAND_PIXELS)
+
+    def rays_of(rows):
+        return cast_rays(cam, vol, step, dtype=torch.float64, rows=None if len(bands) == 1 else rows)
+    # the frame's work from every band's lattice, before any sample is taken
+    total = longest = 0.0
+    one = None
+    for rows in bands:
+        rays = rays_of(rows)
+        if len(rays):
+            total, longest = total + float(rays.count.sum()), max(longest, float(rays.count.max()))
+        one = rays if len(bands) == 1 else None
     try:
-        check_ray_work(rays, opts.max_samples, "reference", used=stats.samples)
+        check_lattice_work(total, longest, opts.max_samples, "reference", used=stats.samples)
     except ValueError as exc:
         raise _OverBudget(str(exc)) from None
+    compare = canvas is not None
+    if canvas is None:
+        dtype = torch.float64 if vol.data.dtype == torch.float64 else torch.float32
+        canvas = _Canvas(cam, dtype, isinstance(op, FirstHit))
+    change = 0.0
+    for rows in bands:
+        rays = one if one is not None else rays_of(rows)
+        state = _march(scene, opts, pl, field, rays, step, stats)
+        image, alpha, depth = _finish(scene, pl, field, rays, rows, *state)
+        change = max(change, canvas.write(rows, image, alpha, depth, compare))
+    return canvas, change
+
+
+def _march(scene, opts, pl, field, rays, step, stats):
+    """March ``rays`` (one band) along their lattice: the textbook loops. Returns the per-ray
+    state ``(colour, acc, depth, found, profile, integral, total_length)``, float64."""
+    vol, op = scene.volume, scene.compositing
     n = len(rays)
     unit = scene.transfer.unit_distance(vol)
     need = set()
@@ -250,11 +407,13 @@ def _render_at(scene, opts: ReferenceOptions, stats, step_voxels: float):
                 found[h] = True
             prev_t[live] = t
     stats.samples += samples
-    return _finish(scene, pl, field, rays, colour, acc, depth, found, profile, integral, total_length)
+    return colour, acc, depth, found, profile, integral, total_length
 
-def _finish(scene, pl, field, rays, colour, acc, depth, found, profile, integral, total_length):
-    """The rays' results ``(N, ...)`` -> ``image (H, W, 3)``, ``alpha (H, W)``, depth (first hit) or
-    None: the profile operators map their reduced value through the TF, first hit shades the hit."""
+
+def _finish(scene, pl, field, rays, rows, colour, acc, depth, found, profile, integral, total_length):
+    """A band's rays' results ``(N, ...)`` -> its pixels (rows ``rows`` of the image, flat):
+    ``image (n, 3)`` on the background, ``alpha (n,)``, depth ``(n,)`` (first hit) or None, float64.
+    The profile operators map their reduced value through the TF, first hit shades the hit."""
     cam, op = scene.camera, scene.compositing
     to_eye = -rays.direction
     if isinstance(op, (MIP, MinIP)):
@@ -274,17 +433,18 @@ def _finish(scene, pl, field, rays, colour, acc, depth, found, profile, integral
             base = scene.shading.shade_cos(base, normal_dot_eye(field.gradient(p), to_eye[h]))
         colour[h] = base
         acc[h] = 1.0
-    img_c = torch.zeros(cam.height * cam.width, 3, dtype=torch.float64)
-    img_a = torch.zeros(cam.height * cam.width, dtype=torch.float64)
-    img_c[rays.pixel] = colour
-    img_a[rays.pixel] = acc
-    image = on_background(img_c, img_a, scene.background).reshape(cam.height, cam.width, 3)
+    n = (rows[1] - rows[0]) * cam.width
+    pixel = rays.pixel - rows[0] * cam.width
+    img_c = torch.zeros(n, 3, dtype=torch.float64)
+    img_a = torch.zeros(n, dtype=torch.float64)
+    img_c[pixel] = colour
+    img_a[pixel] = acc
+    image = on_background(img_c, img_a, scene.background)
     dmap = None
     if isinstance(op, FirstHit):
-        dmap = torch.full((cam.height * cam.width,), math.inf, dtype=torch.float64)
-        dmap[rays.pixel] = depth
-        dmap = dmap.reshape(cam.height, cam.width)
-    return image, img_a.reshape(cam.height, cam.width), dmap
+        dmap = torch.full((n,), math.inf, dtype=torch.float64)
+        dmap[pixel] = depth
+    return image, img_a, dmap
 
 
 def _through_tf(scene, value, hit):

@@ -9,9 +9,10 @@ recursive prefilter, 6 taps per axis); see :mod:`.prefilters` for them and their
 
 Modules:
 - :mod:`.kernels`: names, 1-D tap weights (and derivatives), boundary rules.
-- :mod:`.prefilters`: :func:`prefilter`, :func:`bspline_coefficients` (cached on the volume),
-  :func:`source_for`.
-- :mod:`.sampling`: :func:`sample_index` (the exact gather), :class:`GridSampler`,
+- :mod:`.prefilters`: :func:`prefilter`, :func:`prefilter_slabs` (the same in another dtype, built in
+  slabs), :func:`bspline_coefficients` (cached on the volume), :func:`source_for`.
+- :mod:`.sampling`: :func:`sample_index` (the exact gather; ``dtype=float64`` over float32 data),
+  :func:`tap_sums` (its tensor-product sum over any field given at grid points), :class:`GridSampler`,
   :class:`SlabSampler`, :func:`make_sampler`.
 - :mod:`.fast`: :class:`FetchSampler` (and :class:`BSplineSampler`, its B-spline-only form), the
   cubic filters as trilinear fetches (8 per cubic B-spline value, 27 per quintic or Catmull-Rom
@@ -19,8 +20,9 @@ Modules:
   the same plans as 2-D bilinear fetches of the slices, each fetch reading a sample's z taps as
   channels (4 per cubic value, Catmull-Rom's included: its outer taps paired in extra mosaics), what
   :func:`make_sampler` returns.
-- :mod:`.derivatives`: grid gradients / Hessians, and :func:`sample`, :func:`gradient`,
-  :func:`hessian`, :func:`principal_curvatures` at world points.
+- :mod:`.derivatives`: grid gradients / Hessians, the same differenced at the gathered taps
+  (:func:`central_gradient_at`, :func:`central_hessian_at`: no gradient volume), and :func:`sample`,
+  :func:`gradient`, :func:`hessian`, :func:`principal_curvatures` at world points.
 
 Index coordinates are ``(..., 3)`` in (x, y, z) = (k, j, i) order; coordinates outside the grid are
 clamped to it, so a ray that enters exactly on a face sees the face.
@@ -49,19 +51,22 @@ Example::
 """
 from __future__ import annotations
 
-from .derivatives import (central_differences, central_gradient_source, curvatures_from_derivatives,
-                          gradient, grid_gradient, grid_hessian, hessian, principal_curvatures, sample)
+from .derivatives import (central_differences, central_gradient_at, central_gradient_source, central_hessian_at,
+                          curvatures_from_derivatives, gradient, grid_gradient, grid_hessian, hessian,
+                          principal_curvatures, sample)
 from .fast import FETCH_FILTERS, BSplineSampler, FetchSampler
 from .slice_fetch import SliceFetchSampler
 from .kernels import (BSPLINE_DEGREE, BSPLINE_FAMILY, CUBIC, FILTERS, GRADIENTS, PREFILTERED, boundary_of,
-                      check_filter, halo_of, is_prefiltered)
-from .prefilters import bspline_coefficients, coefficient_volume, prefilter, source_for
-from .sampling import GridSampler, SlabSampler, make_sampler, sample_index
+                      check_filter, halo_of, is_prefiltered, taps_of)
+from .prefilters import bspline_coefficients, coefficient_volume, prefilter, prefilter_slabs, source_for
+from .sampling import GridSampler, SlabSampler, make_sampler, sample_index, tap_sums
 
 __all__ = ["FILTERS", "GRADIENTS", "PREFILTERED", "BSPLINE_FAMILY", "BSPLINE_DEGREE", "CUBIC", "FETCH_FILTERS",
-           "check_filter", "is_prefiltered", "boundary_of", "halo_of", "prefilter", "bspline_coefficients",
-           "source_for", "coefficient_volume", "sample_index", "GridSampler", "SlabSampler", "FetchSampler",
+           "check_filter", "is_prefiltered", "boundary_of", "halo_of", "taps_of", "prefilter", "prefilter_slabs",
+           "bspline_coefficients", "source_for", "coefficient_volume", "sample_index", "tap_sums", "GridSampler",
+           "SlabSampler", "FetchSampler",
            "SliceFetchSampler",
            "BSplineSampler", "make_sampler", "central_differences", "grid_gradient", "grid_hessian",
-           "central_gradient_source", "sample", "gradient", "hessian", "curvatures_from_derivatives",
+           "central_gradient_source", "central_gradient_at", "central_hessian_at", "sample", "gradient", "hessian",
+           "curvatures_from_derivatives",
            "principal_curvatures"]

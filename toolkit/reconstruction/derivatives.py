@@ -11,7 +11,7 @@ import torch
 
 from .kernels import CUBIC, GRADIENTS, PREFILTERED, check_filter
 from .prefilters import prefilter, source_for
-from .sampling import sample_index
+from .sampling import sample_index, tap_sums
 
 
 def central_differences(data: torch.Tensor, spacing) -> torch.Tensor:
@@ -26,6 +26,86 @@ def central_differences(data: torch.Tensor, spacing) -> torch.Tensor:
         g = torch.gradient(data, spacing=float(s), dim=axis, edge_order=1)[0]
         grads.append(g)
     return torch.stack(grads, 0)
+
+
+def _differenced(gather, axis: int, shape, spacing, dtype):
+    """``gather(iz, iy, ix)`` -> the same for its central difference along ``axis`` (0, 1, 2 = x, y,
+    z) in world units, with :func:`central_differences`' rule: ``(f[i+1] - f[i-1]) / 2s`` inside,
+    one-sided at the two end samples, zero on a 1-sample axis."""
+    n = (shape[2], shape[1], shape[0])[axis]
+    s = float(spacing[axis])
+
+    def diff(iz, iy, ix):
+        idx = [ix, iy, iz]
+        if n == 1:
+            return torch.zeros_like(gather(iz, iy, ix), dtype=dtype)
+        lo, hi = (idx[axis] - 1).clamp_min(0), (idx[axis] + 1).clamp_max(n - 1)
+        up, down = list(idx), list(idx)
+        up[axis], down[axis] = hi, lo
+        f_hi = gather(up[2], up[1], up[0]).to(dtype)
+        f_lo = gather(down[2], down[1], down[0]).to(dtype)
+        return (f_hi - f_lo) / ((hi - lo).to(dtype) * s)
+    return diff
+
+
+def _raw_gather(data: torch.Tensor):
+    """``gather(iz, iy, ix)`` over a ``(D, H, W)`` tensor: ``(1, *broadcast shape)``."""
+    _, h, w = data.shape
+    flat_data = data.reshape(-1)
+
+    def gather(iz, iy, ix):
+        flat = (iz * h + iy) * w + ix
+        return flat_data[flat.reshape(-1)].reshape(1, *flat.shape)
+    return gather
+
+
+def central_gradient_at(data: torch.Tensor, index: torch.Tensor, spacing, *, filter: str = "trilinear",
+                        dtype: torch.dtype | None = None, chunk: int = 1 << 18) -> torch.Tensor:
+    """``sample_index(central_differences(data, spacing), index, filter=filter)`` without the
+    gradient volume: the differences are taken at each gathered tap, in ``dtype`` (default
+    ``data``'s; float64 over float32 data is exact to float64 with no float64 copy).
+
+    ``data`` ``(D, H, W)`` raw samples (a filter over samples, not a prefiltered one: their
+    coefficients of the gradient are a global filter of it), ``index`` ``(..., 3)`` ->
+    ``(3, ...)`` (d/dx, d/dy, d/dz in world units)."""
+    check_filter(filter)
+    if filter in PREFILTERED:
+        raise ValueError(f"central_gradient_at reconstructs the gradient over samples; {filter!r} samples "
+                         f"the gradient's B-spline coefficients (central_gradient_source)")
+    dtype = data.dtype if dtype is None else dtype
+    base = _raw_gather(data)
+    parts = [_differenced(base, a, data.shape, spacing, dtype) for a in range(3)]
+
+    def gather(iz, iy, ix):
+        return torch.cat([g(iz, iy, ix) for g in parts], 0)
+    return tap_sums(gather, index, data.shape, filter=filter, channels=3, dtype=dtype, device=data.device,
+                    chunk=max(1, chunk // 6))
+
+
+def central_hessian_at(data: torch.Tensor, index: torch.Tensor, spacing, *, filter: str = "trilinear",
+                       dtype: torch.dtype | None = None, chunk: int = 1 << 18) -> torch.Tensor:
+    """The grid Hessian of :func:`grid_hessian` (central differences of the central differences,
+    symmetrized) reconstructed with ``filter`` at ``index`` ``(..., 3)`` -> ``(3, 3, ...)``, its
+    differences taken at the gathered taps in ``dtype`` (no Hessian or gradient volume)."""
+    check_filter(filter)
+    if filter in PREFILTERED:
+        raise ValueError(f"central_hessian_at reconstructs over samples; got {filter!r}")
+    dtype = data.dtype if dtype is None else dtype
+    base = _raw_gather(data)
+    first = [_differenced(base, a, data.shape, spacing, dtype) for a in range(3)]
+    # rows[a][b] = d/db of the a-th gradient component, as grid_hessian differences them
+    rows = [[_differenced(first[a], b, data.shape, spacing, dtype) for b in range(3)] for a in range(3)]
+    pairs = [(a, b) for a in range(3) for b in range(a, 3)]
+
+    def gather(iz, iy, ix):
+        return torch.cat([(rows[a][b](iz, iy, ix) + rows[b][a](iz, iy, ix)) / 2 for a, b in pairs], 0)
+    upper = tap_sums(gather, index, data.shape, filter=filter, channels=len(pairs), dtype=dtype,
+                     device=data.device, chunk=max(1, chunk // 24))
+    out = torch.empty(3, 3, *upper.shape[1:], dtype=dtype, device=data.device)
+    for c, (a, b) in enumerate(pairs):
+        out[a, b] = upper[c]
+        out[b, a] = upper[c]
+    return out
 
 
 def grid_gradient(volume) -> torch.Tensor:

@@ -128,15 +128,55 @@ def _kind(kind_or_filter: str) -> str:
     return kind
 
 
-def bspline_coefficients(volume, kind: str = "interp") -> torch.Tensor:
+def prefilter_slabs(data: torch.Tensor, kind: str = "interp", *, dtype: torch.dtype,
+                    block_bytes: int = 1 << 23) -> torch.Tensor:
+    """:func:`prefilter` of ``data`` cast to ``dtype`` (the same values), without a ``dtype`` copy of
+    the whole ``data`` beside the result: x and y are filtered per slab of slices straight into the
+    output, then z per block of rows in place, each piece about ``block_bytes`` in ``dtype``. What
+    the reference uses for its float64 coefficients of a float32 volume: the result plus a few
+    blocks, not the result plus two volume-sized temporaries.
+
+    ``data`` ``(D, H, W)`` or ``(C, D, H, W)`` -> the coefficients, same shape, in ``dtype``."""
+    if kind not in KINDS:
+        raise ValueError(f"kind must be one of {', '.join(KINDS)}; got {kind!r}")
+    if data.dim() == 4:
+        return torch.stack([prefilter_slabs(ch, kind, dtype=dtype, block_bytes=block_bytes) for ch in data], 0)
+    if data.dim() != 3 or not data.is_floating_point():
+        raise ValueError(f"data must be a floating-point (D, H, W) or (C, D, H, W) tensor, got "
+                         f"{tuple(data.shape)} {data.dtype}")
+
+    def along(x, axis):
+        return _quasi_along(x, axis) if kind == "quasi" else _interp_along(x, axis, _POLES[kind])
+    d, h, w = data.shape
+    item = torch.empty((), dtype=dtype).element_size()
+    out = torch.empty(d, h, w, dtype=dtype, device=data.device)
+    nz = max(1, block_bytes // max(1, h * w * item))
+    for z0 in range(0, d, nz):
+        slab = data[z0:z0 + nz].to(dtype)
+        for axis in (-1, -2):
+            slab = along(slab, axis)
+        out[z0:z0 + nz] = slab
+    ny = max(1, block_bytes // max(1, d * w * item))
+    for y0 in range(0, h, ny):
+        out[:, y0:y0 + ny] = along(out[:, y0:y0 + ny], -3)
+    return out
+
+
+def bspline_coefficients(volume, kind: str = "interp", *, dtype: torch.dtype | None = None) -> torch.Tensor:
     """The volume's cached B-spline coefficients ``(D, H, W)`` (its dtype and device).
 
     ``kind``: ``"interp"`` / ``"quasi"`` / ``"quintic_interp"`` or the filter names of
     :data:`~.kernels.PREFILTERED`. Built once under the cache key ``("bspline_coefficients", kind)``
     (its build time lands in ``volume.build_seconds`` there) and rebuilt after in-place edits.
+    ``dtype``: coefficients in another dtype (float64 of a float32 volume, for the reference),
+    computed in that dtype by :func:`prefilter_slabs` and cached under
+    ``("bspline_coefficients", kind, dtype)``.
     """
     kind = _kind(kind)
-    return volume.cached(("bspline_coefficients", kind), lambda: prefilter(volume.data, kind))
+    if dtype is None or dtype == volume.data.dtype:
+        return volume.cached(("bspline_coefficients", kind), lambda: prefilter(volume.data, kind))
+    return volume.cached(("bspline_coefficients", kind, dtype),
+                         lambda: prefilter_slabs(volume.data, kind, dtype=dtype))
 
 
 def coefficient_volume(volume, filter: str):
@@ -155,12 +195,14 @@ def coefficient_volume(volume, filter: str):
         bspline_coefficients(volume, kind), spacing=volume.spacing, origin=volume.origin))
 
 
-def source_for(volume, filter: str) -> torch.Tensor:
+def source_for(volume, filter: str, *, dtype: torch.dtype | None = None) -> torch.Tensor:
     """The ``(D, H, W)`` tensor a method stacks (and samples with ``filter``): the raw data for the
     filters over samples, the cached coefficients for the prefiltered B-splines (sample it with
-    ``coefficients=True``)."""
+    ``coefficients=True``). ``dtype``: the prefiltered coefficients computed in that dtype
+    (:func:`bspline_coefficients`); the raw data is returned as it is (gather it with
+    ``sample_index(..., dtype=...)``)."""
     from .kernels import check_filter
     check_filter(filter)
     if filter in PREFILTERED:
-        return bspline_coefficients(volume, filter)
+        return bspline_coefficients(volume, filter, dtype=dtype)
     return volume.data

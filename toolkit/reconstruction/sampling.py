@@ -23,7 +23,8 @@ from .kernels import weights as kernel_weights
 
 
 def sample_index(data: torch.Tensor, index: torch.Tensor, *, filter: str = "trilinear",
-                 derivative=(0, 0, 0), coefficients: bool = False, chunk: int = 1 << 18) -> torch.Tensor:
+                 derivative=(0, 0, 0), coefficients: bool = False, chunk: int = 1 << 18,
+                 dtype: torch.dtype | None = None) -> torch.Tensor:
     """Exact separable reconstruction at continuous index coordinates.
 
     Args:
@@ -35,17 +36,41 @@ def sample_index(data: torch.Tensor, index: torch.Tensor, *, filter: str = "tril
         coefficients: ``data`` holds prefiltered coefficients; required for the prefiltered
             filters (a ``ValueError`` otherwise: raw data under their name would be the blurring
             plain B-spline). Their taps beyond a face are mirrored, the other filters' clamped.
+        chunk: points per gather (bounded further so a gather holds at most 2^24 taps).
+        dtype: the dtype of the coordinates, weights and sums (default ``data``'s): float64 over
+            float32 data is exact to float64 (the gathered taps are cast, which loses nothing),
+            without a float64 copy of the data.
     Returns:
-        ``(...)`` for 3-D data or ``(C, ...)`` for 4-D data, in ``data``'s dtype.
+        ``(...)`` for 3-D data or ``(C, ...)`` for 4-D data, in ``dtype``.
     """
     check_source(filter, coefficients)
-    mirror = filter in PREFILTERED
     squeeze = data.dim() == 3
     stack = data[None] if squeeze else data
     c, d, h, w = stack.shape
     flat_data = stack.reshape(c, -1)
-    idx = index.reshape(-1, 3).to(data.dtype)
-    out = torch.empty(c, idx.shape[0], dtype=data.dtype, device=data.device)
+
+    def gather(iz, iy, ix):
+        flat = (iz * h + iy) * w + ix
+        return flat_data[:, flat.reshape(-1)].reshape(c, *flat.shape)
+
+    out = tap_sums(gather, index, (d, h, w), filter=filter, derivative=derivative, channels=c,
+                   dtype=data.dtype if dtype is None else dtype, device=data.device, chunk=chunk)
+    return out[0] if squeeze else out
+
+
+def tap_sums(gather, index: torch.Tensor, shape, *, filter: str, derivative=(0, 0, 0), channels: int = 1,
+             dtype: torch.dtype, device=None, chunk: int = 1 << 18) -> torch.Tensor:
+    """The tensor-product sum of :func:`sample_index` over any field given at the grid points.
+
+    ``gather(iz, iy, ix)`` takes integer tap indices (each ``(n, taps, taps, taps)``, broadcast
+    shapes allowed; in range) and returns the field there, ``(channels, n, taps, taps, taps)`` (any
+    dtype: cast to ``dtype``). ``index`` ``(..., 3)`` (x, y, z), clamped to the grid of ``shape``
+    ``(D, H, W)``; taps beyond a face mirrored for the prefiltered filters, else clamped.
+    Returns ``(channels, ...)`` in ``dtype``."""
+    d, h, w = shape
+    mirror = filter in PREFILTERED
+    idx = index.reshape(-1, 3).to(dtype)
+    out = torch.empty(channels, idx.shape[0], dtype=dtype, device=device)
     sizes = (w, h, d)
     hi = torch.tensor([float(n - 1) for n in sizes], dtype=idx.dtype, device=idx.device)
     chunk = max(1, min(chunk, (1 << 24) // taps_of(filter)[1] ** 3))  # bounds the (chunk, taps³) gather
@@ -56,7 +81,7 @@ def sample_index(data: torch.Tensor, index: torch.Tensor, *, filter: str = "tril
                 out[:, start:start + chunk] = 0
                 continue
             q = [p[:, a].round().clamp(0, sizes[a] - 1).long() for a in range(3)]
-            out[:, start:start + chunk] = flat_data[:, (q[2] * h + q[1]) * w + q[0]]
+            out[:, start:start + chunk] = gather(q[2], q[1], q[0]).to(dtype)
             continue
         taps_idx, weights = [], []
         for a in range(3):
@@ -66,20 +91,18 @@ def sample_index(data: torch.Tensor, index: torch.Tensor, *, filter: str = "tril
             t = p[:, a] - base
             wa = kernel_weights(t, filter, derivative[a])
             first = taps_of(filter)[0]
-            offs = torch.arange(first, first + wa.shape[1], device=data.device)
+            offs = torch.arange(first, first + wa.shape[1], device=p.device)
             ia = base.long()[:, None] + offs
             ia = mirror_index(ia, sizes[a]) if mirror else ia.clamp(0, sizes[a] - 1)
             taps_idx.append(ia)
             weights.append(wa)
         ix, iy, iz = taps_idx
         wx, wy, wz = weights
-        flat = (iz[:, :, None, None] * h + iy[:, None, :, None]) * w + ix[:, None, None, :]
         wgt = wz[:, :, None, None] * wy[:, None, :, None] * wx[:, None, None, :]
-        n = flat.shape[0]
-        vals = flat_data[:, flat.reshape(-1)].reshape(c, n, -1)
-        out[:, start:start + chunk] = (vals * wgt.reshape(1, n, -1)).sum(-1)
-    out = out.reshape(c, *index.shape[:-1])
-    return out[0] if squeeze else out
+        n = wgt.shape[0]
+        vals = gather(iz[:, :, None, None], iy[:, None, :, None], ix[:, None, None, :]).to(dtype)
+        out[:, start:start + chunk] = (vals.reshape(channels, n, -1) * wgt.reshape(1, n, -1)).sum(-1)
+    return out.reshape(channels, *index.shape[:-1])
 
 
 # -- the fast path --------------------------------------------------------------------------------
