@@ -105,7 +105,7 @@ def _scene(op, shaded):
 @pytest.mark.parametrize("filt", ["trilinear", "catmull_rom", "cubic_bspline_interp"])
 def test_bands_of_rows_equal_one_band(monkeypatch, op, shaded, filt):
     scene = _scene(op, shaded)
-    opts = dict(filter=filt, use_field=False, step=0.5)
+    opts = {"filter": filt, "use_field": False, "step": 0.5}
     one = toolkit.render(scene, method="reference", **opts)
     monkeypatch.setattr(reference, "BAND_PIXELS", 20)       # 2 rows of 9 pixels: 5 bands
     banded = toolkit.render(scene, method="reference", **opts)

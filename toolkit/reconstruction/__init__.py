@@ -16,10 +16,12 @@ Modules:
   :class:`SlabSampler`, :func:`make_sampler`.
 - :mod:`.fast`: :class:`FetchSampler` (and :class:`BSplineSampler`, its B-spline-only form), the
   cubic filters as trilinear fetches (8 per cubic B-spline value, 27 per quintic or Catmull-Rom
-  value; gradients, Hessians), the fast twin of :func:`sample_index`; :class:`SliceFetchSampler`,
-  the same plans as 2-D bilinear fetches of the slices, each fetch reading a sample's z taps as
-  channels (4 per cubic value, Catmull-Rom's included: its outer taps paired in extra mosaics), what
-  :func:`make_sampler` returns.
+  value; gradients, Hessians), the fast twin of :func:`sample_index`.
+- :mod:`.slice_fetch`: :class:`SliceFetchSampler`, the same plans as 2-D bilinear fetches of the
+  slices laid out as one mosaic, each fetch reading a sample's z taps as channels (4 per cubic value,
+  Catmull-Rom's included: its outer taps paired in extra mosaics), what :func:`make_sampler` returns.
+- :mod:`.slice_plans`: its closed-form plans (the cubic filters' value, the cubic B-splines'
+  gradient), with the pair weights and positions written out per axis.
 - :mod:`.derivatives`: grid gradients / Hessians, the same differenced at the gathered taps
   (:func:`central_gradient_at`, :func:`central_hessian_at`: no gradient volume), and :func:`sample`,
   :func:`gradient`, :func:`hessian`, :func:`principal_curvatures` at world points.
