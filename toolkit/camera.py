@@ -236,6 +236,10 @@ def ray_box(origins: torch.Tensor, dirs: torch.Tensor, lo, hi) -> tuple[torch.Te
     lo = torch.as_tensor(lo, dtype=origins.dtype, device=origins.device)
     hi = torch.as_tensor(hi, dtype=origins.dtype, device=origins.device)
     zero = dirs == 0
+    if not bool(zero.any()):  # the common case: the same quotients, without the zero-component masks
+        t1 = (lo - origins) / dirs
+        t2 = (hi - origins) / dirs
+        return torch.minimum(t1, t2).amax(dim=-1), torch.maximum(t1, t2).amin(dim=-1)
     safe = torch.where(zero, torch.ones_like(dirs), dirs)
     t1 = (lo - origins) / safe
     t2 = (hi - origins) / safe

@@ -46,6 +46,9 @@ class _Skipper:
         nz, ny, nx = self.occ[0].shape
         self.n_blocks = torch.tensor([nx, ny, nz])
         self.strides = torch.tensor([1, nx, nx * ny])
+        self._strides_f = self.strides.to(torch.float64)
+        self._block_lo = torch.zeros(3, dtype=torch.float64)
+        self._block_hi = (self.n_blocks - 1).to(torch.float64)
         # index-space box (x, y, z) around the occupied level-0 blocks: no ray sees anything outside it
         self.box = vol.cached(("occupied_box", block, halo, scene.transfer.key, scene.compositing.key),
                               lambda: occupied_box(self.occ[0], block, self.dims))
@@ -78,7 +81,7 @@ class _Skipper:
         if self.box is None:
             return count.clone(), count - 1
         tn, tf = take(self.t_near, 0, ray), take(self.t_far, 0, ray)
-        t_in, t_out = ray_box(take(self.o, 0, ray), take(self.d, 0, ray), *self.box)
+        t_in, t_out = ray_box(take(self.o, 0, ray), self.directions(ray), *self.box)
         t_in, t_out = t_in - 1e-6 * self.step, t_out + 1e-6 * self.step   # rounding: keep the boundary
         kf = take(self.k_first, 0, ray).to(torch.float64)
         miss = (t_in > t_out) | (t_in > tf) | (t_out < tn)
@@ -109,7 +112,8 @@ class _Skipper:
         c, lim = take(k, 0, pos), take(bound, 0, pos)
         kf = take(self.k_first, 0, r)
         tn, tf = take(self.t_near, 0, r), take(self.t_far, 0, r)
-        o, d = take(self.o, 0, r), take(self.d, 0, r)
+        o, d = take(self.o, 0, r), self.directions(r)
+        inv = self.reciprocal(d)
         skipped = leaps = 0
         step = self.step
         for _ in range(max_leaps):
@@ -117,7 +121,7 @@ class _Skipper:
                 break
             t = torch.minimum(torch.maximum((kf + c).to(torch.float64) * step, tn), tf)
             p = torch.addcmul(o, (t + sign * 1e-6 * step)[:, None], d)
-            t_new = self.exit(t, p, d, sign)
+            t_new = self.exit(t, p, inv, sign)
             if t_new is None:
                 break
             # every lattice sample between t and t_new lies in the closed empty block: skip them all
@@ -135,8 +139,20 @@ class _Skipper:
             leaps += len(m)
             k[take(pos, 0, m)] = km
             keep = take(m, 0, (km != take(lim, 0, m)).nonzero()[:, 0])   # moved, and not at the bound yet
-            pos, c, lim, kf, tn, tf, o, d = (take(x, 0, keep) for x in (pos, k_new, lim, kf, tn, tf, o, d))
+            pos, c, lim, kf, tn, tf, o = (take(x, 0, keep) for x in (pos, k_new, lim, kf, tn, tf, o))
+            d = take(d, 0, keep)
+            if inv is not None:
+                inv = take(inv, 0, keep)
         return leaps, skipped
+
+    def directions(self, ray: torch.Tensor) -> torch.Tensor:
+        """Index-space directions ``(R, 3)`` of rays ``ray (R,)``."""
+        return torch.index_select(self.d, 0, ray)
+
+    def reciprocal(self, d):
+        """What :meth:`exit` needs of the index-space directions ``d (R, 3)`` besides the points:
+        nothing here (the distance field's leaps do not depend on the direction)."""
+        return None
 
     def leap(self, ray: torch.Tensor, cursor: torch.Tensor, counters: dict) -> torch.Tensor:
         """New cursors ``(R,)`` for rays ``ray (R,)`` at ``cursor (R,)``; counts the work saved."""
@@ -149,11 +165,12 @@ class _Skipper:
 
     def flat_block(self, p):
         """Flat level-0 block index ``(R,)`` of index-space points ``p (R, 3)``."""
-        b = torch.floor(p if self.block == 1 else p / self.block).to(torch.int64)
-        b = torch.minimum(b.clamp_min_(0), self.n_blocks - 1)
-        # the three terms written out: a sum over a dimension of 3 is a slow reduction here
-        nx, nxy = int(self.strides[1]), int(self.strides[2])
-        return b[:, 2].mul(nxy).add_(b[:, 1], alpha=nx).add_(b[:, 0])
+        # in float64 (exact: block indices and flat indices are integers far below 2^53), clamped
+        # in one op and combined by a matrix-vector product: a sum over a dimension of 3 is a slow
+        # reduction here
+        b = torch.floor(p if self.block == 1 else p / self.block)
+        b = torch.clamp(b, self._block_lo, self._block_hi)
+        return torch.mv(b, self._strides_f).to(torch.int64)
 
 
 def occupied_box(occ: torch.Tensor, block: int, dims: torch.Tensor):
@@ -176,22 +193,31 @@ class OctreeSkipper(_Skipper):
         self.coarsest = scene.volume.cached(("coarsest_empty_level", block, halo, scene.transfer.key,
                                              scene.compositing.key),
                                             lambda: coarsest_empty_level(self.occ)).reshape(-1)
+        # the edge in cells of a level's blocks, by level + 1, negated for -1 (occupied): the lookup
+        # into the int8 table stays in cache, a table of sizes would be eight times larger
+        levels = torch.arange(-1, 64, dtype=torch.float64)
+        self.level_size = torch.where(levels >= 0, block * torch.pow(2.0, levels.clamp_min(0)), -float(block))
 
-    def exit(self, t, p, d, sign: float = 1.0):
+    def reciprocal(self, d):
+        """``1 / d`` ``(R, 3)`` (±inf where a component is 0): the leaps' slab distances are products."""
+        return torch.reciprocal(d)
+
+    def exit(self, t, p, inv, sign: float = 1.0):
         """Exit ``t (R,)`` of the coarsest empty block holding each point ``p (R, 3)`` (``t`` itself
-        where none is empty), moving along the index-space direction ``d (R, 3)`` (``sign`` -1:
-        against it, the block's entry)."""
-        level = self.coarsest.take(self.flat_block(p))
-        empty = level >= 0
+        where none is empty), moving along the index-space directions whose reciprocals are
+        ``inv (R, 3)`` (:meth:`reciprocal`; ``sign`` -1: against them, the block's entry)."""
+        size = self.level_size.take(self.coarsest.take(self.flat_block(p)).to(torch.int64).add_(1))
+        empty = size > 0
         if not bool(empty.any()):
             return None
-        size = (self.block * torch.pow(2.0, level.clamp_min(0).to(torch.float64)))[:, None]  # (R, 1)
-        lo = torch.floor(p / size) * size
-        hi = torch.minimum(lo + size, self.dims - 1)
-        d = d * sign
-        far = torch.where(d > 0, hi, lo)
-        dt = ((far - p) / d).nan_to_num_(nan=math.inf, posinf=math.inf, neginf=math.inf)  # d = 0: never
-        dt = torch.where(d == 0, math.inf, dt).amin(1).clamp_min(0)
+        size = size.abs_()[:, None]                                                    # (R, 1)
+        lo = torch.floor(p / size).mul_(size)
+        # the face the ray leaves by on each axis: the block's far side (clamped to the volume) along
+        # the direction, its near side against it; a zero component gives ±inf or NaN below: never
+        ahead = inv > 0 if sign > 0 else inv < 0
+        far = torch.where(ahead, torch.minimum(lo + size, self.dims - 1), lo)
+        gap = far.sub_(p) if sign > 0 else p - far
+        dt = gap.mul_(inv).nan_to_num_(nan=math.inf, posinf=math.inf, neginf=math.inf).amin(1).clamp_min_(0)
         return torch.where(empty, t + sign * dt, t)
 
 
@@ -218,9 +244,9 @@ class DistanceSkipper(_Skipper):
         super().__init__(scene, rays, halo, 1, max_leaps)
         self.dist = acceleration.distance_field(scene.volume, scene.transfer, scene.compositing, 1, halo).reshape(-1)
 
-    def exit(self, t, p, d, sign: float = 1.0):
+    def exit(self, t, p, inv=None, sign: float = 1.0):
         """``t (R,)`` plus (``sign`` -1: minus) the distance field's safe leap at each point
-        ``p (R, 3)`` (world units; directions are unit, so ``d`` is not needed)."""
+        ``p (R, 3)`` (world units; directions are unit, so they are not needed: ``inv`` is None)."""
         leap = self.dist.take(self.flat_block(p))
         if not bool((leap > 0).any()):
             return None

@@ -117,7 +117,7 @@ class Frame:
         span = span_work = None
         if fast and skipper is not None:
             span_work = {}
-            span = skipper.interval(torch.arange(len(rays), device=device), rays.count, span_work)
+            span = spans(skipper, rays, span_work, opts.workers)
         return cls(
             scene=scene, opts=opts, plan=plan, sampler=sampler, channels=channels,
             label_sampler=label_sampler, rays=rays, ratio=1.0 / unit, dtype=dtype,
@@ -264,3 +264,29 @@ class Frame:
         h = self.derivative_sampler.derivatives_index(index, orders)[:, 0]
         sp = self.scene.volume.spacing
         return {"h" + "xyz"[a] + "xyz"[b]: h[i] / (sp[a] * sp[b]) for i, (a, b) in enumerate(pairs)}
+
+
+def spans(skipper, rays: RaySet, counters: dict, workers: int | None):
+    """The skipper's stretches ``(k0, k1)`` ``(N,)`` of all rays (its ``interval``), found in as many
+    parts of the rays as there are workers, each part on one thread (as the chunks are marched): the
+    leaps are many small tensor ops on ever fewer rays, which intra-op threads barely share.
+    ``counters`` gets the parts' work counters added up."""
+    from .render import _map_chunks    # (render imports this module)
+    n = len(rays)
+    workers = max(1, torch.get_num_threads() if workers is None else int(workers))
+    parts = min(workers, max(1, n // 4096))    # a part of fewer rays is not worth a thread
+    ray = torch.arange(n, device=rays.count.device)
+    if parts <= 1:
+        return skipper.interval(ray, rays.count, counters)
+    bounds = [n * i // parts for i in range(parts + 1)]
+    pieces = [ray[a:b] for a, b in zip(bounds[:-1], bounds[1:])]
+
+    def one(idx):
+        work = {}
+        return skipper.interval(idx, torch.index_select(rays.count, 0, idx), work), work
+
+    out = _map_chunks(one, pieces, workers)
+    for _, work in out:
+        for k, v in work.items():
+            counters[k] = counters.get(k, 0) + v
+    return tuple(torch.cat([o[0][i] for o in out]) for i in range(2))
