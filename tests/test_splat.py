@@ -950,3 +950,112 @@ def test_large_volume_gradients_one_component_at_a_time_equal_the_cached_grids(m
     assert not scene.volume.is_cached(("gradient", "central", scene.volume.data.dtype))
     assert torch.equal(parts.image, cached.image)
     assert torch.equal(parts.alpha, cached.alpha)
+
+
+# -- the tensor-product B-spline kernel (interpolating splats) ----------------------------------------
+
+def _smooth_volume(n=16):
+    z, y, x = torch.meshgrid(*[torch.arange(n, dtype=torch.float32)] * 3, indexing="ij")
+    return Volume(0.5 + 0.3 * torch.sin(x * 0.35 + 0.2 * y) * torch.cos(0.3 * z + 0.1 * x))
+
+
+def _smooth_scene(compositing, shaded, n=16, width=32, azimuth=35.0, elevation=25.0):
+    vol = _smooth_volume(n)
+    base = toolkit.scenes.load("marschner_lobb", size=n, width=width)
+    return base.replace(volume=vol, camera=Camera.orbit(vol, azimuth, elevation, width=width, height=width),
+                        compositing=compositing, shading=base.shading if shaded else None)
+
+
+@pytest.mark.parametrize("operator", ["xray", "alpha"])
+def test_tensor_bspline_splat_equals_the_interpolating_bspline_ray_caster(operator):
+    # the splatted field is the interpolating cubic B-spline (filter="cubic_bspline_interp", its own
+    # derivative for shading), sampled on planes m per slice: with m = 8 against the ray caster at
+    # step 0.05 only the sampling differs. Measured (oblique view, 16³ -> 32²): xray max error 1.0e-5
+    # (radial default 5.7e-4); shaded alpha max 0.022, SSIM 0.99976 (radial 0.157, SSIM 0.969)
+    op = toolkit.compositing.XRay(scale=0.05) if operator == "xray" else toolkit.compositing.Alpha()
+    scene = _smooth_scene(op, shaded=operator == "alpha")
+    ray = toolkit.render(scene, "raycast", filter="cubic_bspline_interp", step=0.05, gradient="filter")
+    tensor = toolkit.render(scene, "splat", kernel="tensor_bspline", subsamples=8)
+    radial = toolkit.render(scene, "splat")
+    err, err_radial = (float((r.image - ray.image).abs().max()) for r in (tensor, radial))
+    if operator == "xray":
+        assert err < 3e-5 and err_radial > 10 * err
+    else:
+        assert err < 0.05 and err_radial > 3 * err
+        assert ssim(tensor.image, ray.image) > 0.999 > ssim(radial.image, ray.image)
+
+
+def test_tensor_bspline_splat_reproduces_the_samples_face_on():
+    # rays parallel to the sheet axis through a volume constant along it: each ray's x-ray integral
+    # is the length times the 2-D interpolating spline where the ray crosses, which at a pixel over a
+    # grid line pair equals the sample there (the prefilter interpolates); average gives the sample
+    n = 9
+    slice_ = torch.rand(n, n, generator=torch.Generator().manual_seed(3))
+    vol = Volume(slice_[None].expand(n, n, n).contiguous())
+    # orthographic view along -z whose pixel centres sit on the grid's (x, y) lines: one pixel per voxel
+    cam = Camera.look_at((4.0, 4.0, 20.0), (4.0, 4.0, 4.0), (0.0, 1.0, 0.0), width=n, height=n, fov=None,
+                         view_height=float(n))
+    tf = toolkit.scenes.load("marschner_lobb", size=8, width=8).transfer
+    scene = Scene(vol, tf, cam, compositing=toolkit.compositing.XRay(scale=1e-3))
+    res = toolkit.render(scene, "splat", kernel="tensor_bspline")
+    integral = -torch.log1p(-res.alpha.to(torch.float64)) / 1e-3
+    expected = slice_.flip(0).to(torch.float64) * (n - 1)   # image row 0 is the top (largest y)
+    assert float((integral - expected).abs().max()) < 1e-4 * (n - 1)
+
+
+def test_tensor_bspline_footprint_of_one_voxel_is_the_kernels_line_integral():
+    # one sample of 1 and no prefilter: the splat's x-ray is the tensor-product kernel
+    # B3(x)B3(y)B3(z) integrated along each pixel's (oblique) ray, against a dense quadrature
+    n = 11
+    data = torch.zeros(n, n, n, dtype=torch.float64)
+    data[5, 5, 5] = 1.0
+    vol = Volume(data)
+    cam = Camera.orbit(vol, 30.0, 20.0, width=24, height=24)
+    scene = Scene(vol, toolkit.scenes.load("marschner_lobb", size=8, width=8).transfer, cam,
+                  compositing=toolkit.compositing.XRay(scale=1e-3))
+    res = toolkit.render(scene, "splat", kernel="tensor_bspline", prefilter=False, subsamples=16, cull=0.0)
+    got = -torch.log1p(-res.alpha) / 1e-3
+    from toolkit.methods.splat.bspline import b3
+    origins, dirs = cam.rays(dtype=torch.float64)
+    t0, t1 = ray_box(origins.reshape(-1, 3), dirs.reshape(-1, 3), *vol.bounds)
+    t = torch.linspace(0, 1, 4001, dtype=torch.float64)
+    seg = t0.clamp_min(0)[:, None] + (t1 - t0).clamp_min(0)[:, None] * t[None]
+    p = origins.reshape(-1, 1, 3) + seg[..., None] * dirs.reshape(-1, 1, 3) - 5.0
+    k = b3(p[..., 0]) * b3(p[..., 1]) * b3(p[..., 2])
+    want = torch.trapezoid(k, seg, dim=1).reshape(24, 24)
+    assert float(want.max()) > 0.3
+    assert float((got - want).abs().max()) < 2e-3 * float(want.max())
+
+
+@pytest.mark.parametrize("options, word", [
+    ({"radius": 1.5}, "radius"), ({"classification": "pre"}, "classification"),
+    ({"sheet_mode": "image_aligned"}, "sheet_mode"), ({"sheet_thickness": 2.0}, "sheet_thickness"),
+    ({"rasterize": "convolve"}, "rasterize")])
+def test_tensor_bspline_refuses_options_it_cannot_honour(options, word):
+    scene = toolkit.scenes.load("sphere", size=8, width=8)
+    with pytest.raises(ValueError, match=word):
+        toolkit.render(scene, "splat", kernel="tensor_bspline", **options)
+
+
+def test_tensor_bspline_refuses_scenes_it_cannot_render():
+    scene = toolkit.scenes.load("sphere", size=8, width=8)
+    big = scene.replace(camera=Camera.orbit(scene.volume, width=1100, height=1000))
+    with pytest.raises(ValueError, match="tensor_bspline.*pixels"):
+        toolkit.render(big, "splat", kernel="tensor_bspline")
+    c = scene.volume.center.tolist()
+    inside = scene.replace(camera=Camera.look_at(c, (c[0], c[1], c[2] - 1.0), (0.0, 1.0, 0.0),
+                                                 width=8, height=8, fov=60.0))
+    with pytest.raises(ValueError, match="perspective eye"):
+        toolkit.render(inside, "splat", kernel="tensor_bspline")
+
+
+@pytest.mark.parametrize("fov", [None, 30.0])
+@pytest.mark.parametrize("operator", ["alpha", "mip", "average"])
+def test_tensor_bspline_renders_smooth_scenes(fov, operator):
+    scene = toolkit.scenes.load("gaussian_blob", size=20, width=32)
+    scene = scene.replace(camera=Camera.orbit(scene.volume, 25.0, 15.0, width=32, height=32, fov=fov),
+                          compositing=toolkit.compositing.as_compositing(operator))
+    ref = toolkit.render(scene, "reference")
+    res = toolkit.render(scene, "splat", kernel="tensor_bspline")
+    assert torch.isfinite(res.image).all()
+    assert ssim(res.image, ref.image) > 0.99

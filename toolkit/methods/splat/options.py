@@ -32,7 +32,14 @@ class SplatOptions:
     """Knobs of the splatter.
 
     kernel: reconstruction kernel: "gaussian" (truncated), "bspline" (radial cubic B-spline) or
-        "tent" (radial linear); all spherically symmetric, normalized to unit integral in voxel units.
+        "tent" (radial linear), spherically symmetric, normalized to unit integral in voxel units; or
+        "tensor_bspline": the tensor-product cubic B-spline over the interpolating coefficients
+        (interpolating splats: the field of the ray caster's ``filter="cubic_bspline_interp"``, with
+        ``prefilter=False`` that of ``"cubic_bspline"``), stamped as in-slice ``B3(δ₁)B3(δ₂)`` on
+        ``subsamples`` sample planes per slice, each weighted by ``B3`` of its distance to the slice
+        (see :mod:`.bspline`: what is exact, what it refuses). The radial kernels' options
+        (radius, sigma, table_resolution, the EWA low-pass, sheet options, classification="pre")
+        do not apply to it.
     radius: kernel support radius in voxel units (None: the kernel's default, 2 for gaussian and
         bspline, 1.5 for tent).
     sigma: the Gaussian's standard deviation in voxel units (gaussian only).
@@ -93,7 +100,9 @@ class SplatOptions:
     max_samples: int = DEFAULT_MAX_SAMPLES
 
     def __post_init__(self):
-        one_of(self.kernel, KERNELS, "kernel")
+        one_of(self.kernel, KERNELS + (TENSOR_BSPLINE,), "kernel")
+        if self.kernel == TENSOR_BSPLINE:
+            _check_tensor_bspline(self)
         number(self.radius, "radius", lo=0.5, hi=16, allow_none=True)
         number(self.sigma, "sigma", lo=0, open_lo=True, hi=16)
         if self.kernel == "gaussian" and float(self.sigma) > self.support:
@@ -116,7 +125,29 @@ class SplatOptions:
     @property
     def support(self) -> float:
         """The kernel's support radius in voxel units (``radius`` or the kernel's default)."""
+        if self.kernel == TENSOR_BSPLINE:
+            return 2.0
         return float(self.radius) if self.radius is not None else DEFAULT_RADIUS[self.kernel]
+
+
+#: the tensor-product cubic B-spline kernel (interpolating splats; :mod:`.bspline`)
+TENSOR_BSPLINE = "tensor_bspline"
+
+
+def _check_tensor_bspline(opts: SplatOptions) -> None:
+    """The options the tensor-product B-spline kernel refuses (see :mod:`.bspline`)."""
+    why = {"radius": (opts.radius is not None, "its support is fixed (2 voxels per axis); leave radius=None"),
+           "classification": (opts.classification == "pre", "classification='pre' needs the kernel's line "
+                              "integral, a 2-D table per view, which is not built; use 'post'"),
+           "sheet_mode": (opts.sheet_mode != "axis_aligned", "its stamps are in-slice B-splines on "
+                          "axis-aligned sheets; use sheet_mode='axis_aligned'"),
+           "sheet_thickness": (opts.sheet_thickness is not None, "its sheets are single slices (B-spline "
+                               "weights across them); leave sheet_thickness=None"),
+           "rasterize": (opts.rasterize == "convolve", "its stamps depend on each voxel's sub-pixel phase, "
+                         "no shared footprint; use 'auto' or 'stamp'")}
+    for name, (bad, reason) in why.items():
+        if bad:
+            raise ValueError(f"{name}={getattr(opts, name)!r} is not available with kernel='{TENSOR_BSPLINE}': {reason}")
 
 
 def classification(scene, options: SplatOptions) -> str:
@@ -143,7 +174,31 @@ def supports(scene, options: SplatOptions) -> None:
         raise ValueError("classification='post' reconstructs values and gradients along the rays; a "
                          f"transfer function over {', '.join(sorted(_PRE_ONLY_FIELDS & tf.needs))} needs "
                          "classification='pre' (labels cannot be interpolated)")
+    if options.kernel == TENSOR_BSPLINE:
+        _supports_tensor_bspline(scene, options)
     if options.rasterize == "convolve":
         if not scene.camera.orthographic:
             raise ValueError("rasterize='convolve' needs one shared footprint: an orthographic camera "
                              "(perspective footprints differ per voxel; use 'stamp' or 'auto')")
+
+
+def _supports_tensor_bspline(scene, options: SplatOptions) -> None:
+    """Scenes the tensor-product B-spline kernel refuses (see :mod:`.bspline`)."""
+    from .axes import major_axis
+    from .render import ONE_REGION_PIXELS
+    cam, vol, tf = scene.camera, scene.volume, scene.transfer
+    if isinstance(scene.compositing, Alpha) and classification(scene, options) == "pre":
+        raise ValueError(f"kernel='{TENSOR_BSPLINE}' splats values (classification='post'); a transfer "
+                         f"function over labels needs classification='pre' and a radial kernel")
+    if "curvature" in tf.needs:
+        raise ValueError(f"kernel='{TENSOR_BSPLINE}' does not splat curvatures (second derivatives); "
+                         f"use a radial kernel or method='raycast'")
+    if cam.width * cam.height > ONE_REGION_PIXELS:
+        raise ValueError(f"kernel='{TENSOR_BSPLINE}' renders images up to {ONE_REGION_PIXELS:,} pixels at "
+                         f"once (it is not rendered region by region); got {cam.width}x{cam.height}")
+    if not cam.orthographic:
+        axis, _ = major_axis(cam, vol)
+        e = (cam.eye[axis] - vol.origin[axis]) / vol.spacing[axis]
+        if -2.0 <= e <= vol.dims[axis] + 1.0:
+            raise ValueError(f"kernel='{TENSOR_BSPLINE}' composites the slices along axis {'xyz'[axis]} "
+                             f"front to back; a perspective eye among them (index {e:.3g}) is not supported")

@@ -12,7 +12,8 @@ from ...footprint import prefilter
 from ...plan import plan as make_plan
 from ...transfer import TransferFunction1D, ValueTable
 from ...shading import normal_dot_eye
-from .options import classification, SplatOptions
+from .options import classification, SplatOptions, TENSOR_BSPLINE
+from .bspline import render_tensor_bspline
 from .axes import major_axis
 from .voxels import (_coefficients, _component_gradients, _post_voxels, _pre_voxels, _profile_voxels, _table,
                      _Voxels, COEFFICIENT_CACHE_SAMPLES, ghost_layers)
@@ -33,6 +34,9 @@ def _prefilter_dims(scene, opts: SplatOptions) -> tuple[int, ...]:
 
 
 def render(scene, opts: SplatOptions, stats):
+    if opts.kernel == TENSOR_BSPLINE:
+        table_1d = _value_table(scene, stats) if isinstance(scene.compositing, Alpha) else None
+        return render_tensor_bspline(scene, opts, stats, table_1d)
     vol, cam, op, tf = scene.volume, scene.camera, scene.compositing, scene.transfer
     dtype, device = vol.data.dtype, vol.data.device
     pl = make_plan(scene)
