@@ -642,6 +642,42 @@ def test_smooth_filter_profiles_and_perspective():
                 toolkit.render(persp, "raycast", filter="catmull_rom", step=REF_STEP).image) >= 0.999
 
 
+@pytest.mark.parametrize("filt", SMOOTH + ["quintic_bspline_interp"])
+def test_smooth_filter_tiles_equal_the_64_tap_evaluation(filt, monkeypatch):
+    """The tiles' separable per-plane evaluation (z taps combined per plane, then along columns
+    and rows) gives every sample the filter's tensor-product value: the same fields (value and
+    gradient channels) as the float64 tap-by-tap sampler at the same points, to 1e-5 of their
+    range; orthographic (columns and rows about one index unit apart, and a finer intermediate
+    image) and perspective."""
+    from toolkit.methods.shearwarp import resample
+    from toolkit.reconstruction.fast import FetchSampler
+    real, seen, truth = resample._separable, [], {}
+
+    def checked(src, fac, z, pa, pb, dtype):
+        out = real(src, fac, z, pa, pb, dtype)
+        K, B, w = pa.shape
+        shape = (K, B, pb.shape[2], w)
+        index = torch.empty(*shape, 3, dtype=torch.float64)
+        index[..., fac.column_axis] = pa[:, :, None, :].expand(shape)
+        index[..., fac.row_axis] = pb[:, :, :, None].expand(shape)
+        index[..., fac.slice_axis] = z.reshape(K, 1, 1, 1).expand(shape)
+        if id(src.sampler) not in truth:
+            truth[id(src.sampler)] = FetchSampler(src.sampler.stack.double(), filter=filt,
+                                                  coefficients=toolkit.reconstruction.is_prefiltered(filt))
+        ref = truth[id(src.sampler)].derivatives_index(index.reshape(-1, 3), [(0, 0, 0)])[0]
+        ref = ref.reshape(src.channels, *shape).movedim(0, 1)
+        scale = ref.abs().amax(dim=(0, 2, 3, 4)).clamp(min=1.0)
+        seen.append(float(((out.double() - ref).abs().amax(dim=(0, 2, 3, 4)) / scale).max()))
+        return out
+
+    monkeypatch.setattr(resample, "_separable", checked)
+    ml = toolkit.scenes.load("marschner_lobb", size=12, width=20, azimuth=30, elevation=20)
+    for scene, kw in ((ml, {}), (ml, {"intermediate_scale": 1.5}),
+                      (toolkit.scenes.load("marschner_lobb", size=12, width=20, fov=40.0), {})):
+        toolkit.render(scene, "shearwarp", filter=filt, **kw)
+    assert len(seen) >= 3 and max(seen) <= 1e-5
+
+
 def test_filters_it_does_not_take_are_refused():
     with pytest.raises(ValueError, match="filter"):
         toolkit.render(_blob(), "shearwarp", filter="nearest")

@@ -76,9 +76,10 @@ class ShearWarpOptions:
         planes between them interpolated linearly (the classic method). The smooth filters
         (:data:`FILTERS`: Catmull-Rom and the cubic, interpolating, quasi-interpolating and quintic
         B-splines) reconstruct each sample of a plane, at the same sheared position, through the
-        filter's separable kernel over its taps in the neighbouring slices
-        (``toolkit.reconstruction.make_sampler`` over the data, or the B-spline coefficients of the
-        prefiltered filters), and shading's gradient is the central-difference gradient through the
+        filter's separable kernel over its taps in the neighbouring slices (over the data, or the
+        B-spline coefficients of the prefiltered filters): per plane the z taps are combined once,
+        then each tile is filtered along its columns and rows (single rays and end samples through
+        ``toolkit.reconstruction.make_sampler``), and shading's gradient is the central-difference gradient through the
         same filter (as the ray caster's ``gradient="central"``). With them the slice stack, its
         empty-space skipping and the transparent-face test are not used (a cubic kernel reaches a
         cell beyond, and Catmull-Rom and the prefiltered splines overshoot the samples' range);

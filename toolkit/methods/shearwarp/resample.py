@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
+from ...reconstruction.kernels import weight_columns
 from .options import _FAR
 from .factorization import _Factor
 from .rays import _Rays
@@ -117,14 +118,98 @@ def _resample_filtered(src: _Source, fac: _Factor, js, pa, pb, va, vb, dtype) ->
     and "value": the transparent sentinel, no sample) or is marked invalid ("fields")."""
     K = js.shape[0]
     shape = (K, max(pa.shape[1], pb.shape[1]), max(pa.shape[2], pb.shape[2]), max(pa.shape[3], pb.shape[3]))
-    index = torch.empty(*shape, 3, dtype=dtype, device=pa.device)
-    index[..., fac.column_axis] = pa.expand(shape)
-    index[..., fac.row_axis] = pb.expand(shape)
     z = fac.plane_slice(js.to(torch.float64)).reshape(K, 1, 1, 1)
-    index[..., fac.slice_axis] = z.expand(shape)
-    out = src.reconstruct(index.reshape(-1, 3)).reshape(src.channels, *shape).movedim(0, 1)   # (K, C, B, h, w)
+    tiles = _SEPARABLE and pa.shape[2] == 1 and pb.shape[3] == 1 and shape[2] * shape[3] > 1
+    index = None
+    if "position" in src.tf_needs or not tiles:
+        index = torch.empty(*shape, 3, dtype=dtype, device=pa.device)
+        index[..., fac.column_axis] = pa.expand(shape)
+        index[..., fac.row_axis] = pb.expand(shape)
+        index[..., fac.slice_axis] = z.expand(shape)
+    if tiles:
+        out = _separable(src, fac, z.reshape(K), pa[:, :, 0, :], pb[:, :, :, 0], dtype)   # (K, C, B, h, w)
+        src.to_lut(out.movedim(1, 0))
+    else:   # single rays: each sample through the sampler
+        out = src.reconstruct(index.reshape(-1, 3)).reshape(src.channels, *shape).movedim(0, 1)
     valid = (va & vb).expand(shape)
     if src.kind != "fields":
         out[:, 0].masked_fill_(~valid, 0.0)
     return _Samples(out, None, index if "position" in src.tf_needs else None,
                     valid if src.kind == "fields" else None)
+
+
+# tiles through the smooth filters by the separable per-plane form (False: every sample through
+# the sampler, the twin the tests compare with)
+_SEPARABLE = True
+
+
+def _axis_taps(x: torch.Tensor, n: int, filt: str, taps: int, dtype):
+    """Along one slice axis, the positions ``x (K, B, m)`` (index units, clamped into the slice) of
+    ``m`` columns (or rows) of each of ``B`` tiles on ``K`` planes -> the first padded tap of each
+    (plane, tile) ``first (K, B)``, each position's first tap relative to it ``local (K, B, m)``
+    (int64), the window's length ``L`` (taps of the widest (plane, tile)) and the ``taps`` kernel
+    weights, each ``(K, B, m)`` in ``dtype``."""
+    base = x.floor().clamp_(0, max(n - 2, 0))
+    w = [c.to(dtype) for c in weight_columns(x - base, filt, 0)]
+    base = base.long()
+    first = base.amin(-1)
+    local = base - first[..., None]
+    return first, local, int(local.max()) + taps, w
+
+
+def _separable(src, fac, z: torch.Tensor, pa: torch.Tensor, pb: torch.Tensor, dtype) -> torch.Tensor:
+    """Tiles through a smooth filter: the fields ``(K, C, B, h, w)`` at the samples of ``K`` planes
+    (slice coordinates ``z (K,)``) on ``B`` tiles, whose columns sit at ``pa (K, B, w)`` and rows at
+    ``pb (K, B, h)`` in the slice (float64, clamped into it).
+
+    The filter's tensor-product kernel at a point of plane ``p`` is a sum over its z taps (the
+    same slices for every sample of the plane) of a 2-D kernel on each slice; and the 2-D kernel is
+    separable over a tile, whose columns share their column position and rows their row position.
+    So per chunk the plane's z taps are combined once over the rectangle of slice the chunk's
+    tiles read (taps·rectangle), each tile's window of that is gathered, filtered along its
+    columns and then along its rows (taps per sample each): the 64 (216 quintic) taps of a sample
+    at about 3 times the taps of one axis. The result equals the sampler's up to float rounding."""
+    slices, filt, pad = src.filtered
+    taps = 2 * pad + 2
+    K, B, w = pa.shape
+    h = pb.shape[2]
+    zc = z.clamp(0, fac.slices - 1)
+    bz = zc.floor().clamp_(0, max(fac.slices - 2, 0))
+    wz = [c.to(dtype).reshape(K, 1, 1, 1) for c in weight_columns(zc - bz, filt, 0)]
+    bz = bz.long()
+    fa, la, La, wa = _axis_taps(pa, fac.slice_columns, filt, taps, dtype)
+    fb, lb, Lb, wb = _axis_taps(pb, fac.slice_rows, filt, taps, dtype)
+    # the rectangle (padded rows r0 .. r1 - 1, columns c0 .. c1 - 1) every window lies in
+    n_rows, n_cols = slices.shape[2], slices.shape[3]
+    r0, c0 = int(fb.min()), int(fa.min())
+    r1, c1 = min(int(fb.max()) + Lb, n_rows), min(int(fa.max()) + La, n_cols)
+    sub = slices[:, :, r0:r1, c0:c1]
+    zsum = sub.index_select(0, bz).mul_(wz[0])                              # (K, C, R, Cc)
+    for k in range(1, taps):
+        zsum.addcmul_(sub.index_select(0, bz + k), wz[k])
+    C, R, Cc = zsum.shape[1:]
+    # each (plane, tile)'s window; rows (columns) past the rectangle are read by no tap of it
+    dev = pa.device
+    rows = ((fb - r0)[..., None] + torch.arange(Lb, device=dev)).clamp_(max=R - 1)      # (K, B, Lb)
+    cols = ((fa - c0)[..., None] + torch.arange(La, device=dev)).clamp_(max=Cc - 1)     # (K, B, La)
+    idx = (rows[..., None] * Cc + cols[..., None, :]).reshape(K, 1, -1).expand(K, C, -1)
+    win = torch.gather(zsum.reshape(K, C, R * Cc), 2, idx).reshape(K, C, B, Lb, La)
+    del zsum
+    # along the columns, then the rows
+    xs = _taps_along(win, la, wa, w, 4)                                    # (K, C, B, Lb, w)
+    return _taps_along(xs, lb, wb, h, 3)                                   # (K, C, B, h, w)
+
+
+def _taps_along(x: torch.Tensor, local: torch.Tensor, w: list, m: int, dim: int) -> torch.Tensor:
+    """The kernel along ``dim`` (3: rows, 4: columns) of windows ``x (K, C, B, Lb, La)``: output
+    ``i`` of each (plane, tile) sums taps ``local[..., i] + k`` weighted by ``w[k]`` (``(K, B, m)``
+    each) -> ``m`` entries along ``dim``."""
+    K, B = local.shape[:2]
+    view = (K, 1, B, 1, m) if dim == 4 else (K, 1, B, m, 1)
+    shape = list(x.shape)
+    shape[dim] = m
+    out = None
+    for k, wk in enumerate(w):
+        part = torch.gather(x, dim, (local + k).reshape(view).expand(shape))
+        out = part.mul_(wk.reshape(view)) if out is None else out.addcmul_(part, wk.reshape(view))
+    return out

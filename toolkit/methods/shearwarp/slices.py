@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import torch
 
 from ... import reconstruction as rec
+from ...reconstruction.fast import pad_stack
 from ...classify import classify_grid
 from ...transfer import corrected_opacity_from_log, log_transmittance
 
@@ -78,12 +79,17 @@ class _Source:
     gradient_from: tuple | None = None
     sampler: object = None
     lut: tuple | None = None
+    filtered: tuple | None = None
 
     def reconstruct(self, index: torch.Tensor) -> torch.Tensor:
         """Smooth filters: the fields at index coordinates ``index (N, 3)`` (x, y, z) through the
         filter's sampler -> ``(C, N)``, the value as a LUT coordinate for kind "lut" (clamped to
         the table's rows: the filters overshoot the data's range)."""
-        out = self.sampler.derivatives_index(index, [(0, 0, 0)])[0]
+        return self.to_lut(self.sampler.derivatives_index(index, [(0, 0, 0)])[0])
+
+    def to_lut(self, out: torch.Tensor) -> torch.Tensor:
+        """Smooth filters' fields ``(C, ...)`` with the value made a LUT coordinate for kind "lut"
+        (in place; see :meth:`reconstruct`)."""
         if self.lut is not None:
             lo, sc, bins = self.lut
             out[0].sub_(lo).mul_(sc).add_(1.5).clamp_(1.0, bins + 1.0)
@@ -184,7 +190,10 @@ def _source(scene, opts, pl, fac, kind: str, stats, dtype) -> _Source:
 def _filtered_source(scene, opts, fac, kind, n, ch, with_grad, stats, dtype) -> _Source:
     """The source of the smooth filters: one sampler over the value (data, or the prefiltered
     filters' coefficients) and the central-difference gradient through the same filter (its
-    coefficients for the prefiltered ones), cached per filter; no slice stack."""
+    coefficients for the prefiltered ones), cached per filter, for single rays and end samples;
+    and for the tiles the same stack as padded slices (``filtered``: ``(slices (n_c + 2p, C,
+    n_b + 2p, n_a + 2p), filter, p)``, the filter's boundary rule applied to the ``p`` samples
+    its taps reach beyond the grid, see :func:`.resample._separable`), cached per slice axis."""
     vol, tf = scene.volume, scene.transfer
     filt = opts.filter
     pre = rec.is_prefiltered(filt)
@@ -211,7 +220,15 @@ def _filtered_source(scene, opts, fac, kind, n, ch, with_grad, stats, dtype) -> 
         bins = _lut_bins(scene, opts)
         lo, sc = _lut_map(vol, bins)
         lut = (lo, sc, bins)
-    return _Source(kind, n, ch, None, None, None, None, None, tf.needs, None, sampler, lut)
+    pad = rec.halo_of(filt)
+
+    def padded_slices():
+        # the whole padded stack once (a transient copy), then in slice layout
+        return _to_slices(pad_stack(sampler.stack, rec.boundary_of(filt), pad), fac.slice_axis,
+                          fac.column_axis, fac.row_axis)
+
+    slices = stats.cached(vol, ("shearwarp", "filtered_slices", key, fac.slice_axis), padded_slices)
+    return _Source(kind, n, ch, None, None, None, None, None, tf.needs, None, sampler, lut, (slices, filt, pad))
 
 
 def _gradient_slices(data: torch.Tensor, spacing, c: int, a: int, b: int, k0: int, k1: int, rect) -> torch.Tensor:
