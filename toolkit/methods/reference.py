@@ -206,6 +206,10 @@ def _central_coefficients(volume, filter: str) -> torch.Tensor:
     return volume.cached(("bspline_coefficients", kind, "central_gradient", torch.float64), build)
 
 
+def _size(n: float) -> str:
+    return f"{n / 2**30:.2f} GiB" if n >= 2**30 else f"{n / 2**20:.1f} MiB"
+
+
 def check_memory(scene, opts: ReferenceOptions, *, gradient: bool) -> None:
     """Refuse, before any work, a frame whose float64 arrays beside the volume would exceed
     ``opts.max_bytes`` (see :class:`ReferenceOptions`), with the estimate in the ValueError."""
@@ -221,10 +225,10 @@ def check_memory(scene, opts: ReferenceOptions, *, gradient: bool) -> None:
         what = ("float64 B-spline coefficients of the value and of its 3 central-difference gradient "
                 "components, and their build (56 bytes a voxel)")
     if need > opts.max_bytes:
-        alt = (f"; gradient='filter' differentiates the value's coefficients ({8 * voxels / 2**30:.2f} GiB)"
+        alt = (f"; gradient='filter' differentiates the value's coefficients ({_size(8 * voxels)})"
                if gradient and opts.gradient == "central" else "")
         raise ValueError(f"reference: filter={opts.filter!r} on {tuple(vol.data.shape)} voxels needs about "
-                         f"{need / 2**30:.2f} GiB of {what} beyond max_bytes (here {opts.max_bytes:,} bytes: "
+                         f"{_size(need)} of {what} beyond max_bytes (here {opts.max_bytes:,} bytes: "
                          f"the memory budget){alt}; a filter over samples (trilinear, catmull_rom, "
                          f"cubic_bspline) needs none, or raise max_bytes")
 
