@@ -80,3 +80,17 @@ def test_look_at_far_eye_names_eye_not_up():
         toolkit.Camera.look_at((0, 0, 5), (0, 0, 0), fov=0)
     cam = toolkit.Camera.orbit(toolkit.Volume(torch.zeros(4, 4, 4)), fov=1e-3)  # narrow but fine
     assert all(math.isfinite(v) for v in cam.eye)
+
+
+def test_ray_box_without_zero_components_matches_the_masked_path():
+    """Rays with no zero direction component take the unmasked quotients: the same results, bit
+    for bit, as when another ray's zero component sends the whole batch down the masked path."""
+    g = torch.Generator().manual_seed(3)
+    o = torch.rand(64, 3, generator=g, dtype=torch.float64) * 4 - 2
+    d = torch.rand(64, 3, generator=g, dtype=torch.float64) - 0.5
+    d[d == 0] = 0.25
+    lo, hi = torch.zeros(3, dtype=torch.float64), torch.ones(3, dtype=torch.float64)
+    fast = ray_box(o, d, lo, hi)
+    o2, d2 = torch.cat([o, o[:1]]), torch.cat([d, torch.tensor([[0.0, 1.0, 1.0]], dtype=torch.float64)])
+    masked = ray_box(o2, d2, lo, hi)
+    assert torch.equal(fast[0], masked[0][:64]) and torch.equal(fast[1], masked[1][:64])
