@@ -8,7 +8,8 @@ For every filter (trilinear, Catmull-Rom, the plain cubic B-spline, the interpol
 quasi-interpolating cubic B-spline, the interpolating quintic B-spline) the ray caster renders the
 shaded Marschner–Lobb scene at several steps with the filter's own gradient; PARC (which takes the
 same filters) adds rows, shear-warp a row per filter (its slices resampled through it, central-difference
-gradients), splatting (its own kernels, here the prefiltered radial B-spline) one; VTK's fixed-point caster renders the
+gradients), splatting two (its radial B-spline over prefiltered coefficients, and the tensor-product
+cubic B-spline over the interpolating coefficients: interpolating splats); VTK's fixed-point caster renders the
 same scene in the same run. SSIM is against the float64 reference over the analytic field. Every
 configuration is rendered once as a warm-up (view-independent precomputation, e.g. the B-spline
 coefficients, is cached then and reported apart), then ``--runs`` times: the median frame time.
@@ -56,6 +57,7 @@ def configurations(quick: bool):
     out.append(("shearwarp", {}))
     out += [("shearwarp", {"filter": f}) for f in FILTERS[1:]]   # its slices resampled through the filter
     out.append(("splat", {"kernel": "bspline"}))
+    out.append(("splat", {"kernel": "tensor_bspline"}))  # interpolating splats: the interp B-spline's field
     return out
 
 
@@ -151,8 +153,9 @@ def main(argv=None) -> None:
             "reported apart and excluded from the frame. SSIM against the float64 reference over the "
             "analytic field. Ray caster and PARC with a cubic filter use the filter's own gradient "
             "(`gradient=\"filter\"`); shear-warp resamples its slices through the filter (central-difference "
-            "gradients) and splatting reconstructs with its own kernel (here the radial cubic B-spline over prefiltered "
-            "coefficients).", ""]
+            "gradients) and splatting reconstructs with its own kernels: the radial cubic B-spline over prefiltered "
+            "coefficients, and `kernel=tensor_bspline`, the tensor-product cubic B-spline over the interpolating "
+            "coefficients (interpolating splats).", ""]
     os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
     with open(args.out, "w") as fh:
         fh.write("\n".join(head + parts))
