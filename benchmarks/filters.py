@@ -58,6 +58,7 @@ def configurations(quick: bool):
     out += [("shearwarp", {"filter": f}) for f in FILTERS[1:]]   # its slices resampled through the filter
     out.append(("splat", {"kernel": "bspline"}))
     out.append(("splat", {"kernel": "tensor_bspline"}))  # interpolating splats: the interp B-spline's field
+    out.append(("splat", {"kernel": "tensor_bspline", "subsamples": 4}))  # finer sampling along the rays
     return out
 
 
