@@ -39,7 +39,7 @@ REFERENCE_MAX_BYTES = 1 << 31
 #: per-ray state (≈ 0.3 kB a ray with the step's temporaries) exist only while it is marched
 BAND_PIXELS = 1 << 15
 #: taps a gather holds at once (points × taps³): ≈ 28 bytes each for indices, weights and values
-GATHER_TAPS = 1 << 20
+GATHER_TAPS = 1 << 18
 
 
 @dataclass(frozen=True)

@@ -129,7 +129,7 @@ def _kind(kind_or_filter: str) -> str:
 
 
 def prefilter_slabs(data: torch.Tensor, kind: str = "interp", *, dtype: torch.dtype,
-                    block_bytes: int = 1 << 23) -> torch.Tensor:
+                    block_bytes: int = 1 << 22) -> torch.Tensor:
     """:func:`prefilter` of ``data`` cast to ``dtype`` (the same values), without a ``dtype`` copy of
     the whole ``data`` beside the result: x and y are filtered per slab of slices straight into the
     output, then z per block of rows in place, each piece about ``block_bytes`` in ``dtype``. What
