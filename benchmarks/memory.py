@@ -56,7 +56,9 @@ def child(args) -> dict:
     from frame_speed import blob_scene
 
     torch.set_num_threads(args.threads)
-    options = dict(kv.split("=", 1) for kv in args.option)
+    from toolkit.cli import _parse_options  # the CLI's -o parsing: literals (False, 0.5) or strings
+
+    options = _parse_options(args.option)
     toolkit.render(blob_scene(8, 8, args.shaded), args.method, **options)  # lazy imports and kernel set-up
     interpreter = _status_kib("VmRSS") * 1024
     scene = blob_scene(args.size, args.width, args.shaded)
