@@ -854,6 +854,27 @@ def test_fft_convolution_in_bands_equals_the_direct_one(monkeypatch, stride):
     assert float((banded - whole).abs().max()) <= 2e-6 * float(exact.abs().max())
     assert torch.equal(banded == 0, exact == 0)
 
+@pytest.mark.parametrize("stride", [1, 2])
+def test_fft_convolution_in_groups_of_canvases_equals_one_batch(monkeypatch, stride):
+    # many canvases (a shaded frame's 4 channels of several sheets) go through in groups: the same
+    # outputs as one batch, and as the direct convolution
+    from toolkit.methods.splat import raster
+
+    g = torch.Generator().manual_seed(7)
+    canvas = torch.zeros(7, 31, 29)
+    spots = torch.randint(0, canvas.numel(), (400,), generator=g)
+    canvas.view(-1)[spots] = torch.rand(400, generator=g)
+    kernel = torch.rand(9, 7, generator=g)
+    exact = raster.convolve_canvases(canvas, kernel, stride, fft=False)
+    whole = raster.convolve_canvases(canvas, kernel, stride, fft=True)
+    monkeypatch.setattr(raster, "FFT_BAND_CELLS", 2 * 31 * 29 + 5)  # groups of two canvases
+    grouped = raster.convolve_canvases(canvas, kernel, stride, fft=True)
+    assert grouped.shape == exact.shape
+    assert float((grouped - whole).abs().max()) <= 1e-7 * float(exact.abs().max())
+    assert float((grouped - exact).abs().max()) <= 2e-6 * float(exact.abs().max())
+    assert torch.equal(grouped == 0, exact == 0)
+
+
 def test_neighbourhood_range_equals_max_pooling():
     import torch.nn.functional as F
     from toolkit.methods.splat.voxels import _neighbourhood_range

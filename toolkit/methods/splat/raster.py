@@ -171,7 +171,7 @@ def convolve_canvases(canvas: torch.Tensor, kernel: torch.Tensor, stride: int, *
     has ``1/stride²`` of the cells) and runs in float64 whatever the canvas dtype: a large stamp of
     small weights over a sparse canvas would lose three digits in float32. Outputs below the FFT's
     rounding (a bound from the canvas's and stamp's L2 norms) are set to 0, so cells no footprint
-    reaches stay exactly 0. Large canvases go through in bands of output rows (each band's canvas
+    reaches stay exactly 0. Many canvases go through in groups, large ones in bands of output rows (each band's canvas
     rows and the stamp's overlap, about :data:`FFT_BAND_CELLS` cells), which bounds the float64
     copies and spectra. ``cache``: a dict that keeps the stamp's spectrum per padded size (a frame
     rendered region by region convolves many canvases of one size with one stamp).
@@ -186,6 +186,16 @@ def convolve_canvases(canvas: torch.Tensor, kernel: torch.Tensor, stride: int, *
     if not fft:
         weight = kernel[None, None].expand(p, 1, kh, kw).contiguous()
         return F.conv2d(canvas[None], weight, stride=stride, groups=p)[0]
+    per = hc * wc
+    if p > 1 and p * per > FFT_BAND_CELLS:
+        # the canvases are independent: groups of them, each group's float64 copies and spectra
+        # near FFT_BAND_CELLS cells (a shaded frame's 4 channels would otherwise take 4 times that)
+        group = max(1, FFT_BAND_CELLS // per)
+        out = torch.empty(p, (hc - kh) // stride + 1, (wc - kw) // stride + 1, dtype=canvas.dtype,
+                          device=canvas.device)
+        for g0 in range(0, p, group):
+            out[g0:g0 + group] = convolve_canvases(canvas[g0:g0 + group], kernel, stride, fft=True, cache=cache)
+        return out
     rows = (hc - kh) // stride + 1                        # output rows
     # bands of output rows, each from its own rows of the canvases plus the stamp's overlap: the
     # float64 canvases and spectra of one band stay near FFT_BAND_CELLS (a 4096² frame's canvas
@@ -200,8 +210,9 @@ def convolve_canvases(canvas: torch.Tensor, kernel: torch.Tensor, stride: int, *
     return out
 
 
-#: canvas cells (all canvases together) per band of :func:`convolve_canvases`' FFT route
-FFT_BAND_CELLS = 1 << 23
+#: canvas cells (all canvases together) per group or band of :func:`convolve_canvases`' FFT route:
+#: about 45 bytes a cell of float64 copies, spectra and the FFT's own buffers at once (~45 MiB)
+FFT_BAND_CELLS = 1 << 20
 
 
 def _fft_correlate(canvas: torch.Tensor, kernel: torch.Tensor, stride: int, cache: dict | None = None) -> torch.Tensor:
