@@ -893,6 +893,7 @@ _REGION_CASES = [({}, {}, 1e-6), ({}, {"classification": "pre"}, 1e-6), ({"compo
                  ({"shading": "phong"}, {}, 1e-6), ({"fov": 40}, {}, 1e-6),
                  ({"fov": 40}, {"classification": "pre"}, 1e-6), ({}, {"rasterize": "stamp"}, 1e-6),
                  ({}, {"fft": True}, 1e-6), ({}, {"classification": "pre", "fft": True}, 1e-6),
+                 ({"shading": "phong"}, {"fft": True}, 1e-6),   # regions convolve one channel at a time
                  # image-aligned: slabs composited in runs of another length (float32 log-space sums)
                  ({}, {"sheet_mode": "image_aligned"}, 3e-5),
                  ({"compositing": "mip"}, {"sheet_mode": "image_aligned"}, 1e-6)]

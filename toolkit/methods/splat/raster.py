@@ -109,6 +109,15 @@ def _splat_convolve(frame: _Frame, idx, local, n, vals):
     chans = vals.shape[1]
     if r1 <= r0 or c1 <= c0 or len(idx) == 0:
         return torch.zeros(chans, n, r1 - r0, c1 - c0, dtype=dt, device=frame.device)
+    if chans > 1 and frame.banded and canvas_cells(frame)[1]:
+        # a region's large footprint: its canvases (~1 M cells each) and their float64 FFT one
+        # channel at a time, not the value's and the gradient's four at once (same sums, same order)
+        out = torch.empty(chans, n, r1 - r0, c1 - c0, dtype=dt, device=frame.device)
+        for k in range(chans):
+            out[k] = _splat_convolve(frame, idx, local, n, vals[:, k:k + 1])[0]
+        frame.entries -= 9 * len(idx) * (chans - 1)      # the counters count voxels, not channels
+        frame.convolutions -= n * (chans - 1)
+        return out
     sub = SUPERSAMPLE
     conic, (kx, ky), (hc, wc) = _canvas(frame)
     a, b, c = (float(t[0]) / sub ** 2 for t in conic)
