@@ -324,12 +324,11 @@ def _render_at(scene, opts: ReferenceOptions, stats, step_voxels: float, canvas:
         return cast_rays(cam, vol, step, dtype=torch.float64, rows=None if len(bands) == 1 else rows)
     # the frame's work from every band's lattice, before any sample is taken
     total = longest = 0.0
-    one = None
     for rows in bands:
         rays = rays_of(rows)
         if len(rays):
             total, longest = total + float(rays.count.sum()), max(longest, float(rays.count.max()))
-        one = rays if len(bands) == 1 else None
+    one = rays if len(bands) == 1 else None   # one band: its rays are marched as they are
     try:
         check_lattice_work(total, longest, opts.max_samples, "reference", used=stats.samples)
     except ValueError as exc:

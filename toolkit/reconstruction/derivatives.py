@@ -97,8 +97,14 @@ def central_hessian_at(data: torch.Tensor, index: torch.Tensor, spacing, *, filt
     rows = [[_differenced(first[a], b, data.shape, spacing, dtype) for b in range(3)] for a in range(3)]
     pairs = [(a, b) for a in range(3) for b in range(a, 3)]
 
+    def entry(a, b, iz, iy, ix):
+        # the diagonal is its own mirror: one second difference, not the mean of two equal ones
+        if a == b:
+            return rows[a][a](iz, iy, ix)
+        return (rows[a][b](iz, iy, ix) + rows[b][a](iz, iy, ix)) / 2
+
     def gather(iz, iy, ix):
-        return torch.cat([(rows[a][b](iz, iy, ix) + rows[b][a](iz, iy, ix)) / 2 for a, b in pairs], 0)
+        return torch.cat([entry(a, b, iz, iy, ix) for a, b in pairs], 0)
     upper = tap_sums(gather, index, data.shape, filter=filter, channels=len(pairs), dtype=dtype,
                      device=data.device, chunk=max(1, chunk // 24))
     out = torch.empty(3, 3, *upper.shape[1:], dtype=dtype, device=data.device)

@@ -139,8 +139,11 @@ def prefilter_slabs(data: torch.Tensor, kind: str = "interp", *, dtype: torch.dt
     ``data`` ``(D, H, W)`` or ``(C, D, H, W)`` -> the coefficients, same shape, in ``dtype``."""
     if kind not in KINDS:
         raise ValueError(f"kind must be one of {', '.join(KINDS)}; got {kind!r}")
-    if data.dim() == 4:
-        return torch.stack([prefilter_slabs(ch, kind, dtype=dtype, block_bytes=block_bytes) for ch in data], 0)
+    if data.dim() == 4:   # channel by channel into one output: no list of channels beside a stacked copy
+        out = torch.empty(data.shape, dtype=dtype, device=data.device)
+        for c, ch in enumerate(data):
+            out[c] = prefilter_slabs(ch, kind, dtype=dtype, block_bytes=block_bytes)
+        return out
     if data.dim() != 3 or not data.is_floating_point():
         raise ValueError(f"data must be a floating-point (D, H, W) or (C, D, H, W) tensor, got "
                          f"{tuple(data.shape)} {data.dtype}")

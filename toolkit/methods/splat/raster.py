@@ -109,15 +109,24 @@ def _splat_convolve(frame: _Frame, idx, local, n, vals):
     chans = vals.shape[1]
     if r1 <= r0 or c1 <= c0 or len(idx) == 0:
         return torch.zeros(chans, n, r1 - r0, c1 - c0, dtype=dt, device=frame.device)
-    if chans > 1 and frame.banded and canvas_cells(frame)[1]:
-        # a region's large footprint: its canvases (~1 M cells each) and their float64 FFT one
-        # channel at a time, not the value's and the gradient's four at once (same sums, same order)
-        out = torch.empty(chans, n, r1 - r0, c1 - c0, dtype=dt, device=frame.device)
-        for k in range(chans):
-            out[k] = _splat_convolve(frame, idx, local, n, vals[:, k:k + 1])[0]
-        frame.entries -= 9 * len(idx) * (chans - 1)      # the counters count voxels, not channels
-        frame.convolutions -= n * (chans - 1)
-        return out
+    frame.entries += 9 * len(idx)
+    frame.convolutions += n
+    if chans == 1 or not (frame.banded and canvas_cells(frame)[1]):
+        return _convolved_canvases(frame, idx, local, n, vals)
+    # a region's large footprint: its canvases (~1 M cells each) and their float64 FFT one channel
+    # at a time, not the value's and the gradient's four at once (same sums, same order)
+    out = torch.empty(chans, n, r1 - r0, c1 - c0, dtype=dt, device=frame.device)
+    for k in range(chans):
+        out[k] = _convolved_canvases(frame, idx, local, n, vals[:, k:k + 1])[0]
+    return out
+
+
+def _convolved_canvases(frame: _Frame, idx, local, n, vals):
+    """:func:`_splat_convolve`'s canvases of ``vals (N, C)`` for all ``C`` channels at once,
+    convolved: ``(C, n, h, w)``."""
+    dt = frame.dtype
+    r0, r1, c0, c1 = frame.window
+    chans = vals.shape[1]
     sub = SUPERSAMPLE
     conic, (kx, ky), (hc, wc) = _canvas(frame)
     a, b, c = (float(t[0]) / sub ** 2 for t in conic)
@@ -154,10 +163,8 @@ def _splat_convolve(frame: _Frame, idx, local, n, vals):
                 ok = (xx >= 0) & (xx < wc) & (yy >= 0) & (yy < hc)
                 flat = torch.where(ok[None], (base + yy * wc + xx)[None] + channel, chans * planes)
                 buf.index_add_(0, flat.reshape(-1), (scaled * wb[None]).reshape(-1))
-    frame.entries += 9 * len(idx)
     canvas = buf[:-1].view(chans * n, hc, wc)
     out = convolve_canvases(canvas, kernel, sub, cache=frame.fft_cache if frame.banded else None)
-    frame.convolutions += n
     return out.reshape(chans, n, r1 - r0, c1 - c0)
 
 
