@@ -386,6 +386,28 @@ def test_working_set_knobs_do_not_change_the_image():
 
 
 
+@pytest.mark.parametrize("case", ["blob", "small_blobs", "saturated", "boxed"])
+def test_silhouette_rays_skip_empty_windows_exactly(case, monkeypatch):
+    """The silhouette's exact rays skip the windows of planes whose chunks see no non-transparent
+    cell along them (the tiles' empty-space skipping, per ray): the image is the same bit for bit
+    (saturated opacity and an opaque box face included), with fewer samples where the box's edges
+    are transparent."""
+    import importlib
+    comp = importlib.import_module("toolkit.methods.shearwarp.composite")
+    scene = {"blob": lambda: _blob(), "small_blobs": lambda: toolkit.scenes.load("small_blobs", size=40, width=96),
+             "saturated": lambda: toolkit.scenes.load("hard_saturated", width=24),
+             "boxed": lambda: _boxed_blob(0.9)}[case]()
+    fast = toolkit.render(scene, "shearwarp")
+    windows = comp._ray_windows
+    monkeypatch.setattr(comp, "_ray_windows", lambda fac, chunks, rays, sat=None: windows(fac, chunks, rays))
+    full = toolkit.render(scene, "shearwarp")
+    assert torch.equal(fast.image, full.image) and torch.equal(fast.alpha, full.alpha)
+    assert fast.stats.counters["edge_rays"] == full.stats.counters["edge_rays"] > 0
+    assert fast.stats.samples <= full.stats.samples
+    if case in ("blob", "small_blobs"):
+        assert fast.stats.samples < full.stats.samples
+
+
 def _boxed_blob(face_value: float):
     """16³ blob whose box faces read 0 (transparent under the TF below), except the face x = 0,
     which reads ``face_value``."""

@@ -9,7 +9,7 @@ import torch
 from ...compositing import Average, classify_profile, MinIP, MIP, over_planes, reduce_planes, XRay
 from .rays import _End, _plane_weight, _Rays
 from .slices import _lut_bins, _lut_map
-from .skipping import _chunk_tiles, _occupancy
+from .skipping import _chunk_rays, _chunk_tiles, _occupancy
 from .resample import _resample
 from .samples import _Classifier
 
@@ -24,32 +24,42 @@ def _groups(act: torch.Tensor, planes: int, tile: int):
     return [act[i:i + size] for i in range(0, len(act), size)]
 
 
-def _edge_windows(fac, opts, count: int) -> list[tuple[int, int]]:
-    """Windows of planes for the ``count`` edge rays: 4 chunks wide (a few calls per frame)."""
-    if count == 0:
-        return []
-    k = 4 * opts.chunk_slices
-    return [(j0, min(j0 + k, fac.planes) - 1) for j0 in range(0, fac.planes, k)]
+# chunks of planes per window of the silhouette's single rays (few rays with short segments: wider
+# windows save calls)
+_RAY_WINDOW = 4
 
 
-def _edge_batch(edges: _Rays, j0: int, j1: int, alive=None):
-    """Indices ``(N,)`` of the single rays whose samples reach planes ``j0 .. j1``."""
-    sel = (edges.first[:, 0, 0] <= j1) & (edges.last[:, 0, 0] >= j0)
-    if alive is not None:
-        sel &= alive
-    return sel.nonzero()[:, 0]
+def _ray_windows(fac, chunks, rays: _Rays, sat=None):
+    """Windows of planes for ``R`` single rays (``(R, 1, 1)``), each ``_RAY_WINDOW`` chunks, and per
+    window the rays to resample ``(n_windows, R)`` bool: those whose samples reach its planes and,
+    with ``sat`` (:func:`.skipping._occupancy` over ``chunks``), that see a non-transparent cell
+    in one of its chunks (the tiles' empty-space skipping, per ray)."""
+    k = _RAY_WINDOW
+    windows = [(chunks[i][0], chunks[min(i + k, len(chunks)) - 1][1]) for i in range(0, len(chunks), k)]
+    dev = rays.first.device
+    j0 = torch.tensor([w[0] for w in windows], device=dev)[:, None]
+    j1 = torch.tensor([w[1] for w in windows], device=dev)[:, None]
+    todo = (rays.first.reshape(1, -1) <= j1) & (rays.last.reshape(1, -1) >= j0)
+    if sat is not None:
+        cover = _chunk_rays(fac, chunks, rays.iu.reshape(-1), rays.iv.reshape(-1), sat)       # (n_chunks, R)
+        pad = -len(chunks) % k
+        if pad:
+            cover = torch.cat([cover, cover.new_zeros(pad, cover.shape[1])])
+        todo &= cover.reshape(len(windows), k, -1).any(1)
+    return windows, todo
 
 
 def _alpha_setup(scene, opts, pl, fac, src, tiles, chunks, stats, dtype, device):
     """What every band of a frame's alpha compositing shares: the classifier and, per chunk of
-    planes, the tiles to resample ``(n_chunks, n)`` bool (footprint and empty-space skipping)."""
+    planes, the tiles to resample ``(n_chunks, n)`` bool (footprint and empty-space skipping), and the
+    occupancy tables (:func:`.skipping._occupancy`; None: no skipping) the silhouette's rays skip by."""
     cls = _Classifier(scene, opts, pl, fac, src, dtype, device)
     sat = None
     # (the smooth filters reach a cell beyond and overshoot: no cell-range test bounds them)
     if opts.skip_empty and src.kind in ("lut", "rgba") and src.sampler is None:
         sat = _occupancy(scene, opts, fac, src, chunks, stats)
         stats.ran("skipping")
-    return cls, _chunk_tiles(fac, tiles, chunks, sat).to(device)
+    return cls, _chunk_tiles(fac, tiles, chunks, sat).to(device), sat
 
 
 def _alive_threshold(opts):
@@ -59,9 +69,10 @@ def _alive_threshold(opts):
 
 
 def _render_alpha(cls, todo, opts, fac, src, rays: _Rays, t: int, chunks, counters, dtype, device):
-    """Front-to-back alpha compositing of the tiles of ``rays`` (``B`` tiles of ``t × t`` pixels;
-    ``todo (n_chunks, B)``: the tiles each chunk of planes resamples): premultiplied colour
-    ``(3, B, t, t)``, opacity ``(B, t, t)`` and the number of samples."""
+    """Front-to-back alpha compositing of the tiles of ``rays`` (``B`` tiles of ``t × t`` pixels, or
+    ``B`` single rays with ``t = 1``; ``todo (n_chunks, B)``: the tiles each chunk of planes
+    resamples): premultiplied colour ``(3, B, t, t)``, opacity ``(B, t, t)`` and the number of
+    samples. ``counters``: the tile counters to add to (None: not counted)."""
     n = rays.s_in.shape[0]
     trans = torch.ones(n, t, t, dtype=dtype, device=device)
     colour = torch.zeros(3, n, t, t, dtype=dtype, device=device)          # channels first
@@ -74,13 +85,16 @@ def _render_alpha(cls, todo, opts, fac, src, rays: _Rays, t: int, chunks, counte
     for i in order:
         j0, j1 = chunks[i]
         active = todo[i]
-        counters["tile_chunks_empty"] += int(n - int(active.sum()))
+        if counters is not None:
+            counters["tile_chunks_empty"] += int(n - int(active.sum()))
         if t_alive is not None:
             alive = tile_max > t_alive
-            counters["tile_chunks_terminated"] += int((active & ~alive).sum())
+            if counters is not None:
+                counters["tile_chunks_terminated"] += int((active & ~alive).sum())
             active = active & alive
         act_all = active.nonzero()[:, 0]
-        counters["tile_chunks_sampled"] += len(act_all)
+        if counters is not None:
+            counters["tile_chunks_sampled"] += len(act_all)
         for act in _groups(act_all, j1 - j0 + 1, t):
             tr_a, c_a = trans[act], colour[:, act]
             samples += _composite_chunk(src, cls, fac, rays, act, j0, j1, tr_a, c_a, dtype)
@@ -91,25 +105,14 @@ def _render_alpha(cls, todo, opts, fac, src, rays: _Rays, t: int, chunks, counte
     return colour, 1.0 - trans, samples
 
 
-def _render_alpha_rays(cls, opts, fac, src, edges: _Rays, dtype, device):
+def _render_alpha_rays(cls, sat, opts, fac, src, edges: _Rays, chunks, dtype, device):
     """Front-to-back alpha compositing of ``R`` single rays (the silhouette's exact rays, ``(R, 1,
-    1)``): colour ``(3, R)``, opacity ``(R,)`` and the number of samples."""
+    1)``) in windows of planes (:func:`_ray_windows`; ``sat``: its occupancy tables or None):
+    colour ``(3, R)``, opacity ``(R,)`` and the number of samples."""
     R = edges.s_in.shape[0]
-    e_trans = torch.ones(R, 1, 1, dtype=dtype, device=device)
-    e_colour = torch.zeros(3, R, 1, 1, dtype=dtype, device=device)
-    t_alive = _alive_threshold(opts)
-    near, far = (0, 1) if fac.front_slice == 0 else (1, 0)
-    samples = _composite_ends(cls, edges, edges.ends[near], e_trans, e_colour)
-    # few rays with short segments: wider windows of planes save calls
-    windows = _edge_windows(fac, opts, R)
-    for j0, j1 in (windows if fac.front_slice == 0 else windows[::-1]):
-        idx = _edge_batch(edges, j0, j1, None if t_alive is None else e_trans[:, 0, 0] > t_alive)
-        if len(idx):
-            tr_e, c_e = e_trans[idx], e_colour[:, idx]
-            samples += _composite_chunk(src, cls, fac, edges, idx, j0, j1, tr_e, c_e, dtype)
-            e_trans[idx], e_colour[:, idx] = tr_e, c_e
-    samples += _composite_ends(cls, edges, edges.ends[far], e_trans, e_colour)
-    return e_colour.reshape(3, R), 1.0 - e_trans.reshape(R), samples
+    windows, todo = _ray_windows(fac, chunks, edges, sat)
+    colour, alpha, samples = _render_alpha(cls, todo, opts, fac, src, edges, 1, windows, None, dtype, device)
+    return colour.reshape(3, R), alpha.reshape(R), samples
 
 
 def _composite_chunk(src, cls, fac, rays: _Rays, group, j0, j1, trans, colour, dtype) -> int:
@@ -151,7 +154,7 @@ def _profile_empty(op) -> float:
 
 def _render_profile(scene, opts, fac, src, rays: _Rays, t: int, todo, chunks, counters, dtype, device):
     """mip / minip / average / xray: order-independent reductions over the planes of the tiles of
-    ``rays`` (see :func:`_render_alpha`); returns what it does."""
+    ``rays`` (or single rays, see :func:`_render_alpha`); returns what it does."""
     op = scene.compositing
     n = rays.s_in.shape[0]
     acc = torch.full((n, t, t), _profile_empty(op), dtype=dtype, device=device)     # max / min / sum per ray
@@ -159,10 +162,10 @@ def _render_profile(scene, opts, fac, src, rays: _Rays, t: int, todo, chunks, co
     for end in rays.ends:     # the rays' first and last samples
         samples += _reduce_ends(end, op, acc)
     for i, (j0, j1) in enumerate(chunks):
-        active = todo[i]
-        counters["tile_chunks_empty"] += int(n - int(active.sum()))
-        act_all = active.nonzero()[:, 0]
-        counters["tile_chunks_sampled"] += len(act_all)
+        act_all = todo[i].nonzero()[:, 0]
+        if counters is not None:
+            counters["tile_chunks_empty"] += int(n - len(act_all))
+            counters["tile_chunks_sampled"] += len(act_all)
         for act in _groups(act_all, j1 - j0 + 1, t):
             a_ = acc[act]
             samples += _reduce_chunk(src, fac, rays, act, j0, j1, op, a_, dtype)
@@ -171,22 +174,12 @@ def _render_profile(scene, opts, fac, src, rays: _Rays, t: int, todo, chunks, co
     return c.reshape(3, n, t, t), a_.reshape(n, t, t), samples
 
 
-def _render_profile_rays(scene, opts, fac, src, edges: _Rays, dtype, device):
+def _render_profile_rays(scene, opts, fac, src, edges: _Rays, chunks, dtype, device):
     """The reductions of ``R`` single rays (see :func:`_render_alpha_rays`); returns what it does."""
-    op = scene.compositing
     R = edges.s_in.shape[0]
-    e_acc = torch.full((R, 1, 1), _profile_empty(op), dtype=dtype, device=device)
-    samples = 0
-    for end in edges.ends:
-        samples += _reduce_ends(end, op, e_acc)
-    for j0, j1 in _edge_windows(fac, opts, R):
-        idx = _edge_batch(edges, j0, j1)
-        if len(idx):
-            a_ = e_acc[idx]
-            samples += _reduce_chunk(src, fac, edges, idx, j0, j1, op, a_, dtype)
-            e_acc[idx] = a_
-    e_c, e_a = _profile_finish(scene, opts, fac, e_acc, edges, dtype)
-    return e_c, e_a, samples
+    windows, todo = _ray_windows(fac, chunks, edges)
+    c, a_, samples = _render_profile(scene, opts, fac, src, edges, 1, todo, windows, None, dtype, device)
+    return c.reshape(3, R), a_.reshape(R), samples
 
 
 def _profile_finish(scene, opts, fac, acc, rays: _Rays, dtype):

@@ -86,10 +86,10 @@ def render(scene, opts: ShearWarpOptions, stats):
     K = opts.chunk_slices
     chunks = [(j0, min(j0 + K, fac.planes) - 1) for j0 in range(0, fac.planes, K)]
     if alpha_op:
-        cls, todo = _alpha_setup(scene, opts, pl, fac, src, tiles, chunks, stats, dtype, device)
+        cls, todo, sat = _alpha_setup(scene, opts, pl, fac, src, tiles, chunks, stats, dtype, device)
     else:
-        cls, todo = None, _profile_setup(fac, tiles, chunks, device)
-    frame = _Frame(scene, opts, fac, src, tiles, chunks, cls, todo, clear, dtype, device)
+        cls, todo, sat = None, _profile_setup(fac, tiles, chunks, device), None
+    frame = _Frame(scene, opts, fac, src, tiles, chunks, cls, todo, sat, clear, dtype, device)
     bands = _inter_bands(fac, tiles)
     frame.counters["intermediate_bands"] = len(bands)
     h, w = fac.camera.height, fac.camera.width
@@ -192,9 +192,9 @@ class _Frame:
     """One frame's compositing and warp, band by band of the intermediate image: the parts every
     band shares and the counters and samples summed over them."""
 
-    def __init__(self, scene, opts, fac, src, tiles, chunks, cls, todo, clear, dtype, device):
+    def __init__(self, scene, opts, fac, src, tiles, chunks, cls, todo, sat, clear, dtype, device):
         self.scene, self.opts, self.fac, self.src, self.tiles, self.chunks = scene, opts, fac, src, tiles, chunks
-        self.cls, self.todo, self.clear, self.dtype, self.device = cls, todo, clear, dtype, device
+        self.cls, self.todo, self.sat, self.clear, self.dtype, self.device = cls, todo, sat, clear, dtype, device
         self.alpha_op = cls is not None
         self.cubic = opts.warp == "bicubic"
         self.counters = _counters(scene, fac, tiles)
@@ -225,11 +225,11 @@ class _Frame:
         edges = self._make(iu.reshape(-1, 1, 1), iv.reshape(-1, 1, 1))
         self.counters["edge_rays"] += len(iu)
         if self.alpha_op:
-            c, a, samples = _render_alpha_rays(self.cls, self.opts, self.fac, self.src, edges, self.dtype,
-                                               self.device)
+            c, a, samples = _render_alpha_rays(self.cls, self.sat, self.opts, self.fac, self.src, edges,
+                                               self.chunks, self.dtype, self.device)
         else:
-            c, a, samples = _render_profile_rays(self.scene, self.opts, self.fac, self.src, edges, self.dtype,
-                                                 self.device)
+            c, a, samples = _render_profile_rays(self.scene, self.opts, self.fac, self.src, edges, self.chunks,
+                                                 self.dtype, self.device)
         self.samples += samples
         return c, a
 

@@ -148,29 +148,38 @@ class _Tiles:
         return iu[:, None, :], iv[:, :, None]
 
 
+def _pixel_ranges(fac: _Factor, u: torch.Tensor, v: torch.Tensor, j0, j1):
+    """Slice-coordinate ranges ``(a_lo, a_hi, b_lo, b_hi)`` that rectangles of intermediate pixels
+    (columns ``u[0] .. u[1]``, rows ``v[0] .. v[1]``, each ``(2, n)`` float64) cover on any plane
+    ``j0 .. j1`` (the maps are affine in j and in the pixel: the extremes lie at the corners on
+    the end planes). ``j0``, ``j1``: ints -> ranges ``(n,)``; ``(M,)`` tensors (M chunks) ->
+    ``(M, n)``."""
+    dev = fac.column_scale.device
+
+    def extremes(scale, offset, x):
+        ends = [scale[j] * x[k] + offset[j] for j in (torch.as_tensor(j0, device=dev)[..., None],
+                                                      torch.as_tensor(j1, device=dev)[..., None]) for k in (0, 1)]
+        return (torch.minimum(torch.minimum(ends[0], ends[1]), torch.minimum(ends[2], ends[3])),
+                torch.maximum(torch.maximum(ends[0], ends[1]), torch.maximum(ends[2], ends[3])))
+
+    return extremes(fac.column_scale, fac.column_offset, u) + extremes(fac.row_scale, fac.row_offset, v)
+
+
 def _tile_ranges(fac: _Factor, tiles: _Tiles, j0, j1, ids=None):
-    """Slice-coordinate ranges ``(a_lo, a_hi, b_lo, b_hi)`` that tiles ``ids`` (all by default)
-    cover on any plane ``j0 .. j1`` (the maps are affine in j: the extremes lie on the end planes).
-    ``j0``, ``j1``: ints -> ranges ``(n,)``; ``(M,)`` tensors (M chunks) -> ``(M, n)``."""
+    """:func:`_pixel_ranges` of tiles ``ids`` (all by default)."""
     t = tiles.t
     tx, ty = (tiles.tx, tiles.ty) if ids is None else (tiles.tx[ids], tiles.ty[ids])
     u = torch.stack([tx * t, tx * t + (t - 1)]).to(torch.float64)          # (2, n) first/last column
     v = torch.stack([ty * t, ty * t + (t - 1)]).to(torch.float64)
-    js = torch.stack([torch.as_tensor(j0), torch.as_tensor(j1)]).to(fac.column_scale.device)  # (2,) or (2, M)
-    a = fac.column_scale[js][..., None, None] * u + fac.column_offset[js][..., None, None]          # (2, [M,] 2, n)
-    b = fac.row_scale[js][..., None, None] * v + fac.row_offset[js][..., None, None]
-    dims = (0, -2)
-    return a.amin(dims), a.amax(dims), b.amin(dims), b.amax(dims)
+    return _pixel_ranges(fac, u, v, j0, j1)
 
 
-def _chunk_tiles(fac, tiles, chunks, sat):
-    """Per chunk of planes, the tiles to resample ``(n_chunks, n)`` bool: those the chunk's planes
-    project onto and, with ``sat`` (:func:`_occupancy`), that see a non-transparent cell."""
+def _chunk_cover(fac, chunks, ranges, sat):
+    """Per chunk of planes, which of ``n`` pixel rectangles to resample ``(n_chunks, n)`` bool:
+    those whose slice ranges ``ranges`` (:func:`_pixel_ranges` over the chunks, ``(n_chunks, n)``
+    each) meet the slices and, with ``sat`` (:func:`_occupancy`), see a non-transparent cell."""
     tol = 1e-9
-    dev = tiles.tx.device
-    j0 = torch.tensor([c[0] for c in chunks], device=dev)
-    j1 = torch.tensor([c[1] for c in chunks], device=dev)
-    a_lo, a_hi, b_lo, b_hi = _tile_ranges(fac, tiles, j0, j1)                 # (M, n) each
+    a_lo, a_hi, b_lo, b_hi = ranges
     inside = ((a_hi >= -tol) & (a_lo <= fac.slice_columns - 1 + tol)
               & (b_hi >= -tol) & (b_lo <= fac.slice_rows - 1 + tol))
     if sat is not None:
@@ -179,7 +188,30 @@ def _chunk_tiles(fac, tiles, chunks, sat):
         i1 = a_hi.floor().clamp(0, fac.slice_columns - 2).long() // f
         k0 = b_lo.floor().clamp(0, fac.slice_rows - 2).long() // f
         k1 = b_hi.floor().clamp(0, fac.slice_rows - 2).long() // f
-        m = torch.arange(len(chunks), device=sat.device)[:, None]
-        count = sat[m, k1 + 1, i1 + 1] - sat[m, k0, i1 + 1] - sat[m, k1 + 1, i0] + sat[m, k0, i0]
+        # the four corners of each rectangle in the chunk's table, gathered from its flat rows
+        flat, w = sat.reshape(sat.shape[0], -1), sat.shape[2]
+
+        def at(k, i):
+            return flat.gather(1, k * w + i)
+        count = at(k1 + 1, i1 + 1) - at(k0, i1 + 1) - at(k1 + 1, i0) + at(k0, i0)
         inside = inside & (count > 0)
     return inside
+
+
+def _chunk_js(chunks, device):
+    """The chunks' first and last planes, ``(n_chunks,)`` each."""
+    return (torch.tensor([c[0] for c in chunks], device=device),
+            torch.tensor([c[1] for c in chunks], device=device))
+
+
+def _chunk_tiles(fac, tiles, chunks, sat):
+    """Per chunk of planes, the tiles to resample ``(n_chunks, n)`` bool: those the chunk's planes
+    project onto and, with ``sat`` (:func:`_occupancy`), that see a non-transparent cell."""
+    return _chunk_cover(fac, chunks, _tile_ranges(fac, tiles, *_chunk_js(chunks, tiles.tx.device)), sat)
+
+
+def _chunk_rays(fac, chunks, iu: torch.Tensor, iv: torch.Tensor, sat):
+    """:func:`_chunk_tiles` for single rays at intermediate coordinates ``iu``, ``iv`` ``(R,)``:
+    ``(n_chunks, R)`` bool."""
+    u, v = torch.stack([iu, iu]), torch.stack([iv, iv])
+    return _chunk_cover(fac, chunks, _pixel_ranges(fac, u, v, *_chunk_js(chunks, iu.device)), sat)
