@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import torch
 
@@ -31,7 +31,7 @@ class _Factor:
         spacing: ``(3,)``; eye_index: ``(3,)`` or None.
         warp_matrix: ``(3, 3)``; warp_affine: ``(2, 3)`` or None.
         final_iu, final_iv, final_meets_base (properties): ``(H, W)`` of the final image; warp_grid
-        (property): ``(1, H, W, 2)``; :meth:`final_rows` gives the same for a band of rows.
+        (property): ``(1, H, W, 2)``; :meth:`final_coords` gives the first three for a block of pixels.
 
     Fields:
         slice_axis: the principal axis (index axis 0, 1, 2 = x, y, z) the slices are perpendicular to.
@@ -63,10 +63,10 @@ class _Factor:
             warp from three pixels' rays); None for perspective views (per pixel, from the rays).
         camera, base_plane: the view and the front slice (:class:`_BasePlane`) the per-pixel maps
             are computed from.
-        device: where :meth:`final_rows` returns the per-pixel maps (set by :meth:`to`).
+        device: where :meth:`final_coords` returns the per-pixel maps (set by :meth:`to`).
 
-    Per final pixel, computed on demand for a band of rows (:meth:`final_rows`; the properties
-    give the whole image): ``final_iu, final_iv``, its centre in intermediate pixel coordinates
+    Per final pixel, computed on demand for a block of pixels (:meth:`final_coords`; the properties
+    give the whole image, not kept): ``final_iu, final_iv``, its centre in intermediate pixel coordinates
     (where its ray meets the base plane); ``final_meets_base``, whether its ray meets the base
     plane going forward; ``warp_grid``, ``final_iu, final_iv`` normalized for ``grid_sample``
     over the padded image (align_corners=True), far outside where the ray does not meet the base
@@ -103,7 +103,6 @@ class _Factor:
     camera: object
     base_plane: _BasePlane
     device: torch.device | str = "cpu"
-    _last_band: list = field(default_factory=list, repr=False)
 
     @property
     def last_plane(self) -> int:
@@ -122,18 +121,7 @@ class _Factor:
         changes = {name: getattr(self, name).to(device) for name in moved}
         if self.eye_index is not None:
             changes["eye_index"] = self.eye_index.to(device)
-        return replace(self, device=torch.device(device), _last_band=[], **changes)
-
-    def final_rows(self, y0: int, y1: int):
-        """The warp of final image rows ``y0 .. y1 - 1``: ``iu, iv (y1 - y0, W)`` float64, ``meets
-        (y1 - y0, W)`` bool and ``grid (1, y1 - y0, W, 2)`` float64 (see the class), on ``device``.
-        The last band asked for is kept (a frame of one band asks twice: silhouette and warp)."""
-        last = self._last_band
-        if last and last[0] == (y0, y1):
-            return last[1]
-        maps = self._final_rows(y0, y1)
-        last[:] = [(y0, y1), maps]
-        return maps
+        return replace(self, device=torch.device(device), **changes)
 
     def final_coords(self, y0: int, y1: int, x0: int = 0, x1: int | None = None):
         """``iu, iv (y1 - y0, x1 - x0)`` float64 and ``meets`` (bool, the same shape) of the final
@@ -144,33 +132,28 @@ class _Factor:
         dev = self.device
         return iu.to(dev), iv.to(dev), ok.to(dev)
 
-    def _final_rows(self, y0: int, y1: int):
-        iu, iv, ok = _final_coords(self.camera, self.base_plane, self.warp_affine, self.base_column0,
-                                   self.column_step, self.base_row0, self.row_step, y0, y1)
-        gx = torch.where(ok, iu * (2.0 / (self.padded_width - 1)) - 1.0, torch.full_like(iu, _FAR))
-        gy = torch.where(ok, iv * (2.0 / (self.padded_height - 1)) - 1.0, torch.full_like(iv, _FAR))
-        dev = self.device
-        return iu.to(dev), iv.to(dev), ok.to(dev), torch.stack([gx, gy], -1)[None].to(dev)
-
     @property
     def final_iu(self) -> torch.Tensor:
         """``(H, W)``: every final pixel's ``iu`` (see the class)."""
-        return self.final_rows(0, self.camera.height)[0]
+        return self.final_coords(0, self.camera.height)[0]
 
     @property
     def final_iv(self) -> torch.Tensor:
         """``(H, W)``: every final pixel's ``iv``."""
-        return self.final_rows(0, self.camera.height)[1]
+        return self.final_coords(0, self.camera.height)[1]
 
     @property
     def final_meets_base(self) -> torch.Tensor:
         """``(H, W)`` bool: whether every final pixel's ray meets the base plane going forward."""
-        return self.final_rows(0, self.camera.height)[2]
+        return self.final_coords(0, self.camera.height)[2]
 
     @property
     def warp_grid(self) -> torch.Tensor:
-        """``(1, H, W, 2)``: the whole image's ``grid_sample`` grid."""
-        return self.final_rows(0, self.camera.height)[3]
+        """``(1, H, W, 2)`` float64: the whole image's ``grid_sample`` grid over the padded image."""
+        iu, iv, ok = self.final_coords(0, self.camera.height)
+        gx = torch.where(ok, iu * (2.0 / (self.padded_width - 1)) - 1.0, torch.full_like(iu, _FAR))
+        gy = torch.where(ok, iv * (2.0 / (self.padded_height - 1)) - 1.0, torch.full_like(iv, _FAR))
+        return torch.stack([gx, gy], -1)[None]
 
 
 def _plane_slice(j: torch.Tensor, m: int | None, dz: float, n_c: int) -> torch.Tensor:
@@ -308,9 +291,10 @@ def _resolution(cam, base: _BasePlane, extent, scale: float):
     aa = torch.tensor([a_lo, a_hi, a_lo, a_hi, (a_lo + a_hi) / 2], dtype=torch.float64)
     bb = torch.tensor([b_lo, b_lo, b_hi, b_hi, (b_lo + b_hi) / 2], dtype=torch.float64)
     eps = 1e-3
-    p0 = cam.project(base.world(aa, bb))[..., :2]
-    ja = (cam.project(base.world(aa + eps, bb))[..., :2] - p0) / eps     # pixels per index unit along a
-    jb = (cam.project(base.world(aa, bb + eps))[..., :2] - p0) / eps
+    p = cam.project(base.world(torch.cat([aa, aa + eps, aa]), torch.cat([bb, bb, bb + eps])))[..., :2]
+    p0 = p[:5]
+    ja = (p[5:10] - p0) / eps     # pixels per index unit along a
+    jb = (p[10:] - p0) / eps
     du = 1.0 / (scale * max(float(torch.linalg.vector_norm(ja, dim=-1).max()), 1e-12))
     dv = 1.0 / (scale * max(float(torch.linalg.vector_norm(jb, dim=-1).max()), 1e-12))
     return du, dv
@@ -326,11 +310,10 @@ def _image_origin(cam, base: _BasePlane, extent, du: float, dv: float):
     nothing in the warp. A margin of whole pixels keeps the warp's stencil inside the image."""
     a_lo, _, b_lo, _ = extent
     w, h = cam.width, cam.height
-    centre = _pixel_rays(cam, torch.tensor((w - 1) / 2, dtype=torch.float64),
-                         torch.tensor((h - 1) / 2, dtype=torch.float64))
-    mid_a, mid_b, mid_ok = base.meet(*centre)
-    pix_a, pix_b, pix_ok = base.meet(*_pixel_rays(cam, torch.tensor(float(w // 2), dtype=torch.float64),
-                                                  torch.tensor(float(h // 2), dtype=torch.float64)))
+    # the image centre and pixel (w // 2, h // 2)
+    pts_a, pts_b, pts_ok = base.meet(*_pixel_rays(cam, torch.tensor([(w - 1) / 2, float(w // 2)], dtype=torch.float64),
+                                                  torch.tensor([(h - 1) / 2, float(h // 2)], dtype=torch.float64)))
+    (mid_a, pix_a), (mid_b, pix_b), (mid_ok, pix_ok) = pts_a, pts_b, pts_ok
     if bool(mid_ok):
         def anchor(mid, pix, size):
             # 0 or 1/2 of a pixel, from |offset| (mirror-invariant) rounded to halves
@@ -382,10 +365,11 @@ def _final_coords(cam, base: _BasePlane, affine, a0, du, b0, dv, y0: int, y1: in
     return (pa - a0) / du, (pb - b0) / dv, pok
 
 
-def factorize(scene, opts: ShearWarpOptions) -> _Factor:
-    """The shear (per-plane maps), the intermediate image's extent and resolution, and the warp."""
+def factorize(scene, opts: ShearWarpOptions, *, principal=None) -> _Factor:
+    """The shear (per-plane maps), the intermediate image's extent and resolution, and the warp.
+    ``principal``: :func:`.options._principal` of the scene's view where the caller has it."""
     cam, vol = scene.camera, scene.volume
-    c, d, eye = _principal(cam, vol)
+    c, d, eye = _principal(cam, vol) if principal is None else principal
     a, b = _slice_axes(c)
     n_c, n_a, n_b = (vol.dims[i] for i in (c, a, b))
     s = torch.tensor(vol.spacing, dtype=torch.float64)

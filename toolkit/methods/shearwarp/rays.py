@@ -41,6 +41,16 @@ def _axis_range(fac: _Factor, axis: str, pix: torch.Tensor):
     return lo, hi, first, final, p0, slope
 
 
+def _segment(fac: _Factor, iu: torch.Tensor, iv: torch.Tensor):
+    """The segment ``[s_in, s_out]`` (plane units, float64) of the rays at intermediate coordinates
+    ``iu``, ``iv`` (broadcasting to ``S``) inside the box (a ray meets it where ``s_out > s_in``),
+    and both axes' :func:`_axis_range` (``iu``'s along "a", ``iv``'s along "b")."""
+    along_a, along_b = _axis_range(fac, "a", iu), _axis_range(fac, "b", iv)
+    s_in = torch.maximum(along_a[0], along_b[0]).clamp_(min=0.0)
+    s_out = torch.minimum(along_a[1], along_b[1]).clamp_(max=float(fac.last_plane))
+    return s_in, s_out, along_a, along_b
+
+
 @dataclass
 class _End:
     """The first (or last) samples of a batch's rays, for the rays that have one: ``ray (N,)`` flat
@@ -115,11 +125,10 @@ def _make_rays(fac: _Factor, src, iu: torch.Tensor, iv: torch.Tensor, dtype, dev
     edge or corner between two planes) has its length split between those two samples. The
     weights add up to ``s_out - s_in`` exactly. ``transparent (6,)`` bool (or None): faces whose end
     samples add nothing (see :func:`.skipping._transparent_faces`); those samples are left out."""
-    lo_a, hi_a, first_a, last_a, pa0, sa = _axis_range(fac, "a", iu)
-    lo_b, hi_b, first_b, last_b, pb0, sb = _axis_range(fac, "b", iv)
+    s_in, s_out, along_a, along_b = _segment(fac, iu, iv)
+    lo_a, hi_a, first_a, last_a, pa0, sa = along_a
+    lo_b, hi_b, first_b, last_b, pb0, sb = along_b
     last = fac.last_plane
-    s_in = torch.maximum(lo_a, lo_b).clamp_(min=0.0)
-    s_out = torch.minimum(hi_a, hi_b).clamp_(max=float(last))
     shape = s_in.shape
     length = (s_out - s_in).clamp_(min=0.0)
     j0 = torch.maximum(first_a, first_b)

@@ -11,7 +11,7 @@ from ...compositing import Alpha, MinIP, MIP, on_background
 from ...plan import plan as make_plan
 from .options import _AXES, _principal, ShearWarpOptions
 from .factorization import _Factor, factorize
-from .rays import _axis_range, _make_rays
+from .rays import _make_rays, _segment
 from .slices import _source
 from .skipping import _Tiles, _transparent_faces
 from .composite import (_alpha_setup, _profile_setup, _render_alpha, _render_alpha_rays, _render_profile,
@@ -64,13 +64,14 @@ def render(scene, opts: ShearWarpOptions, stats):
     dtype = vol.data.dtype
     device = vol.data.device
     pl = make_plan(scene)
-    if _principal(scene.camera, vol) is None:        # the volume lies behind the camera
+    prin = _principal(scene.camera, vol)
+    if prin is None:        # the volume lies behind the camera
         h, w = scene.camera.height, scene.camera.width
         alpha = torch.zeros(h, w, dtype=dtype, device=device)
         stats.counters.update({"slices": 0, "sample_planes": 0})
         image = on_background(torch.zeros(h, w, 3, dtype=dtype, device=device), alpha, scene.background)
         return image, alpha, None
-    fac = factorize(scene, opts).to(device)
+    fac = factorize(scene, opts, principal=prin).to(device)
     for stage, on in (("gradient", pl.gradient), ("hessian", pl.hessian), ("shading", pl.shading)):
         if on:
             stats.ran(stage)
@@ -89,7 +90,7 @@ def render(scene, opts: ShearWarpOptions, stats):
         cls, todo, sat = _alpha_setup(scene, opts, pl, fac, src, tiles, chunks, stats, dtype, device)
     else:
         cls, todo, sat = None, _profile_setup(fac, tiles, chunks, device), None
-    frame = _Frame(scene, opts, fac, src, tiles, chunks, cls, todo, sat, clear, dtype, device)
+    frame = _Frame(scene, opts, fac, src, tiles, chunks, cls, todo, sat, clear, dtype, device, prin[1])
     bands = _inter_bands(fac, tiles)
     frame.counters["intermediate_bands"] = len(bands)
     h, w = fac.camera.height, fac.camera.width
@@ -123,9 +124,9 @@ def render(scene, opts: ShearWarpOptions, stats):
     return image, alpha, None
 
 
-def _counters(scene, fac, tiles) -> dict:
-    """The frame's work counters (see :func:`render`), those summed over its bands at 0."""
-    d_centre = _principal(scene.camera, scene.volume)[1]
+def _counters(scene, fac, tiles, d_centre) -> dict:
+    """The frame's work counters (see :func:`render`), those summed over its bands at 0;
+    ``d_centre (3,)``: the central ray's direction in index space (:func:`.options._principal`)."""
     return {"principal_axis": _AXES[fac.slice_axis], "slices": fac.slices, "sample_planes": fac.planes,
             "plane_spacing": fac.plane_spacing,
             "sample_distance": float(torch.linalg.vector_norm(d_centre * fac.spacing)
@@ -192,12 +193,12 @@ class _Frame:
     """One frame's compositing and warp, band by band of the intermediate image: the parts every
     band shares and the counters and samples summed over them."""
 
-    def __init__(self, scene, opts, fac, src, tiles, chunks, cls, todo, sat, clear, dtype, device):
+    def __init__(self, scene, opts, fac, src, tiles, chunks, cls, todo, sat, clear, dtype, device, d_centre):
         self.scene, self.opts, self.fac, self.src, self.tiles, self.chunks = scene, opts, fac, src, tiles, chunks
         self.cls, self.todo, self.sat, self.clear, self.dtype, self.device = cls, todo, sat, clear, dtype, device
         self.alpha_op = cls is not None
         self.cubic = opts.warp == "bicubic"
-        self.counters = _counters(scene, fac, tiles)
+        self.counters = _counters(scene, fac, tiles, d_centre)
         self.samples = 0
 
     def _make(self, iu, iv):
@@ -285,10 +286,7 @@ def _covered(fac, row0: int, rows: int, cubic: bool, dtype, device):
     r_lo, r_hi = (max(row0 - 1, 0), min(row0 + rows + 1, hp)) if cubic else (row0, row0 + rows)
     iu = torch.arange(wp, dtype=torch.float64, device=device)[None, :]
     iv = torch.arange(r_lo, r_hi, dtype=torch.float64, device=device)[:, None]
-    lo_a, hi_a = _axis_range(fac, "a", iu)[:2]
-    lo_b, hi_b = _axis_range(fac, "b", iv)[:2]
-    s_in = torch.maximum(lo_a, lo_b).clamp_(min=0.0)
-    s_out = torch.minimum(hi_a, hi_b).clamp_(max=float(fac.last_plane))
+    s_in, s_out = _segment(fac, iu, iv)[:2]
     full = (s_out > s_in).to(dtype)
     every = some = full
     if cubic:   # one more tap on each side
@@ -369,9 +367,8 @@ def _edge_test(fac, cov, u, v, row0: int, cubic: bool, device):
     rays meet the box and whether the warp's stencil there has a tap with non-zero weight on an
     intermediate ray that misses it (``cov (rows, wp)`` 0: intermediate rows from ``row0``, the
     stencil's rows among them or outside the image), each ``(N,)`` bool."""
-    lo_a, hi_a = _axis_range(fac, "a", u)[:2]
-    lo_b, hi_b = _axis_range(fac, "b", v)[:2]
-    meets = torch.minimum(hi_a, hi_b).clamp_(max=float(fac.last_plane)) > torch.maximum(lo_a, lo_b).clamp_(min=0.0)
+    s_in, s_out = _segment(fac, u, v)[:2]
+    meets = s_out > s_in
     # the stencil's taps with non-zero weight: 1 along an axis where the coordinate is whole,
     # else 2 (bilinear) or 4 (bicubic); any uncovered one makes the pixel an edge pixel
     offsets = torch.arange(-1, 3, device=device) if cubic else torch.arange(0, 2, device=device)

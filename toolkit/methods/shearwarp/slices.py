@@ -223,9 +223,12 @@ def _filtered_source(scene, opts, fac, kind, n, ch, with_grad, stats, dtype) -> 
     pad = rec.halo_of(filt)
 
     def padded_slices():
-        # the whole padded stack once (a transient copy), then in slice layout
-        return _to_slices(pad_stack(sampler.stack, rec.boundary_of(filt), pad), fac.slice_axis,
-                          fac.column_axis, fac.row_axis)
+        # in slice layout: the sampler's own padded stack where it keeps one (the quintic's), else
+        # the whole stack padded once here (a transient copy)
+        kept = getattr(sampler, "padded", None)
+        padded = kept[0] if kept is not None and kept.shape[-1] == sampler.stack.shape[-1] + 2 * pad else \
+            pad_stack(sampler.stack, rec.boundary_of(filt), pad)
+        return _to_slices(padded, fac.slice_axis, fac.column_axis, fac.row_axis)
 
     slices = stats.cached(vol, ("shearwarp", "filtered_slices", key, fac.slice_axis), padded_slices)
     return _Source(kind, n, ch, None, None, None, None, None, tf.needs, None, sampler, lut, (slices, filt, pad))
