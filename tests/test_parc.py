@@ -102,7 +102,9 @@ def _banded_matches_one_band(monkeypatch, scene, **options):
 def test_bands_of_rows_give_the_one_band_frame(monkeypatch, fov):
     scene = _scene("small_blobs", fov, width=33)
     _banded_matches_one_band(monkeypatch, scene)
-    _banded_matches_one_band(monkeypatch, scene.replace(shading=toolkit.BlinnPhong()), skipping="distance")
+    # (at step 0.25 the distance leaps run between PARC's bounds: see test_skipping_in_parc_only_where_it_pays)
+    _banded_matches_one_band(monkeypatch, scene.replace(shading=toolkit.BlinnPhong()), skipping="distance",
+                             step=0.25)
     _banded_matches_one_band(monkeypatch, scene.replace(compositing="first_hit"))
     centre = scene.volume.center.tolist()
     inside = _scene("gaussian_blob", size=24, width=24, eye=centre, target=[c + 1.0 for c in centre], fov=70.0)
@@ -133,3 +135,25 @@ def test_a_banded_frame_checks_the_whole_frames_work_first(monkeypatch):
     with pytest.raises(ValueError, match="max_samples"):
         toolkit.render(scene, "parc", max_samples=samples - 1)
     assert not marched   # refused before any band was marched
+
+
+def test_skipping_in_parc_only_where_it_pays():
+    """Within PARC's bounds the leaps can remove at most a block's diagonal of empty samples at each
+    end of a ray (``leap_gain``): below ``PARC_LEAP_GAIN`` and for the octree (PARC's own blocks)
+    PARC falls back to its bounds alone, same image and samples; above it the distance field
+    leaps, fewer samples, image within 1/255."""
+    from toolkit.methods import parc
+    scene = _scene("small_blobs", width=40)
+    assert parc.leap_gain(scene.volume, parc.ParcOptions()) < parc.PARC_LEAP_GAIN
+    assert parc.leap_gain(scene.volume, parc.ParcOptions(step=0.25)) >= parc.PARC_LEAP_GAIN
+    for options in ({"skipping": "distance"}, {"skipping": "auto"}, {"skipping": "octree", "step": 0.25}):
+        step = options.get("step", 0.5)
+        bare = toolkit.render(scene, "parc", step=step)
+        fell = toolkit.render(scene, "parc", **options)
+        assert fell.stats.counters["skipping_fallback"] == 1, options
+        assert fell.stats.samples == bare.stats.samples and torch.equal(fell.image, bare.image), options
+    bare = toolkit.render(scene, "parc", step=0.25)
+    leapt = toolkit.render(scene, "parc", step=0.25, skipping="distance")
+    assert "skipping_fallback" not in leapt.stats.counters
+    assert leapt.stats.samples < bare.stats.samples and leapt.stats.counters["samples_skipped"] > 0
+    assert (leapt.image - bare.image).abs().max() <= 1 / 255

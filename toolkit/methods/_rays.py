@@ -39,6 +39,13 @@ class RaySet:
     def __len__(self) -> int:
         return self.pixel.numel()
 
+    def subset(self, index: torch.Tensor) -> "RaySet":
+        """The rays ``index (M,)`` (ascending) of this set, as a set of their own."""
+        take = torch.index_select
+        return RaySet(*(take(x, 0, index) for x in (self.pixel, self.origin, self.direction, self.t_near,
+                                                      self.t_far, self.k_first, self.count)),
+                      self.step, self.height, self.width)
+
     def end_lengths(self) -> tuple[torch.Tensor, torch.Tensor]:
         """World lengths ``(N,)`` of each ray's first and last sample (partial cells; equal to the
         whole segment when a ray has a single sample)."""

@@ -12,12 +12,20 @@ empty space — zero opacity — are left out.
 """
 from __future__ import annotations
 
+import copy
 import math
 
 import torch
 
 from .. import acceleration
 from ..camera import ray_box
+
+#: the fewest samples a ray's last leap of :meth:`_Skipper.interval`'s walk skipped for it to leap
+#: again: a leap costs about as much time as this many samples of the march (1-thread process time,
+#: 64³ → 128² frames: ~0.2 ms a round of the walk's ~40 small tensor ops plus 15-25 ns a ray, a
+#: trilinear sample ~40 ns), and the leaps of a ray that nears matter shrink (the distance field's
+#: geometrically). Decided per ray, so the stretches do not depend on how the rays are split
+LEAP_COST_SAMPLES = 4
 
 
 class _Skipper:
@@ -53,18 +61,30 @@ class _Skipper:
         self.box = vol.cached(("occupied_box", block, halo, scene.transfer.key, scene.compositing.key),
                               lambda: occupied_box(self.occ[0], block, self.dims))
 
+    def subset(self, index: torch.Tensor, rays) -> "_Skipper":
+        """This skipper for the rays ``index (M,)`` of its ray set alone, ``rays`` (that set's
+        ``subset(index)``): its per-ray arrays taken, the rest shared."""
+        out = copy.copy(self)
+        take = torch.index_select
+        out.rays = rays
+        out.o, out.d, out.k_first, out.t_near, out.t_far = (take(x, 0, index) for x in (
+            self.o, self.d, self.k_first, self.t_near, self.t_far))
+        return out
+
     def interval(self, ray: torch.Tensor, count: torch.Tensor, counters: dict, max_leaps: int = 8):
         """The stretch ``[k0, k1)`` ``(R,)`` of each ray's lattice (``ray (R,)``, ``count (R,)``
         samples) from its first to its last sample outside empty blocks: leaps forward from the
         first sample and backward from the last, up to ``max_leaps`` each (fewer leave more
-        samples, never fewer). An empty ray gets ``k0 == k1``; counts the work saved."""
+        samples, never fewer; a ray whose leap skipped fewer than :data:`LEAP_COST_SAMPLES` samples
+        leaps no more: the next would cost more than it saves). An empty ray gets ``k0 == k1``;
+        counts the work saved."""
         k0, last = self.box_interval(ray, count)
         few = max(1, len(ray) // 256)  # a tail of fewer leaping rays is not worth another round
         # forward: k0 moves to the first sample that may be seen
-        leaps, _ = self._walk(ray, k0, count, 1.0, max_leaps, few)
+        leaps, _ = self._walk(ray, k0, count, 1.0, max_leaps, few, worth=True)
         # backward: last moves to the last sample that may be seen, never before k0
         last = torch.maximum(last, k0)
-        back, _ = self._walk(ray, last, k0, -1.0, max_leaps, few)
+        back, _ = self._walk(ray, last, k0, -1.0, max_leaps, few, worth=True)
         # a ray with no sample left (k0 == count: it misses the occupied box, or leaps past its
         # end) gets the empty stretch k1 == k0, not one sample past its lattice
         k1 = torch.minimum(last + 1, count)
@@ -94,11 +114,13 @@ class _Skipper:
         return torch.where(miss, count, k0), torch.where(miss, count - 1, last)
 
     def _walk(self, ray: torch.Tensor, k: torch.Tensor, bound: torch.Tensor, sign: float, max_leaps: int,
-              few: int = 1) -> tuple[int, int]:
+              few: int = 1, worth: bool = False) -> tuple[int, int]:
         """Move the lattice cursors ``k (R,)`` of rays ``ray (R,)`` over empty blocks, in place:
         forward (``sign`` 1) up to ``bound (R,)`` (the lattice's end, exclusive: ``count``), or
         backward (``sign`` -1) down to ``bound`` (a first sample that stays), up to ``max_leaps``
-        rounds, stopping once fewer than ``few`` rays still move. Returns (leaps, samples skipped).
+        rounds, stopping once fewer than ``few`` rays still move (with ``worth``, a ray whose leap
+        skipped fewer than :data:`LEAP_COST_SAMPLES` samples stops there). Returns (leaps, samples
+        skipped).
 
         Sample ``k`` sits at ``t = clamp((k_first + k)·Δ, t_near, t_far)``; the block whose
         emptiness decides a leap is the one the ray moves into there, found at a probe just past
@@ -135,10 +157,14 @@ class _Skipper:
             if len(m) == 0:
                 break
             km = take(k_new, 0, m)
-            skipped += int((km - take(c, 0, m)).abs().sum())
+            gained = (km - take(c, 0, m)).abs_()
+            skipped += int(gained.sum())
             leaps += len(m)
             k[take(pos, 0, m)] = km
-            keep = take(m, 0, (km != take(lim, 0, m)).nonzero()[:, 0])   # moved, and not at the bound yet
+            going = km != take(lim, 0, m)                                  # moved, and not at the bound yet
+            if worth:  # and the leap paid: the next one may too
+                going &= gained >= LEAP_COST_SAMPLES
+            keep = take(m, 0, going.nonzero()[:, 0])
             pos, c, lim, kf, tn, tf, o = (take(x, 0, keep) for x in (pos, k_new, lim, kf, tn, tf, o))
             d = take(d, 0, keep)
             if inv is not None:

@@ -27,13 +27,18 @@ from ..plan import plan as make_plan
 from ._rays import CameraRows, cast_rays, check_bands_work, check_ray_work, row_bands
 from .raycast import RaycastOptions, supports as raycast_supports
 from .raycast.render import Canvas
-from .raycast.sources import bounding_scene
+from .raycast.sources import bounding_scene, dense_path
 
 
 @dataclass(frozen=True)
 class ParcOptions(RaycastOptions):
     """The ray caster's knobs; ``block`` sets the granularity of the projected blocks (default 4
-    cells). ``skipping`` may be combined (octree or distance leaps between the PARC bounds).
+    cells). ``skipping`` may be combined (octree or distance leaps between the PARC bounds); on the
+    alpha fast path the distance field ("distance", "auto") is used only where the bounds may leave
+    at least :data:`PARC_LEAP_GAIN` samples a ray in empty space (:func:`leap_gain`: a block's
+    diagonal at each end, in steps; e.g. block 8 at step 0.5, or block 4 at step 0.25) and the
+    octree never (its finest blocks are PARC's own); else PARC's bounds alone are used (counter
+    ``skipping_fallback``): the leaps would cost more time than they save.
     ``chunk_rays`` is an upper bound: with several workers each gets two chunks of the bounded
     rays (:func:`balanced_chunk`)."""
     block: int = 4
@@ -255,10 +260,35 @@ def bounded_rays(scene, step: float, footprints: Footprints, rows: tuple[int, in
     return rays, len(covered)
 
 
+#: the fewest samples a ray that PARC's bounds may leave in empty space (:func:`leap_gain`) for
+#: skipping's leaps to run between the bounds: a stretch walk costs about 24 samples' time a ray
+#: (1-thread process time: 64³ → 128² bench scenes and the 256³ → 512² blob, where the default
+#: block 4 at step 0.5, ~28 samples a ray, saved 13-41% of the samples and ran 1.0-1.36x slower;
+#: at 55 samples a ray, distance leaps ran 0.81-1.05x PARC's frame)
+PARC_LEAP_GAIN = 32
+
+
+def leap_gain(volume, opts: ParcOptions) -> float:
+    """Samples per ray that skipping's leaps can at most remove between PARC's bounds on the alpha
+    fast path (:func:`~toolkit.methods.raycast.sources.dense_path`, where each ray samples one
+    stretch): the bounds come from blocks of ``opts.block`` cells that hold something visible,
+    so at each end of a ray at most a block's diagonal lies in empty space,
+    ``2 · block · |spacing| / (step · min_spacing)``, for the distance field (over cells); 0 for
+    the octree, whose finest blocks are PARC's own: it finds little that the bounds leave."""
+    if opts.skipping == "octree":
+        return 0.0
+    diagonal = opts.block * sum(s * s for s in volume.spacing) ** 0.5
+    return 2.0 * diagonal / (opts.step * volume.min_spacing)
+
+
 def render(scene, opts: ParcOptions, stats):
     vol, cam = scene.volume, scene.camera
     step = opts.step * vol.min_spacing
     stats.ran("skipping")
+    if opts.skipping is not None and dense_path(scene, opts) and leap_gain(vol, opts) < PARC_LEAP_GAIN:
+        # the leaps would cost more than the few samples they can remove: PARC's bounds alone
+        stats.counters["skipping_fallback"] = 1
+        opts = replace(opts, skipping=None)
     # blocks bound what the filter interpolates: the samples, or the prefiltered coefficients
     halo = rec.halo_of(opts.filter)
     bounds = bounding_scene(scene, opts.filter)

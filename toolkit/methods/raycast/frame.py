@@ -13,11 +13,10 @@ from dataclasses import dataclass
 import torch
 
 from ... import reconstruction as rec
-from ...compositing import Alpha
 from ...transfer import TransferFunction1D, ValueTable
 from .._rays import RaySet
 from .options import RaycastOptions
-from .sources import derivative_sampler, field_sampler, gradient_sampler, make_skipper, preintegration, \
+from .sources import dense_path, derivative_sampler, field_sampler, gradient_sampler, make_skipper, preintegration, \
     shades_visible_only, skipping_kind, step_table
 
 
@@ -45,7 +44,9 @@ class Frame:
     compositing of a post-classified 1-D TF, :func:`.sources.step_table`), or None.
     span: with skipping on the fast path, ``(k0, k1)`` ``(N,)``: the stretch of each ray's lattice
     between its first and last sample outside empty space (the skipper's ``interval``, found for
-    all rays at once), and span_work its work counters; else None.
+    all rays at once), and span_work its work counters; else None. Then ``rays`` (and the
+    skipper's) holds only the rays whose stretch is not empty, a subset of those :meth:`build` was
+    given.
     """
     scene: object
     opts: RaycastOptions
@@ -88,20 +89,34 @@ class Frame:
         sampler, channels, label_sampler = field_sampler(scene, opts, plan, stats, dtype)
         if plan.shading:
             stats.ran("shading")
-        # per-ray affine map t -> normalized grid coordinates: grid(t) = origin + t·direction
-        s = torch.tensor(vol.spacing, dtype=torch.float64, device=device)
-        o = torch.tensor(vol.origin, dtype=torch.float64, device=device)
-        scale = sampler.scale.to(torch.float64)
-        origin = (rays.origin - o) / s * scale - sampler.shift.to(torch.float64)
-        direction = rays.direction / s * scale
         unit = tf.unit_distance(vol)
-        visible_only = shades_visible_only(scene, opts, plan)
         preint = table = None
         if opts.classification == "preintegrated":
             preint = preintegration(scene, rays.step, stats, dtype)
         elif isinstance(tf, TransferFunction1D) and op.kind == "per_sample":
             table = stats.cached(vol, ("value_table", tf.key, unit, dtype, str(device)),
                                  lambda: ValueTable(tf, 1.0 / unit, dtype, device))
+        fast = table is not None and dense_path(scene, opts)
+        kind = skipping_kind(scene, opts, stats)
+        skipper = make_skipper(scene, opts, rays, stats, kind) if kind is not None else None
+        span = span_work = None
+        if fast and skipper is not None:
+            span_work = {}
+            span = spans(skipper, rays, span_work, opts.workers)
+            # the frame keeps only the rays whose stretch holds samples (the others see nothing:
+            # their pixels stay clear), so the lattice below is set up for those alone
+            todo = (span[1] > span[0]).nonzero()[:, 0]
+            if len(todo) < len(rays):
+                rays = rays.subset(todo)
+                skipper = skipper.subset(todo, rays)
+                span = tuple(torch.index_select(k, 0, todo) for k in span)
+        # per-ray affine map t -> normalized grid coordinates: grid(t) = origin + t·direction
+        s = torch.tensor(vol.spacing, dtype=torch.float64, device=device)
+        o = torch.tensor(vol.origin, dtype=torch.float64, device=device)
+        scale = sampler.scale.to(torch.float64)
+        origin = (rays.origin - o) / s * scale - sampler.shift.to(torch.float64)
+        direction = rays.direction / s * scale
+        visible_only = shades_visible_only(scene, opts, plan)
         # the lattice in float64, kept in the working dtype; first and last samples: their
         # lattice points clamped into the segment (see _rays)
         step = rays.step
@@ -110,14 +125,6 @@ class Frame:
         t_in = torch.minimum(torch.maximum(t_first, rays.t_near), rays.t_far)
         t_out = torch.minimum(torch.maximum(t_last, rays.t_near), rays.t_far)
         len_first, len_last = rays.end_lengths()
-        fast = table is not None and opts.classification == "post" and isinstance(op, Alpha) \
-            and opts.order == "front_to_back"
-        kind = skipping_kind(scene, opts, stats)
-        skipper = make_skipper(scene, opts, rays, stats, kind) if kind is not None else None
-        span = span_work = None
-        if fast and skipper is not None:
-            span_work = {}
-            span = spans(skipper, rays, span_work, opts.workers)
         return cls(
             scene=scene, opts=opts, plan=plan, sampler=sampler, channels=channels,
             label_sampler=label_sampler, rays=rays, ratio=1.0 / unit, dtype=dtype,

@@ -81,12 +81,12 @@ class Canvas:
         device = self.colour.device
         if frame.span is not None:
             # rays whose stretch is empty see nothing: their pixels stay clear (colour and alpha 0,
-            # what marching them would give), and the chunks hold only rays that take samples
-            todo = (frame.span[1] > frame.span[0]).nonzero()[:, 0]
+            # what marching them would give); the frame holds only rays that take samples
             chunk_rays = _span_chunk_rays(opts.chunk_rays, rays.count, frame.span)
         else:
-            todo = torch.arange(len(rays), device=device)
             chunk_rays = opts.chunk_rays
+        rays = frame.rays
+        todo = torch.arange(len(rays), device=device)
         size = _chunk_size(len(todo), chunk_rays, opts.workers)
         chunks = [todo[start:start + size] for start in range(0, len(todo), size)]
         for idx, (c, a_, d_, n, terminated, work) in zip(chunks, _map_chunks(lambda idx: march_chunk(frame, idx),

@@ -10,6 +10,7 @@ import torch
 from ... import acceleration
 from ... import reconstruction as rec
 from ...classify import classify_grid
+from ...compositing import Alpha
 from ...transfer import TransferFunction1D, ValueTable, corrected_opacity_from_log, preintegration_table
 from .._skipping import DistanceSkipper, OctreeSkipper
 
@@ -261,6 +262,14 @@ def skipping_kind(scene, opts, stats) -> str | None:
         stats.counters["skipping_fallback"] = 1
         return None
     return "distance" if opts.skipping == "auto" else opts.skipping
+
+
+def dense_path(scene, opts) -> bool:
+    """Whether the frame takes the alpha fast path (:func:`.march.march_dense`): front-to-back
+    alpha compositing of a post-classified 1-D TF. With skipping, each ray then samples the one
+    stretch between its first and last sample outside empty space (the skipper's ``interval``)."""
+    return (isinstance(scene.transfer, TransferFunction1D) and opts.classification == "post"
+            and isinstance(scene.compositing, Alpha) and opts.order == "front_to_back")
 
 
 def make_skipper(scene, opts, rays, stats, kind: str | None = None):
