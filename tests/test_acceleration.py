@@ -36,7 +36,7 @@ def test_skipping_keeps_the_image_with_3x_fewer_samples(name, skipping, composit
     # (distance leaping saves 2.7x at 48³, 3.3x at 64³ on the shells). The structures' own reach:
     # without the cost rule that ends a small frame's stretch walk early (tested below)
     from toolkit.methods import _skipping
-    monkeypatch.setattr(_skipping, "LEAP_COST_SAMPLES", 0)
+    monkeypatch.setattr(_skipping.DistanceSkipper, "leap_cost", 0)
     scene = _scene(name, op, size=64)
     brute = toolkit.render(scene, "raycast")
     fast = toolkit.render(scene, "raycast", skipping=skipping)
@@ -49,7 +49,6 @@ def test_skipping_keeps_the_image_with_3x_fewer_samples(name, skipping, composit
 def test_parc_bounds_rays_without_changing_the_image(fov, monkeypatch):
     # the octree's leaps between the bounds, which PARC's cost rules leave out (tests/test_parc.py)
     from toolkit.methods import _skipping, parc
-    monkeypatch.setattr(_skipping, "LEAP_COST_SAMPLES", 0)
     monkeypatch.setattr(parc, "PARC_LEAP_GAIN", 0)
     for name, options in (("small_blobs", {}), ("nested_shells", {"skipping": "octree", "block": 2})):
         scene = _scene(name, fov=fov)
@@ -163,16 +162,17 @@ def test_skipping_stretches_found_in_parts_per_worker(skipping):
     assert three.stats.samples < brute.stats.samples / 3
 
 
-@pytest.mark.parametrize("skipping", ["octree", "distance"])
+@pytest.mark.parametrize("skipping", ["distance"])
 def test_stretch_walk_ends_where_a_leap_costs_more_than_it_saves(skipping, monkeypatch):
-    """The cost rule of the stretch walk (``LEAP_COST_SAMPLES``) only ends rays' walks earlier: fewer
+    """The distance field's cost rule of the stretch walk (``LEAP_COST_SAMPLES``; the octree has none)
+    only ends rays' walks earlier: fewer
     leaps, more samples, and the same frame (the samples it adds lie in empty space and add nothing;
     the float32 coordinates of a stretch's samples round by where it starts: 1e-4, as in
     tests/test_raycast.py), within 1/255 of brute force."""
     from toolkit.methods import _skipping
     scene = _scene("nested_shells", size=32)
     ruled = toolkit.render(scene, "raycast", skipping=skipping)
-    monkeypatch.setattr(_skipping, "LEAP_COST_SAMPLES", 0)
+    monkeypatch.setattr(_skipping.DistanceSkipper, "leap_cost", 0)
     free = toolkit.render(scene, "raycast", skipping=skipping)
     brute = toolkit.render(scene, "raycast")
     assert ruled.stats.counters["leaps"] < free.stats.counters["leaps"]

@@ -24,7 +24,10 @@ from ..camera import ray_box
 #: again: a leap costs about as much time as this many samples of the march (1-thread process time,
 #: 64³ → 128² frames: ~0.2 ms a round of the walk's ~40 small tensor ops plus 15-25 ns a ray, a
 #: trilinear sample ~40 ns), and the leaps of a ray that nears matter shrink (the distance field's
-#: geometrically). Decided per ray, so the stretches do not depend on how the rays are split
+#: geometrically). Decided per ray, so the stretches do not depend on how the rays are split. The
+#: distance field's rule only: the octree's leaps are quantised by its blocks (a short leap over the
+#: rest of a small block is often followed by a long one over a coarser block; with the rule its
+#: 256³ → 512² frame took 17% more samples, no less time)
 LEAP_COST_SAMPLES = 4
 
 
@@ -32,6 +35,8 @@ class _Skipper:
     """Common set-up: rays in index space (float64), a flat lookup of level-0 blocks."""
 
     min_run = 8  # the fewest samples per run between leaps (longer runs: fewer leaps, more empty samples)
+    #: the fewest samples a leap of the stretch walk skips for the ray to leap again (0: no such rule)
+    leap_cost = 0
 
     def __init__(self, scene, rays, halo: int, block: int, max_leaps: int = 8):
         vol = scene.volume
@@ -75,8 +80,9 @@ class _Skipper:
         """The stretch ``[k0, k1)`` ``(R,)`` of each ray's lattice (``ray (R,)``, ``count (R,)``
         samples) from its first to its last sample outside empty blocks: leaps forward from the
         first sample and backward from the last, up to ``max_leaps`` each (fewer leave more
-        samples, never fewer; a ray whose leap skipped fewer than :data:`LEAP_COST_SAMPLES` samples
-        leaps no more: the next would cost more than it saves). An empty ray gets ``k0 == k1``;
+        samples, never fewer; a ray whose leap skipped fewer than ``leap_cost`` samples
+        (:data:`LEAP_COST_SAMPLES` for the distance field) leaps no more: the next would cost more
+        than it saves). An empty ray gets ``k0 == k1``;
         counts the work saved."""
         k0, last = self.box_interval(ray, count)
         few = max(1, len(ray) // 256)  # a tail of fewer leaping rays is not worth another round
@@ -119,7 +125,7 @@ class _Skipper:
         forward (``sign`` 1) up to ``bound (R,)`` (the lattice's end, exclusive: ``count``), or
         backward (``sign`` -1) down to ``bound`` (a first sample that stays), up to ``max_leaps``
         rounds, stopping once fewer than ``few`` rays still move (with ``worth``, a ray whose leap
-        skipped fewer than :data:`LEAP_COST_SAMPLES` samples stops there). Returns (leaps, samples
+        skipped fewer than ``leap_cost`` samples stops there). Returns (leaps, samples
         skipped).
 
         Sample ``k`` sits at ``t = clamp((k_first + k)·Δ, t_near, t_far)``; the block whose
@@ -162,8 +168,8 @@ class _Skipper:
             leaps += len(m)
             k[take(pos, 0, m)] = km
             going = km != take(lim, 0, m)                                  # moved, and not at the bound yet
-            if worth:  # and the leap paid: the next one may too
-                going &= gained >= LEAP_COST_SAMPLES
+            if worth and self.leap_cost:  # and the leap paid: the next one may too
+                going &= gained >= self.leap_cost
             keep = take(m, 0, going.nonzero()[:, 0])
             pos, c, lim, kf, tn, tf, o = (take(x, 0, keep) for x in (pos, k_new, lim, kf, tn, tf, o))
             d = take(d, 0, keep)
@@ -265,6 +271,8 @@ class DistanceSkipper(_Skipper):
     once per volume, TF and operator)."""
 
     min_run = 16  # a leap is one lookup: cheaper, so runs may be longer
+    # near matter its leaps shrink geometrically: a short one says the next is shorter still
+    leap_cost = LEAP_COST_SAMPLES
 
     def __init__(self, scene, rays, halo: int, block: int, max_leaps: int = 32):
         super().__init__(scene, rays, halo, 1, max_leaps)

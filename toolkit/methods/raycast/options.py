@@ -46,10 +46,11 @@ class RaycastOptions:
         ``sources.skipping_kind``). With alpha
         compositing of a post-classified 1-D TF, each ray samples densely from its first to its
         last sample outside empty space (empty stretches in between are sampled): the box around
-        the occupied blocks clips every ray first, then the rays leap inward from both ends, each
-        only while its last leap skipped at least ``_skipping.LEAP_COST_SAMPLES`` samples (a leap
-        costs about that much march time; small frames thus keep mostly the box clip), and only
-        rays with samples left are set up and marched. PARC adds its own rule (``parc.leap_gain``).
+        the occupied blocks clips every ray first, then the rays leap inward from both ends (with
+        the distance field each only while its last leap skipped at least
+        ``_skipping.LEAP_COST_SAMPLES`` samples: a leap costs about that much march time, so small
+        frames keep mostly the box clip), and only rays with samples left are set up and marched.
+        PARC adds its own rule (``parc.leap_gain``).
     block: cells per block of the octree's finest level (the distance field always works on cells).
     chunk_rays, chunk_samples: working-set size (speed only, never the image); with skipping a
         run holds at most the skipper's ``run_samples`` (a sixth of the largest dimension, at least
