@@ -105,7 +105,7 @@ def render(scene, opts: ShearWarpOptions, stats):
     t, ntx, wp = tiles.t, tiles.ntx, fac.padded_width
     for k, (ty0, ty1) in enumerate(bands):
         ids = torch.arange(ty0 * ntx, ty1 * ntx, device=device)
-        colour, a_band = frame.composite_tiles(iu_t[ids], iv_t[ids], todo[:, ids])
+        colour, a_band, meets = frame.composite_tiles(iu_t[ids], iv_t[ids], todo[:, ids])
         c = 0 if carry is None else carry.shape[1]
         inter = colour.new_empty(4, c + (ty1 - ty0) * t, wp)
         if carry is not None:
@@ -115,7 +115,10 @@ def render(scene, opts: ShearWarpOptions, stats):
         del colour, a_band
         lo = -math.inf if k == 0 else float(ty0 * t - (_HALO - 1))
         hi = math.inf if k == len(bands) - 1 else float(ty1 * t - (_HALO - 1))
-        frame.finish_band(inter, ty0 * t - c, lo, hi, blocks, image, alpha)
+        # one band holds every row the silhouette's stencil test reads: its rays' coverage
+        covered = tiles.to_image(meets[None].to(dtype))[0] if len(bands) == 1 else None
+        del meets
+        frame.finish_band(inter, ty0 * t - c, lo, hi, blocks, image, alpha, covered)
         if k < len(bands) - 1:
             carry = inter[:, -_HALO:].clone()
     stats.samples = int(frame.samples)
@@ -208,7 +211,8 @@ class _Frame:
 
     def composite_tiles(self, iu, iv, todo):
         """The tiles at ``iu (B, 1, t)``, ``iv (B, t, 1)`` composited: colour ``(3, B, t, t)``,
-        opacity ``(B, t, t)``; ``todo (n_chunks, B)``: see :func:`.composite._alpha_setup`."""
+        opacity ``(B, t, t)`` and whether each pixel's ray meets the box ``(B, t, t)`` bool;
+        ``todo (n_chunks, B)``: see :func:`.composite._alpha_setup`."""
         rays = self._make(iu, iv)
         args = (self.opts, self.fac, self.src, rays, self.tiles.t)
         if self.alpha_op:
@@ -218,7 +222,7 @@ class _Frame:
             colour, alpha, samples = _render_profile(self.scene, *args, todo, self.chunks, self.counters,
                                                      self.dtype, self.device)
         self.samples += samples
-        return colour, alpha
+        return colour, alpha, rays.s_out > rays.s_in
 
     def composite_rays(self, iu, iv):
         """Exact single rays at intermediate coordinates ``iu``, ``iv`` ``(R,)``: colour ``(3, R)``,
@@ -234,16 +238,17 @@ class _Frame:
         self.samples += samples
         return c, a
 
-    def finish_band(self, inter, row0: int, lo: float, hi: float, blocks, image, alpha):
+    def finish_band(self, inter, row0: int, lo: float, hi: float, blocks, image, alpha, covered=None):
         """Write the final pixels that intermediate rows ``row0 ..`` of ``inter (4, R, wp)`` own
         (their ``iv`` in ``[lo, hi)``; ``blocks``: :func:`_final_blocks`, or None: every pixel)
         into ``image (H, W, 3)`` and ``alpha (H, W)``: the silhouette test, its exact rays and the
-        warp of the rest (see :func:`_silhouette`, :func:`_warp`)."""
+        warp of the rest (see :func:`_silhouette`, :func:`_warp`). ``covered``: the whole padded
+        image's coverage (:func:`_covered`) where the caller has it (one band), else None."""
         fac = self.fac
         rects = _pieces(fac) if blocks is None else _band_rects(fac, blocks, lo, hi)
         if not rects:
             return
-        cov, both_in = _covered(fac, row0, inter.shape[1], self.cubic, self.dtype, self.device)
+        cov, both_in = _covered(fac, row0, inter.shape[1], self.cubic, self.dtype, self.device, covered)
         box = _nonzero_box(inter)
         reach = 2 if self.cubic else 1
         w = fac.camera.width
@@ -277,17 +282,19 @@ class _Frame:
             alpha.view(-1)[at] = a_img
 
 
-def _covered(fac, row0: int, rows: int, cubic: bool, dtype, device):
+def _covered(fac, row0: int, rows: int, cubic: bool, dtype, device, full=None):
     """Which intermediate rays of rows ``row0 .. row0 + rows - 1`` (every column of the padded
     image) meet the box: ``cov (rows, wp)`` (1 or 0, in ``dtype``), and the silhouette's stencil
     test images ``(1, 2, rows, wp)``: every / some tap covered (the 3x3 neighbourhood's min / max
-    for the bicubic warp, else ``cov`` itself). The same as the rays' ``s_out > s_in``."""
+    for the bicubic warp, else ``cov`` itself). The same as the rays' ``s_out > s_in``: ``full (hp,
+    wp)``, the whole padded image's (``row0 = 0``, ``rows = hp``), where the caller has them."""
     hp, wp = fac.padded_height, fac.padded_width
     r_lo, r_hi = (max(row0 - 1, 0), min(row0 + rows + 1, hp)) if cubic else (row0, row0 + rows)
-    iu = torch.arange(wp, dtype=torch.float64, device=device)[None, :]
-    iv = torch.arange(r_lo, r_hi, dtype=torch.float64, device=device)[:, None]
-    s_in, s_out = _segment(fac, iu, iv)[:2]
-    full = (s_out > s_in).to(dtype)
+    if full is None:
+        iu = torch.arange(wp, dtype=torch.float64, device=device)[None, :]
+        iv = torch.arange(r_lo, r_hi, dtype=torch.float64, device=device)[:, None]
+        s_in, s_out = _segment(fac, iu, iv)[:2]
+        full = (s_out > s_in).to(dtype)
     every = some = full
     if cubic:   # one more tap on each side
         every = _shifted(_shifted(full, torch.minimum, 0), torch.minimum, 1)
