@@ -37,9 +37,10 @@ REFERENCE_MAX_SAMPLES = 1 << 28
 REFERENCE_MAX_BYTES = 1 << 31
 #: an image of more pixels is marched one band of rows at a time: each band's rays and float64
 #: per-ray state (≈ 0.3 kB a ray with the step's temporaries) exist only while it is marched
-BAND_PIXELS = 1 << 15
-#: taps a gather holds at once (points × taps³): ≈ 28 bytes each for indices, weights and values
-GATHER_TAPS = 1 << 18
+BAND_PIXELS = 1 << 14
+#: taps a gather holds at once (points × taps³): ≈ 28 bytes each for indices, weights and values,
+#: so a gather's temporaries stay a few MiB beside the float64 coefficients of a 512³ volume
+GATHER_TAPS = 1 << 16
 
 
 @dataclass(frozen=True)
@@ -105,35 +106,26 @@ def supports(scene, options: ReferenceOptions) -> None:
 class _Field:
     """Exact float64 value / gradient / labels at world points ``(N, 3)``.
 
-    The grid is never copied to float64: the filters over samples gather their taps from the
-    volume's data (a float32 tap cast to float64 is exact) and sum them with float64 weights, and
-    the central-difference gradient and Hessian are differenced at the gathered taps
+    The grid is the reconstruction module's, with ``dtype=float64`` (:func:`toolkit.reconstruction.sample`,
+    ``gradient``, ``hessian``): never copied to float64: the filters over samples gather their taps
+    from the volume's data (a float32 tap cast to float64 is exact) and sum them with float64
+    weights, and the central-difference gradient and Hessian are differenced at the gathered taps
     (:func:`~toolkit.reconstruction.central_gradient_at`), with the grid functions' boundary rule.
     The prefiltered filters sample float64 coefficients, built in slabs and cached on the volume
-    (:func:`~toolkit.reconstruction.bspline_coefficients` with ``dtype``)."""
+    (:func:`~toolkit.reconstruction.bspline_coefficients`,
+    :func:`~toolkit.reconstruction.central_gradient_source` with ``dtype``)."""
 
     def __init__(self, volume, opts):
         self.volume = volume
         self.opts = opts
         self.analytic = volume.field is not None and opts.use_field
         self.filter = opts.filter
-        self.prefiltered = opts.filter in rec.PREFILTERED
-        self.spacing = torch.tensor(volume.spacing, dtype=torch.float64)
-        self.origin = torch.tensor(volume.origin, dtype=torch.float64)
         self.chunk = max(1, GATHER_TAPS // rec.taps_of(opts.filter)[1] ** 3)
-
-    def index(self, p):
-        return (p - self.origin) / self.spacing
-
-    def source(self):
-        """What the filter sums: the data, or the float64 B-spline coefficients (cached)."""
-        return rec.source_for(self.volume, self.filter, dtype=torch.float64)
 
     def value(self, p):
         if self.analytic:
             return self.volume.field(p).to(torch.float64)
-        return rec.sample_index(self.source(), self.index(p), filter=self.filter, coefficients=self.prefiltered,
-                                dtype=torch.float64, chunk=self.chunk)
+        return rec.sample(self.volume, p, filter=self.filter, dtype=torch.float64, chunk=self.chunk)
 
     def gradient(self, p):
         if self.analytic:
@@ -144,21 +136,8 @@ class _Field:
                 e[a] = h
                 parts.append((self.volume.field(p + e) - self.volume.field(p - e)).to(torch.float64) / (2 * h))
             return torch.stack(parts, -1)
-        idx = self.index(p)
-        if self.opts.gradient == "central":
-            if self.prefiltered:
-                src = _central_coefficients(self.volume, self.filter)
-                g = rec.sample_index(src, idx, filter=self.filter, coefficients=True, chunk=self.chunk)
-            else:
-                g = rec.central_gradient_at(self.volume.data, idx, self.volume.spacing, filter=self.filter,
-                                            dtype=torch.float64, chunk=self.chunk)
-            return g.movedim(0, -1)
-        # the filter's own derivative over what it sums
-        src = self.source()
-        parts = [rec.sample_index(src, idx, filter=self.filter, derivative=tuple(int(a == b) for b in range(3)),
-                                  coefficients=self.prefiltered, dtype=torch.float64, chunk=self.chunk)
-                 for a in range(3)]
-        return torch.stack(parts, -1) / self.spacing
+        return rec.gradient(self.volume, p, filter=self.filter, estimator=self.opts.gradient, dtype=torch.float64,
+                            chunk=self.chunk)
 
     def hessian(self, p):
         """``(N, 3, 3)``: the analytic field's by central differences, else the grid's (interpolated)."""
@@ -168,42 +147,11 @@ class _Field:
             rows = [(self.gradient(p + eye[a]) - self.gradient(p - eye[a])) / (2 * h) for a in range(3)]
             out = torch.stack(rows, -2)
             return (out + out.transpose(-1, -2)) / 2
-        idx = self.index(p)
-        if self.filter in ("trilinear", "nearest"):
-            # their own second derivative is zero almost everywhere: the grid's central-difference
-            # Hessian, differenced at the taps (as rec.hessian interpolates grid_hessian)
-            h = rec.central_hessian_at(self.volume.data, idx, self.volume.spacing, filter=self.filter,
-                                       dtype=torch.float64, chunk=self.chunk)
-            return h.movedim(0, -1).movedim(0, -1)
-        src, s = self.source(), self.spacing
-        out = torch.empty(*idx.shape[:-1], 3, 3, dtype=torch.float64)
-        for a in range(3):
-            for b in range(a, 3):
-                order = [0, 0, 0]
-                order[a] += 1
-                order[b] += 1
-                v = rec.sample_index(src, idx, filter=self.filter, derivative=tuple(order),
-                                     coefficients=self.prefiltered, dtype=torch.float64,
-                                     chunk=self.chunk) / (s[a] * s[b])
-                out[..., a, b] = v
-                out[..., b, a] = v
-        return out
+        return rec.hessian(self.volume, p, filter=self.filter, dtype=torch.float64, chunk=self.chunk)
 
     def labels(self, p):
-        return rec.sample_index(self.volume.labels, self.index(p), filter="nearest", dtype=torch.float64)
-
-
-def _central_coefficients(volume, filter: str) -> torch.Tensor:
-    """``(3, D, H, W)`` float64 B-spline coefficients of the central-difference gradient (the
-    prefiltered filters' ``gradient="central"``), cached on the volume."""
-    kind = rec.PREFILTERED[filter]
-
-    def build():
-        g = rec.central_differences(volume.data.to(torch.float64), volume.spacing)
-        return rec.prefilter_slabs(g, kind, dtype=torch.float64)
-    if volume.data.dtype == torch.float64:
-        return rec.central_gradient_source(volume, filter)
-    return volume.cached(("bspline_coefficients", kind, "central_gradient", torch.float64), build)
+        return rec.sample_index(self.volume.labels, self.volume.world_to_index(p), filter="nearest",
+                                dtype=torch.float64)
 
 
 def _size(n: float) -> str:

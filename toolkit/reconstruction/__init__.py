@@ -24,7 +24,8 @@ Modules:
   gradient), with the pair weights and positions written out per axis.
 - :mod:`.derivatives`: grid gradients / Hessians, the same differenced at the gathered taps
   (:func:`central_gradient_at`, :func:`central_hessian_at`: no gradient volume), and :func:`sample`,
-  :func:`gradient`, :func:`hessian`, :func:`principal_curvatures` at world points.
+  :func:`gradient`, :func:`hessian`, :func:`principal_curvatures` at world points (``dtype=float64``
+  over a float32 volume: the reference's exact evaluation, with no float64 copy of the grid).
 
 Index coordinates are ``(..., 3)`` in (x, y, z) = (k, j, i) order; coordinates outside the grid are
 clamped to it, so a ray that enters exactly on a face sees the face.

@@ -10,7 +10,7 @@ from __future__ import annotations
 import torch
 
 from .kernels import CUBIC, GRADIENTS, PREFILTERED, check_filter
-from .prefilters import prefilter, source_for
+from .prefilters import prefilter, prefilter_slabs, source_for
 from .sampling import sample_index, tap_sums
 
 
@@ -134,19 +134,39 @@ def _spacing(volume, dtype, device) -> torch.Tensor:
     return torch.tensor(volume.spacing, dtype=dtype, device=device)
 
 
-def sample(volume, points: torch.Tensor, *, filter: str = "trilinear") -> torch.Tensor:
-    """Reconstructed values at world points ``(..., 3)`` -> ``(...)`` (the volume's dtype)."""
+def sample(volume, points: torch.Tensor, *, filter: str = "trilinear", dtype: torch.dtype | None = None,
+           chunk: int = 1 << 18) -> torch.Tensor:
+    """Reconstructed values at world points ``(..., 3)`` -> ``(...)`` (the volume's dtype).
+
+    ``dtype``: coordinates, weights and sums in that dtype (float64 over a float32 volume: exact to
+    float64 with no float64 copy of the data; the prefiltered filters' coefficients are built in it,
+    :func:`~.prefilters.source_for`), the result in it too. ``chunk``: points per gather
+    (:func:`~.sampling.sample_index`)."""
     check_filter(filter)
-    idx = volume.world_to_index(points).to(volume.data.dtype)
-    return sample_index(source_for(volume, filter), idx, filter=filter, coefficients=filter in PREFILTERED)
+    idx = volume.world_to_index(points).to(volume.data.dtype if dtype is None else dtype)
+    return sample_index(source_for(volume, filter, dtype=dtype), idx, filter=filter,
+                        coefficients=filter in PREFILTERED, dtype=dtype, chunk=chunk)
 
 
-def central_gradient_source(volume, filter: str) -> torch.Tensor:
+def central_gradient_source(volume, filter: str, *, dtype: torch.dtype | None = None) -> torch.Tensor:
     """The ``(3, D, H, W)`` stack that ``gradient(..., estimator="central")`` samples with ``filter``:
     the cached central-difference gradient, or for the prefiltered filters its cached coefficients
     (the same prefilter applied to each component), key ``("bspline_coefficients", kind,
-    "central_gradient")``."""
+    "central_gradient")``.
+
+    ``dtype`` (other than the volume's): the same computed in that dtype from the data cast to it
+    (the prefiltered filters' coefficients built by :func:`~.prefilters.prefilter_slabs`), cached
+    under the key with ``dtype`` added."""
     check_filter(filter)
+    if dtype is not None and dtype != volume.data.dtype:
+        if filter not in PREFILTERED:
+            return volume.cached(("gradient", "central", dtype),
+                                 lambda: central_differences(volume.data.to(dtype), volume.spacing))
+        kind = PREFILTERED[filter]
+
+        def build():
+            return prefilter_slabs(central_differences(volume.data.to(dtype), volume.spacing), kind, dtype=dtype)
+        return volume.cached(("bspline_coefficients", kind, "central_gradient", dtype), build)
     if filter not in PREFILTERED:
         return grid_gradient(volume)
     kind = PREFILTERED[filter]
@@ -155,52 +175,70 @@ def central_gradient_source(volume, filter: str) -> torch.Tensor:
 
 
 def gradient(volume, points: torch.Tensor, *, filter: str = "trilinear",
-             estimator: str = "central") -> torch.Tensor:
+             estimator: str = "central", dtype: torch.dtype | None = None, chunk: int = 1 << 18) -> torch.Tensor:
     """Gradient at world points ``(..., 3)`` -> ``(..., 3)`` in world units.
 
     ``estimator="central"`` reconstructs the grid's central differences with ``filter``;
     ``"filter"`` differentiates the reconstruction filter itself (exact derivative of the field the
     filter reconstructs; nearest gives zero); for the prefiltered B-splines: the B-spline's
     derivative weights over the same coefficients.
+
+    ``dtype``: computed in that dtype, the float64 reference's way: the taps gathered from the
+    volume's data and summed in ``dtype``, the central differences of the filters over samples taken
+    at the gathered taps (:func:`central_gradient_at`: no gradient volume), the prefiltered filters'
+    coefficients built in ``dtype`` (:func:`central_gradient_source`). Equal to the default path
+    (in that dtype) to rounding. ``chunk``: points per gather.
     """
     check_filter(filter)
     if estimator not in GRADIENTS:
         raise ValueError(f"gradient must be one of {', '.join(GRADIENTS)}; got {estimator!r}")
-    idx = volume.world_to_index(points).to(volume.data.dtype)
+    work = volume.data.dtype if dtype is None else dtype
+    idx = volume.world_to_index(points).to(work)
     coeffs = filter in PREFILTERED
     if estimator == "central":
-        g = sample_index(central_gradient_source(volume, filter), idx, filter=filter, coefficients=coeffs)
+        if dtype is not None and not coeffs:
+            g = central_gradient_at(volume.data, idx, volume.spacing, filter=filter, dtype=dtype, chunk=chunk)
+        else:
+            g = sample_index(central_gradient_source(volume, filter, dtype=dtype), idx, filter=filter,
+                             coefficients=coeffs, chunk=chunk)
         return g.movedim(0, -1)
-    s = _spacing(volume, volume.data.dtype, volume.data.device)
-    src = source_for(volume, filter)
+    s = _spacing(volume, work, volume.data.device)
+    src = source_for(volume, filter, dtype=dtype)
     parts = [sample_index(src, idx, filter=filter, derivative=tuple(int(a == b) for b in range(3)),
-                          coefficients=coeffs) for a in range(3)]
+                          coefficients=coeffs, dtype=dtype, chunk=chunk) for a in range(3)]
     return torch.stack(parts, -1) / s
 
 
-def hessian(volume, points: torch.Tensor, *, filter: str = "cubic_bspline") -> torch.Tensor:
+def hessian(volume, points: torch.Tensor, *, filter: str = "cubic_bspline", dtype: torch.dtype | None = None,
+            chunk: int = 1 << 18) -> torch.Tensor:
     """Hessian at world points ``(..., 3)`` -> ``(..., 3, 3)`` in world units.
 
     Cubic filters (the prefiltered B-splines over their coefficients) differentiate the kernel twice
     (smooth, exact for the reconstructed field); trilinear and nearest interpolate the grid's
     central-difference Hessian instead (their own second derivative is zero almost everywhere).
+    ``dtype``, ``chunk``: as in :func:`gradient` (trilinear and nearest then difference at the
+    gathered taps, :func:`central_hessian_at`: no Hessian volume).
     """
     check_filter(filter)
-    idx = volume.world_to_index(points).to(volume.data.dtype)
+    work = volume.data.dtype if dtype is None else dtype
+    idx = volume.world_to_index(points).to(work)
     if filter in ("trilinear", "nearest"):
+        if dtype is not None:
+            h = central_hessian_at(volume.data, idx, volume.spacing, filter=filter, dtype=dtype, chunk=chunk)
+            return h.movedim(0, -1).movedim(0, -1)
         h = grid_hessian(volume)
         vals = sample_index(h.reshape(9, *h.shape[2:]), idx, filter=filter)
         return vals.movedim(0, -1).reshape(*idx.shape[:-1], 3, 3)
-    s = _spacing(volume, volume.data.dtype, volume.data.device)
-    src = source_for(volume, filter)
-    out = torch.empty(*idx.shape[:-1], 3, 3, dtype=volume.data.dtype, device=volume.data.device)
+    s = _spacing(volume, work, volume.data.device)
+    src = source_for(volume, filter, dtype=dtype)
+    out = torch.empty(*idx.shape[:-1], 3, 3, dtype=work, device=volume.data.device)
     for a in range(3):
         for b in range(a, 3):
             order = [0, 0, 0]
             order[a] += 1
             order[b] += 1
             v = sample_index(src, idx, filter=filter, derivative=tuple(order),
-                             coefficients=filter in PREFILTERED) / (s[a] * s[b])
+                             coefficients=filter in PREFILTERED, dtype=dtype, chunk=chunk) / (s[a] * s[b])
             out[..., a, b] = v
             out[..., b, a] = v
     return out

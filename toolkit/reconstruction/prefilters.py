@@ -64,12 +64,22 @@ def _interp_along(x: torch.Tensor, axis: int, poles=(POLE,)) -> torch.Tensor:
     """The interpolating B-spline prefilter with ``poles`` along ``axis`` of ``x`` (a new tensor):
     per pole a causal and an anti-causal first-order recursion; the gain ``Π (1-z)(1-1/z)`` (6 for
     the cubic, 120 for the quintic) makes the filter's DC response 1."""
-    n = x.shape[axis]
-    if n == 1:
+    if x.shape[axis] == 1:
         return x.clone()  # a constant along the axis: its own coefficients
     # filter in place along the leading axis of a contiguous copy (never the caller's tensor:
     # ``contiguous()`` would return it as is): each step is one whole-plane op
     c = x.movedim(axis, 0).clone(memory_format=torch.contiguous_format)
+    _interp_inplace(c, poles)
+    return c.movedim(0, axis)
+
+
+def _interp_inplace(c: torch.Tensor, poles=(POLE,)) -> None:
+    """:func:`_interp_along` along the leading axis of ``c`` ``(n, ...)``, in place. Each plane
+    ``c[k]`` should be contiguous (a slab of a larger tensor along its leading axis qualifies):
+    every step is then one vectorized whole-plane op, the same arithmetic as on a contiguous copy."""
+    n = c.shape[0]
+    if n == 1:
+        return
     gain = 1.0
     for z in poles:
         gain *= (1 - z) * (1 - 1 / z)
@@ -83,7 +93,6 @@ def _interp_along(x: torch.Tensor, axis: int, poles=(POLE,)) -> torch.Tensor:
         c[n - 1] = (z / (z * z - 1)) * (c[n - 1] + z * c[n - 2])
         for k in range(n - 2, -1, -1):
             torch.sub(c[k + 1], c[k], out=c[k]).mul_(z)
-    return c.movedim(0, axis)
 
 
 def _quasi_along(x: torch.Tensor, axis: int) -> torch.Tensor:
@@ -131,38 +140,59 @@ def _kind(kind_or_filter: str) -> str:
 def prefilter_slabs(data: torch.Tensor, kind: str = "interp", *, dtype: torch.dtype,
                     block_bytes: int = 1 << 22) -> torch.Tensor:
     """:func:`prefilter` of ``data`` cast to ``dtype`` (the same values), without a ``dtype`` copy of
-    the whole ``data`` beside the result: x and y are filtered per slab of slices straight into the
-    output, then z per block of rows in place, each piece about ``block_bytes`` in ``dtype``. What
+    the whole ``data`` beside the result: x and y are filtered per slab of slices (about ``block_bytes``
+    in ``dtype``) and written into the output, then z in place there (the recursive prefilters: per
+    block of rows straight in the output, x and y in two scratch blocks allocated once; the quasi
+    FIR per block of rows, copied back). What
     the reference uses for its float64 coefficients of a float32 volume: the result plus a few
     blocks, not the result plus two volume-sized temporaries.
 
     ``data`` ``(D, H, W)`` or ``(C, D, H, W)`` -> the coefficients, same shape, in ``dtype``."""
     if kind not in KINDS:
         raise ValueError(f"kind must be one of {', '.join(KINDS)}; got {kind!r}")
-    if data.dim() == 4:   # channel by channel into one output: no list of channels beside a stacked copy
-        out = torch.empty(data.shape, dtype=dtype, device=data.device)
-        for c, ch in enumerate(data):
-            out[c] = prefilter_slabs(ch, kind, dtype=dtype, block_bytes=block_bytes)
-        return out
-    if data.dim() != 3 or not data.is_floating_point():
+    if data.dim() not in (3, 4) or not data.is_floating_point():
         raise ValueError(f"data must be a floating-point (D, H, W) or (C, D, H, W) tensor, got "
                          f"{tuple(data.shape)} {data.dtype}")
-
-    def along(x, axis):
-        return _quasi_along(x, axis) if kind == "quasi" else _interp_along(x, axis, _POLES[kind])
-    d, h, w = data.shape
-    item = torch.empty((), dtype=dtype).element_size()
-    out = torch.empty(d, h, w, dtype=dtype, device=data.device)
-    nz = max(1, block_bytes // max(1, h * w * item))
-    for z0 in range(0, d, nz):
-        slab = data[z0:z0 + nz].to(dtype)
-        for axis in (-1, -2):
-            slab = along(slab, axis)
-        out[z0:z0 + nz] = slab
-    ny = max(1, block_bytes // max(1, d * w * item))
-    for y0 in range(0, h, ny):
-        out[:, y0:y0 + ny] = along(out[:, y0:y0 + ny], -3)
+    out = torch.empty(data.shape, dtype=dtype, device=data.device)
+    # channel by channel straight into the one output: no channel's result beside it
+    for ch, dst in zip(data if data.dim() == 4 else data[None], out if out.dim() == 4 else out[None]):
+        _slabs_into(ch, kind, dst, block_bytes)
     return out
+
+
+def _slabs_into(data: torch.Tensor, kind: str, out: torch.Tensor, block_bytes: int) -> None:
+    """:func:`prefilter_slabs` of a ``(D, H, W)`` ``data`` written into the contiguous ``out``."""
+    d, h, w = data.shape
+    dtype = out.dtype
+    item = out.element_size()
+    nz = max(1, block_bytes // max(1, h * w * item))
+    ny = max(1, block_bytes // max(1, d * w * item))
+    if kind == "quasi":
+        for z0 in range(0, d, nz):
+            slab = data[z0:z0 + nz].to(dtype)
+            for axis in (-1, -2):
+                slab = _quasi_along(slab, axis)
+            out[z0:z0 + nz] = slab
+        for y0 in range(0, h, ny):
+            out[:, y0:y0 + ny] = _quasi_along(out[:, y0:y0 + ny], -3)
+        return
+    # the recursive prefilters work in place: x and y in two scratch blocks laid out with the
+    # filtered axis first (allocated once, so no block is freed and allocated again per slab: the
+    # allocator keeps what it is given back), z straight in ``out`` (its slices are contiguous)
+    poles = _POLES[kind]
+    scratch = torch.empty(2 * min(nz, d) * h * w, dtype=dtype, device=data.device)
+    for z0 in range(0, d, nz):
+        m = min(nz, d - z0)
+        along_x = scratch[:m * h * w].view(w, m, h)
+        along_x.copy_(data[z0:z0 + m].movedim(-1, 0))      # the cast is exact
+        _interp_inplace(along_x, poles)
+        along_y = scratch[m * h * w:2 * m * h * w].view(h, m, w)
+        along_y.copy_(along_x.movedim(0, -1).movedim(-2, 0))
+        _interp_inplace(along_y, poles)
+        out[z0:z0 + m] = along_y.movedim(0, -2)
+    del scratch
+    for y0 in range(0, h, ny):
+        _interp_inplace(out[:, y0:y0 + ny], poles)
 
 
 def bspline_coefficients(volume, kind: str = "interp", *, dtype: torch.dtype | None = None) -> torch.Tensor:
