@@ -151,3 +151,32 @@ def test_prefiltered_central_gradients_beyond_max_bytes_are_refused_with_the_est
     toolkit.render(scene, method="reference", use_field=False, step=0.5, filter="catmull_rom", max_bytes=1)
     with pytest.raises(ValueError, match="max_bytes"):
         toolkit.render(scene, method="reference", max_bytes=0)
+
+
+@pytest.mark.parametrize("filt", ["trilinear", "cubic_bspline_interp", "quintic_bspline_interp"])
+def test_reconstruction_dtype_keywords_equal_the_float64_copy_and_keep_the_default(filt):
+    scene = toolkit.scenes.load("marschner_lobb", size=9, width=4)
+    vol, v64 = scene.volume, scene.volume.to(torch.float64)
+    pts = vol.index_to_world(_index(vol.data.shape, 150))
+    for est in ("central", "filter"):
+        new = rec.gradient(vol, pts, filter=filt, estimator=est, dtype=torch.float64, chunk=13)
+        assert new.dtype == torch.float64
+        assert float((new - rec.gradient(v64, pts, filter=filt, estimator=est)).abs().max()) <= 1e-12
+        assert rec.gradient(vol, pts, filter=filt, estimator=est).dtype == torch.float32
+    new = rec.hessian(vol, pts, filter=filt, dtype=torch.float64, chunk=13)
+    assert new.shape == (150, 3, 3) and new.dtype == torch.float64
+    assert float((new - rec.hessian(v64, pts, filter=filt)).abs().max()) <= 1e-12
+    assert rec.hessian(vol, pts, filter=filt).dtype == torch.float32
+    src = rec.central_gradient_source(vol, filt, dtype=torch.float64)
+    assert src.dtype == torch.float64
+    assert float((src - rec.central_gradient_source(v64, filt)).abs().max()) <= 1e-12
+
+
+@pytest.mark.parametrize("kind", ["interp", "quasi", "quintic_interp"])
+def test_prefilter_slabs_leaves_its_input_alone(kind):
+    for dtype in (torch.float32, torch.float64):
+        data = _data((6, 7, 8)).to(dtype)
+        before = data.clone()
+        out = rec.prefilter_slabs(data, kind, dtype=torch.float64, block_bytes=900)
+        assert torch.equal(data, before) and out.data_ptr() != data.data_ptr()
+        assert float((out - rec.prefilter(data.to(torch.float64), kind)).abs().max()) <= 1e-12
