@@ -812,9 +812,11 @@ def test_registered_as_object_order():
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 @pytest.mark.parametrize("shape", [(3, 50, 61, 13, 13), (2, 31, 30, 5, 7), (1, 181, 163, 121, 97)])
 @pytest.mark.parametrize("stride", [1, 2, 3])
-def test_fft_footprint_convolution_equals_the_direct_one(dtype, shape, stride):
+@pytest.mark.parametrize("route", [{"fft": True}, {"sparse": True}])
+def test_fft_footprint_convolution_equals_the_direct_one(dtype, shape, stride, route):
     # the FFT route (large stamps, float64 canvases) against its exact twin, the direct conv2d: a
-    # sparse canvas of large values under a stamp of small weights (a magnified view) is its hard case
+    # sparse canvas of large values under a stamp of small weights (a magnified view) is its hard case;
+    # the sparse route (the shifted stamp added per non-zero cell) likewise
     from toolkit.methods.splat.raster import convolve_canvases
 
     p, hc, wc, kh, kw = shape
@@ -825,7 +827,7 @@ def test_fft_footprint_convolution_equals_the_direct_one(dtype, shape, stride):
     canvas[:, : hc // 3] = 0                                  # a band no footprint reaches
     kernel = torch.rand(kh, kw, generator=g, dtype=dtype)
     kernel /= kernel.sum()
-    fast = convolve_canvases(canvas, kernel, stride, fft=True)
+    fast = convolve_canvases(canvas, kernel, stride, **route)
     exact = convolve_canvases(canvas, kernel, stride, fft=False)
     assert fast.shape == exact.shape and fast.dtype == exact.dtype
     assert float((fast - exact).abs().max()) <= (2e-6 if dtype == torch.float32 else 1e-12) * float(exact.abs().max())
@@ -894,6 +896,7 @@ _REGION_CASES = [({}, {}, 1e-6), ({}, {"classification": "pre"}, 1e-6), ({"compo
                  ({"fov": 40}, {"classification": "pre"}, 1e-6), ({}, {"rasterize": "stamp"}, 1e-6),
                  ({}, {"fft": True}, 1e-6), ({}, {"classification": "pre", "fft": True}, 1e-6),
                  ({"shading": "phong"}, {"fft": True}, 1e-6),   # regions convolve one channel at a time
+                 ({}, {"fft": "sparse"}, 1e-6), ({"shading": "phong"}, {"fft": "sparse"}, 1e-6),
                  # image-aligned: slabs composited in runs of another length (float32 log-space sums)
                  ({}, {"sheet_mode": "image_aligned"}, 3e-5),
                  ({"compositing": "mip"}, {"sheet_mode": "image_aligned"}, 1e-6)]
@@ -908,8 +911,11 @@ def test_a_frame_in_regions_equals_the_frame_at_once(monkeypatch, change, option
     render_module = importlib.import_module("toolkit.methods.splat.render")
     raster = importlib.import_module("toolkit.methods.splat.raster")
     options, change = dict(options), dict(change)
-    if options.pop("fft", False):      # the convolution's FFT route, its stamp spectrum cached per size
+    route = options.pop("fft", False)
+    if route:      # the convolution's FFT route (its stamp spectrum cached per size) or its sparse one
         monkeypatch.setattr(raster, "FFT_TAPS", {torch.float32: 10, torch.float64: 10})
+        monkeypatch.setattr(raster, "SPARSE_CELL_COST", 0.0 if route == "sparse" else math.inf)
+        monkeypatch.setattr(raster, "SPARSE_OUTPUT_COST", 0.0 if route == "sparse" else math.inf)
     scene = toolkit.scenes.load("marschner_lobb", size=20, width=48)
     if "fov" in change:
         scene = scene.replace(camera=Camera.orbit(scene.volume, 30, 20, width=48, height=40, fov=change.pop("fov")))
@@ -926,6 +932,36 @@ def test_a_frame_in_regions_equals_the_frame_at_once(monkeypatch, change, option
     assert float(whole.alpha.max()) > 0.2
     assert float((parts.image - whole.image).abs().max()) <= tol
     assert float((parts.alpha - whole.alpha).abs().max()) <= tol
+
+
+@pytest.mark.parametrize("size, zoom, fov", [(20, 1.0, None), (8, 2.5, None), (20, 1.6, 40.0), (6, 1.0, None)])
+def test_regions_binned_once_equal_the_all_voxel_test(monkeypatch, size, zoom, fov):
+    # the voxels touching each region, binned once per band of regions, are the voxels (in their
+    # order) of the all-voxels test of every region, including footprints that cross region
+    # borders (wide ones, magnified) and the image edge (zoomed in: the volume exceeds the image)
+    import importlib
+
+    render_module = importlib.import_module("toolkit.methods.splat.render")
+    frame_module = importlib.import_module("toolkit.methods.splat.frame")
+    real = frame_module._Frame.touching_regions
+    seen = []
+
+    def checked(self, idx, regions):
+        for region, part in real(self, idx, regions):
+            assert torch.equal(part, self.touching(idx, region))
+            seen.append((len(part), len(idx)))
+            yield region, part
+
+    monkeypatch.setattr(frame_module._Frame, "touching_regions", checked)
+    monkeypatch.setattr(render_module, "ONE_REGION_PIXELS", 0)
+    monkeypatch.setattr(render_module, "REGION_PIXELS", 17 * 13)
+    monkeypatch.setattr(render_module, "MIN_REGION_SIDE", 4)
+    scene = toolkit.scenes.load("marschner_lobb", size=size, width=48)
+    scene = scene.replace(camera=Camera.orbit(scene.volume, 30, 20, width=48, height=40, zoom=zoom, fov=fov))
+    toolkit.render(scene, "splat")
+    assert len(seen) > 9
+    if fov is None:   # orthographic: regions see proper subsets, some none, some several of them
+        assert any(0 < n < total for n, total in seen)
 
 
 def test_regions_tile_the_image_and_shrink_for_wide_footprints(monkeypatch):

@@ -43,15 +43,18 @@ def kernel_profile(kernel: str, radius: float, sigma: float | None = None):
         s2 = 2.0 * float(sigma) ** 2
         return lambda rho: torch.where(rho <= radius, torch.exp(-rho * rho / s2), torch.zeros_like(rho))
     if kernel == "bspline":
-        def b3(rho):
-            t = (2.0 * rho / radius).abs()
-            inner = 2.0 / 3.0 - t * t + t ** 3 / 2.0
-            outer = (2.0 - t).clamp_min(0) ** 3 / 6.0
-            return torch.where(t < 1, inner, outer)
-        return b3
+        return lambda rho: b3(2.0 * rho / radius)
     if kernel == "tent":
         return lambda rho: (1.0 - rho / radius).clamp_min(0)
     raise ValueError(f"kernel must be one of {', '.join(KERNELS)}; got {kernel!r}")
+
+
+def b3(x: torch.Tensor) -> torch.Tensor:
+    """The centred cubic B-spline ``B3(x)`` (support ``|x| < 2``, unit integral), same shape: the
+    radial ``bspline`` kernel's profile (of ``2ρ/radius``) and the tensor-product splat's factor."""
+    ax = x.abs()
+    a, b = (2.0 - ax).clamp_min(0), (1.0 - ax).clamp_min(0)
+    return (a * a * a - 4.0 * (b * b * b)) * (1.0 / 6.0)
 
 
 @dataclass(eq=False)

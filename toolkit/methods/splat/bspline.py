@@ -54,26 +54,18 @@ import torch
 
 from ... import reconstruction as rec
 from ..._validate import within_budget
-from ...camera import ray_box
 from ...compositing import Alpha, classify_profile, MIP, on_background, XRay
 from ...plan import plan as make_plan
+from ...footprint import b3
 from .axes import major_axis
+from .frame import box_rays
+from .options import TENSOR_BSPLINE, TENSOR_BSPLINE_SUPPORT
 from .voxels import _post_voxels, _profile_voxels, _Voxels
 from .ewa import _ray_space
 from .composite import _Compositor
 
-#: the kernel's name (``SplatOptions.kernel``)
-TENSOR_BSPLINE = "tensor_bspline"
-
 #: the support radius of the cubic B-spline in voxel units (per axis)
-SUPPORT = 2.0
-
-
-def b3(x: torch.Tensor) -> torch.Tensor:
-    """The centred cubic B-spline ``B3(x)`` (support ``|x| < 2``, unit integral), same shape."""
-    ax = x.abs()
-    a, b = (2.0 - ax).clamp_min(0), (1.0 - ax).clamp_min(0)
-    return (a * a * a - 4.0 * (b * b * b)) * (1.0 / 6.0)
+SUPPORT = TENSOR_BSPLINE_SUPPORT
 
 
 def b3_prime(x: torch.Tensor) -> torch.Tensor:
@@ -95,12 +87,8 @@ class _Planes:
         self.a, ascending = major_axis(cam, vol)
         self.b = tuple(d for d in range(3) if d != self.a)
         f64 = torch.float64
-        origins, dirs = cam.rays(dtype=f64, device=device)
+        origins, dirs, self.t_near, self.t_far = box_rays(cam, vol, device)
         self.h, self.w = origins.shape[:2]
-        lo, hi = vol.bounds
-        t0, t1 = ray_box(origins.reshape(-1, 3), dirs.reshape(-1, 3), lo, hi)
-        self.t_near = t0.clamp_min(cam.near).reshape(self.h, self.w)
-        self.t_far = t1.reshape(self.h, self.w)
         sp = torch.tensor(vol.spacing, dtype=f64, device=device)
         org = torch.tensor(vol.origin, dtype=f64, device=device)
         self.origins, self.dirs = origins, dirs

@@ -37,6 +37,10 @@ class _Frame:
         self.sheet_extent = None   # the whole frame's sheet range when it is rendered region by region
         self.canvas_origin = None  # the whole frame's window corner (r0, c0) then (see raster._splat_convolve)
         self.fft_cache = {}        # footprint spectra per canvas size (the FFT route of the convolution)
+        # the convolution's shared footprint, the same for every region and sheet of the frame: its
+        # conic and half-widths (raster._canvas), its stamp per half-widths and dtype
+        self.canvas_conic = None
+        self.canvas_stamps = {}
         self.entries = 0
         self.pairs = 0
         self.convolutions = 0
@@ -88,7 +92,8 @@ class _Frame:
 
     def touching(self, idx, region) -> torch.Tensor:
         """The voxels of ``idx`` whose footprints can touch the pixels of ``region`` (a superset:
-        the largest footprint's bounds, widened by :func:`_window`'s margins and a pixel more)."""
+        the largest footprint's bounds, widened by :func:`_window`'s margins and a pixel more), by
+        testing every voxel: the definition :meth:`touching_regions` bins by (the tests compare)."""
         if len(idx) == 0:
             return idx
         r0, r1, c0, c1 = region
@@ -102,6 +107,32 @@ class _Frame:
             ok = (x - hx - 3 < c1) & (x + hx + 3 > c0) & (y - hy - 3 < r1) & (y + hy + 3 > r0)
             keep.append(idx[s:e][ok])
         return keep[0] if len(keep) == 1 else torch.cat(keep)
+
+    def touching_regions(self, idx, regions):
+        """Yield ``(region, voxels of idx touching it)`` for ``regions`` in their order: the same
+        voxels, in the same order, as :meth:`touching` of each region, binned once per band of
+        regions sharing their rows (the band's voxels by the row test over ``idx``, then each region
+        of the band by the column test over the band's voxels only): ``O(N·(bands + columns))``
+        instead of ``O(N·regions)``."""
+        if len(idx) == 0 or bool(self.near[idx].any()):
+            for region in regions:
+                yield region, idx
+            return
+        _, (hx, hy), _ = self.conic_for(idx, False)
+        rows, band, xs = None, None, None
+        for region in regions:
+            r0, r1, c0, c1 = region
+            if (r0, r1) != rows:
+                rows, keep, xk = (r0, r1), [], []
+                for s, e, _ in _batches(len(idx), self.device, arange=False):
+                    q = self.geom.q[idx[s:e]]
+                    x, y = q[:, 0], q[:, 1]
+                    ok = (y - hy - 3 < r1) & (y + hy + 3 > r0)
+                    keep.append(idx[s:e][ok])
+                    xk.append(x[ok])
+                band, xs = (keep[0], xk[0]) if len(keep) == 1 else (torch.cat(keep), torch.cat(xk))
+                del keep, xk
+            yield region, band[(xs - hx - 3 < c1) & (xs + hx + 3 > c0)]
 
     @property
     def hw(self) -> int:
@@ -118,28 +149,8 @@ class _Frame:
         temporaries are several ``(h, w, 3)`` arrays); what all pixels share — an orthographic
         camera's direction, a perspective camera's eye — is one expanded (read-only) vector."""
         if self._rays is None:
-            dev, f64 = self.device, torch.float64
-            rr0, rr1, cc0, cc1 = self.region
-            h, w = rr1 - rr0, cc1 - cc0
-            lo, hi = self.vol.bounds
-            ortho = self.cam.orthographic
-            own = torch.empty(h, w, 3, dtype=f64, device=dev)        # origins (orthographic) or directions
-            t0 = torch.empty(h, w, dtype=f64, device=dev)
-            t1 = torch.empty(h, w, dtype=f64, device=dev)
-            # the camera casts whole rows (element-wise: a region's rays are the image's bit for bit)
-            band = max(1, (_BATCH if not self.banded else _REGION_RAY_BATCH) // max(self.w, 1))
-            for a in range(0, h, band):
-                b = min(a + band, h)
-                origins, dirs = self.cam.rays(dtype=f64, device=dev, rows=(rr0 + a, rr0 + b))
-                if w != self.w:
-                    origins, dirs = origins[:, cc0:cc1], dirs[:, cc0:cc1]
-                n0, n1 = ray_box(origins.reshape(-1, 3), dirs.reshape(-1, 3), lo, hi)
-                t0[a:b] = n0.reshape(b - a, w).clamp_min(self.cam.near)
-                t1[a:b] = n1.reshape(b - a, w)
-                own[a:b] = origins if ortho else dirs
-            shared = torch.tensor(self.cam.forward if ortho else self.cam.eye, dtype=f64, device=dev)
-            shared = shared.expand(h, w, 3)
-            self._rays = (own, shared, t0, t1) if ortho else (shared, own, t0, t1)
+            self._rays = box_rays(self.cam, self.vol, self.device, self.region,
+                                  _BATCH if not self.banded else _REGION_RAY_BATCH)
         return self._rays
 
     def window_part(self, k: int) -> torch.Tensor:
@@ -364,6 +375,37 @@ class _Frame:
             frac[sel] = (self.table.cumulative(rr, b) - self.table.cumulative(rr, a)).clamp_min(0)
         self.pairs += sel.numel()
         return frac
+
+
+def box_rays(cam, vol, device, region=None, batch: int = 1 << 20):
+    """The camera's rays over the image rectangle ``region = (R0, R1, C0, C1)`` (the whole image
+    if None): ``origin, direction (h, w, 3)`` and ``t_near, t_far (h, w)`` of the volume's box
+    (``t_near`` at least the camera's near plane), float64.
+
+    Cast and cut by the box a band of about ``batch`` pixels' rows at a time (the box test's
+    temporaries are several ``(h, w, 3)`` arrays); what all pixels share — an orthographic
+    camera's direction, a perspective camera's eye — is one expanded (read-only) vector."""
+    f64 = torch.float64
+    rr0, rr1, cc0, cc1 = region if region is not None else (0, cam.height, 0, cam.width)
+    h, w = rr1 - rr0, cc1 - cc0
+    lo, hi = vol.bounds
+    ortho = cam.orthographic
+    own = torch.empty(h, w, 3, dtype=f64, device=device)        # origins (orthographic) or directions
+    t0 = torch.empty(h, w, dtype=f64, device=device)
+    t1 = torch.empty(h, w, dtype=f64, device=device)
+    # the camera casts whole rows (element-wise: a region's rays are the image's bit for bit)
+    band = max(1, batch // max(cam.width, 1))
+    for a in range(0, h, band):
+        b = min(a + band, h)
+        origins, dirs = cam.rays(dtype=f64, device=device, rows=(rr0 + a, rr0 + b))
+        if w != cam.width:
+            origins, dirs = origins[:, cc0:cc1], dirs[:, cc0:cc1]
+        n0, n1 = ray_box(origins.reshape(-1, 3), dirs.reshape(-1, 3), lo, hi)
+        t0[a:b] = n0.reshape(b - a, w).clamp_min(cam.near)
+        t1[a:b] = n1.reshape(b - a, w)
+        own[a:b] = origins if ortho else dirs
+    shared = torch.tensor(cam.forward if ortho else cam.eye, dtype=f64, device=device).expand(h, w, 3)
+    return (own, shared, t0, t1) if ortho else (shared, own, t0, t1)
 
 
 def _window(q: torch.Tensor, hx: float, hy: float, region):

@@ -126,12 +126,15 @@ class SplatOptions:
     def support(self) -> float:
         """The kernel's support radius in voxel units (``radius`` or the kernel's default)."""
         if self.kernel == TENSOR_BSPLINE:
-            return 2.0
+            return TENSOR_BSPLINE_SUPPORT
         return float(self.radius) if self.radius is not None else DEFAULT_RADIUS[self.kernel]
 
 
 #: the tensor-product cubic B-spline kernel (interpolating splats; :mod:`.bspline`)
 TENSOR_BSPLINE = "tensor_bspline"
+
+#: its support radius in voxel units (per axis): the cubic B-spline's
+TENSOR_BSPLINE_SUPPORT = 2.0
 
 
 def _check_tensor_bspline(opts: SplatOptions) -> None:

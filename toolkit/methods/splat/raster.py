@@ -72,7 +72,10 @@ def _canvas(frame: _Frame):
     """The shared footprint's conic (of :meth:`_Frame.conic_for`), its half-widths ``(kx, ky)`` in
     canvas cells and the canvas ``(hc, wc)`` of the window: its half-pixel cells and the stamp's
     margins."""
-    conic, (px, py), _ = frame.conic_for(torch.zeros(1, dtype=torch.int64, device=frame.device), True)
+    if frame.canvas_conic is None:   # one shared footprint: the same for every region and sheet
+        conic, half, _ = frame.conic_for(torch.zeros(1, dtype=torch.int64, device=frame.device), True)
+        frame.canvas_conic = conic, half
+    conic, (px, py) = frame.canvas_conic
     r0, r1, c0, c1 = frame.window
     sub = SUPERSAMPLE
     kx, ky = sub * px, sub * py
@@ -129,8 +132,11 @@ def _convolved_canvases(frame: _Frame, idx, local, n, vals):
     chans = vals.shape[1]
     sub = SUPERSAMPLE
     conic, (kx, ky), (hc, wc) = _canvas(frame)
-    a, b, c = (float(t[0]) / sub ** 2 for t in conic)
-    kernel = frame.table.stamp((a, b, c), (kx, ky), normalize=True).to(dtype=dt, device=frame.device) * sub ** 2
+    kernel = frame.canvas_stamps.get((kx, ky, dt))
+    if kernel is None:   # built once per frame (a large frame's regions and sheets share it)
+        a, b, c = (float(t[0]) / sub ** 2 for t in conic)
+        kernel = frame.table.stamp((a, b, c), (kx, ky), normalize=True).to(dtype=dt, device=frame.device) * sub ** 2
+        frame.canvas_stamps[(kx, ky, dt)] = kernel
     size = hc * wc
     planes = n * size                                    # cells of one channel's canvases
     # every channel's canvases in one flat buffer (the last cell takes what falls outside), so one
@@ -155,13 +161,20 @@ def _convolved_canvases(frame: _Frame, idx, local, n, vals):
         xi, yi = xi.to(torch.int64) - shift_x, yi.to(torch.int64) - shift_y
         scaled = (vals[s:s + step] * mass).T.contiguous()                       # (C, n)
         base = local[s:s + step] * size
+        # every tap's cells inside the canvas (the common case): one flat cell per voxel and a fixed
+        # offset per tap; else each tap's outside cells go to the last one
+        inside = bool(((xi >= 1) & (xi < wc - 1) & (yi >= 1) & (yi < hc - 1)).all())
+        cell = (base + yi * wc + xi)[None] + channel if inside else None       # (C, n)
         for ddy in (-1, 0, 1):
             yy = yi + ddy
             for ddx in (-1, 0, 1):
-                xx = xi + ddx
                 wb = wx[ddx + 1] * wy[ddy + 1]
-                ok = (xx >= 0) & (xx < wc) & (yy >= 0) & (yy < hc)
-                flat = torch.where(ok[None], (base + yy * wc + xx)[None] + channel, chans * planes)
+                if inside:
+                    flat = cell + (ddy * wc + ddx)
+                else:
+                    xx = xi + ddx
+                    ok = (xx >= 0) & (xx < wc) & (yy >= 0) & (yy < hc)
+                    flat = torch.where(ok[None], (base + yy * wc + xx)[None] + channel, chans * planes)
                 buf.index_add_(0, flat.reshape(-1), (scaled * wb[None]).reshape(-1))
     canvas = buf[:-1].view(chans * n, hc, wc)
     out = convolve_canvases(canvas, kernel, sub, cache=frame.fft_cache if frame.banded else None)
@@ -176,7 +189,7 @@ FFT_TAPS = {torch.float32: 2048, torch.float64: 32}
 
 
 def convolve_canvases(canvas: torch.Tensor, kernel: torch.Tensor, stride: int, *, fft: bool | None = None,
-                      cache: dict | None = None):
+                      sparse: bool | None = None, cache: dict | None = None):
     """Cross-correlate every canvas with one footprint stamp, evaluated every ``stride`` cells
     ("valid" positions only, as ``conv2d`` without padding).
 
@@ -187,7 +200,10 @@ def convolve_canvases(canvas: torch.Tensor, kernel: torch.Tensor, stride: int, *
     has ``1/stride²`` of the cells) and runs in float64 whatever the canvas dtype: a large stamp of
     small weights over a sparse canvas would lose three digits in float32. Outputs below the FFT's
     rounding (a bound from the canvas's and stamp's L2 norms) are set to 0, so cells no footprint
-    reaches stay exactly 0. Many canvases go through in groups, large ones in bands of output rows (each band's canvas
+    reaches stay exactly 0. ``sparse``: a canvas of few non-zero cells under a large stamp (a
+    magnified view: voxels many pixels apart) adds the stamp, shifted, once per non-zero cell
+    (:func:`_sparse_correlate`, float64 sums); None takes it where :func:`_sparse_is_cheaper` says
+    so instead of the FFT route chosen by ``fft=None``, True always, False never. Many canvases go through in groups, large ones in bands of output rows (each band's canvas
     rows and the stamp's overlap, about :data:`FFT_BAND_CELLS` cells), which bounds the float64
     copies and spectra. ``cache``: a dict that keeps the stamp's spectrum per padded size (a frame
     rendered region by region convolves many canvases of one size with one stamp).
@@ -197,6 +213,9 @@ def convolve_canvases(canvas: torch.Tensor, kernel: torch.Tensor, stride: int, *
     """
     p, hc, wc = canvas.shape
     kh, kw = kernel.shape
+    if sparse or (sparse is None and fft is None and kh * kw > FFT_TAPS.get(canvas.dtype, FFT_TAPS[torch.float32])
+                  and _sparse_is_cheaper(canvas, kernel, stride)):
+        return _sparse_correlate(canvas, kernel, stride, cache)
     if fft is None:
         fft = kh * kw > FFT_TAPS.get(canvas.dtype, FFT_TAPS[torch.float32])
     if not fft:
@@ -223,6 +242,67 @@ def convolve_canvases(canvas: torch.Tensor, kernel: torch.Tensor, stride: int, *
     for o0 in range(0, rows, band):
         o1 = min(o0 + band, rows)
         out[:, o0:o1] = _fft_correlate(canvas[:, o0 * stride:(o1 - 1) * stride + kh], kernel, stride, cache)
+    return out
+
+
+#: the sparse route's cost of one non-zero canvas cell (its Python-level step) and of one output
+#: it adds to, against the FFT route's per (padded) canvas cell, in nanoseconds (measured on a CPU,
+#: one thread: 15-25 µs, 0.6-0.7 ns and 25-65 ns; the step taken on the safe side)
+SPARSE_CELL_COST, SPARSE_OUTPUT_COST, FFT_CELL_COST = 20000.0, 0.7, 30.0
+
+
+def _sparse_is_cheaper(canvas: torch.Tensor, kernel: torch.Tensor, stride: int) -> bool:
+    """Whether :func:`_sparse_correlate` costs less than the FFT route for these canvases: the
+    non-zero cells times (a step each + the outputs a shifted stamp covers) against the padded
+    FFT cells of every canvas."""
+    p, hc, wc = canvas.shape
+    kh, kw = kernel.shape
+    rows, cols = (hc - kh) // stride + 1, (wc - kw) // stride + 1
+    fft_cost = FFT_CELL_COST * p * _smooth(hc, stride) * _smooth(wc, stride)
+    reach = min(rows, -(-kh // stride)) * min(cols, -(-kw // stride))     # outputs one cell adds to
+    return (SPARSE_CELL_COST + SPARSE_OUTPUT_COST * reach) * int(torch.count_nonzero(canvas)) < fft_cost
+
+
+def _sparse_correlate(canvas: torch.Tensor, kernel: torch.Tensor, stride: int, cache: dict | None = None):
+    """The correlation of :func:`convolve_canvases` as a sum over the canvases' non-zero cells: a
+    cell of value ``v`` at ``(y, x)`` adds ``v·kernel[y - s·oy, x - s·ox]`` to every output
+    ``(oy, ox)`` its stamp covers — one strided view of the flipped stamp, added in float64
+    (outputs no cell reaches stay exactly 0). ``cache``: keeps the flipped float64 stamp.
+
+    Shape:
+        canvas ``(P, Hc, Wc)``, kernel ``(kh, kw)`` -> ``(P, (Hc - kh) // s + 1, (Wc - kw) // s + 1)``."""
+    p, hc, wc = canvas.shape
+    kh, kw = kernel.shape
+    s = stride
+    rows, cols = (hc - kh) // s + 1, (wc - kw) // s + 1
+    key = ("flipped", tuple(kernel.shape), kernel.dtype, str(kernel.device))
+    flipped = cache.get(key) if cache is not None else None
+    if flipped is None or not torch.equal(flipped[0], kernel):
+        flipped = (kernel.clone(), kernel.to(torch.float64).flip(0, 1))
+        if cache is not None:
+            cache[key] = flipped
+    kf = flipped[1]
+    rows, cols = max(rows, 0), max(cols, 0)
+    out = torch.zeros(p, rows, cols, dtype=canvas.dtype, device=canvas.device)
+    acc = torch.zeros(rows, cols, dtype=torch.float64, device=canvas.device)   # one canvas's sums
+    nz = canvas.nonzero()                                # canvas by canvas (lexicographic order)
+    values = canvas[nz[:, 0], nz[:, 1], nz[:, 2]].tolist()
+    current = None
+    for (q, y, x), v in zip(nz.tolist(), values):
+        if q != current:
+            if current is not None:
+                out[current] = acc
+                acc.zero_()
+            current = q
+        oy0, oy1 = max(0, -(-(y - kh + 1) // s)), min(rows, y // s + 1)      # outputs the stamp covers
+        ox0, ox1 = max(0, -(-(x - kw + 1) // s)), min(cols, x // s + 1)
+        if oy1 <= oy0 or ox1 <= ox0:
+            continue
+        i0, j0 = kh - 1 - y + s * oy0, kw - 1 - x + s * ox0                 # their taps in the flipped stamp
+        acc[oy0:oy1, ox0:ox1].add_(kf[i0:i0 + s * (oy1 - oy0 - 1) + 1:s, j0:j0 + s * (ox1 - ox0 - 1) + 1:s],
+                                   alpha=v)
+    if current is not None:
+        out[current] = acc
     return out
 
 

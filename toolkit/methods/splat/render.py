@@ -80,9 +80,8 @@ def render(scene, opts: SplatOptions, stats):
         image = torch.empty(cam.height, cam.width, 3, dtype=dtype, device=device)
         alpha = torch.empty(cam.height, cam.width, dtype=dtype, device=device)
         chunk = min(int(opts.chunk_entries), REGION_CHUNK_ENTRIES)
-        for region in regions:
+        for region, part in frame.touching_regions(idx, regions):
             frame.set_region(region, chunk)
-            part = frame.touching(idx, region)
             frame.set_window(part)
             colour_r, alpha_r = _region_image(frame, vox, part, pre, table_1d)
             r0, r1, c0, c1 = region
