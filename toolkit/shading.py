@@ -107,8 +107,9 @@ def headlight_cos(grad: torch.Tensor, to_eye: torch.Tensor, eps: float = 1e-12) 
     if to_eye.dim() == 1 and grad.dim() > 1:
         to_eye = to_eye.reshape(3, *([1] * (grad.dim() - 1)))
     gm = vector_length(grad)
-    dot = (grad * to_eye).sum(0).abs()
-    return (dot / gm.clamp_min(eps)).mul_(gm > eps).clamp_(0, 1)
+    # three fused multiply-adds into one buffer: (grad * to_eye).sum(0) makes a (3, *S) product first
+    dot = torch.mul(grad[0], to_eye[0]).addcmul_(grad[1], to_eye[1]).addcmul_(grad[2], to_eye[2]).abs_()
+    return dot.div_(gm.clamp_min(eps)).mul_(gm > eps).clamp_(0, 1)
 
 
 def eye_normals(grad: torch.Tensor, camera) -> torch.Tensor:
