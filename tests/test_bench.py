@@ -180,6 +180,25 @@ def test_skipping_study_puts_time_beside_samples_against_brute_force(tiny_run):
         assert f"| raycast | octree | {sig(on['seconds'])} | {sig(on['skipping_time'])}× |" in sections[s]
 
 
+def test_skipping_summary_calls_slower_only_beyond_the_runs_spread():
+    from toolkit.bench import skipping
+    off = {"id": "r1", "scene": "a", "method": "raycast", "kind": "sweep", "knob": "default", "supported": True,
+           "seconds": 1.0, "min": 0.9, "max": 1.2, "samples": 100, "resolved_options": {"skipping": None}}
+    rows = [off]
+    for i, (lo, med, fell) in enumerate(((1.3, 1.4, False), (1.0, 1.1, True), (0.4, 0.5, False))):
+        rows.append({"id": f"r{i + 2}", "scene": "a", "method": "raycast", "kind": "sweep", "knob": "skipping",
+                     "supported": True, "seconds": med, "min": lo, "max": med + 0.1, "samples": 50,
+                     "resolved_options": {"skipping": ("octree", "distance", "auto")[i]},
+                     "counters": {"skipping_fallback": 1} if fell else {}})
+    skipping.derive(rows, ["a"])
+    ids = {r["id"]: r for r in rows}
+    assert [skipping.clearly_slower(r, ids) for r in rows[1:]] == [True, False, False]
+    text = "\n".join(skipping.summary_section(rows, ["a"], ["raycast"]))
+    assert "| raycast | octree | 1.4–1.4× | 0.5–0.5× | a (1.4×) | none | none |" in text
+    assert "| raycast | distance | 1.1–1.1× | 0.5–0.5× | none | a (1.1×) | a |" in text
+    assert "| raycast | auto | 0.5–0.5× | 0.5–0.5× | none | none | none |" in text
+
+
 def test_report_is_a_function_of_the_rows(tiny_run):
     out, _ = tiny_run
     before = (out / "report.md").read_text()

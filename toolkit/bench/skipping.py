@@ -72,6 +72,7 @@ def summary_section(rows, scenes: list[str], methods: list[str]) -> list[str]:
     """``## Empty-space skipping``: per method and structure, the range over scenes of the time and
     samples ratios against brute force, and the scenes where it was slower."""
     lines = []
+    ids = {r.get("id"): r for r in rows}
     for m in methods:
         by = {}
         for s in scenes:
@@ -82,13 +83,31 @@ def summary_section(rows, scenes: list[str], methods: list[str]) -> list[str]:
             got = by[name]
             t = [r["skipping_time"] for _, r in got]
             n = [r["skipping_samples"] for _, r in got if r.get("skipping_samples") is not None]
-            slower = [f"{s} ({sig(r['skipping_time'])}×)" for s, r in got if r["skipping_time"] > 1]
+            slower = [f"{s} ({sig(r['skipping_time'])}×)" for s, r in got if clearly_slower(r, ids)]
+            noise = [f"{s} ({sig(r['skipping_time'])}×)" for s, r in got
+                     if r["skipping_time"] > 1 and not clearly_slower(r, ids)]
+            fell = [s for s, r in got if (r.get("counters") or {}).get("skipping_fallback")]
             lines.append([m, name, f"{sig(min(t))}–{sig(max(t))}×",
-                          f"{sig(min(n))}–{sig(max(n))}×" if n else "–", ", ".join(slower) or "none"])
+                          f"{sig(min(n))}–{sig(max(n))}×" if n else "–", ", ".join(slower) or "none",
+                          ", ".join(noise) or "none", ", ".join(fell) or "none"])
     if not lines:
         return []
     out = ["## Empty-space skipping", "",
            "Per method and structure, over the scenes: frame time and samples against the same method without "
-           "skipping (time × off below 1 means skipping paid), and the scenes where it was slower. Per scene "
-           "in each scene's section.", ""]
-    return out + table(["method", "skipping", "time × off", "samples × off", "slower on"], lines) + [""]
+           "skipping (time × off below 1 means skipping paid). Slower on: scenes where even its fastest run was "
+           "slower than the slowest run without skipping; within the spread: a median above 1 whose runs overlap "
+           "the runs without skipping (this machine's noise, not a cost shown). Fell back: scenes where the "
+           "method marched without the structure by itself (the same samples as off). Per scene in each scene's "
+           "section.", ""]
+    return out + table(["method", "skipping", "time × off", "samples × off", "slower on", "within the spread",
+                        "fell back on"], lines) + [""]
+
+
+def clearly_slower(row, ids: dict) -> bool:
+    """Whether a skipping row's fastest run was slower than its baseline's slowest (the runs' spreads
+    do not overlap); ``ids``: rows by id. Falls back to the medians where a row has no spread."""
+    base = ids.get(row.get("skipping_baseline"))
+    if base is None or row.get("skipping_time") is None:
+        return False
+    lo, hi = row.get("min", row.get("seconds")), base.get("max", base.get("seconds"))
+    return lo is not None and hi is not None and lo > hi
