@@ -152,14 +152,15 @@ def check_ray_work(rays: RaySet, max_samples: int, method: str, *, used: int = 0
     check_lattice_work(float(rays.count.sum()), float(rays.count.max()), max_samples, method, used=used)
 
 
-def check_bands_work(ray_sets, max_samples: int, method: str) -> None:
+def check_bands_work(ray_sets, max_samples: int, method: str, *, used: int = 0) -> None:
     """:func:`check_lattice_work` over the ray sets of a frame's bands (an iterable of
-    :class:`RaySet`, each dropped after its counts are added), before any band is marched."""
+    :class:`RaySet`, each dropped after its counts are added), before any band is marched;
+    ``used``: samples the frame has already taken (added to the total)."""
     total = longest = 0.0
     for rays in ray_sets:
         if len(rays.count):
             total, longest = total + float(rays.count.sum()), max(longest, float(rays.count.max()))
-    check_lattice_work(total, longest, max_samples, method)
+    check_lattice_work(total, longest, max_samples, method, used=used)
 
 
 def check_lattice_work(total: float, longest: float, max_samples: int, method: str, *, used: int = 0) -> None:

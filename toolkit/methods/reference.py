@@ -26,7 +26,7 @@ from ..plan import plan as make_plan
 from ..shading import normal_dot_eye
 from ..transfer import TransferFunction1D, correct_opacity
 from . import MethodSpec, register
-from ._rays import cast_rays, check_lattice_work, check_step, lattice_samples, row_bands
+from ._rays import cast_rays, check_bands_work, check_step, lattice_samples, row_bands
 
 
 #: the adaptive mode's first step (units of the smallest spacing); each refinement halves it
@@ -270,15 +270,16 @@ def _render_at(scene, opts: ReferenceOptions, stats, step_voxels: float, canvas:
 
     def rays_of(rows):
         return cast_rays(cam, vol, step, dtype=torch.float64, rows=None if len(bands) == 1 else rows)
-    # the frame's work from every band's lattice, before any sample is taken
-    total = longest = 0.0
-    for rows in bands:
-        rays = rays_of(rows)
-        if len(rays):
-            total, longest = total + float(rays.count.sum()), max(longest, float(rays.count.max()))
-    one = rays if len(bands) == 1 else None   # one band: its rays are marched as they are
-    try:
-        check_lattice_work(total, longest, opts.max_samples, "reference", used=stats.samples)
+    one = []  # one band: its rays, kept from the work check, are marched as they are
+
+    def every_band():
+        for rows in bands:
+            rays = rays_of(rows)
+            if len(bands) == 1:
+                one.append(rays)
+            yield rays
+    try:  # the frame's work from every band's lattice, before any sample is taken
+        check_bands_work(every_band(), opts.max_samples, "reference", used=stats.samples)
     except ValueError as exc:
         raise _OverBudget(str(exc)) from None
     compare = canvas is not None
@@ -287,7 +288,7 @@ def _render_at(scene, opts: ReferenceOptions, stats, step_voxels: float, canvas:
         canvas = _Canvas(cam, dtype, isinstance(op, FirstHit))
     change = 0.0
     for rows in bands:
-        rays = one if one is not None else rays_of(rows)
+        rays = one[0] if one else rays_of(rows)
         state = _march(scene, opts, pl, field, rays, step, stats)
         image, alpha, depth = _finish(scene, pl, field, rays, rows, *state)
         change = max(change, canvas.write(rows, image, alpha, depth, compare))
