@@ -177,5 +177,6 @@ def test_stretch_walk_ends_where_a_leap_costs_more_than_it_saves(skipping, monke
     brute = toolkit.render(scene, "raycast")
     assert ruled.stats.counters["leaps"] < free.stats.counters["leaps"]
     assert free.stats.samples < ruled.stats.samples < brute.stats.samples
+    assert ruled.stats.samples * 2 <= brute.stats.samples  # the rule keeps most of the saving (2.4x here)
     assert max_abs_diff(ruled.image, free.image) < 1e-4
     assert max_abs_diff(ruled.image, brute.image) <= 1 / 255

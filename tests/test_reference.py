@@ -172,6 +172,19 @@ def test_reconstruction_dtype_keywords_equal_the_float64_copy_and_keep_the_defau
     assert float((src - rec.central_gradient_source(v64, filt)).abs().max()) <= 1e-12
 
 
+def test_reconstruction_dtype_keywords_map_float32_points_in_that_dtype():
+    """float32 world points asked for in float64 become voxel coordinates in float64 (the same as
+    the points widened first), not in float32 and then widened."""
+    scene = toolkit.scenes.load("marschner_lobb", size=9, width=4)
+    vol = scene.volume
+    pts = vol.index_to_world(_index(vol.data.shape, 150)).to(torch.float32)
+    wide = pts.to(torch.float64)
+    for f in (rec.sample, rec.gradient, rec.hessian):
+        assert torch.equal(f(vol, pts, filter="trilinear", dtype=torch.float64),
+                           f(vol, wide, filter="trilinear", dtype=torch.float64))
+    assert torch.equal(rec.sample(vol, pts), rec.sample(vol, pts, dtype=None))  # the default: as given
+
+
 @pytest.mark.parametrize("kind", ["interp", "quasi", "quintic_interp"])
 def test_prefilter_slabs_leaves_its_input_alone(kind):
     for dtype in (torch.float32, torch.float64):

@@ -84,8 +84,8 @@ def summary_section(rows, scenes: list[str], methods: list[str]) -> list[str]:
             t = [r["skipping_time"] for _, r in got]
             n = [r["skipping_samples"] for _, r in got if r.get("skipping_samples") is not None]
             slower = [f"{s} ({sig(r['skipping_time'])}×)" for s, r in got if clearly_slower(r, ids)]
-            noise = [f"{s} ({sig(r['skipping_time'])}×)" for s, r in got
-                     if r["skipping_time"] > 1 and not clearly_slower(r, ids)]
+            noise = [f"{s} ({sig(r['skipping_time'])}×)" for s, r in got if r["skipping_time"] > 1
+                     and ids.get(r.get("skipping_baseline")) is not None and not clearly_slower(r, ids)]
             fell = [s for s, r in got if (r.get("counters") or {}).get("skipping_fallback")]
             lines.append([m, name, f"{sig(min(t))}–{sig(max(t))}×",
                           f"{sig(min(n))}–{sig(max(n))}×" if n else "–", ", ".join(slower) or "none",
@@ -106,7 +106,7 @@ def summary_section(rows, scenes: list[str], methods: list[str]) -> list[str]:
 def clearly_slower(row, ids: dict) -> bool:
     """Whether a skipping row's fastest run was slower than its baseline's slowest (the runs' spreads
     do not overlap); ``ids``: rows by id. Falls back to the medians where a row has no spread."""
-    base = ids.get(row.get("skipping_baseline"))
+    base = ids.get(row.get("skipping_baseline")) if row.get("skipping_baseline") else None
     if base is None or row.get("skipping_time") is None:
         return False
     lo, hi = row.get("min", row.get("seconds")), base.get("max", base.get("seconds"))

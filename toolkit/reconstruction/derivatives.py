@@ -134,6 +134,13 @@ def _spacing(volume, dtype, device) -> torch.Tensor:
     return torch.tensor(volume.spacing, dtype=dtype, device=device)
 
 
+def _points_in(points: torch.Tensor, dtype: torch.dtype | None) -> torch.Tensor:
+    """World points ``(..., 3)`` in ``dtype`` before they become voxel coordinates (float32 points
+    asked for in float64 would otherwise be mapped in float32 and rounded); as given where None."""
+    points = torch.as_tensor(points)
+    return points if dtype is None or points.dtype == dtype else points.to(dtype)
+
+
 def sample(volume, points: torch.Tensor, *, filter: str = "trilinear", dtype: torch.dtype | None = None,
            chunk: int = 1 << 18) -> torch.Tensor:
     """Reconstructed values at world points ``(..., 3)`` -> ``(...)`` (the volume's dtype).
@@ -143,7 +150,7 @@ def sample(volume, points: torch.Tensor, *, filter: str = "trilinear", dtype: to
     :func:`~.prefilters.source_for`), the result in it too. ``chunk``: points per gather
     (:func:`~.sampling.sample_index`)."""
     check_filter(filter)
-    idx = volume.world_to_index(points).to(volume.data.dtype if dtype is None else dtype)
+    idx = volume.world_to_index(_points_in(points, dtype)).to(volume.data.dtype if dtype is None else dtype)
     return sample_index(source_for(volume, filter, dtype=dtype), idx, filter=filter,
                         coefficients=filter in PREFILTERED, dtype=dtype, chunk=chunk)
 
@@ -193,7 +200,7 @@ def gradient(volume, points: torch.Tensor, *, filter: str = "trilinear",
     if estimator not in GRADIENTS:
         raise ValueError(f"gradient must be one of {', '.join(GRADIENTS)}; got {estimator!r}")
     work = volume.data.dtype if dtype is None else dtype
-    idx = volume.world_to_index(points).to(work)
+    idx = volume.world_to_index(_points_in(points, dtype)).to(work)
     coeffs = filter in PREFILTERED
     if estimator == "central":
         if dtype is not None and not coeffs:
@@ -221,7 +228,7 @@ def hessian(volume, points: torch.Tensor, *, filter: str = "cubic_bspline", dtyp
     """
     check_filter(filter)
     work = volume.data.dtype if dtype is None else dtype
-    idx = volume.world_to_index(points).to(work)
+    idx = volume.world_to_index(_points_in(points, dtype)).to(work)
     if filter in ("trilinear", "nearest"):
         if dtype is not None:
             h = central_hessian_at(volume.data, idx, volume.spacing, filter=filter, dtype=dtype, chunk=chunk)

@@ -223,7 +223,7 @@ def _filtered_source(scene, opts, fac, kind, n, ch, with_grad, stats, dtype) -> 
     pad = rec.halo_of(filt)
 
     def padded_slices():
-        # in slice layout: the sampler's own padded stack where it keeps one (the quintic's), else
+        # in slice layout: the fetch sampler's own padded stack where it keeps one, else
         # the whole stack padded once here (a transient copy)
         kept = getattr(sampler, "padded", None)
         padded = kept[0] if kept is not None and kept.shape[-1] == sampler.stack.shape[-1] + 2 * pad else \

@@ -326,8 +326,9 @@ def _fft_correlate(canvas: torch.Tensor, kernel: torch.Tensor, stride: int, cach
     kspec = cache.get(key) if cache is not None else None
     if kspec is None or not torch.equal(kspec[0], kernel):
         kspec = (kernel.clone(), torch.fft.rfft2(k64, s=size).conj())
-        if cache is not None:
-            cache.clear()              # one stamp and size at a time
+        if cache is not None:      # one spectrum (stamp and size) at a time; the sparse route's stamp stays
+            for k in [k for k in cache if k[0] != "flipped"]:
+                del cache[k]
             cache[key] = kspec
     spectrum.mul_(kspec[1])
     if stride > 1:   # evaluated every stride-th cell: the spectrum folded onto the coarser grid
