@@ -133,11 +133,10 @@ def test_skipping_stretches_lie_within_the_lattice(kind):
 
 
 @pytest.mark.parametrize("skipping", ["octree", "distance"])
-def test_skipping_stretches_found_in_parts_per_worker(skipping):
-    """The alpha fast path finds the stretches in one part of the rays per worker thread: every
-    part's stretches lie within the lattice, the counters add up over the parts, and the frame is
-    the one-part frame's (and within 1/255 of brute force)."""
-    from toolkit.methods import _skipping
+def test_skipping_stretches_do_not_depend_on_the_workers(skipping):
+    """The alpha fast path finds the stretches in one part on the calling thread: they lie within
+    the lattice, the counters add up, and frames marched by 1 or 3 workers take the same samples and
+    agree to 1e-6 (and within 1/255 of brute force)."""
     from toolkit.methods._rays import cast_rays
     from toolkit.methods.raycast.frame import spans
     from toolkit.methods.raycast.sources import make_skipper
@@ -147,16 +146,14 @@ def test_skipping_stretches_found_in_parts_per_worker(skipping):
         toolkit.scenes.load("small_blobs", size=32).volume, 30, 20, width=160, height=160))
     rays = cast_rays(scene.camera, scene.volume, 0.5 * scene.volume.min_spacing, dtype=torch.float64)
     skipper = make_skipper(scene, RaycastOptions(skipping=skipping), rays, RenderStats(), skipping)
-    whole, parts = {}, {}
-    k0, k1 = spans(skipper, rays, whole, 1)
-    p0, p1 = spans(skipper, rays, parts, 3)
-    assert len(rays) >= 3 * 4096
-    assert ((p0 >= 0) & (p0 <= p1) & (p1 <= rays.count)).all()
-    assert parts["samples_skipped"] == int((rays.count - (p1 - p0)).sum()) > 0
-    assert whole["samples_skipped"] == int((rays.count - (k1 - k0)).sum())
+    whole = {}
+    k0, k1 = spans(skipper, rays, whole)
+    assert ((k0 >= 0) & (k0 <= k1) & (k1 <= rays.count)).all()
+    assert whole["samples_skipped"] == int((rays.count - (k1 - k0)).sum()) > 0
     one = toolkit.render(scene, "raycast", skipping=skipping, workers=1)
     three = toolkit.render(scene, "raycast", skipping=skipping, workers=3)
     brute = toolkit.render(scene, "raycast", workers=1)
+    assert one.stats.samples == three.stats.samples
     assert max_abs_diff(one.image, three.image) < 1e-6
     assert max_abs_diff(three.image, brute.image) < 1 / 255
     assert three.stats.samples < brute.stats.samples / 3

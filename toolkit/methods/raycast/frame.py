@@ -102,7 +102,7 @@ class Frame:
         span = span_work = None
         if fast and skipper is not None:
             span_work = {}
-            span = spans(skipper, rays, span_work, opts.workers)
+            span = spans(skipper, rays, span_work)
             # the frame keeps only the rays whose stretch holds samples (the others see nothing:
             # their pixels stay clear), so the lattice below is set up for those alone
             todo = (span[1] > span[0]).nonzero()[:, 0]
@@ -273,27 +273,11 @@ class Frame:
         return {"h" + "xyz"[a] + "xyz"[b]: h[i] / (sp[a] * sp[b]) for i, (a, b) in enumerate(pairs)}
 
 
-def spans(skipper, rays: RaySet, counters: dict, workers: int | None):
-    """The skipper's stretches ``(k0, k1)`` ``(N,)`` of all rays (its ``interval``), found in as many
-    parts of the rays as there are workers, each part on one thread (as the chunks are marched): the
-    leaps are many small tensor ops on ever fewer rays, which intra-op threads barely share.
-    ``counters`` gets the parts' work counters added up."""
-    from .render import _map_chunks    # (render imports this module)
-    n = len(rays)
-    workers = max(1, torch.get_num_threads() if workers is None else int(workers))
-    parts = min(workers, max(1, n // 4096))    # a part of fewer rays is not worth a thread
-    ray = torch.arange(n, device=rays.count.device)
-    if parts <= 1:
-        return skipper.interval(ray, rays.count, counters)
-    bounds = [n * i // parts for i in range(parts + 1)]
-    pieces = [ray[a:b] for a, b in zip(bounds[:-1], bounds[1:])]
-
-    def one(idx):
-        work = {}
-        return skipper.interval(idx, torch.index_select(rays.count, 0, idx), work), work
-
-    out = _map_chunks(one, pieces, workers)
-    for _, work in out:
-        for k, v in work.items():
-            counters[k] = counters.get(k, 0) + v
-    return tuple(torch.cat([o[0][i] for o in out]) for i in range(2))
+def spans(skipper, rays: RaySet, counters: dict):
+    """The skipper's stretches ``(k0, k1)`` ``(N,)`` of all rays (its ``interval``), found in one
+    part on the calling thread: the walk is many small tensor ops on ever fewer rays, which worker
+    threads (as the chunks are marched) contend for more than they share, so split frames were
+    slower at every size measured. One part also keeps the stretches, and so the sample counts,
+    independent of the worker count.
+    ``counters`` gets the walk's work counters."""
+    return skipper.interval(torch.arange(len(rays), device=rays.count.device), rays.count, counters)
