@@ -946,9 +946,17 @@ def test_regions_binned_once_equal_the_all_voxel_test(monkeypatch, size, zoom, f
     real = frame_module._Frame.touching_regions
     seen = []
 
+    def every_voxel_tested(frame, idx, region):   # the definition: each voxel against the region
+        if len(idx) == 0 or bool(frame.near[idx].any()):
+            return idx
+        r0, r1, c0, c1 = region
+        _, (hx, hy), _ = frame.conic_for(idx, False)
+        x, y = frame.geom.q[idx, 0], frame.geom.q[idx, 1]
+        return idx[(x - hx - 3 < c1) & (x + hx + 3 > c0) & (y - hy - 3 < r1) & (y + hy + 3 > r0)]
+
     def checked(self, idx, regions):
         for region, part in real(self, idx, regions):
-            assert torch.equal(part, self.touching(idx, region))
+            assert torch.equal(part, every_voxel_tested(self, idx, region))
             seen.append((len(part), len(idx)))
             yield region, part
 

@@ -24,10 +24,9 @@ from ..camera import ray_box
 #: again: a leap costs about as much time as this many samples of the march (1-thread process time,
 #: 64³ → 128² frames: ~0.2 ms a round of the walk's ~40 small tensor ops plus 15-25 ns a ray, a
 #: trilinear sample ~40 ns), and the leaps of a ray that nears matter shrink (the distance field's
-#: geometrically). Decided per ray. The
-#: distance field's rule only: the octree's leaps are quantised by its blocks (a short leap over the
-#: rest of a small block is often followed by a long one over a coarser block; with the rule its
-#: 256³ → 512² frame took 17% more samples, no less time)
+#: geometrically). Decided per ray. The distance field's rule only: the octree's leaps are quantised
+#: by its blocks (a short leap over the rest of a small block is often followed by a long one over a
+#: coarser block; with the rule its 256³ → 512² frame took 17% more samples, no less time)
 LEAP_COST_SAMPLES = 4
 
 

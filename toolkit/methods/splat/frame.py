@@ -90,28 +90,11 @@ class _Frame:
         self._window_rays = None
         self.window = (0, 0, 0, 0)
 
-    def touching(self, idx, region) -> torch.Tensor:
-        """The voxels of ``idx`` whose footprints can touch the pixels of ``region`` (a superset:
-        the largest footprint's bounds, widened by :func:`_window`'s margins and a pixel more), by
-        testing every voxel: the definition :meth:`touching_regions` bins by (the tests compare)."""
-        if len(idx) == 0:
-            return idx
-        r0, r1, c0, c1 = region
-        if bool(self.near[idx].any()):   # exact footprints may cover the whole image
-            return idx
-        _, (hx, hy), _ = self.conic_for(idx, False)
-        keep = []
-        for s, e, _ in _batches(len(idx), self.device, arange=False):
-            q = self.geom.q[idx[s:e]]
-            x, y = q[:, 0], q[:, 1]
-            ok = (x - hx - 3 < c1) & (x + hx + 3 > c0) & (y - hy - 3 < r1) & (y + hy + 3 > r0)
-            keep.append(idx[s:e][ok])
-        return keep[0] if len(keep) == 1 else torch.cat(keep)
-
     def touching_regions(self, idx, regions):
-        """Yield ``(region, voxels of idx touching it)`` for ``regions`` in their order: the same
-        voxels, in the same order, as :meth:`touching` of each region, binned once per band of
-        regions sharing their rows (the band's voxels by the row test over ``idx``, then each region
+        """Yield ``(region, voxels of idx touching it)`` for ``regions`` in their order: the voxels
+        whose footprints can touch the region's pixels (a superset: the largest footprint's bounds,
+        widened by :func:`_window`'s margins and a pixel more; every voxel where an exact footprint
+        may cover the whole image), binned once per band of regions sharing their rows (the band's voxels by the row test over ``idx``, then each region
         of the band by the column test over the band's voxels only): ``O(N·(bands + columns))``
         instead of ``O(N·regions)``."""
         if len(idx) == 0 or bool(self.near[idx].any()):
