@@ -157,6 +157,7 @@ def test_early_termination_defaults_beside_vtks_and_what_each_threshold_saves(ti
         off, on = sorted(study, key=lambda r: r["knob"])   # "default" (off), then 0.95
         assert on["resolved_options"]["early_termination"] == 0.95 and off["termination_time"] == 1
         assert on["termination_baseline"] == off["id"] == off["termination_baseline"]
+        assert on["paired_baseline"] == off["id"] and on["termination_time"] == on["paired_ratio"]
         assert on["termination_samples"] == pytest.approx(on["samples"] / off["samples"]) and on["samples"] <= off["samples"]
         assert on["termination_ssim_change"] == pytest.approx(on["ssim"] - off["ssim"])
         assert f"| raycast | 0.95 | {sig(on['seconds'])} |" in sections[s]
@@ -174,10 +175,51 @@ def test_skipping_study_puts_time_beside_samples_against_brute_force(tiny_run):
         on = next(r for r in study if r["knob"] == "skipping")
         assert on["resolved_options"]["skipping"] == "octree" and off["skipping_time"] == 1
         assert on["skipping_baseline"] == off["id"] == off["skipping_baseline"]
-        assert on["skipping_time"] == pytest.approx(on["seconds"] / off["seconds"])
+        # timed interleaved with the run without skipping: the median of the rounds' ratios
+        assert on["paired_baseline"] == off["id"] and on["paired_ratio_min"] <= on["skipping_time"] <= on["paired_ratio_max"]
+        assert on["skipping_time"] == on["paired_ratio"] and on["runs"] == TINY["repeats"]
         assert on["skipping_samples"] == pytest.approx(on["samples"] / off["samples"]) and on["samples"] <= off["samples"]
         assert on["skipping_ssim_change"] == pytest.approx(on["ssim"] - off["ssim"], abs=1e-12)
         assert f"| raycast | octree | {sig(on['seconds'])} | {sig(on['skipping_time'])}× |" in sections[s]
+
+
+def test_paired_runs_interleave_the_baseline_and_take_the_rounds_ratios():
+    """Rounds alternate which configuration goes first; a machine that slows down over the run
+    (each frame slower than the last) leaves the median ratio near the true one (here 2)."""
+    from types import SimpleNamespace
+    from toolkit.bench.timing import paired_runs
+
+    calls, clock = [], [1.0]
+
+    def frame(name, cost):
+        def fn():
+            clock[0] *= 1.1                    # drift: every frame 10% slower than the one before
+            calls.append(name)
+            return SimpleNamespace(stats=SimpleNamespace(seconds=cost * clock[0], precompute_seconds=0.0))
+        return fn
+
+    _, t = paired_runs(frame("on", 2.0), frame("off", 1.0), 4, 10.0, 1)
+    assert calls == ["on", "off", "off", "on", "on", "off", "off", "on", "on", "off"]
+    assert t["runs"] == 4 and t["paired_ratio_min"] < 2 < t["paired_ratio_max"]
+    assert t["paired_ratio"] == pytest.approx(2.0, rel=0.01)
+    assert t["paired_seconds"] > 0 and t["min"] <= t["seconds"] <= t["max"]
+
+
+def test_skipping_summary_calls_slower_only_when_every_paired_round_was():
+    from toolkit.bench import skipping
+    off = {"id": "r1", "scene": "a", "method": "raycast", "kind": "sweep", "knob": "default", "supported": True,
+           "seconds": 1.0, "min": 0.9, "max": 1.2, "samples": 100, "resolved_options": {"skipping": None}}
+    rows = [off]
+    for i, (lo, med) in enumerate(((1.05, 1.2), (0.95, 1.1))):
+        rows.append({"id": f"r{i + 2}", "scene": "a", "method": "raycast", "kind": "sweep", "knob": "skipping",
+                     "supported": True, "seconds": 5.0, "min": 5.0, "max": 5.0, "samples": 50,
+                     "paired_baseline": "r1", "paired_ratio": med, "paired_ratio_min": lo, "paired_ratio_max": 1.3,
+                     "resolved_options": {"skipping": ("octree", "distance")[i]}})
+    skipping.derive(rows, ["a"])
+    ids = {r["id"]: r for r in rows}
+    # the rounds' ratios decide, not the medians of runs made minutes apart (5 s against 1 s here)
+    assert [r["skipping_time"] for r in rows[1:]] == [1.2, 1.1]
+    assert [skipping.clearly_slower(r, ids) for r in rows[1:]] == [True, False]
 
 
 def test_skipping_summary_calls_slower_only_beyond_the_runs_spread():

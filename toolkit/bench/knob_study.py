@@ -63,7 +63,9 @@ class KnobStudy:
 
     def derive(self, rows, scenes) -> None:
         """On each study's rows: the baseline's id, frame time and samples over the baseline's, and
-        SSIM minus the baseline's (fields named by :attr:`fields`)."""
+        SSIM minus the baseline's (fields named by :attr:`fields`). The time ratio is the median of
+        the rounds' ratios where the row was timed interleaved with that baseline (:func:`paired`),
+        else the ratio of the two rows' medians."""
         base_k, time_k, samples_k, ssim_k = self.fields
         for s in scenes:
             for m in self.methods(rows, s):
@@ -74,9 +76,17 @@ class KnobStudy:
                     continue
                 for r in study:
                     r[base_k] = base["id"]
-                    if base["seconds"] > 0:
+                    if paired(r, base):
+                        r[time_k] = r["paired_ratio"]
+                    elif base["seconds"] > 0:
                         r[time_k] = r["seconds"] / base["seconds"]
                     if r.get("samples") and base.get("samples"):
                         r[samples_k] = r["samples"] / base["samples"]
                     if r.get("ssim") is not None and base.get("ssim") is not None:
                         r[ssim_k] = r["ssim"] - base["ssim"]
+
+
+def paired(row, base) -> bool:
+    """Whether ``row`` was timed interleaved with ``base``'s configuration (the runner's
+    ``paired_*`` fields, :func:`toolkit.bench.timing.paired_runs`)."""
+    return row.get("paired_ratio") is not None and row.get("paired_baseline") == base.get("id")

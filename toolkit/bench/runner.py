@@ -21,7 +21,7 @@ from .sources import resampled_from, scene_sources, with_width
 from .store import PARTIAL_ROWS, RowLog, Staging, jsonable, prepare_out, write_rows, write_summary_csv
 from .sweeps import VTK_DEFAULT_SAMPLE_DISTANCE, VTK_METHOD, BenchConfig, benchmarked_methods, label
 from .termination import VTK_EARLY_TERMINATION
-from .timing import clear_caches, machine_info, one_thread, timed_runs
+from .timing import clear_caches, machine_info, one_thread, paired_runs, timed_runs
 
 _MACHINE_KEYS = ("cpu", "cores", "torch", "python", "platform")
 
@@ -82,7 +82,9 @@ class Runner:
                         "counters": dict(ref.stats.counters), "resolved_options": dict(ref.stats.options)})
         return row, ref
 
-    def measure(self, name, scene, fields: dict, job: Job, ref, pairs) -> tuple[dict, torch.Tensor | None]:
+    def measure(self, name, scene, fields: dict, job: Job, ref, pairs, against=None) -> tuple[dict, torch.Tensor | None]:
+        """Time ``job`` (interleaved with ``against = (baseline row, its options)`` when given: see
+        :func:`.timing.paired_runs`), score it against ``ref`` and add its row."""
         cfg = self.config
         repeats = cfg.scaling_repeats if job.kind == "scaling" else cfg.repeats
         base = {"kind": job.kind, "scene": name, "method": job.method, "knob": job.knob,
@@ -92,9 +94,14 @@ class Runner:
         if job.effect:
             base.update(effect=job.effect, variant=job.variant, note=job.note, pair=pairs.get(job.method))
         clear_caches(scene)
+        fn = _render_fn(job.method, scene, job.options)
         try:
-            res, timing = timed_runs(_render_fn(job.method, scene, job.options), repeats,
-                                     cfg.slow_seconds, cfg.slow_repeats)
+            if against is None:
+                res, timing = timed_runs(fn, repeats, cfg.slow_seconds, cfg.slow_repeats)
+            else:
+                res, timing = paired_runs(fn, _render_fn(job.method, scene, against[1]), repeats,
+                                          cfg.slow_seconds, cfg.slow_repeats)
+                timing["paired_baseline"] = against[0]["id"]
         except (ValueError, RuntimeError) as exc:  # unsupported here, or VTK could not render
             self.log(f"{name} / {job.method} ({label(job.options)}): not run: {exc}")
             return self.add({**base, "supported": False, "reason": str(exc)}), None
@@ -162,6 +169,7 @@ def _run_scene(runner: Runner, src, scene, jobs: list[Job], unsupported, bar: Pr
     for u in unsupported:
         runner.add({"scene": name, **fields, "config": label(u.get("options", {})), "supported": False, **u})
     ref, images, pairs = None, {}, {}
+    studied: dict[str, list] = {}   # method -> (row, options) of its sweep rows so far
     scaling = _ScalingScenes(src, scene, config)
     for job in jobs:
         if job.kind == "scaling":
@@ -187,16 +195,33 @@ def _run_scene(runner: Runner, src, scene, jobs: list[Job], unsupported, bar: Pr
                     continue
                 row, image = runner.measure(name, job_scene, _scene_fields(job_scene, job.size, src), job, None, pairs)
                 continue
+            against = _study_baseline(job, studied.get(job.method, [])) if job.kind == "sweep" else None
             row, image = runner.measure(name, job.scene, fields if job.kind == "sweep" else
                                         _scene_fields(job.scene, config.size, src), job,
-                                        ref if job.kind == "sweep" else None, pairs)
+                                        ref if job.kind == "sweep" else None, pairs, against)
             if job.kind == "sweep" and row.get("supported"):
+                studied.setdefault(job.method, []).append((row, job.options))
                 if job.knob == "default":
                     pairs[job.method] = row["id"]
                 images[row["id"]] = (row, image)
     if ref is not None:
         refusals = [u for u in unsupported if u["kind"] == "sweep" and u["knob"] == "default"]
         _write_scene_images(runner.out, name, images, ref, refusals, config.thumbnail)
+
+
+def _study_baseline(job: Job, done: list):
+    """``(row, options)`` of the run a knob study compares ``job`` with (the study's baseline: the
+    method's run with the knob off, else its defaults; :mod:`.knob_study`), from the method's sweep
+    rows ``done`` so far; None when ``job`` is not a study's row or is that baseline itself. Its
+    frames are then timed interleaved with the baseline's, so drift does not decide the ratio."""
+    from . import skipping, termination
+
+    study = next((s for s in (skipping.STUDY, termination.STUDY) if s.knob == job.knob), None)
+    if study is None:
+        return None
+    off = [(r, o) for r, o in done if r.get("knob") in ("default", study.knob) and study.is_off(r)]
+    base = off[0] if off else next(((r, o) for r, o in done if r.get("knob") == "default"), None)
+    return base
 
 
 def _write_scene_images(out_dir, scene: str, images: dict, ref, refusals: list[dict], thumb: int) -> None:

@@ -11,7 +11,7 @@ counter says so and the study prints it.
 from __future__ import annotations
 
 from .fmt import f4, f4_change, sig, table
-from .knob_study import KnobStudy
+from .knob_study import KnobStudy, paired
 
 #: the structures in the order the study lists them (others after, by name)
 ORDER = ("octree", "distance", "auto")
@@ -61,8 +61,8 @@ def scene_section(rows, methods: list[str]) -> list[str]:
 
     return STUDY.section(
         rows, methods, "Empty-space skipping: what it saves and costs", "(no skipping sweep on this scene)",
-        "Each method's defaults with `skipping` changed; × off: frame time or samples over the run without "
-        "skipping; skipped: what the method did (fell back to brute force by itself, or whether samples were "
+        "Each method's defaults with `skipping` changed; × off: frame time (the median of rounds timed "
+        "interleaved with the run without skipping) or samples over the run without skipping; skipped: what the method did (fell back to brute force by itself, or whether samples were "
         "skipped); SSIM change: SSIM against the reference minus that run's.",
         ["method", "skipping", "frame (s)", "time × off", "samples", "samples × off", "skipped", "SSIM",
          "SSIM change", "row"], cells)
@@ -94,20 +94,25 @@ def summary_section(rows, scenes: list[str], methods: list[str]) -> list[str]:
         return []
     out = ["## Empty-space skipping", "",
            "Per method and structure, over the scenes: frame time and samples against the same method without "
-           "skipping (time × off below 1 means skipping paid). Slower on: scenes where even its fastest run was "
-           "slower than the slowest run without skipping; within the spread: a median above 1 whose runs overlap "
-           "the runs without skipping (this machine's noise, not a cost shown). Fell back: scenes where the "
-           "method marched without the structure by itself (the same samples as off). Per scene in each scene's "
-           "section.", ""]
+           "skipping (time × off below 1 means skipping paid). Each skipping configuration's frames are timed "
+           "interleaved with frames without skipping, round by round, and time × off is the median of the rounds' "
+           "ratios, so a machine that drifts over minutes slows both alike. Slower on: scenes where skipping was "
+           "slower in every round; within the spread: a median above 1 with some round at or below 1 (this "
+           "machine's noise, not a cost shown). Fell back: scenes where the method marched without the structure "
+           "by itself (the same samples as off). Per scene in each scene's section.", ""]
     return out + table(["method", "skipping", "time × off", "samples × off", "slower on", "within the spread",
                         "fell back on"], lines) + [""]
 
 
 def clearly_slower(row, ids: dict) -> bool:
-    """Whether a skipping row's fastest run was slower than its baseline's slowest (the runs' spreads
-    do not overlap); ``ids``: rows by id. Falls back to the medians where a row has no spread."""
+    """Whether a skipping row was slower than its baseline in every round where the two were timed
+    interleaved (:func:`.knob_study.paired`), else whether its fastest run was slower than its
+    baseline's slowest (the runs' spreads do not overlap); ``ids``: rows by id. Falls back to the
+    medians where a row has no spread."""
     base = ids.get(row.get("skipping_baseline")) if row.get("skipping_baseline") else None
     if base is None or row.get("skipping_time") is None:
         return False
+    if paired(row, base):
+        return row["paired_ratio_min"] > 1
     lo, hi = row.get("min", row.get("seconds")), base.get("max", base.get("seconds"))
     return lo is not None and hi is not None and lo > hi

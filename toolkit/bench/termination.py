@@ -104,8 +104,9 @@ def scene_section(rows, methods: list[str]) -> list[str]:
     return STUDY.section(
         rows, methods, "Early ray termination: what each threshold saves and costs",
         "(no early-termination sweep on this scene)",
-        "Each method's defaults with the early-termination threshold changed; × off: frame time or "
-        "samples over the run without termination (or the defaults' where that was not run); SSIM "
+        "Each method's defaults with the early-termination threshold changed; × off: frame time (the "
+        "median of rounds timed interleaved with that run) or samples over the run without termination "
+        "(or the defaults' where that was not run); SSIM "
         "change: SSIM against the reference minus that run's.",
         ["method", "threshold", "frame (s)", "time × off", "samples", "samples × off",
          "rays stopped early", "SSIM", "SSIM change", "row"], cells)

@@ -63,6 +63,36 @@ def timed_runs(fn, repeats: int, slow_seconds: float, slow_repeats: int):
                  "warmup_seconds": warm, **extra}
 
 
+def paired_runs(fn, base_fn, repeats: int, slow_seconds: float, slow_repeats: int):
+    """:func:`timed_runs` of ``fn`` interleaved with a baseline ``base_fn``: both warm up, then
+    each round times both, the baseline first in even rounds and second in odd ones, so that a
+    machine whose speed drifts over minutes slows both alike. Returns ``(last result of fn, timing
+    dict)``: ``fn``'s own median / min / max as :func:`timed_runs` gives them, plus
+    ``paired_seconds`` (the baseline's median in the same rounds) and ``paired_ratio`` /
+    ``paired_ratio_min`` / ``paired_ratio_max`` (median and spread of the rounds' ``fn ÷ baseline``)."""
+    t0 = time.perf_counter()
+    first = fn()
+    warm = time.perf_counter() - t0
+    base_fn()
+    n = repeats if first.stats.seconds <= slow_seconds else min(repeats, slow_repeats)
+    res, times, base_times = first, [], []
+    for i in range(max(n, 1)):
+        if i % 2 == 0:
+            base_times.append(base_fn().stats.seconds)
+        res = fn()
+        times.append(res.stats.seconds)
+        if i % 2 == 1:
+            base_times.append(base_fn().stats.seconds)
+    ratios = [t / b for t, b in zip(times, base_times) if b > 0]
+    timing = {"seconds": statistics.median(times), "min": min(times), "max": max(times), "runs": len(times),
+              "precompute_seconds": first.stats.precompute_seconds, "warmup_seconds": warm,
+              "paired_seconds": statistics.median(base_times)}
+    if ratios:
+        timing.update(paired_ratio=statistics.median(ratios), paired_ratio_min=min(ratios),
+                      paired_ratio_max=max(ratios))
+    return res, timing
+
+
 def clear_caches(scene) -> None:
     """Forget view-independent caches so each configuration's warm-up pays (and reports) its own
     precomputation."""
