@@ -159,7 +159,7 @@ def march_dense(frame, idx):
                     r_ = take(ray, 0, ends + i0)
                     g[:, ends, li] = take(frame.exit_grid, 0, r_).T
                     partial.append((ends, li, take(frame.last_length, 0, r_) / rays.step))
-            masked = (full - i0, (cols[None, :w] < rem[full:i1, None]).to(dt)) if full < i1 else None
+            masked = (full - i0, cols[None, :w] >= rem[full:i1, None]) if full < i1 else None
             f = frame.fields_at(ray[i0:i1], g)
             prem, log_t = classify_premultiplied(frame, f, ray[i0:i1], partial, masked)
             accumulate_premultiplied(colour[i0:i1], log_t_acc[i0:i1], prem, log_t)

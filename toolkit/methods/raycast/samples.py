@@ -52,10 +52,18 @@ def classify_premultiplied(frame, f, idx, partial, masked):
     (shaded: ``α'·shade(c)``) and ``ln(1 - α')`` ``(R, S)`` of the rays ``idx (R,)``, read from
     the step table (:func:`.sources.step_table`) and corrected where a sample is not one whole
     step Δ. ``partial``: ``(rows, cols, rel)`` triples, samples of length ``rel·Δ`` (the rays'
-    first and last samples, partial cells at the box faces); ``masked``: ``(i0, keep)``, rows
-    ``i0 ..`` weighted by ``keep (R - i0, S)`` (0 past a ray's end), or None. Equal to
-    :func:`classify_run`'s colours times the samples' opacities."""
-    out = frame.step_table.lookup(f["value"])                     # (4, R, S)
+    first and last samples, partial cells at the box faces); ``masked``: ``(i0, past)``, rows
+    ``i0 ..`` have no sample where ``past (R - i0, S)`` is true (past a ray's end), or None. Equal
+    to :func:`classify_run`'s colours times the samples' opacities."""
+    table = frame.step_table
+    value = f["value"]
+    # the table's nearest bin (as ValueTable.lookup); slots past a ray's end read its spare
+    # all-zero column (no colour, no opacity): cheaper than weighting four planes by a mask
+    i = torch.addcmul(table._c, value, table._k).clamp_(0, table.bins - 1).to(torch.int32)
+    if masked is not None:
+        i0, past = masked
+        i[i0:].masked_fill_(past, table.bins)
+    out = table.table.index_select(1, i.reshape(-1)).reshape(4, *value.shape)   # (4, R, S)
     prem, log_t = out[:3], out[3]
     for rows, cols, rel in partial:
         lt = log_t[rows, cols]
@@ -65,10 +73,6 @@ def classify_premultiplied(frame, f, idx, partial, masked):
         ratio = torch.where(den < 0, torch.expm1(new) / torch.where(den < 0, den, torch.ones_like(den)), rel)
         prem[:, rows, cols] *= ratio
         log_t[rows, cols] = new
-    if masked is not None:
-        i0, keep = masked
-        log_t[i0:].mul_(keep)
-        prem[:, i0:].mul_(keep)
     if frame.visible_only:
         prem = shade_visible_premultiplied(frame, prem, log_t, f["coords"], idx)
     return prem, log_t

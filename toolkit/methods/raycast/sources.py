@@ -292,7 +292,8 @@ def step_table(scene, step: float, stats, dtype, device) -> ValueTable:
     """The post-classification table of a 1-D TF for samples that stand for one whole lattice step
     ``step`` (world units), premultiplied: rows ``α'·r, α'·g, α'·b, ln(1 - α')`` with
     ``α' = 1 - (1 - α)^(step/unit)`` the corrected opacity; same bins and lookup as the
-    :class:`ValueTable` it is derived from (cached per TF, unit distance and step).
+    :class:`ValueTable` it is derived from (cached per TF, unit distance and step), plus one spare
+    all-zero column at index ``bins`` (``table`` is ``(4, bins + 1)``).
 
     Interior samples (all but a ray's first and last) read their premultiplied colour and log
     transmittance straight from it: no per-sample opacity correction."""
@@ -305,6 +306,8 @@ def step_table(scene, step: float, stats, dtype, device) -> ValueTable:
         log_t = base.table[3].to(torch.float64) * step                   # ln(1 - α') per step
         alpha = corrected_opacity_from_log(log_t, 1.0)
         table = copy.copy(base)
-        table.table = torch.cat([base.table[:3].to(torch.float64) * alpha, log_t[None]], 0).to(dtype).contiguous()
+        table.table = torch.cat([base.table[:3].to(torch.float64) * alpha, log_t[None]], 0).to(dtype)
+        # a spare all-zero column past the bins: what slots with no sample read (march_dense)
+        table.table = torch.cat([table.table, torch.zeros_like(table.table[:, :1])], 1).contiguous()
         return table
     return stats.cached(vol, ("value_table_step", tf.key, unit, step, dtype, str(device)), build)
