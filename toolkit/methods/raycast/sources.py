@@ -110,9 +110,33 @@ def gradient_sampler(scene, opts, stats, dtype, values=None):
             and vol.data.numel() > GRADIENT_CACHE_VOXELS:
         return ValueDifferences(values, vol.spacing)
     grad = central_gradients(vol, opts, stats)
-    return stats.cached(vol, ("sampler", ("gx", "gy", "gz"), opts.filter, "post", None, dtype),
-                        lambda: rec.make_sampler(grad.to(dtype), opts.filter,
-                                                 coefficients=rec.is_prefiltered(opts.filter)))
+
+    def build():
+        if opts.filter == "trilinear":
+            return InterleavedSlabSampler(grad.to(dtype))
+        return rec.make_sampler(grad.to(dtype), opts.filter, coefficients=rec.is_prefiltered(opts.filter))
+    return stats.cached(vol, ("sampler", ("gx", "gy", "gz"), opts.filter, "post", None, dtype), build)
+
+
+class InterleavedSlabSampler(rec.SlabSampler):
+    """:class:`~toolkit.reconstruction.SlabSampler` of several channels whose slice-pair image keeps
+    each voxel's ``2C`` values side by side (``channels_last``: memory ``(D·H, W, 2C)``), so a
+    bilinear corner's channels share a cache line instead of lying ``2C`` planes apart: the
+    gradients are sampled at the scattered visible points of a volume far larger than the caches.
+    Same values, bit for bit."""
+
+    def _pair_image(self, stack: torch.Tensor) -> torch.Tensor:
+        c, d, h, w = stack.shape
+        if c == 1:
+            return super()._pair_image(stack)
+        pair = torch.empty(1, 2 * c, d * h, w, dtype=stack.dtype, device=stack.device,
+                           memory_format=torch.channels_last)
+        planes = pair[0].view(2 * c, d, h, w)
+        planes[:c].copy_(stack)
+        planes[c:, :-1].copy_(stack[:, 1:])
+        planes[c:, -1].copy_(stack[:, -1])
+        self.stack = planes[:c]
+        return pair.expand(2, -1, -1, -1)  # grid_sample reads the batch's stride 0
 
 
 class ValueDifferences:
