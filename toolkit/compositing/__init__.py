@@ -20,11 +20,11 @@ Modules: :mod:`.operators` (the ray operators, :func:`over`, the transmittance f
 operator per labelled region).
 """
 from .operators import (LOG_T_FLOOR, OPERATORS, T_FLOOR, MIP, Alpha, Average, Compositing, FirstHit, MinIP, XRay,
-                        accumulate_premultiplied, as_compositing, classify_profile, floor_transmittance,
+                        accumulate_premultiplied, accumulate_premultiplied_at, as_compositing, classify_profile, floor_transmittance,
                         on_background, over)
 from .planes import alpha_planes, over_planes, reduce_planes
 from .two_level import TwoLevel
 
 __all__ = ["Compositing", "Alpha", "MIP", "MinIP", "Average", "XRay", "FirstHit", "TwoLevel", "OPERATORS",
            "as_compositing", "classify_profile", "over", "on_background", "floor_transmittance", "LOG_T_FLOOR",
-           "T_FLOOR", "accumulate_premultiplied", "alpha_planes", "over_planes", "reduce_planes"]
+           "T_FLOOR", "accumulate_premultiplied", "accumulate_premultiplied_at", "alpha_planes", "over_planes", "reduce_planes"]

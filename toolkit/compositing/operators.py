@@ -65,6 +65,24 @@ def accumulate_premultiplied(colour: torch.Tensor, log_t_acc: torch.Tensor, prem
     log_t_acc.copy_(after)
 
 
+def accumulate_premultiplied_at(colour: torch.Tensor, log_t_acc: torch.Tensor, prem: torch.Tensor,
+                                log_t: torch.Tensor, where: torch.Tensor) -> None:
+    """:func:`accumulate_premultiplied` for a run whose only coloured samples are ``where``: the
+    others have ``α' = 0`` and so ``α'·c = 0`` (they still attenuate nothing, ``ln(1 - α') = 0``
+    there, but ``log_t`` holds every sample). In place.
+
+    Shape:
+        colour ``(R, 3)``, log_t_acc ``(R,)``; prem ``(3, M)`` (overwritten): the premultiplied
+        colours of the samples ``where (M,)`` (flat indices into ``(R, S)``); log_t ``(R, S)``.
+    """
+    before, after = transmittance_before(log_t_acc, log_t, 1)
+    prem.mul_(before.reshape(-1).index_select(0, where))
+    ray = torch.div(where, log_t.shape[1], rounding_mode="floor")
+    for k in range(3):   # one 1-D scatter-add per channel: a (M, 3) index_add_ over rows is slower
+        colour[:, k].index_add_(0, ray, prem[k])
+    log_t_acc.copy_(after)
+
+
 class Compositing:
     """Base of the operators. ``profile`` operators reduce the scalar profile and classify the result
     once; ``per_sample`` operators need classified samples."""

@@ -47,60 +47,88 @@ def classify_run(frame, f, idx, length):
     return shade(frame, rgb, f, idx), sigma * (length * frame.ratio)
 
 
-def classify_premultiplied(frame, f, idx, partial, masked):
-    """The alpha fast path's classification of a run: premultiplied RGB ``α'·c`` ``(3, R, S)``
-    (shaded: ``α'·shade(c)``) and ``ln(1 - α')`` ``(R, S)`` of the rays ``idx (R,)``, read from
-    the step table (:func:`.sources.step_table`) and corrected where a sample is not one whole
-    step Δ. ``partial``: ``(rows, cols, rel)`` triples, samples of length ``rel·Δ`` (the rays'
-    first and last samples, partial cells at the box faces); ``masked``: ``(i0, past)``, rows
-    ``i0 ..`` have no sample where ``past (R - i0, S)`` is true (past a ray's end), or None. Equal
-    to :func:`classify_run`'s colours times the samples' opacities."""
+def step_bins(frame, value, masked):
+    """The step table's bins ``(R, S)`` int32 of the sampled ``value (R, S)`` (its nearest bin, as
+    :meth:`ValueTable.lookup`); ``masked``: ``(i0, past)``, rows ``i0 ..`` have no sample where
+    ``past (R - i0, S)`` is true (past a ray's end): they read the table's spare all-zero column (no
+    colour, no opacity), cheaper than weighting four planes by a mask; or None."""
     table = frame.step_table
-    value = f["value"]
-    # the table's nearest bin (as ValueTable.lookup); slots past a ray's end read its spare
-    # all-zero column (no colour, no opacity): cheaper than weighting four planes by a mask
     i = torch.addcmul(table._c, value, table._k).clamp_(0, table.bins - 1).to(torch.int32)
     if masked is not None:
         i0, past = masked
         i[i0:].masked_fill_(past, table.bins)
-    out = table.table.index_select(1, i.reshape(-1)).reshape(4, *value.shape)   # (4, R, S)
+    return i
+
+
+def _partial_ratio(lt, rel):
+    """``α'(rel·Δ) / α'(Δ)`` of samples with ``ln(1 - α'(Δ)) = lt``: its limit ``rel`` where a sample
+    is transparent."""
+    den = torch.expm1(lt)
+    return torch.where(den < 0, torch.expm1(lt * rel) / torch.where(den < 0, den, torch.ones_like(den)), rel)
+
+
+def classify_premultiplied(frame, f, idx, partial, masked):
+    """The alpha fast path's classification of an unshaded run: premultiplied RGB ``α'·c``
+    ``(3, R, S)`` and ``ln(1 - α')`` ``(R, S)`` of the rays ``idx (R,)``, read from the step table
+    (:func:`.sources.step_table`) and corrected where a sample is not one whole step Δ. ``partial``: ``(rows, cols, rel)`` triples, samples of length ``rel·Δ`` (the rays'
+    first and last samples, partial cells at the box faces); ``masked``: see :func:`step_bins`.
+    Equal to :func:`classify_run`'s colours times the samples' opacities."""
+    i = step_bins(frame, f["value"], masked)
+    out = frame.step_table.table.index_select(1, i.reshape(-1)).reshape(4, *i.shape)   # (4, R, S)
     prem, log_t = out[:3], out[3]
     for rows, cols, rel in partial:
         lt = log_t[rows, cols]
-        new = lt * rel
-        den = torch.expm1(lt)
-        # α'(rel·Δ) / α'(Δ); its limit rel where the sample is transparent
-        ratio = torch.where(den < 0, torch.expm1(new) / torch.where(den < 0, den, torch.ones_like(den)), rel)
-        prem[:, rows, cols] *= ratio
-        log_t[rows, cols] = new
-    if frame.visible_only:
-        prem = shade_visible_premultiplied(frame, prem, log_t, f["coords"], idx)
+        prem[:, rows, cols] *= _partial_ratio(lt, rel)
+        log_t[rows, cols] = lt * rel
     return prem, log_t
+
+
+def classify_visible_premultiplied(frame, f, idx, partial, masked):
+    """:func:`classify_premultiplied` for a shaded run (``frame.visible_only``) that reads colours
+    only where a sample is visible: ``(prem, log_t, visible)`` with ``log_t (R, S)`` of every sample,
+    ``visible (M,)`` the flat indices of those with ``log_t < 0`` and ``prem (3, M)`` their shaded
+    premultiplied colours (every other sample's is 0); ``visible`` is None where the visible samples
+    are at least :data:`DENSE_SHADING` of the run: then ``prem`` is :func:`classify_premultiplied`'s
+    ``(3, R, S)``. Composite with :func:`~toolkit.compositing.accumulate_premultiplied_at`."""
+    table = frame.step_table.table
+    i = step_bins(frame, f["value"], masked)
+    r, s_ = i.shape
+    flat = i.reshape(-1)
+    log_t = table[3].index_select(0, flat).reshape(r, s_)
+    ratios = []
+    for rows, cols, rel in partial:
+        lt = log_t[rows, cols]
+        ratios.append((rows * s_ + cols, _partial_ratio(lt, rel)))
+        log_t[rows, cols] = lt * rel
+    mask = log_t.reshape(-1) < 0
+    m = int(mask.sum())
+    if m == 0:
+        return table.new_zeros(3, 0), log_t, torch.zeros(0, dtype=torch.int64, device=i.device)
+    if m >= DENSE_SHADING * mask.numel():
+        prem = table[:3].index_select(1, flat).reshape(3, r, s_)
+        for pos, ratio in ratios:
+            prem.view(3, -1)[:, pos] *= ratio
+        cos = _headlight_all(frame, f["coords"], idx)
+        return frame.scene.shading.shade_premultiplied(prem, None, cos, opacity=torch.expm1(log_t).neg_()), \
+            log_t, None
+    visible = mask.nonzero()[:, 0]
+    prem = table[:3].index_select(1, flat.index_select(0, visible))                 # (3, M)
+    for pos, ratio in ratios:  # the partial samples among the visible ones (both ascending)
+        at = torch.searchsorted(visible, pos).clamp_(max=m - 1)
+        hit = (visible.index_select(0, at) == pos).nonzero()[:, 0]
+        if len(hit):
+            at = at.index_select(0, hit)
+            prem[:, at] *= ratio.index_select(0, hit)
+    cos = _visible_cos(frame, f["coords"], idx, visible, s_)
+    opacity = torch.expm1(log_t.reshape(-1).index_select(0, visible)).neg_()
+    return frame.scene.shading.shade_premultiplied(prem, None, cos, opacity=opacity), log_t, visible
 
 
 #: a run whose visible samples are at least this share of its samples is shaded whole (the
 #: transparent samples' shaded colour is weighted by α' = 0): compacting the visible samples (their
-#: indices, coordinates, eye directions and the write back) costs about 0.6 of a gradient sample
+#: indices, coordinates, eye directions and the scatter-add) costs about 0.6 of a gradient sample
 #: per visible sample, so below this share compacting is cheaper, above it sampling every slot is
 DENSE_SHADING = 0.6
-
-
-def shade_visible_premultiplied(frame, prem, log_t, coords, idx):
-    """:func:`shade_visible` for premultiplied colours ``prem (3, R, S)``: the visible samples get
-    ``α'·shade(c)`` from ``α'·c`` (:meth:`BlinnPhong.shade_premultiplied`); returns the shaded
-    colours (``prem`` itself, written in place, where the visible samples are compacted)."""
-    shading = frame.scene.shading
-    visible, cos = _visible_headlight(frame, log_t, coords, idx)
-    if visible is None:
-        return prem
-    if cos is None:  # every slot shaded: a transparent sample's α'·c and α' are 0, so it stays 0
-        cos = _headlight_all(frame, coords, idx)
-        return shading.shade_premultiplied(prem, None, cos, opacity=torch.expm1(log_t).neg_())
-    flat = prem.reshape(3, -1)
-    opacity = torch.expm1(log_t.reshape(-1).index_select(0, visible)).neg_()
-    flat.index_copy_(1, visible, shading.shade_premultiplied(flat.index_select(1, visible), None, cos,
-                                                             opacity=opacity))
-    return prem
 
 
 def _visible_headlight(frame, log_t, coords, idx):
@@ -116,13 +144,19 @@ def _visible_headlight(frame, log_t, coords, idx):
     if m >= DENSE_SHADING * mask.numel():
         return m, None
     visible = mask.nonzero()[:, 0]
+    return visible, _visible_cos(frame, coords, idx, visible, s_)
+
+
+def _visible_cos(frame, coords, idx, visible, s_: int):
+    """Headlight cosines ``(M,)`` at the samples ``visible (M,)`` (flat indices into ``(R, S)``,
+    ``S = s_``) of the rays ``idx (R,)``, their gradients sampled at ``coords (3, R, S)`` there."""
     pts = coords.reshape(3, -1).index_select(1, visible)[:, None, :]          # (3, 1, M)
     grad = _gradients(frame, pts)[:, 0]                                         # (3, M)
     to_eye = _parallel_to_eye(frame)
     if to_eye is None:
         ray = torch.div(visible, s_, rounding_mode="floor")
         to_eye = -frame.rays.direction.index_select(0, idx.index_select(0, ray)).to(frame.dtype).T  # (3, M)
-    return visible, headlight_cos(grad, to_eye)
+    return headlight_cos(grad, to_eye)
 
 
 def _headlight_all(frame, coords, idx):
