@@ -87,6 +87,26 @@ def _ray_space(camera, world: torch.Tensor):
     return q, z, jac @ rot, cos
 
 
+def lattice_centres(camera, origin, spacing, ijk: torch.Tensor):
+    """An orthographic camera's projected centres ``q (N, 2)`` (column, row) and camera depths
+    ``z (N,)`` of voxels at lattice indices ``ijk (N, 3)`` ``(i, j, k) = (z, y, x)``: affine in the
+    index, so one ``(N, 3) @ (3, 3)`` product and a shift (the grid's axes projected once) instead
+    of world positions, the camera transform and the pixel map one after another (the same map,
+    rounded differently: about 1e-16 relative). float64."""
+    dev = ijk.device
+    view = camera.view_matrix(torch.float64, dev)
+    f = camera.height / (2 * camera.half_height)
+    pix = torch.diag(torch.tensor([f, -f, 1.0], dtype=torch.float64, device=dev))
+    sp = torch.tensor(spacing, dtype=torch.float64, device=dev)
+    org = torch.tensor(origin, dtype=torch.float64, device=dev)
+    rot = pix @ view[:3, :3]                                       # world -> (column, row, depth)
+    axes = (rot * sp).T.flip(0)                                    # (3, 3): per index (i, j, k)
+    shift = rot @ org + pix @ view[:3, 3] + torch.tensor([(camera.width - 1) / 2, (camera.height - 1) / 2, 0.0],
+                                                         dtype=torch.float64, device=dev)
+    out = torch.addmm(shift, ijk.to(torch.float64), axes)
+    return out[:, :2], out[:, 2]
+
+
 def project_footprints(camera, spacing, world: torch.Tensor) -> Geometry:
     """The EWA geometry of voxel kernels at world points ``world (N, 3)`` (float64) for ``camera``.
 

@@ -126,7 +126,13 @@ def _splat_convolve(frame: _Frame, idx, local, n, vals):
 
 def _convolved_canvases(frame: _Frame, idx, local, n, vals):
     """:func:`_splat_convolve`'s canvases of ``vals (N, C)`` for all ``C`` channels at once,
-    convolved: ``(C, n, h, w)``."""
+    convolved: ``(C, n, h, w)``.
+
+    Where the stamp goes through the direct convolution, the sheets go in groups of a few
+    (:data:`CONV_GROUP` canvases), each group's canvases cut to the cells its voxels' B-spline taps
+    reach and the outputs those cells reach (a sheet of a slice covers about a third of the
+    window's canvas): the same cells hold the same sums, the rest of the canvas is zeros whose
+    convolution is zero. The FFT and sparse routes take the whole window's canvases."""
     dt = frame.dtype
     r0, r1, c0, c1 = frame.window
     chans = vals.shape[1]
@@ -137,12 +143,6 @@ def _convolved_canvases(frame: _Frame, idx, local, n, vals):
         a, b, c = (float(t[0]) / sub ** 2 for t in conic)
         kernel = frame.table.stamp((a, b, c), (kx, ky), normalize=True).to(dtype=dt, device=frame.device) * sub ** 2
         frame.canvas_stamps[(kx, ky, dt)] = kernel
-    size = hc * wc
-    planes = n * size                                    # cells of one channel's canvases
-    # every channel's canvases in one flat buffer (the last cell takes what falls outside), so one
-    # index_add_ per B-spline tap fills all channels and the canvases are a view of it
-    buf = torch.zeros(chans * planes + 1, dtype=dt, device=frame.device)
-    channel = (torch.arange(chans, device=frame.device) * planes)[:, None]       # (C, 1)
     mass = float(frame.geom.mass[0])
     # voxels in batches of about chunk_entries taps: the per-tap index and weight temporaries are
     # bounded whatever the voxel count (a 512³ volume splats millions of voxels into one chunk of
@@ -151,34 +151,106 @@ def _convolved_canvases(frame: _Frame, idx, local, n, vals):
     # canvas positions are rounded to the frame's dtype relative to the whole frame's window, so a
     # region's canvas holds the same weights as the whole frame's (shifted by whole cells)
     g_r0, g_c0 = frame.canvas_origin if frame.canvas_origin is not None else (r0, c0)
-    shift_x, shift_y = sub * (c0 - g_c0), sub * (r0 - g_r0)
-    for s in range(0, len(idx), step):
-        qs = frame.geom.q.index_select(0, idx[s:s + step])                      # (n, 2) float64
+    shift = (sub * (r0 - g_r0), sub * (c0 - g_c0))
+
+    def positions(rows):   # canvas cells (y, x) int64 and their B-spline weights of voxels ``rows``
+        qs = frame.geom.q.index_select(0, rows)                                  # (n, 2) float64
         x = ((qs[:, 0] - g_c0) * sub + kx).to(dt)
         y = ((qs[:, 1] - g_r0) * sub + ky).to(dt)
         xi, yi = torch.round(x), torch.round(y)
         wx, wy = _quadratic_bspline(x - xi), _quadratic_bspline(y - yi)
-        xi, yi = xi.to(torch.int64) - shift_x, yi.to(torch.int64) - shift_y
-        scaled = (vals[s:s + step] * mass).T.contiguous()                       # (C, n)
-        base = local[s:s + step] * size
-        # every tap's cells inside the canvas (the common case): one flat cell per voxel and a fixed
-        # offset per tap; else each tap's outside cells go to the last one
-        inside = bool(((xi >= 1) & (xi < wc - 1) & (yi >= 1) & (yi < hc - 1)).all())
-        cell = (base + yi * wc + xi)[None] + channel if inside else None       # (C, n)
-        for ddy in (-1, 0, 1):
-            yy = yi + ddy
-            for ddx in (-1, 0, 1):
-                wb = wx[ddx + 1] * wy[ddy + 1]
-                if inside:
-                    flat = cell + (ddy * wc + ddx)
-                else:
-                    xx = xi + ddx
-                    ok = (xx >= 0) & (xx < wc) & (yy >= 0) & (yy < hc)
-                    flat = torch.where(ok[None], (base + yy * wc + xx)[None] + channel, chans * planes)
-                buf.index_add_(0, flat.reshape(-1), (scaled * wb[None]).reshape(-1))
-    canvas = buf[:-1].view(chans * n, hc, wc)
-    out = convolve_canvases(canvas, kernel, sub, cache=frame.fft_cache if frame.banded else None)
-    return out.reshape(chans, n, r1 - r0, c1 - c0)
+        return yi.to(torch.int64) - shift[0], xi.to(torch.int64) - shift[1], wy, wx
+
+    if kernel.numel() > FFT_TAPS.get(dt, FFT_TAPS[torch.float32]):   # the FFT or sparse route
+        size = hc * wc
+        buf = torch.zeros(chans * n * size + 1, dtype=dt, device=frame.device)
+        for s in range(0, len(idx), step):
+            _add_taps(buf, positions(idx[s:s + step]), local[s:s + step] * size, vals[s:s + step] * mass,
+                      n * size, (0, 0, hc, wc), wc)
+        canvas = buf[:-1].view(chans * n, hc, wc)
+        out = convolve_canvases(canvas, kernel, sub, cache=frame.fft_cache if frame.banded else None)
+        return out.reshape(chans, n, r1 - r0, c1 - c0)
+
+    kh, kw = kernel.shape
+    rows, cols = r1 - r0, c1 - c0              # outputs: (hc - kh) // sub + 1 = the window's rows
+    out = torch.zeros(chans, n, rows, cols, dtype=dt, device=frame.device)
+    per = max(1, CONV_GROUP // chans)          # sheets per group
+    order = None
+    if len(local) > 1 and not bool((local[1:] >= local[:-1]).all()):
+        # sheet by sheet, in their order within each sheet (a stable sort: every cell adds its
+        # voxels in the same order), so that each tap's additions run along one canvas at a time
+        # (scattered over the group's canvases they miss the cache: about 4 times slower)
+        sorted_local, order = torch.sort(local.to(torch.int32), stable=True)
+    else:
+        sorted_local = local
+    count = -(-n // per)
+    ends = torch.searchsorted(sorted_local, torch.arange(0, count * per + 1, per, device=local.device,
+                                                         dtype=sorted_local.dtype)).tolist()
+    for gi in range(count):
+        a, b = ends[gi], ends[gi + 1]
+        if b <= a:
+            continue
+        s0, s1 = gi * per, min(n, (gi + 1) * per)
+        sel = slice(a, b) if order is None else order[a:b]
+        g_idx, g_local, g_vals = idx[sel], local[sel], vals[sel]
+        batches = range(0, b - a, step)
+        first = positions(g_idx[:step])
+        ya, yb, xa, xb = (int(first[0].min()) - 1, int(first[0].max()) + 1, int(first[1].min()) - 1,
+                          int(first[1].max()) + 1)
+        for s in batches[1:]:                   # a large group: its cells' range first
+            yy, xx, _, _ = positions(g_idx[s:s + step])
+            ya, yb = min(ya, int(yy.min()) - 1), max(yb, int(yy.max()) + 1)
+            xa, xb = min(xa, int(xx.min()) - 1), max(xb, int(xx.max()) + 1)
+        # the outputs whose stamp covers those cells, and the canvas cells they read
+        o0, o1 = max(0, -(-(ya - kh + 1) // sub)), min(rows, yb // sub + 1)
+        p0, p1 = max(0, -(-(xa - kw + 1) // sub)), min(cols, xb // sub + 1)
+        if o1 <= o0 or p1 <= p0:
+            continue
+        crop = (sub * o0, sub * p0, min(hc, sub * (o1 - 1) + kh), min(wc, sub * (p1 - 1) + kw))
+        ch, cw = crop[2] - crop[0], crop[3] - crop[1]
+        size, m = ch * cw, s1 - s0
+        buf = torch.zeros(chans * m * size + 1, dtype=dt, device=frame.device)
+        for s in batches:
+            pos = first if s == 0 else positions(g_idx[s:s + step])
+            _add_taps(buf, pos, (g_local[s:s + step] - s0) * size, g_vals[s:s + step] * mass, m * size, crop, cw)
+        canvas = buf[:-1].view(chans * m, ch, cw)
+        out[:, s0:s1, o0:o1, p0:p1] = convolve_canvases(canvas, kernel, sub, fft=False).view(chans, m, o1 - o0,
+                                                                                            p1 - p0)
+    return out
+
+
+#: canvases per depthwise ``conv2d`` call: oneDNN blocks the channels by 8 or 16 and reorders its
+#: whole input first; groups of this many keep that in cache (2-3 times faster on 256 canvases)
+CONV_GROUP = 16
+
+
+def _add_taps(buf: torch.Tensor, pos, base: torch.Tensor, scaled: torch.Tensor, planes: int, crop, wc: int) -> None:
+    """Add voxels' values ``scaled (n, C)`` into the flat canvases ``buf`` (channel ``k``'s at
+    ``k·planes``, the last cell taking what falls outside) at their 3 × 3 quadratic B-spline taps:
+    ``pos = (y, x, wy, wx)`` their canvas cells (int64) and tap weights (three each), ``base (n,)``
+    the flat offset of each voxel's canvas, ``crop = (y0, x0, y1, x1)`` the canvas's cells, ``wc``
+    its width (``x1 - x0``). One ``index_add_`` per tap, voxels in their order."""
+    yi, xi, wy, wx = pos
+    yi, xi = yi - crop[0], xi - crop[1]
+    hc = crop[2] - crop[0]
+    chans = scaled.shape[1]
+    channel = (torch.arange(chans, device=buf.device) * planes)[:, None]       # (C, 1)
+    scaled = scaled.T.contiguous()                                             # (C, n)
+    # every tap's cells inside the canvas (the common case): one flat cell per voxel and a fixed
+    # offset per tap; else each tap's outside cells go to the last one
+    inside = bool(((xi >= 1) & (xi < wc - 1) & (yi >= 1) & (yi < hc - 1)).all())
+    cell = (base + yi * wc + xi)[None] + channel if inside else None           # (C, n)
+    for ddy in (-1, 0, 1):
+        yy = yi + ddy
+        for ddx in (-1, 0, 1):
+            wb = wx[ddx + 1] * wy[ddy + 1]
+            if inside:
+                flat = cell + (ddy * wc + ddx)
+            else:
+                xx = xi + ddx
+                ok = (xx >= 0) & (xx < wc) & (yy >= 0) & (yy < hc)
+                flat = torch.where(ok[None], (base + yy * wc + xx)[None] + channel, chans * planes)
+            buf.index_add_(0, flat.reshape(-1), (scaled * wb[None]).reshape(-1))
 
 
 #: footprint taps above which :func:`convolve_canvases` goes through the FFT, per canvas dtype: the
@@ -219,8 +291,16 @@ def convolve_canvases(canvas: torch.Tensor, kernel: torch.Tensor, stride: int, *
     if fft is None:
         fft = kh * kw > FFT_TAPS.get(canvas.dtype, FFT_TAPS[torch.float32])
     if not fft:
-        weight = kernel[None, None].expand(p, 1, kh, kw).contiguous()
-        return F.conv2d(canvas[None], weight, stride=stride, groups=p)[0]
+        if p <= CONV_GROUP:
+            weight = kernel[None, None].expand(p, 1, kh, kw).contiguous()
+            return F.conv2d(canvas[None], weight, stride=stride, groups=p)[0]
+        weight = kernel[None, None].expand(CONV_GROUP, 1, kh, kw).contiguous()
+        out = torch.empty(p, (hc - kh) // stride + 1, (wc - kw) // stride + 1, dtype=canvas.dtype,
+                          device=canvas.device)
+        for g0 in range(0, p, CONV_GROUP):   # groups of CONV_GROUP canvases: the same sums, faster
+            g = min(CONV_GROUP, p - g0)
+            out[g0:g0 + g] = F.conv2d(canvas[None, g0:g0 + g], weight[:g], stride=stride, groups=g)[0]
+        return out
     per = hc * wc
     if p > 1 and p * per > FFT_BAND_CELLS:
         # the canvases are independent: groups of them, each group's float64 copies and spectra

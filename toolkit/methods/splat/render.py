@@ -17,7 +17,7 @@ from .bspline import render_tensor_bspline
 from .axes import major_axis
 from .voxels import (_coefficients, _component_gradients, _post_voxels, _pre_voxels, _profile_voxels, _table,
                      _Voxels, COEFFICIENT_CACHE_SAMPLES, ghost_layers)
-from .ewa import _ray_space, Geometry, LazyRows, project_footprints, project_slice_footprints
+from .ewa import Geometry, lattice_centres, LazyRows, project_footprints, project_slice_footprints
 from .frame import _Frame, _to_image
 from .raster import _canvas, _splat
 from .sheets import _make_sheets
@@ -55,7 +55,9 @@ def render(scene, opts: SplatOptions, stats):
         stats.ran("shading")
 
     slices = opts.sheet_mode == "axis_aligned" and (isinstance(op, MIP) or (isinstance(op, Alpha) and not pre))
-    centres = lambda world: _ray_space(cam, world)[:2]   # noqa: E731 (the geometries' q and z)
+    # an orthographic camera's centres and depths, from the lattice index (the geometries' q and z)
+    centres = (lambda rows: lattice_centres(cam, vox.origin, vox.spacing, vox.ijk.index_select(0, rows))) \
+        if cam.orthographic else None
     if slices:   # sheets of values reconstruct each slice where the rays cross it
         axis, _ = major_axis(cam, vol)
         geom = _project(vox, lambda world: project_slice_footprints(cam, vol.spacing, world, axis), centres)
@@ -182,25 +184,25 @@ _PROJECT_CHUNK = 1 << 20
 
 
 def _project(vox: _Voxels, project, centres) -> Geometry:
-    """``project(world (n, 3)) -> Geometry`` over all voxels. Where every field but the centres and
-    depths is shared (orthographic cameras: leading dimension 1, from the first batch), ``q`` and
-    ``z`` are :class:`~.ewa.LazyRows` that project the voxels asked for when asked (affine in the
-    lattice index: no per-voxel arrays kept) through ``centres(world) -> (q, z)``, the geometry's
-    own centres and depths without the rest; otherwise a batch of :data:`_PROJECT_CHUNK` voxels at
-    a time into preallocated fields."""
+    """``project(world (n, 3)) -> Geometry`` over all voxels. ``centres(rows (n,)) -> (q, z)``, for
+    orthographic cameras (None otherwise): every field but the centres and depths is shared
+    (leading dimension 1), taken from one voxel's projection, and ``q`` and ``z`` come from
+    ``centres`` — kept for a small set (the frame reads them often), else :class:`~.ewa.LazyRows`
+    that project the voxels asked for when asked (affine in the lattice index: no per-voxel arrays
+    kept). Perspective cameras: a batch of :data:`_PROJECT_CHUNK` voxels at a time into
+    preallocated fields."""
     n = len(vox)
     dev = vox.ijk.device
-    first = project(vox.world_at(torch.arange(min(n, _PROJECT_CHUNK), device=dev)))
-    shared = all(getattr(first, f.name).shape[0] == 1 for f in dataclasses.fields(Geometry)
-                 if f.name not in ("q", "z"))
-    if shared and n > 0:
-        fields = {f.name: getattr(first, f.name) for f in dataclasses.fields(Geometry)}
+    if centres is not None and n > 0:
+        one = project(vox.world_at(torch.zeros(1, dtype=torch.int64, device=dev)))
+        fields = {f.name: getattr(one, f.name) for f in dataclasses.fields(Geometry)}
         if n <= _PROJECT_CHUNK:   # a small set: its centres and depths kept (the frame reads them often)
-            fields["q"], fields["z"] = centres(vox.world_at(torch.arange(n, device=dev)))
+            fields["q"], fields["z"] = centres(torch.arange(n, device=dev))
             return Geometry(**fields)
         for k, name in enumerate(("q", "z")):
-            fields[name] = LazyRows((n, *fields[name].shape[1:]), lambda idx, k=k: centres(vox.world_at(idx))[k])
+            fields[name] = LazyRows((n, *fields[name].shape[1:]), lambda idx, k=k: centres(idx)[k])
         return Geometry(**fields)
+    first = project(vox.world_at(torch.arange(min(n, _PROJECT_CHUNK), device=dev)))
     if n <= _PROJECT_CHUNK:
         return first
     fields = {}
