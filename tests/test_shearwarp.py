@@ -514,6 +514,28 @@ def test_intermediate_bands_equal_one_band(case, monkeypatch):
     assert float(one.alpha.max()) > 0.5
 
 
+@pytest.mark.parametrize("warp", ["bicubic", "bilinear"])
+def test_band_coverage_from_the_tiles_rays_equals_recomputed(warp, monkeypatch):
+    """Each band's silhouette test takes its rows' coverage from the tiles' rays (and the
+    previous band's last rows), computing only the rows beyond them: equal to the coverage
+    computed from the segments of every row the band reads."""
+    import importlib
+    sw_render = importlib.import_module("toolkit.methods.shearwarp.render")
+    original, calls = sw_render._covered, []
+
+    def checked(fac, row0, rows, cubic, dtype, device, known=None):
+        got = original(fac, row0, rows, cubic, dtype, device, known)
+        want = original(fac, row0, rows, cubic, dtype, device, None)
+        assert known is not None and torch.equal(got[0], want[0]) and torch.equal(got[1], want[1])
+        calls.append(row0)
+        return got
+    monkeypatch.setattr(sw_render, "_covered", checked)
+    monkeypatch.setattr(sw_render, "_ONE_BAND_PIXELS", 0)
+    monkeypatch.setattr(sw_render, "_INTER_BAND_PIXELS", 700)
+    res = toolkit.render(_blob(135, -30), "shearwarp", warp=warp)
+    assert len(calls) > 3 and res.stats.counters["edge_rays"] > 0
+
+
 @pytest.mark.parametrize("camera", ["orthographic", "perspective"])
 def test_banded_frame_equals_one_band(camera, monkeypatch):
     """The silhouette test and the warp band by band of final rows (their per-pixel maps one band

@@ -101,7 +101,7 @@ def render(scene, opts: ShearWarpOptions, stats):
                           scene.background).expand(h, w, 3).contiguous()
     blocks = None if len(bands) == 1 else _final_blocks(fac)
     iu_t, iv_t = tiles.coords()
-    carry, inter = None, None
+    carry, inter, cov_carry = None, None, None
     t, ntx, wp = tiles.t, tiles.ntx, fac.padded_width
     for k, (ty0, ty1) in enumerate(bands):
         ids = torch.arange(ty0 * ntx, ty1 * ntx, device=device)
@@ -115,12 +115,17 @@ def render(scene, opts: ShearWarpOptions, stats):
         del colour, a_band
         lo = -math.inf if k == 0 else float(ty0 * t - (_HALO - 1))
         hi = math.inf if k == len(bands) - 1 else float(ty1 * t - (_HALO - 1))
-        # one band holds every row the silhouette's stencil test reads: its rays' coverage
-        covered = tiles.to_image(meets[None].to(dtype))[0] if len(bands) == 1 else None
+        # the coverage this band's rays gave (s_out > s_in), after the previous band's last rows:
+        # rows .. ty1·t - 1
+        known = tiles.to_image(meets[None].to(dtype), rows=ty1 - ty0)[0]
+        if cov_carry is not None:
+            known = torch.cat([cov_carry, known])
         del meets
-        frame.finish_band(inter, ty0 * t - c, lo, hi, blocks, image, alpha, covered)
+        frame.finish_band(inter, ty0 * t - c, lo, hi, blocks, image, alpha, (ty1 * t - known.shape[0], known))
         if k < len(bands) - 1:
             carry = inter[:, -_HALO:].clone()
+            # the carried rows and the one before them (the bicubic stencil's)
+            cov_carry = known[-(_HALO + 1):].clone()
     stats.samples = int(frame.samples)
     stats.counters.update(frame.counters)
     stats.extras = _extras(fac, inter if len(bands) == 1 else None)
@@ -238,17 +243,17 @@ class _Frame:
         self.samples += samples
         return c, a
 
-    def finish_band(self, inter, row0: int, lo: float, hi: float, blocks, image, alpha, covered=None):
+    def finish_band(self, inter, row0: int, lo: float, hi: float, blocks, image, alpha, known=None):
         """Write the final pixels that intermediate rows ``row0 ..`` of ``inter (4, R, wp)`` own
         (their ``iv`` in ``[lo, hi)``; ``blocks``: :func:`_final_blocks`, or None: every pixel)
         into ``image (H, W, 3)`` and ``alpha (H, W)``: the silhouette test, its exact rays and the
-        warp of the rest (see :func:`_silhouette`, :func:`_warp`). ``covered``: the whole padded
-        image's coverage (:func:`_covered`) where the caller has it (one band), else None."""
+        warp of the rest (see :func:`_silhouette`, :func:`_warp`). ``known``: the coverage of the
+        rows the caller's rays gave, see :func:`_covered`."""
         fac = self.fac
         rects = _pieces(fac) if blocks is None else _band_rects(fac, blocks, lo, hi)
         if not rects:
             return
-        cov, both_in = _covered(fac, row0, inter.shape[1], self.cubic, self.dtype, self.device, covered)
+        cov, both_in = _covered(fac, row0, inter.shape[1], self.cubic, self.dtype, self.device, known)
         box = _nonzero_box(inter)
         reach = 2 if self.cubic else 1
         w = fac.camera.width
@@ -282,19 +287,30 @@ class _Frame:
             alpha.view(-1)[at] = a_img
 
 
-def _covered(fac, row0: int, rows: int, cubic: bool, dtype, device, full=None):
+def _covered(fac, row0: int, rows: int, cubic: bool, dtype, device, known=None):
     """Which intermediate rays of rows ``row0 .. row0 + rows - 1`` (every column of the padded
     image) meet the box: ``cov (rows, wp)`` (1 or 0, in ``dtype``), and the silhouette's stencil
     test images ``(1, 2, rows, wp)``: every / some tap covered (the 3x3 neighbourhood's min / max
-    for the bicubic warp, else ``cov`` itself). The same as the rays' ``s_out > s_in``: ``full (hp,
-    wp)``, the whole padded image's (``row0 = 0``, ``rows = hp``), where the caller has them."""
+    for the bicubic warp, else ``cov`` itself). ``known = (first row, coverage (n, wp))``: rows
+    whose coverage the caller has from its rays' ``s_out > s_in`` (the same test); the rows the
+    stencil reads beyond them (the bicubic warp's row after a band) are computed here.
+    """
     hp, wp = fac.padded_height, fac.padded_width
     r_lo, r_hi = (max(row0 - 1, 0), min(row0 + rows + 1, hp)) if cubic else (row0, row0 + rows)
-    if full is None:
+
+    def computed(a: int, b: int) -> torch.Tensor:
         iu = torch.arange(wp, dtype=torch.float64, device=device)[None, :]
-        iv = torch.arange(r_lo, r_hi, dtype=torch.float64, device=device)[:, None]
+        iv = torch.arange(a, b, dtype=torch.float64, device=device)[:, None]
         s_in, s_out = _segment(fac, iu, iv)[:2]
-        full = (s_out > s_in).to(dtype)
+        return (s_out > s_in).to(dtype)
+    if known is None:
+        full = computed(r_lo, r_hi)
+    else:
+        k0, rows_k = known
+        a, b = max(r_lo, k0), min(r_hi, k0 + rows_k.shape[0])
+        parts = ([computed(r_lo, a)] if a > r_lo else []) + [rows_k[a - k0:b - k0]] + \
+            ([computed(b, r_hi)] if r_hi > b else [])
+        full = parts[0] if len(parts) == 1 else torch.cat(parts)
     every = some = full
     if cubic:   # one more tap on each side
         every = _shifted(_shifted(full, torch.minimum, 0), torch.minimum, 1)

@@ -86,8 +86,14 @@ def _resample(src: _Source, fac: _Factor, rays: _Rays, j0: int, j1: int, dtype) 
     gb = pb.sub_(r0).mul_(2.0 / (r1 - r0)).sub_(1.0).to(dtype).masked_fill_(~vb, _FAR)
     B, h, w = ga.shape[1], max(ga.shape[2], gb.shape[2]), max(ga.shape[3], gb.shape[3])
     shape = (K, B, h, w)
-    grid = torch.empty(*shape, 2, dtype=dtype, device=dev)
-    grid[..., 0].copy_(ga.expand(shape))
+    if ga.shape[2] == 1 < h:   # tiles: one row of columns copied down the tile (contiguous runs)
+        row = torch.empty(K, B, 1, w, 2, dtype=dtype, device=dev)
+        row[..., 0] = ga
+        row[..., 1] = 0.0
+        grid = row.expand(*shape, 2).contiguous()
+    else:
+        grid = torch.empty(*shape, 2, dtype=dtype, device=dev)
+        grid[..., 0].copy_(ga.expand(shape))
     grid[..., 1].copy_(gb.expand(shape))
     # single rays go in one row: grid_sample vectorizes along the output's rows
     g2 = grid.reshape(K, 1, B, 2) if h == w == 1 else grid.reshape(K, B * h, w, 2)
