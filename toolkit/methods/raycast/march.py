@@ -9,7 +9,7 @@ import torch
 
 from ...compositing import FirstHit, accumulate_premultiplied, accumulate_premultiplied_at
 from ...shading import normal_dot_eye
-from .samples import classify_premultiplied, classify_run, classify_visible_premultiplied
+from .samples import classify_run, classify_premultiplied
 
 
 def march_chunk(frame, idx):
@@ -161,11 +161,8 @@ def march_dense(frame, idx):
                     partial.append((ends, li, take(frame.last_length, 0, r_) / rays.step))
             masked = (full - i0, cols[None, :w] >= rem[full:i1, None]) if full < i1 else None
             f = frame.fields_at(ray[i0:i1], g)
-            visible = None
-            if frame.visible_only:  # shaded: colours read and shaded at the visible samples only
-                prem, log_t, visible = classify_visible_premultiplied(frame, f, ray[i0:i1], partial, masked)
-            else:
-                prem, log_t = classify_premultiplied(frame, f, ray[i0:i1], partial, masked)
+            # colours read (and shaded) at the visible samples only, where they are few
+            prem, log_t, visible = classify_premultiplied(frame, f, ray[i0:i1], partial, masked)
             if visible is None:
                 accumulate_premultiplied(colour[i0:i1], log_t_acc[i0:i1], prem, log_t)
             else:

@@ -68,29 +68,21 @@ def _partial_ratio(lt, rel):
 
 
 def classify_premultiplied(frame, f, idx, partial, masked):
-    """The alpha fast path's classification of an unshaded run: premultiplied RGB ``α'·c``
-    ``(3, R, S)`` and ``ln(1 - α')`` ``(R, S)`` of the rays ``idx (R,)``, read from the step table
-    (:func:`.sources.step_table`) and corrected where a sample is not one whole step Δ. ``partial``: ``(rows, cols, rel)`` triples, samples of length ``rel·Δ`` (the rays'
+    """The alpha fast path's classification of a run of the rays ``idx (R,)``: ``(prem, log_t,
+    visible)`` with ``log_t (R, S)`` = ``ln(1 - α')`` of every sample, ``visible (M,)`` the flat
+    indices of those with ``log_t < 0`` and ``prem (3, M)`` their premultiplied colours ``α'·c``
+    (shaded where ``frame.visible_only``: ``α'·shade(c)``); every other sample's is 0. ``visible``
+    is None where the visible samples are at least :data:`DENSE_SHADING` (shaded) or
+    :data:`DENSE_COLOURS` of the run: then ``prem`` is ``(3, R, S)``, every slot's. Composite with
+    :func:`~toolkit.compositing.accumulate_premultiplied_at` (dense:
+    :func:`~toolkit.compositing.accumulate_premultiplied`).
+
+    Read from the step table (:func:`.sources.step_table`) and corrected where a sample is not one
+    whole step Δ. ``partial``: ``(rows, cols, rel)`` triples, samples of length ``rel·Δ`` (the rays'
     first and last samples, partial cells at the box faces); ``masked``: see :func:`step_bins`.
     Equal to :func:`classify_run`'s colours times the samples' opacities."""
-    i = step_bins(frame, f["value"], masked)
-    out = frame.step_table.table.index_select(1, i.reshape(-1)).reshape(4, *i.shape)   # (4, R, S)
-    prem, log_t = out[:3], out[3]
-    for rows, cols, rel in partial:
-        lt = log_t[rows, cols]
-        prem[:, rows, cols] *= _partial_ratio(lt, rel)
-        log_t[rows, cols] = lt * rel
-    return prem, log_t
-
-
-def classify_visible_premultiplied(frame, f, idx, partial, masked):
-    """:func:`classify_premultiplied` for a shaded run (``frame.visible_only``) that reads colours
-    only where a sample is visible: ``(prem, log_t, visible)`` with ``log_t (R, S)`` of every sample,
-    ``visible (M,)`` the flat indices of those with ``log_t < 0`` and ``prem (3, M)`` their shaded
-    premultiplied colours (every other sample's is 0); ``visible`` is None where the visible samples
-    are at least :data:`DENSE_SHADING` of the run: then ``prem`` is :func:`classify_premultiplied`'s
-    ``(3, R, S)``. Composite with :func:`~toolkit.compositing.accumulate_premultiplied_at`."""
     table = frame.step_table.table
+    shaded = frame.visible_only
     i = step_bins(frame, f["value"], masked)
     r, s_ = i.shape
     flat = i.reshape(-1)
@@ -102,27 +94,33 @@ def classify_visible_premultiplied(frame, f, idx, partial, masked):
         log_t[rows, cols] = lt * rel
     mask = log_t.reshape(-1) < 0
     m = int(mask.sum())
-    if m == 0:
-        return table.new_zeros(3, 0), log_t, torch.zeros(0, dtype=torch.int64, device=i.device)
-    if m >= DENSE_SHADING * mask.numel():
+    if m >= (DENSE_SHADING if shaded else DENSE_COLOURS) * mask.numel() and m > 0:
         prem = table[:3].index_select(1, flat).reshape(3, r, s_)
         for pos, ratio in ratios:
             prem.view(3, -1)[:, pos] *= ratio
-        cos = _headlight_all(frame, f["coords"], idx)
-        return frame.scene.shading.shade_premultiplied(prem, None, cos, opacity=torch.expm1(log_t).neg_()), \
-            log_t, None
+        if shaded:
+            cos = _headlight_all(frame, f["coords"], idx)
+            prem = frame.scene.shading.shade_premultiplied(prem, None, cos, opacity=torch.expm1(log_t).neg_())
+        return prem, log_t, None
     visible = mask.nonzero()[:, 0]
     prem = table[:3].index_select(1, flat.index_select(0, visible))                 # (3, M)
     for pos, ratio in ratios:  # the partial samples among the visible ones (both ascending)
-        at = torch.searchsorted(visible, pos).clamp_(max=m - 1)
-        hit = (visible.index_select(0, at) == pos).nonzero()[:, 0]
+        at = torch.searchsorted(visible, pos).clamp_(max=max(m - 1, 0))
+        hit = (visible.index_select(0, at) == pos).nonzero()[:, 0] if m else at[:0]
         if len(hit):
             at = at.index_select(0, hit)
             prem[:, at] *= ratio.index_select(0, hit)
-    cos = _visible_cos(frame, f["coords"], idx, visible, s_)
-    opacity = torch.expm1(log_t.reshape(-1).index_select(0, visible)).neg_()
-    return frame.scene.shading.shade_premultiplied(prem, None, cos, opacity=opacity), log_t, visible
+    if shaded and m:
+        cos = _visible_cos(frame, f["coords"], idx, visible, s_)
+        opacity = torch.expm1(log_t.reshape(-1).index_select(0, visible)).neg_()
+        prem = frame.scene.shading.shade_premultiplied(prem, None, cos, opacity=opacity)
+    return prem, log_t, visible
 
+
+#: an unshaded run whose visible samples are at least this share of its samples reads every slot's
+#: colour (three table rows for every slot, one multiply-and-sum) instead of the visible ones' (their
+#: indices, then per visible sample a gather and a scatter-add, about four slots' worth)
+DENSE_COLOURS = 0.25
 
 #: a run whose visible samples are at least this share of its samples is shaded whole (the
 #: transparent samples' shaded colour is weighted by α' = 0): compacting the visible samples (their
