@@ -68,16 +68,19 @@ def accumulate_premultiplied(colour: torch.Tensor, log_t_acc: torch.Tensor, prem
 def accumulate_premultiplied_at(colour: torch.Tensor, log_t_acc: torch.Tensor, prem: torch.Tensor,
                                 log_t: torch.Tensor, where: torch.Tensor) -> None:
     """:func:`accumulate_premultiplied` for a run whose only coloured samples are ``where``: the
-    others have ``α' = 0`` and so ``α'·c = 0`` (they still attenuate nothing, ``ln(1 - α') = 0``
-    there, but ``log_t`` holds every sample). In place.
+    others have ``α' = 0``, so ``α'·c = 0`` (``log_t`` holds every sample's ``ln(1 - α')``). In place;
+    the same arithmetic as :func:`transmittance_before`, element for element, at those samples.
 
     Shape:
         colour ``(R, 3)``, log_t_acc ``(R,)``; prem ``(3, M)`` (overwritten): the premultiplied
         colours of the samples ``where (M,)`` (flat indices into ``(R, S)``); log_t ``(R, S)``.
     """
-    before, after = transmittance_before(log_t_acc, log_t, 1)
-    prem.mul_(before.reshape(-1).index_select(0, where))
+    inclusive = torch.cumsum(log_t, dim=1)
     ray = torch.div(where, log_t.shape[1], rounding_mode="floor")
+    before = inclusive.reshape(-1).index_select(0, where).add_(log_t_acc.index_select(0, ray))
+    before.sub_(log_t.reshape(-1).index_select(0, where)).clamp_min_(LOG_T_FLOOR).exp_()
+    prem.mul_(before)
+    after = inclusive[:, -1].add(log_t_acc).clamp_min_(LOG_T_FLOOR)
     for k in range(3):   # one 1-D scatter-add per channel: a (M, 3) index_add_ over rows is slower
         colour[:, k].index_add_(0, ray, prem[k])
     log_t_acc.copy_(after)
