@@ -82,18 +82,18 @@ def _render_alpha(cls, todo, opts, fac, src, rays: _Rays, t: int, chunks, counte
     samples = _composite_ends(cls, rays, rays.ends[near], trans, colour)
     # each tile's largest transmittance, updated where a group composites (not read per chunk)
     tile_max = None if t_alive is None else trans.reshape(n, -1).amax(1)
+    # the tiles each chunk has to do, counted once (chunks with none cost no tensor operation)
+    todo_count = todo.sum(1).tolist()
     for i in order:
         j0, j1 = chunks[i]
-        active = todo[i]
         if counters is not None:
-            counters["tile_chunks_empty"] += int(n - int(active.sum()))
-        if t_alive is not None:
-            alive = tile_max > t_alive
-            if counters is not None:
-                counters["tile_chunks_terminated"] += int((active & ~alive).sum())
-            active = active & alive
+            counters["tile_chunks_empty"] += n - todo_count[i]
+        if todo_count[i] == 0:
+            continue
+        active = todo[i] if t_alive is None else todo[i] & (tile_max > t_alive)
         act_all = active.nonzero()[:, 0]
         if counters is not None:
+            counters["tile_chunks_terminated"] += todo_count[i] - len(act_all)
             counters["tile_chunks_sampled"] += len(act_all)
         for act in _groups(act_all, j1 - j0 + 1, t):
             tr_a, c_a = trans[act], colour[:, act]
@@ -161,7 +161,12 @@ def _render_profile(scene, opts, fac, src, rays: _Rays, t: int, todo, chunks, co
     samples = 0
     for end in rays.ends:     # the rays' first and last samples
         samples += _reduce_ends(end, op, acc)
+    todo_count = todo.sum(1).tolist()
     for i, (j0, j1) in enumerate(chunks):
+        if todo_count[i] == 0:
+            if counters is not None:
+                counters["tile_chunks_empty"] += n
+            continue
         act_all = todo[i].nonzero()[:, 0]
         if counters is not None:
             counters["tile_chunks_empty"] += int(n - len(act_all))
