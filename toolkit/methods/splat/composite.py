@@ -39,9 +39,16 @@ class _Compositor:
         lo, hi = torch.maximum(t0, t_near), torch.minimum(t1, t_far)
         self.run(value, grad, (hi - lo).clamp_min(0)[None], _midpoint(lo, hi)[None])
 
-    def intervals(self, value, grad, t, m: int, t_near, t_far):
+    def intervals(self, value, grad, t, m: int, t_near, t_far, rect=None):
         """Sheets ``value (S, h, w)`` at ray parameters ``t (S, h, w)``: ``m`` samples per interval
-        between consecutive sheets, values interpolated linearly, lengths clipped to the box."""
+        between consecutive sheets, values interpolated linearly, lengths clipped to the box.
+        ``rect = (r0, r1, c0, c1)``: only those of the window's pixels (rows, columns) are
+        composited — the others' samples must all leave the pixels as they are (transparent)."""
+        if rect is not None:
+            r0, r1, c0, c1 = rect
+            value, t = value[:, r0:r1, c0:c1], t[:, r0:r1, c0:c1]
+            t_near, t_far = t_near[r0:r1, c0:c1], t_far[r0:r1, c0:c1]
+            grad = None if grad is None else grad[:, :, r0:r1, c0:c1]
         u = (torch.arange(m, dtype=value.dtype, device=value.device) + 0.5) / m          # (m,)
         lo_u = u - 0.5 / m
         a, b = value[:-1, None], value[1:, None]                                          # (S-1, 1, h, w)
@@ -55,19 +62,28 @@ class _Compositor:
         g = None
         if grad is not None:
             g = torch.lerp(grad[:, :-1, None], grad[:, 1:, None], u[None, None, :, None, None]).flatten(1, 2)
-        self.run(v, g, length, _midpoint(lo, hi).flatten(0, 1))
+        self.run(v, g, length, _midpoint(lo, hi).flatten(0, 1), rect)
 
-    def run(self, value, aux, length, t):
+    def run(self, value, aux, length, t, rect=None):
         """Classify, shade and composite samples ``value (S, h, w)`` at ray parameters ``t (S, h, w)``
         standing for ``length (S, h, w)`` of ray; ``aux (C, S, h, w)``: the gradient (3 channels) and
-        the curvatures (2), those the compositor was made with, or None."""
+        the curvatures (2), those the compositor was made with, or None. ``rect``: the samples are
+        those of the window's pixels ``(r0, r1, c0, c1)`` (1-D table classification only: other
+        transfer functions may read the window's positions)."""
         s, h, w = value.shape
         tf = self.tf
         grad = aux[:3] if self.has_gradient else None
+        colour, log_t, to_eye = self.colour, self.log_t, self.to_eye
+        if rect is not None:
+            r0, r1, c0, c1 = rect
+            colour, log_t = colour[:, r0:r1, c0:c1], log_t[r0:r1, c0:c1]
+            to_eye = None if to_eye is None else to_eye[r0:r1, c0:c1]
         if self.table is not None:
             looked_up = self.table.lookup(value.reshape(-1))
             rgb, lt = looked_up[:3], looked_up[3]
         else:
+            if rect is not None:
+                raise ValueError("a compositing rectangle needs the 1-D table classification")
             fields = tf_inputs(tf.needs, gradient=grad, camera=self.frame.cam,
                                curvature=(aux[-2], aux[-1]) if self.has_curvature else None,
                                position=lambda: self._positions(t))
@@ -75,11 +91,22 @@ class _Compositor:
             rgb, lt = rgba[:, :3].T, log_transmittance(rgba[:, 3]) * self.ratio
         if self.shading is not None and grad is not None:
             # channel-first throughout: gradients (3, S, h, w), colours (3, S·h·w)
-            cos = headlight_cos(grad, self.to_eye.permute(2, 0, 1)[:, None]).reshape(-1)
+            cos = headlight_cos(grad, to_eye.permute(2, 0, 1)[:, None]).reshape(-1)
             rgb = self.shading.shade_planes(rgb, cos)
         lt = lt.reshape(s, h, w) * length                             # ln(1 - α') of each sample
-        self.colour, self.log_t = alpha_planes(self.colour, self.log_t, rgb.reshape(3, s, h, w), lt)
+        colour, log_t = alpha_planes(colour, log_t, rgb.reshape(3, s, h, w), lt)
+        if rect is None:
+            self.colour, self.log_t = colour, log_t
+        else:
+            self.colour[:, r0:r1, c0:c1], self.log_t[r0:r1, c0:c1] = colour, log_t
 
+    def transparent_at_zero(self) -> bool:
+        """Whether samples of value 0 leave every pixel as it is: the 1-D table's opacity there is
+        exactly 0 (whatever their gradient: the colour is weighted by the opacity)."""
+        if self.table is None:
+            return False
+        zero = torch.zeros(1, dtype=self.frame.dtype, device=self.frame.device)
+        return bool(self.table.lookup(zero)[3, 0] == 0)
 
     def _positions(self, t):
         """World positions ``(S, h, w, 3)`` of samples at ray parameters ``t (S, h, w)``, for

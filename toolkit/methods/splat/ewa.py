@@ -87,24 +87,42 @@ def _ray_space(camera, world: torch.Tensor):
     return q, z, jac @ rot, cos
 
 
-def lattice_centres(camera, origin, spacing, ijk: torch.Tensor):
-    """An orthographic camera's projected centres ``q (N, 2)`` (column, row) and camera depths
-    ``z (N,)`` of voxels at lattice indices ``ijk (N, 3)`` ``(i, j, k) = (z, y, x)``: affine in the
-    index, so one ``(N, 3) @ (3, 3)`` product and a shift (the grid's axes projected once) instead
-    of world positions, the camera transform and the pixel map one after another (the same map,
-    rounded differently: about 1e-16 relative). float64."""
-    dev = ijk.device
-    view = camera.view_matrix(torch.float64, dev)
-    f = camera.height / (2 * camera.half_height)
-    pix = torch.diag(torch.tensor([f, -f, 1.0], dtype=torch.float64, device=dev))
-    sp = torch.tensor(spacing, dtype=torch.float64, device=dev)
-    org = torch.tensor(origin, dtype=torch.float64, device=dev)
-    rot = pix @ view[:3, :3]                                       # world -> (column, row, depth)
-    axes = (rot * sp).T.flip(0)                                    # (3, 3): per index (i, j, k)
-    shift = rot @ org + pix @ view[:3, 3] + torch.tensor([(camera.width - 1) / 2, (camera.height - 1) / 2, 0.0],
-                                                         dtype=torch.float64, device=dev)
-    out = torch.addmm(shift, ijk.to(torch.float64), axes)
-    return out[:, :2], out[:, 2]
+class LatticeProjection:
+    """An orthographic camera's map from lattice indices ``(i, j, k) = (z, y, x)`` to ray space
+    (pixel column, pixel row, camera depth): affine in the index, so the grid's axes are projected
+    once per frame and each voxel's point is ``shift + i·a_i + j·a_j + k·a_k`` (the same map as world
+    positions, the camera transform and the pixel map one after another, rounded differently:
+    about 1e-16 relative). float64."""
+
+    def __init__(self, camera, origin, spacing):
+        view = camera.view_matrix(torch.float64)
+        f = camera.height / (2 * camera.half_height)
+        pix = torch.diag(torch.tensor([f, -f, 1.0], dtype=torch.float64))
+        rot = pix @ view[:3, :3]                                   # world -> (column, row, depth)
+        sp = torch.tensor(spacing, dtype=torch.float64)
+        centre = torch.tensor([(camera.width - 1) / 2, (camera.height - 1) / 2, 0.0], dtype=torch.float64)
+        shift = rot @ torch.tensor(origin, dtype=torch.float64) + pix @ view[:3, 3] + centre
+        self.axes = (rot * sp).T.flip(0).tolist()                  # [index axis][ray-space column]
+        self.shift = shift.tolist()
+
+    def columns(self, ijk: torch.Tensor, cols) -> torch.Tensor:
+        """Ray-space columns ``cols`` (0 column, 1 row, 2 depth) of voxels at ``ijk (N, 3)`` ->
+        ``(N, len(cols))`` float64."""
+        idx = [ijk[:, a].to(torch.float64) for a in range(3)]
+        out = torch.empty(ijk.shape[0], len(cols), dtype=torch.float64, device=ijk.device)
+        for o, c in enumerate(cols):
+            col = out[:, o]
+            torch.mul(idx[0], self.axes[0][c], out=col)
+            col.add_(idx[1], alpha=self.axes[1][c]).add_(idx[2], alpha=self.axes[2][c]).add_(self.shift[c])
+        return out
+
+    def centres(self, ijk: torch.Tensor) -> torch.Tensor:
+        """Projected centres ``q (N, 2)`` (column, row) of voxels at ``ijk (N, 3)``."""
+        return self.columns(ijk, (0, 1))
+
+    def depths(self, ijk: torch.Tensor) -> torch.Tensor:
+        """Camera depths ``z (N,)`` of voxels at ``ijk (N, 3)``."""
+        return self.columns(ijk, (2,))[:, 0]
 
 
 def project_footprints(camera, spacing, world: torch.Tensor) -> Geometry:

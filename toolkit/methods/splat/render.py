@@ -17,7 +17,7 @@ from .bspline import render_tensor_bspline
 from .axes import major_axis
 from .voxels import (_coefficients, _component_gradients, _post_voxels, _pre_voxels, _profile_voxels, _table,
                      _Voxels, COEFFICIENT_CACHE_SAMPLES, ghost_layers)
-from .ewa import Geometry, lattice_centres, LazyRows, project_footprints, project_slice_footprints
+from .ewa import Geometry, LatticeProjection, LazyRows, project_footprints, project_slice_footprints
 from .frame import _Frame, _to_image
 from .raster import _canvas, _splat
 from .sheets import _make_sheets
@@ -56,8 +56,7 @@ def render(scene, opts: SplatOptions, stats):
 
     slices = opts.sheet_mode == "axis_aligned" and (isinstance(op, MIP) or (isinstance(op, Alpha) and not pre))
     # an orthographic camera's centres and depths, from the lattice index (the geometries' q and z)
-    centres = (lambda rows: lattice_centres(cam, vox.origin, vox.spacing, vox.ijk.index_select(0, rows))) \
-        if cam.orthographic else None
+    centres = LatticeProjection(cam, vox.origin, vox.spacing) if cam.orthographic else None
     if slices:   # sheets of values reconstruct each slice where the rays cross it
         axis, _ = major_axis(cam, vol)
         geom = _project(vox, lambda world: project_slice_footprints(cam, vol.spacing, world, axis), centres)
@@ -92,13 +91,16 @@ def render(scene, opts: SplatOptions, stats):
             del colour_r, alpha_r
 
     stats.samples = int(idx.numel())
-    ghosts = exact = clipped = 0
+    ghosts = vox.ghost_count() if len(idx) == len(vox) else 0   # every voxel: the set's own count
+    exact = clipped = 0
     shape = torch.tensor(vol.shape, device=device)
     for s in range(0, len(idx), _PROJECT_CHUNK):   # per batch: no voxel-set-sized temporaries
         part = idx[s:s + _PROJECT_CHUNK]
-        ijk = vox.ijk[part]
-        ghosts += int(((ijk < 0) | (ijk >= shape)).any(1).sum())
-        exact += int(frame.near[part].sum())
+        if len(idx) != len(vox):
+            ijk = vox.ijk[part]
+            ghosts += int(((ijk < 0) | (ijk >= shape)).any(1).sum())
+        if not cam.orthographic:   # only perspective voxels get exact footprints
+            exact += int(frame.near[part].sum())
         clipped += int((~frame.whole[part]).sum()) if accumulate else 0
     stats.counters.update({"voxels_splatted": int(idx.numel()), "ghost_voxels": ghosts,
                            "exact_voxels": exact, "clipped_voxels": clipped,
@@ -184,23 +186,23 @@ _PROJECT_CHUNK = 1 << 20
 
 
 def _project(vox: _Voxels, project, centres) -> Geometry:
-    """``project(world (n, 3)) -> Geometry`` over all voxels. ``centres(rows (n,)) -> (q, z)``, for
-    orthographic cameras (None otherwise): every field but the centres and depths is shared
-    (leading dimension 1), taken from one voxel's projection, and ``q`` and ``z`` come from
-    ``centres`` — kept for a small set (the frame reads them often), else :class:`~.ewa.LazyRows`
-    that project the voxels asked for when asked (affine in the lattice index: no per-voxel arrays
-    kept). Perspective cameras: a batch of :data:`_PROJECT_CHUNK` voxels at a time into
-    preallocated fields."""
+    """``project(world (n, 3)) -> Geometry`` over all voxels. ``centres``: the
+    :class:`~.ewa.LatticeProjection` of an orthographic camera (None otherwise): every field but
+    the centres and depths is shared (leading dimension 1), taken from one voxel's projection, and
+    ``q`` and ``z`` come from ``centres`` — kept for a small set (the frame reads them often), else
+    :class:`~.ewa.LazyRows` that project the voxels asked for when asked (affine in the lattice
+    index: no per-voxel arrays kept). Perspective cameras: a batch of :data:`_PROJECT_CHUNK`
+    voxels at a time into preallocated fields."""
     n = len(vox)
     dev = vox.ijk.device
     if centres is not None and n > 0:
         one = project(vox.world_at(torch.zeros(1, dtype=torch.int64, device=dev)))
         fields = {f.name: getattr(one, f.name) for f in dataclasses.fields(Geometry)}
         if n <= _PROJECT_CHUNK:   # a small set: its centres and depths kept (the frame reads them often)
-            fields["q"], fields["z"] = centres(torch.arange(n, device=dev))
+            fields["q"], fields["z"] = centres.centres(vox.ijk), centres.depths(vox.ijk)
             return Geometry(**fields)
-        for k, name in enumerate(("q", "z")):
-            fields[name] = LazyRows((n, *fields[name].shape[1:]), lambda idx, k=k: centres(idx)[k])
+        fields["q"] = LazyRows((n, 2), lambda idx: centres.centres(vox.ijk.index_select(0, idx)))
+        fields["z"] = LazyRows((n,), lambda idx: centres.depths(vox.ijk.index_select(0, idx)))
         return Geometry(**fields)
     first = project(vox.world_at(torch.arange(min(n, _PROJECT_CHUNK), device=dev)))
     if n <= _PROJECT_CHUNK:
@@ -332,6 +334,7 @@ def _alpha_post(frame: _Frame, vox: _Voxels, idx, table: ValueTable | None = Non
     comp = _Compositor(frame, frame.window, to_eye, gradient=pl.gradient, curvature=vox.curvature is not None,
                        table=table)
     m = int(frame.opts.subsamples)
+    skip_zero = comp.transparent_at_zero()
     prev = None                                                       # (value, aux, t) of the last sheet
     sheets = _make_sheets(frame, vox, idx)
     for buf, s0, s1 in sheets.chunks(vals, chans):
@@ -351,9 +354,32 @@ def _alpha_post(frame: _Frame, vox: _Voxels, idx, table: ValueTable | None = Non
         run = max(1, frame.chunk_entries // (4 * m * frame.hw))
         for i in range(0, value.shape[0] - 1, run):
             j = min(i + run, value.shape[0] - 1) + 1
-            comp.intervals(value[i:j], None if grad is None else grad[:, i:j], t[i:j], m, t_near, t_far)
+            rect = None
+            if skip_zero:   # the run's samples between sheets of value 0 change nothing: only its
+                # pixels where a sheet is not 0 (a sheet of a slice covers a third of the window)
+                rect = _nonzero_rect(value[i:j])
+                if rect is None:
+                    continue
+                if (rect[1] - rect[0]) * (rect[3] - rect[2]) > _RECT_SHARE * frame.hw:
+                    rect = None                              # about the window: no crop
+            comp.intervals(value[i:j], None if grad is None else grad[:, i:j], t[i:j], m, t_near, t_far, rect)
         prev = (value[-1:], None if grad is None else grad[:, -1:], t[-1:])
     if prev is not None:                                              # the ray after the last sheet
         comp.segment(prev[0], prev[1], prev[2][0].clamp_max(t_far), t_far, t_near, t_far)
     colour, log_t = _to_image(frame, comp.colour), _to_image(frame, comp.log_t)
     return colour.permute(1, 2, 0).reshape(-1, 3), -torch.expm1(log_t).reshape(-1)
+
+
+#: a run of sheets is composited over its pixels' rectangle where that covers at most this share of
+#: the window (else over the window as it is: a copy of every plane's part would cost more)
+_RECT_SHARE = 0.8
+
+
+def _nonzero_rect(value: torch.Tensor):
+    """The rows and columns ``(r0, r1, c0, c1)`` of the pixels where any of the planes
+    ``value (S, h, w)`` is not 0, or None where all are 0."""
+    nz = (value != 0).any(0)
+    rows, cols = nz.any(1).nonzero()[:, 0], nz.any(0).nonzero()[:, 0]
+    if rows.numel() == 0:
+        return None
+    return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1

@@ -45,9 +45,19 @@ class _Voxels:
     log_t: torch.Tensor | None = None
     gradient: torch.Tensor | None = None
     curvature: torch.Tensor | None = None
+    lattice_shape: tuple = (0, 0, 0)      # the volume's (D, H, W): ghosts lie outside it
+    _ghosts: int | None = None
 
     def __len__(self) -> int:
         return self.src.numel()
+
+    def ghost_count(self) -> int:
+        """How many of the voxels are ghosts (outside the lattice), counted once per voxel set."""
+        if self._ghosts is None:
+            shape = torch.tensor(self.lattice_shape, device=self.ijk.device)
+            self._ghosts = sum(int(((part < 0) | (part >= shape)).any(1).sum())
+                               for part in self.ijk.split(1 << 20))   # per batch: bounded temporaries
+        return self._ghosts
 
     def world_at(self, idx: torch.Tensor | None = None) -> torch.Tensor:
         """World positions ``(n, 3)`` float64 (x, y, z) of voxels ``idx (n,)`` (all with None)."""
@@ -115,7 +125,8 @@ def _make_voxels(volume, keep: torch.Tensor, dtype, radius: float, pads=(0, 0, 0
         value_all[at:at + n] = data[src]
         at += n
     return _Voxels(ijk_all, src_all, sign_all, inside_all, value_all,
-                   origin=tuple(float(o) for o in volume.origin), spacing=tuple(float(v) for v in volume.spacing))
+                   origin=tuple(float(o) for o in volume.origin), spacing=tuple(float(v) for v in volume.spacing),
+                   lattice_shape=tuple(int(n) for n in volume.shape))
 
 
 def _pre_voxels(volume, tf, dtype, radius: float, pads, camera=None) -> _Voxels:
