@@ -174,9 +174,11 @@ def _convolved_canvases(frame: _Frame, idx, local, n, vals):
     kh, kw = kernel.shape
     rows, cols = r1 - r0, c1 - c0              # outputs: (hc - kh) // sub + 1 = the window's rows
     out = torch.zeros(chans, n, rows, cols, dtype=dt, device=frame.device)
-    per = max(1, CONV_GROUP // chans)          # sheets per group
+    # sheets per group: all of them where the window's canvases are small (a group's set-up costs
+    # more than it saves there), else groups of CONV_GROUP canvases
+    per = n if chans * n * hc * wc <= SMALL_CANVAS_CELLS else max(1, CONV_GROUP // chans)
     order = None
-    if len(local) > 1 and not bool((local[1:] >= local[:-1]).all()):
+    if per < n and len(local) > 1 and not bool((local[1:] >= local[:-1]).all()):
         # sheet by sheet, in their order within each sheet (a stable sort: every cell adds its
         # voxels in the same order), so that each tap's additions run along one canvas at a time
         # (scattered over the group's canvases they miss the cache: about 4 times slower)
@@ -218,6 +220,10 @@ def _convolved_canvases(frame: _Frame, idx, local, n, vals):
                                                                                             p1 - p0)
     return out
 
+
+#: canvas cells (all channels and sheets of a chunk, margins included) up to which
+#: :func:`_convolved_canvases` splats every sheet in one group, in the voxels' order
+SMALL_CANVAS_CELLS = 1 << 21
 
 #: canvases per depthwise ``conv2d`` call: oneDNN blocks the channels by 8 or 16 and reorders its
 #: whole input first; groups of this many keep that in cache (2-3 times faster on 256 canvases)
