@@ -16,8 +16,9 @@ from ... import reconstruction as rec
 from ...transfer import TransferFunction1D, ValueTable
 from .._rays import RaySet
 from .options import RaycastOptions
-from .sources import dense_path, derivative_sampler, field_sampler, gradient_sampler, make_skipper, preintegration, \
-    shades_visible_only, skipping_kind, step_table
+from .samples import COMPACT_OCCUPANCY
+from .sources import GRADIENT_CACHE_VOXELS, dense_path, derivative_sampler, field_sampler, gradient_sampler, \
+    make_skipper, occupied_share, preintegration, shades_visible_only, skipping_kind, step_table
 
 
 @dataclass(frozen=True, eq=False)
@@ -46,7 +47,8 @@ class Frame:
     between its first and last sample outside empty space (the skipper's ``interval``, found for
     all rays at once), and span_work its work counters; else None. Then ``rays`` (and the
     skipper's) holds only the rays whose stretch is not empty, a subset of those :meth:`build` was
-    given.
+    given. compact_colours: the fast path reads colours at the visible samples only
+    (:func:`compacts_colours`).
     """
     scene: object
     opts: RaycastOptions
@@ -80,6 +82,7 @@ class Frame:
     step_table: ValueTable | None = None
     span: tuple | None = None
     span_work: dict | None = None
+    compact_colours: bool = False
 
     @classmethod
     def build(cls, scene, opts: RaycastOptions, plan, stats, rays: RaySet) -> "Frame":
@@ -144,7 +147,8 @@ class Frame:
             derivative_sampler=derivative_sampler(scene, opts, stats, dtype)
             if (plan.gradient and opts.gradient == "filter") or (plan.hessian and rec.is_prefiltered(opts.filter)
                                                                  and opts.classification == "post") else None,
-            step_table=step_table(scene, rays.step, stats, dtype, device) if fast else None)
+            step_table=step_table(scene, rays.step, stats, dtype, device) if fast else None,
+            compact_colours=fast and span is None and compacts_colours(scene, opts, stats))
 
     def run_length(self) -> int:
         """Samples per run: ``chunk_samples``, fewer with skipping (rays get back to leaping) or
@@ -271,6 +275,16 @@ class Frame:
         h = self.derivative_sampler.derivatives_index(index, orders)[:, 0]
         sp = self.scene.volume.spacing
         return {"h" + "xyz"[a] + "xyz"[b]: h[i] / (sp[a] * sp[b]) for i, (a, b) in enumerate(pairs)}
+
+
+def compacts_colours(scene, opts, stats) -> bool:
+    """Whether a brute-force frame of the fast path reads colours at its visible samples only:
+    where fewer than :data:`.samples.COMPACT_OCCUPANCY` of the volume's cells are visible (most
+    samples then are transparent), for volumes of at most :data:`.sources.GRADIENT_CACHE_VOXELS`
+    voxels (the per-cell occupancy it reads is a volume's worth of flags). One choice per frame:
+    every run of every chunk composites the same way, so the image does not follow the grouping."""
+    return scene.volume.data.numel() <= GRADIENT_CACHE_VOXELS and \
+        occupied_share(scene, opts, stats) < COMPACT_OCCUPANCY
 
 
 def spans(skipper, rays: RaySet, counters: dict):

@@ -69,64 +69,86 @@ def _partial_ratio(lt, rel):
 
 def classify_premultiplied(frame, f, idx, partial, masked):
     """The alpha fast path's classification of a run of the rays ``idx (R,)``: ``(prem, log_t,
-    visible)`` with ``log_t (R, S)`` = ``ln(1 - α')`` of every sample, ``visible (M,)`` the flat
-    indices of those with ``log_t < 0`` and ``prem (3, M)`` their premultiplied colours ``α'·c``
-    (shaded where ``frame.visible_only``: ``α'·shade(c)``); every other sample's is 0. ``visible``
-    is None where the visible samples are at least :data:`DENSE_SHADING` (shaded) or
-    :data:`DENSE_COLOURS` of the run: then ``prem`` is ``(3, R, S)``, every slot's. Composite with
-    :func:`~toolkit.compositing.accumulate_premultiplied_at` (dense:
-    :func:`~toolkit.compositing.accumulate_premultiplied`).
+    visible)`` with ``log_t (R, S)`` = ``ln(1 - α')`` of every sample and the premultiplied colours
+    ``α'·c`` (shaded where ``frame.visible_only``: ``α'·shade(c)``) as ``prem``: where
+    ``frame.compact_colours``, ``prem (3, M)`` of the visible samples only (``log_t < 0``; ``visible
+    (M,)`` their flat indices: every other sample's colour is 0), else ``prem (3, R, S)`` of every
+    slot and ``visible`` None. Composite with :func:`~toolkit.compositing.accumulate_premultiplied_at`
+    (``visible`` given) or :func:`~toolkit.compositing.accumulate_premultiplied`.
 
     Read from the step table (:func:`.sources.step_table`) and corrected where a sample is not one
     whole step Δ. ``partial``: ``(rows, cols, rel)`` triples, samples of length ``rel·Δ`` (the rays'
     first and last samples, partial cells at the box faces); ``masked``: see :func:`step_bins`.
     Equal to :func:`classify_run`'s colours times the samples' opacities."""
     table = frame.step_table.table
-    shaded = frame.visible_only
     i = step_bins(frame, f["value"], masked)
     r, s_ = i.shape
     flat = i.reshape(-1)
+    if not frame.compact_colours:
+        out = table.index_select(1, flat).reshape(4, r, s_)                  # (4, R, S)
+        prem, log_t = out[:3], out[3]
+        for rows, cols, rel in partial:
+            lt = log_t[rows, cols]
+            prem[:, rows, cols] *= _partial_ratio(lt, rel)
+            log_t[rows, cols] = lt * rel
+        if frame.visible_only:
+            prem = shade_visible_premultiplied(frame, prem, log_t, f["coords"], idx)
+        return prem, log_t, None
     log_t = table[3].index_select(0, flat).reshape(r, s_)
     ratios = []
     for rows, cols, rel in partial:
         lt = log_t[rows, cols]
         ratios.append((rows * s_ + cols, _partial_ratio(lt, rel)))
         log_t[rows, cols] = lt * rel
-    mask = log_t.reshape(-1) < 0
-    m = int(mask.sum())
-    if m >= (DENSE_SHADING if shaded else DENSE_COLOURS) * mask.numel() and m > 0:
-        prem = table[:3].index_select(1, flat).reshape(3, r, s_)
-        for pos, ratio in ratios:
-            prem.view(3, -1)[:, pos] *= ratio
-        if shaded:
-            cos = _headlight_all(frame, f["coords"], idx)
-            prem = frame.scene.shading.shade_premultiplied(prem, None, cos, opacity=torch.expm1(log_t).neg_())
-        return prem, log_t, None
-    visible = mask.nonzero()[:, 0]
+    visible = (log_t.reshape(-1) < 0).nonzero()[:, 0]
+    m = len(visible)
     prem = table[:3].index_select(1, flat.index_select(0, visible))                 # (3, M)
     for pos, ratio in ratios:  # the partial samples among the visible ones (both ascending)
-        at = torch.searchsorted(visible, pos).clamp_(max=max(m - 1, 0))
-        hit = (visible.index_select(0, at) == pos).nonzero()[:, 0] if m else at[:0]
+        if m == 0:
+            break
+        at = torch.searchsorted(visible, pos).clamp_(max=m - 1)
+        hit = (visible.index_select(0, at) == pos).nonzero()[:, 0]
         if len(hit):
             at = at.index_select(0, hit)
             prem[:, at] *= ratio.index_select(0, hit)
-    if shaded and m:
+    if frame.visible_only and m:
         cos = _visible_cos(frame, f["coords"], idx, visible, s_)
         opacity = torch.expm1(log_t.reshape(-1).index_select(0, visible)).neg_()
         prem = frame.scene.shading.shade_premultiplied(prem, None, cos, opacity=opacity)
     return prem, log_t, visible
 
 
-#: an unshaded run whose visible samples are at least this share of its samples reads every slot's
-#: colour (three table rows for every slot, one multiply-and-sum) instead of the visible ones' (their
-#: indices, then per visible sample a gather and a scatter-add, about four slots' worth)
-DENSE_COLOURS = 0.25
+#: a brute-force frame (no skipping stretch) reads colours at its visible samples only where fewer
+#: than this share of the volume's cells are visible under the TF: the others' colour is 0, and
+#: compacting (the visible samples' indices, a gather and a scatter-add each) costs about four
+#: slots' worth per visible sample against three table rows, a product and a sum for every slot.
+#: Decided per frame, never per run, so that the image does not depend on how rays are grouped
+COMPACT_OCCUPANCY = 0.25
+
 
 #: a run whose visible samples are at least this share of its samples is shaded whole (the
 #: transparent samples' shaded colour is weighted by α' = 0): compacting the visible samples (their
-#: indices, coordinates, eye directions and the scatter-add) costs about 0.6 of a gradient sample
+#: indices, coordinates, eye directions and the write back) costs about 0.6 of a gradient sample
 #: per visible sample, so below this share compacting is cheaper, above it sampling every slot is
 DENSE_SHADING = 0.6
+
+
+def shade_visible_premultiplied(frame, prem, log_t, coords, idx):
+    """:func:`shade_visible` for premultiplied colours ``prem (3, R, S)``: the visible samples get
+    ``α'·shade(c)`` from ``α'·c`` (:meth:`BlinnPhong.shade_premultiplied`); returns the shaded
+    colours (``prem`` itself, written in place, where the visible samples are compacted)."""
+    shading = frame.scene.shading
+    visible, cos = _visible_headlight(frame, log_t, coords, idx)
+    if visible is None:
+        return prem
+    if cos is None:  # every slot shaded: a transparent sample's α'·c and α' are 0, so it stays 0
+        cos = _headlight_all(frame, coords, idx)
+        return shading.shade_premultiplied(prem, None, cos, opacity=torch.expm1(log_t).neg_())
+    flat = prem.reshape(3, -1)
+    opacity = torch.expm1(log_t.reshape(-1).index_select(0, visible)).neg_()
+    flat.index_copy_(1, visible, shading.shade_premultiplied(flat.index_select(1, visible), None, cos,
+                                                             opacity=opacity))
+    return prem
 
 
 def _visible_headlight(frame, log_t, coords, idx):
@@ -136,7 +158,7 @@ def _visible_headlight(frame, log_t, coords, idx):
     :func:`_headlight_all`)."""
     s_ = log_t.shape[1]
     mask = log_t.reshape(-1) < 0
-    m = int(mask.sum())
+    m = int(torch.count_nonzero(mask))  # (a bool sum casts every element to int64 first)
     if m == 0:
         return None, None
     if m >= DENSE_SHADING * mask.numel():

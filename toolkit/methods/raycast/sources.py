@@ -276,16 +276,22 @@ def skipping_kind(scene, opts, stats) -> str | None:
             op.name not in ("alpha", "first_hit") or opts.order != "front_to_back" or
             (opts.classification in ("pre", "pre_weighted") and rec.is_prefiltered(opts.filter))):
         return None
-    bounded = bounding_scene(scene, opts.filter)
-    halo = rec.halo_of(opts.filter)
-    occ = stats.timed_build(bounded.volume, acceleration.occupancy_key(bounded.transfer, op, 1, halo),
-                            lambda: acceleration.occupancy(bounded.volume, bounded.transfer, op, 1, halo))[0]
-    share = bounded.volume.cached(("occupied_share", halo, bounded.transfer.key, op.key),
-                                  lambda: float(occ.float().mean()))
-    if share >= AUTO_OCCUPANCY:
+    if occupied_share(scene, opts, stats) >= AUTO_OCCUPANCY:
         stats.counters["skipping_fallback"] = 1
         return None
     return "distance" if opts.skipping == "auto" else opts.skipping
+
+
+def occupied_share(scene, opts, stats) -> float:
+    """The share of the volume's cells visible under the TF (with ``opts.filter``'s halo; over the
+    prefiltered filters' coefficients), from the cached occupancy (build time reported)."""
+    op = scene.compositing
+    bounded = bounding_scene(scene, opts.filter)
+    halo = rec.halo_of(opts.filter)
+    key = acceleration.occupancy_key(bounded.transfer, op, 1, halo)
+    return bounded.volume.cached(("occupied_share", halo, bounded.transfer.key, op.key), lambda: float(
+        stats.timed_build(bounded.volume, key, lambda: acceleration.occupancy(
+            bounded.volume, bounded.transfer, op, 1, halo))[0].float().mean()))
 
 
 def dense_path(scene, opts) -> bool:
