@@ -422,3 +422,43 @@ def test_shading_every_slot_equals_shading_the_visible_samples(monkeypatch, meth
     whole = toolkit.render(scene, method, **options)
     assert max_abs_diff(compact.image, whole.image) < 1e-6
     assert torch.equal(compact.alpha, whole.alpha)
+
+
+@pytest.mark.parametrize("method", ["raycast", "parc"])
+@pytest.mark.parametrize("shaded", [False, True])
+@pytest.mark.parametrize("fov", [None, 40.0])
+def test_colours_at_the_visible_samples_equal_every_slots(monkeypatch, method, shaded, fov):
+    """A brute-force frame that reads colours (and shades) at its visible samples only and
+    scatter-adds them per ray gives the image of the frame that reads every slot's colour."""
+    import importlib
+    frame_mod = importlib.import_module("toolkit.methods.raycast.frame")
+    scene = toolkit.scenes.load("nested_shells", size=20, width=28, fov=fov)
+    scene = scene.replace(shading=toolkit.BlinnPhong() if shaded else None)
+    seen = []
+    build = frame_mod.Frame.build.__func__
+
+    def spy(cls, *args):
+        frame = build(cls, *args)
+        seen.append(frame.compact_colours)
+        return frame
+    monkeypatch.setattr(frame_mod.Frame, "build", classmethod(spy))
+    monkeypatch.setattr(frame_mod, "COMPACT_OCCUPANCY", 2.0)    # always compact
+    compact = toolkit.render(scene, method, skipping=None)
+    monkeypatch.setattr(frame_mod, "COMPACT_OCCUPANCY", 0.0)    # never
+    whole = toolkit.render(scene, method, skipping=None)
+    assert seen and all(seen[:len(seen) // 2]) and not any(seen[len(seen) // 2:])
+    assert max_abs_diff(compact.image, whole.image) < 1e-6
+    assert float((compact.alpha - whole.alpha).abs().max()) < 1e-6
+    assert compact.stats.samples == whole.stats.samples
+
+
+def test_interleaved_gradient_sampler_equals_the_planar_one():
+    """The channels-last slice-pair image samples the same values, bit for bit."""
+    from toolkit import reconstruction as rec
+    from toolkit.methods.raycast.sources import InterleavedSlabSampler
+    g = torch.rand(3, 9, 7, 6, generator=torch.Generator().manual_seed(3))
+    planar, inter = rec.make_sampler(g, "trilinear"), InterleavedSlabSampler(g)
+    assert inter.image.stride(1) == 1 and torch.equal(planar.stack, inter.stack)
+    idx = torch.rand(2, 50, 3, generator=torch.Generator().manual_seed(4)) * torch.tensor([5.0, 6.0, 8.0])
+    pts = (idx * planar.scale - planar.shift).movedim(-1, 0).contiguous()
+    assert torch.equal(planar.sample_planes(pts.clone()), inter.sample_planes(pts.clone()))
