@@ -48,7 +48,10 @@ class Frame:
     all rays at once), and span_work its work counters; else None. Then ``rays`` (and the
     skipper's) holds only the rays whose stretch is not empty, a subset of those :meth:`build` was
     given. compact_colours: the fast path reads colours at the visible samples only
-    (:func:`compacts_colours`).
+    (:func:`compacts_colours`). joint_gradients: the fast path samples values and shading gradients
+    in one fetch of gradient_sampler (value, gx, gy, gz), in frames with skipping: their samples lie
+    in the occupied stretches, mostly visible, so most are shaded; fields_at then gives
+    ``"coords"`` as those gradients.
     """
     scene: object
     opts: RaycastOptions
@@ -83,6 +86,7 @@ class Frame:
     span: tuple | None = None
     span_work: dict | None = None
     compact_colours: bool = False
+    joint_gradients: bool = False
 
     @classmethod
     def build(cls, scene, opts: RaycastOptions, plan, stats, rays: RaySet) -> "Frame":
@@ -128,6 +132,8 @@ class Frame:
         t_in = torch.minimum(torch.maximum(t_first, rays.t_near), rays.t_far)
         t_out = torch.minimum(torch.maximum(t_last, rays.t_near), rays.t_far)
         len_first, len_last = rays.end_lengths()
+        grad_sampler = gradient_sampler(scene, opts, stats, dtype, values=sampler) \
+            if visible_only and opts.gradient == "central" else None
         return cls(
             scene=scene, opts=opts, plan=plan, sampler=sampler, channels=channels,
             label_sampler=label_sampler, rays=rays, ratio=1.0 / unit, dtype=dtype,
@@ -141,14 +147,15 @@ class Frame:
             t_first=t_first.to(dtype), t_entry=t_in.to(dtype), t_exit=t_out.to(dtype),
             first_length=len_first.to(dtype), last_length=len_last.to(dtype),
             preintegration=preint, value_table=table, visible_only=visible_only,
-            gradient_sampler=gradient_sampler(scene, opts, stats, dtype, values=sampler)
-            if visible_only and opts.gradient == "central" else None,
+            gradient_sampler=grad_sampler,
             skipper=skipper, span=span, span_work=span_work,
             derivative_sampler=derivative_sampler(scene, opts, stats, dtype)
             if (plan.gradient and opts.gradient == "filter") or (plan.hessian and rec.is_prefiltered(opts.filter)
                                                                  and opts.classification == "post") else None,
             step_table=step_table(scene, rays.step, stats, dtype, device) if fast else None,
-            compact_colours=fast and span is None and compacts_colours(scene, opts, stats))
+            compact_colours=fast and span is None and compacts_colours(scene, opts, stats),
+            joint_gradients=fast and span is not None and grad_sampler is not None and visible_only
+            and getattr(grad_sampler, "channels", 0) == 4)
 
     def run_length(self) -> int:
         """Samples per run: ``chunk_samples``, fewer with skipping (rays get back to leaping) or
@@ -233,6 +240,9 @@ class Frame:
                                                         and not self.visible_only) \
             or "position" in self.scene.transfer.needs or kernel_hessian
         index = self.sampler.to_index(g.movedim(0, -1)) if need_index else None
+        if self.joint_gradients:  # values and gradients in one fetch (the gradients as "coords")
+            out = self.gradient_sampler.sample_planes(g)
+            return {"value": out[0], "coords": out[1:]}
         coords = g.clone() if self.visible_only else None  # the sampler overwrites g
         out = self.sampler.sample_planes(g)
         ch = self.channels

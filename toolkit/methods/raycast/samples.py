@@ -169,9 +169,13 @@ def _visible_headlight(frame, log_t, coords, idx):
 
 def _visible_cos(frame, coords, idx, visible, s_: int):
     """Headlight cosines ``(M,)`` at the samples ``visible (M,)`` (flat indices into ``(R, S)``,
-    ``S = s_``) of the rays ``idx (R,)``, their gradients sampled at ``coords (3, R, S)`` there."""
-    pts = coords.reshape(3, -1).index_select(1, visible)[:, None, :]          # (3, 1, M)
-    grad = _gradients(frame, pts)[:, 0]                                         # (3, M)
+    ``S = s_``) of the rays ``idx (R,)``, their gradients sampled at ``coords (3, R, S)`` there
+    (``frame.joint_gradients``: ``coords`` are the gradients, sampled with the values)."""
+    if frame.joint_gradients:
+        grad = coords.reshape(3, -1).index_select(1, visible)
+    else:
+        pts = coords.reshape(3, -1).index_select(1, visible)[:, None, :]      # (3, 1, M)
+        grad = _gradients(frame, pts)[:, 0]                                     # (3, M)
     to_eye = _parallel_to_eye(frame)
     if to_eye is None:
         ray = torch.div(visible, s_, rounding_mode="floor")
@@ -180,8 +184,9 @@ def _visible_cos(frame, coords, idx, visible, s_: int):
 
 
 def _headlight_all(frame, coords, idx):
-    """Headlight cosines ``(R, S)`` at every sample ``coords (3, R, S)`` of the rays ``idx (R,)``."""
-    grad = _gradients(frame, coords)                                            # (3, R, S)
+    """Headlight cosines ``(R, S)`` at every sample ``coords (3, R, S)`` of the rays ``idx (R,)``
+    (``frame.joint_gradients``: ``coords`` are the gradients)."""
+    grad = coords if frame.joint_gradients else _gradients(frame, coords)      # (3, R, S)
     to_eye = _parallel_to_eye(frame)
     if to_eye is None:
         to_eye = -frame.rays.direction.index_select(0, idx).to(frame.dtype).T[:, :, None]   # (3, R, 1)
@@ -200,7 +205,8 @@ def _parallel_to_eye(frame):
 def _gradients(frame, pts):
     """Shading gradients ``(3, R, S)`` at sampler coordinates ``pts (3, R, S)``."""
     if frame.gradient_sampler is not None:
-        return frame.gradient_sampler.sample_planes(pts)
+        out = frame.gradient_sampler.sample_planes(pts)
+        return out[1:] if out.shape[0] == 4 else out     # (the value beside the gradient)
     return frame.filter_gradient(frame.sampler.to_index(pts.movedim(0, -1)))
 
 

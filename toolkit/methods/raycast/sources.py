@@ -102,20 +102,24 @@ GRADIENT_CACHE_VOXELS = 1 << 25
 
 
 def gradient_sampler(scene, opts, stats, dtype, values=None):
-    """The sampler of the grid's central-difference gradients alone ``(3, D, H, W)``; for a
-    trilinear volume of more than :data:`GRADIENT_CACHE_VOXELS` voxels, a
+    """The sampler of the grid's central-difference gradients ``(3, D, H, W)``; for a trilinear
+    volume, channels-last with the value as channel 0 (``(4, D, H, W)``: value, gx, gy, gz;
+    :class:`InterleavedSlabSampler`), and for one of more than :data:`GRADIENT_CACHE_VOXELS` voxels a
     :class:`ValueDifferences` over the value sampler ``values`` (same coordinates, no cache)."""
     vol = scene.volume
     if values is not None and opts.filter == "trilinear" and getattr(values, "channels", 0) == 1 \
             and vol.data.numel() > GRADIENT_CACHE_VOXELS:
         return ValueDifferences(values, vol.spacing)
     grad = central_gradients(vol, opts, stats)
-
-    def build():
-        if opts.filter == "trilinear":
-            return InterleavedSlabSampler(grad.to(dtype))
-        return rec.make_sampler(grad.to(dtype), opts.filter, coefficients=rec.is_prefiltered(opts.filter))
-    return stats.cached(vol, ("sampler", ("gx", "gy", "gz"), opts.filter, "post", None, dtype), build)
+    if opts.filter == "trilinear" and getattr(values, "channels", 0) == 1:
+        # the value beside its gradient: frames that shade most of their samples take both in one
+        # fetch (Frame.joint_gradients); the others read the gradient channels at visible points
+        return stats.cached(vol, ("sampler", ("value", "gx", "gy", "gz"), "trilinear", "post", None, dtype,
+                                  "channels_last"),
+                            lambda: InterleavedSlabSampler(torch.cat([vol.data.to(dtype)[None], grad.to(dtype)])))
+    return stats.cached(vol, ("sampler", ("gx", "gy", "gz"), opts.filter, "post", None, dtype),
+                        lambda: rec.make_sampler(grad.to(dtype), opts.filter,
+                                                 coefficients=rec.is_prefiltered(opts.filter)))
 
 
 class InterleavedSlabSampler(rec.SlabSampler):
