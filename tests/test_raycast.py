@@ -462,3 +462,25 @@ def test_interleaved_gradient_sampler_equals_the_planar_one():
     idx = torch.rand(2, 50, 3, generator=torch.Generator().manual_seed(4)) * torch.tensor([5.0, 6.0, 8.0])
     pts = (idx * planar.scale - planar.shift).movedim(-1, 0).contiguous()
     assert torch.equal(planar.sample_planes(pts.clone()), inter.sample_planes(pts.clone()))
+
+
+@pytest.mark.parametrize("skipping", ["octree", "distance"])
+def test_values_and_gradients_in_one_fetch_equal_two(monkeypatch, skipping):
+    """A shaded frame with skipping samples value and gradient in one channels-last fetch: the
+    image of the frame that samples the value, then the gradients at the visible samples."""
+    import dataclasses
+    import importlib
+    frame_mod = importlib.import_module("toolkit.methods.raycast.frame")
+    scene = toolkit.scenes.load("nested_shells", size=20, width=28, fov=40.0).replace(shading=toolkit.BlinnPhong())
+    build = frame_mod.Frame.build.__func__
+    seen = []
+
+    def two_fetches(cls, *args):
+        frame = build(cls, *args)
+        seen.append(frame.joint_gradients)
+        return dataclasses.replace(frame, joint_gradients=False)
+    one = toolkit.render(scene, "raycast", skipping=skipping)
+    monkeypatch.setattr(frame_mod.Frame, "build", classmethod(two_fetches))
+    two = toolkit.render(scene, "raycast", skipping=skipping)
+    assert seen and all(seen)
+    assert torch.equal(one.image, two.image) and torch.equal(one.alpha, two.alpha)
