@@ -146,6 +146,7 @@ def main(argv=None) -> None:
     parser.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
+    toolkit.tune_allocator()  # as `dvr` does: large frame buffers stay in the process
     info = machine_info()
     print(f"machine: {info}\n")
     if args.which in ("foundation", "all"):

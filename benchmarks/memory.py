@@ -56,6 +56,8 @@ def child(args) -> dict:
     from frame_speed import blob_scene
 
     torch.set_num_threads(args.threads)
+    if not args.default_allocator:
+        toolkit.tune_allocator()  # as `dvr` and the benchmarks run
     from toolkit.cli import _parse_options  # the CLI's -o parsing: literals (False, 0.5) or strings
 
     options = _parse_options(args.option)
@@ -83,6 +85,7 @@ def measure(method: str, args) -> dict:
     cmd = [sys.executable, __file__, "--child", "--methods", method, "--size", str(args.size),
            "--width", str(args.width), "--threads", str(args.threads)]
     cmd += ["--shaded"] if args.shaded else []
+    cmd += ["--default-allocator"] if args.default_allocator else []
     for kv in args.option:
         cmd += ["-o", kv]
     with open(args.lock, "a") as lock:
@@ -126,6 +129,9 @@ def main(argv=None) -> None:
                                                          os.path.join(tempfile.gettempdir(), "dvr_bigmem.lock")),
                         help="lock file serialising measurements on this machine")
     parser.add_argument("--json", action="store_true", help="print one JSON line per method instead of a table")
+    parser.add_argument("--default-allocator", action="store_true",
+                        help="leave glibc malloc's thresholds as they are (default: toolkit.tune_allocator(), "
+                             "as `dvr` and the benchmarks run)")
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.child:
@@ -133,7 +139,7 @@ def main(argv=None) -> None:
         print(json.dumps(child(args)))
         return
     print(f"{args.size}³ → {args.width}², {'shaded' if args.shaded else 'unshaded'}, options {args.option or 'defaults'}, "
-          f"{args.threads} threads\n")
+          f"{args.threads} threads, allocator {'default' if args.default_allocator else 'tuned'}\n")
     rows = []
     for method in args.methods:
         rows.append(measure(method, args))

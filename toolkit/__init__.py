@@ -17,10 +17,11 @@ from .scene import Scene, RenderResult, RenderStats
 from . import reconstruction, methods
 from .render import render
 from . import scenes, metrics, io, peers, acceleration
+from .allocator import tune_allocator
 
 __all__ = ["Volume", "TransferFunction", "TransferFunction1D", "TransferFunction2D",
            "LabelTransferFunction", "CurvatureTransferFunction", "FuzzyTransferFunction", "RegionOfInterest",
            "StyleTransferFunction", "correct_opacity", "Camera", "Alpha", "MIP", "MinIP", "Average",
            "XRay", "FirstHit", "TwoLevel", "BlinnPhong", "Scene", "RenderResult", "RenderStats", "render",
-           "methods", "reconstruction", "scenes", "metrics"]
+           "methods", "reconstruction", "scenes", "metrics", "tune_allocator"]
 __version__ = "0.1.0"

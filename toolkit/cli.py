@@ -160,6 +160,9 @@ def main(argv=None) -> int:
         args, extra = parser.parse_known_args(argv)
         if extra:  # report them on the subcommand's parser, which knows its own options
             parser.subcommands[args.command].error(f"unrecognized arguments: {' '.join(extra)}")
+        from .allocator import tune_allocator
+
+        tune_allocator()  # large frame buffers stay in the process (see toolkit.allocator)
         return _run(args)
     except ValueError as exc:
         print(f"dvr: error: {' '.join(str(exc).split())}", file=sys.stderr)

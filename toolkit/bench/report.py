@@ -111,7 +111,8 @@ def write_report(rows: list[dict], out) -> list[str]:
     if m0:
         run_desc = f"`dvr bench{' --quick' if m0.get('run') == 'quick' else ''}`"
         lines += [f"Measured on **{m0.get('cpu')}** ({m0.get('cores')} cores; {m0.get('threads')} torch threads), "
-                  f"torch {m0.get('torch')}, Python {m0.get('python')}, {m0.get('platform')}; "
+                  f"torch {m0.get('torch')}, Python {m0.get('python')}, {m0.get('platform')}, "
+                  f"allocator {m0.get('allocator', 'default')} (`toolkit.tune_allocator`); "
                   f"{run_desc}" + (f", {sig(total[0]['seconds'])} s in all ({total[0]['id']})." if total else "."),
                   ""]
     lines += ["Protocol: per configuration, one warm-up render (view-independent precomputation such as "

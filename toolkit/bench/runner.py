@@ -23,7 +23,7 @@ from .sweeps import VTK_DEFAULT_SAMPLE_DISTANCE, VTK_METHOD, BenchConfig, benchm
 from .termination import VTK_EARLY_TERMINATION
 from .timing import clear_caches, machine_info, one_thread, paired_runs, timed_runs
 
-_MACHINE_KEYS = ("cpu", "cores", "torch", "python", "platform")
+_MACHINE_KEYS = ("cpu", "cores", "torch", "python", "platform", "allocator")
 
 
 def _scene_fields(scene, size, source=None) -> dict:

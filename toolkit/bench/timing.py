@@ -22,9 +22,11 @@ def machine_info() -> dict:
                     break
     except OSError:
         pass
+    from ..allocator import allocator_info
+
     return {"cpu": cpu, "cores": os.cpu_count(), "threads": torch.get_num_threads(),
             "torch": torch.__version__, "python": platform.python_version(),
-            "platform": platform.platform()}
+            "platform": platform.platform(), "allocator": allocator_info()}
 
 
 def timed(fn, repeats: int = 3) -> tuple[object, dict]:
