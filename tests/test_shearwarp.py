@@ -514,6 +514,30 @@ def test_intermediate_bands_equal_one_band(case, monkeypatch):
     assert float(one.alpha.max()) > 0.5
 
 
+@pytest.mark.parametrize("case", ["alpha", "mip", "shaded"])
+def test_tile_runs_on_worker_threads_equal_one_run(case, monkeypatch):
+    """The tiles are independent: composited in runs of about equal work on worker threads, they
+    give the one-run image bit for bit, with the same samples and counters."""
+    import importlib
+    sw_render = importlib.import_module("toolkit.methods.shearwarp.render")
+    scene = {"mip": _blob(compositing="mip"), "shaded": _blob(shading=toolkit.BlinnPhong())}.get(case, _blob(135, -30))
+    original, runs = sw_render._tile_parts, []
+
+    def parts(todo, workers):
+        got = original(todo, n)
+        runs.append(len(got))
+        return got
+    monkeypatch.setattr(sw_render, "_tile_parts", parts)
+    monkeypatch.setattr(sw_render, "_PART_WORK", 1)
+    n = 1
+    one = toolkit.render(scene, "shearwarp")
+    n = 3
+    split = toolkit.render(scene, "shearwarp")
+    assert runs[0] == 1 and runs[1] == 3
+    assert torch.equal(one.image, split.image) and torch.equal(one.alpha, split.alpha)
+    assert one.stats.samples == split.stats.samples and one.stats.counters == split.stats.counters
+
+
 @pytest.mark.parametrize("warp", ["bicubic", "bilinear"])
 def test_band_coverage_from_the_tiles_rays_equals_recomputed(warp, monkeypatch):
     """Each band's silhouette test takes its rows' coverage from the tiles' rays (and the

@@ -58,7 +58,9 @@ Work is organised in tiles of the intermediate image: per chunk of planes only t
 chunk's non-transparent cells project onto (empty-space skipping, the torch analogue of Lacroute's
 run-length encoding: a summed-area table of non-transparent cells per chunk, cached per TF) and
 whose pixels are not yet opaque (early ray termination) are resampled. The tiles are processed in
-groups of about ``_GROUP_SAMPLES`` samples, which bounds memory whatever the image size. Alpha
+groups of about ``_GROUP_SAMPLES`` samples, which bounds memory whatever the image size; with
+several torch threads, runs of tiles of about equal work are composited on worker threads of one
+intra-op thread each (the tiles are independent: the same image). Alpha
 compositing leaves out the end samples on faces the TF makes transparent everywhere (cached per
 TF), and the warp resamples only the final pixels whose stencil reaches a non-zero intermediate
 pixel; both skip exact zeros, so the image is the same.

@@ -155,6 +155,23 @@ def _inter_bands(fac: _Factor, tiles: _Tiles) -> list[tuple[int, int]]:
     return [(y0, min(y0 + rows, tiles.nty)) for y0 in range(0, tiles.nty, rows)]
 
 
+# (chunk, tile) pairs to resample per worker below which a frame's tiles stay in one run (a
+# thread pool costs more than such work saves)
+_PART_WORK = 8
+
+
+def _tile_parts(todo: torch.Tensor, workers: int) -> list[tuple[int, int]]:
+    """Up to ``workers`` runs of tiles ``(b0, b1)`` (half-open) of about equal work (chunks to
+    resample, ``todo (n_chunks, B)``); one run where the work is below ``_PART_WORK`` per worker."""
+    B = todo.shape[1]
+    work = todo.sum(0).cumsum(0)
+    total = int(work[-1]) if B else 0
+    if workers <= 1 or total < _PART_WORK * workers:
+        return [(0, B)]
+    cuts = [0] + [int(torch.searchsorted(work, total * k / workers)) for k in range(1, workers)] + [B]
+    return [(a, b) for a, b in zip(cuts[:-1], cuts[1:]) if b > a]
+
+
 def _pieces(fac: _Factor):
     """Pieces of whole final image rows ``(y0, y1, 0, W)`` of about ``_BAND_PIXELS`` pixels: the
     per-pixel maps of one piece at a time."""
@@ -209,25 +226,48 @@ class _Frame:
         self.counters = _counters(scene, fac, tiles, d_centre)
         self.samples = 0
 
-    def _make(self, iu, iv):
+    def _make(self, iu, iv, counters=None):
         rays = _make_rays(self.fac, self.src, iu, iv, self.dtype, self.device, self.clear)
-        self.counters["face_samples"] += sum(len(e.ray) for e in rays.ends)
+        (self.counters if counters is None else counters)["face_samples"] += sum(len(e.ray) for e in rays.ends)
         return rays
 
     def composite_tiles(self, iu, iv, todo):
         """The tiles at ``iu (B, 1, t)``, ``iv (B, t, 1)`` composited: colour ``(3, B, t, t)``,
         opacity ``(B, t, t)`` and whether each pixel's ray meets the box ``(B, t, t)`` bool;
-        ``todo (n_chunks, B)``: see :func:`.composite._alpha_setup`."""
-        rays = self._make(iu, iv)
+        ``todo (n_chunks, B)``: see :func:`.composite._alpha_setup`. The tiles are independent: with
+        several torch threads, runs of tiles of about equal work go to worker threads of one
+        intra-op thread each (:func:`_tile_parts`), where the planes are cached whole (planes
+        interpolated per chunk, over the rectangle a group of tiles reads, give grid coordinates
+        normalized over that rectangle: their float32 rounding would follow the runs)."""
+        whole = self.src.planes is not None and self.src.sampler is None
+        parts = _tile_parts(todo, torch.get_num_threads() if whole else 1)
+        if len(parts) == 1:
+            colour, alpha, meets, samples = self._composite_part(iu, iv, todo, self.counters)
+            self.samples += samples
+            return colour, alpha, meets
+        from ..raycast.render import _map_chunks
+        counts = [dict.fromkeys(("face_samples", "tile_chunks_sampled", "tile_chunks_empty",
+                                 "tile_chunks_terminated"), 0) for _ in parts]
+        out = _map_chunks(lambda k: self._composite_part(iu[parts[k][0]:parts[k][1]], iv[parts[k][0]:parts[k][1]],
+                                                          todo[:, parts[k][0]:parts[k][1]], counts[k]),
+                          list(range(len(parts))), len(parts))
+        for c in counts:
+            for key, v in c.items():
+                self.counters[key] += v
+        self.samples += sum(o[3] for o in out)
+        return (torch.cat([o[0] for o in out], 1), torch.cat([o[1] for o in out]),
+                torch.cat([o[2] for o in out]))
+
+    def _composite_part(self, iu, iv, todo, counters):
+        rays = self._make(iu, iv, counters)
         args = (self.opts, self.fac, self.src, rays, self.tiles.t)
         if self.alpha_op:
-            colour, alpha, samples = _render_alpha(self.cls, todo, *args, self.chunks, self.counters, self.dtype,
+            colour, alpha, samples = _render_alpha(self.cls, todo, *args, self.chunks, counters, self.dtype,
                                                    self.device)
         else:
-            colour, alpha, samples = _render_profile(self.scene, *args, todo, self.chunks, self.counters,
+            colour, alpha, samples = _render_profile(self.scene, *args, todo, self.chunks, counters,
                                                      self.dtype, self.device)
-        self.samples += samples
-        return colour, alpha, rays.s_out > rays.s_in
+        return colour, alpha, rays.s_out > rays.s_in, samples
 
     def composite_rays(self, iu, iv):
         """Exact single rays at intermediate coordinates ``iu``, ``iv`` ``(R,)``: colour ``(3, R)``,
