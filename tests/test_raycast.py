@@ -429,7 +429,8 @@ def test_shading_every_slot_equals_shading_the_visible_samples(monkeypatch, meth
 @pytest.mark.parametrize("fov", [None, 40.0])
 def test_colours_at_the_visible_samples_equal_every_slots(monkeypatch, method, shaded, fov):
     """A brute-force frame that reads colours (and shades) at its visible samples only and
-    scatter-adds them per ray gives the image of the frame that reads every slot's colour."""
+    scatter-adds them per ray gives the image of the frame that reads every slot's colour (PARC's
+    bounded rays always read every slot's)."""
     import importlib
     frame_mod = importlib.import_module("toolkit.methods.raycast.frame")
     scene = toolkit.scenes.load("nested_shells", size=20, width=28, fov=fov)
@@ -437,8 +438,8 @@ def test_colours_at_the_visible_samples_equal_every_slots(monkeypatch, method, s
     seen = []
     build = frame_mod.Frame.build.__func__
 
-    def spy(cls, *args):
-        frame = build(cls, *args)
+    def spy(cls, *args, **kwargs):
+        frame = build(cls, *args, **kwargs)
         seen.append(frame.compact_colours)
         return frame
     monkeypatch.setattr(frame_mod.Frame, "build", classmethod(spy))
@@ -446,7 +447,10 @@ def test_colours_at_the_visible_samples_equal_every_slots(monkeypatch, method, s
     compact = toolkit.render(scene, method, skipping=None)
     monkeypatch.setattr(frame_mod, "COMPACT_OCCUPANCY", 0.0)    # never
     whole = toolkit.render(scene, method, skipping=None)
-    assert seen and all(seen[:len(seen) // 2]) and not any(seen[len(seen) // 2:])
+    if method == "parc":   # its rays are bounded to occupied space: colours read for every slot
+        assert seen and not any(seen)
+    else:
+        assert seen and all(seen[:len(seen) // 2]) and not any(seen[len(seen) // 2:])
     assert max_abs_diff(compact.image, whole.image) < 1e-6
     assert float((compact.alpha - whole.alpha).abs().max()) < 1e-6
     assert compact.stats.samples == whole.stats.samples
@@ -475,8 +479,8 @@ def test_values_and_gradients_in_one_fetch_equal_two(monkeypatch, skipping):
     build = frame_mod.Frame.build.__func__
     seen = []
 
-    def two_fetches(cls, *args):
-        frame = build(cls, *args)
+    def two_fetches(cls, *args, **kwargs):
+        frame = build(cls, *args, **kwargs)
         seen.append(frame.joint_gradients)
         return dataclasses.replace(frame, joint_gradients=False)
     one = toolkit.render(scene, "raycast", skipping=skipping)

@@ -307,7 +307,8 @@ def render(scene, opts: ParcOptions, stats):
         if len(bands) == 1:
             check_ray_work(rays, opts.max_samples, stats.method or "parc")
         chunk = balanced_chunk(len(rays), opts)
-        canvas.march(scene, opts if chunk == opts.chunk_rays else replace(opts, chunk_rays=chunk), stats, rays, plan)
+        canvas.march(scene, opts if chunk == opts.chunk_rays else replace(opts, chunk_rays=chunk), stats, rays, plan,
+                     bounded=True)
         covered += n_covered
     image, alpha, depth = canvas.finish(scene, stats)
     stats.counters.update({"blocks_projected": len(footprints.near), "pixels_covered": covered,

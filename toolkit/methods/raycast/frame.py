@@ -89,8 +89,10 @@ class Frame:
     joint_gradients: bool = False
 
     @classmethod
-    def build(cls, scene, opts: RaycastOptions, plan, stats, rays: RaySet) -> "Frame":
-        """Samplers and tables (cached on the volume, build time reported), and the rays' lattice."""
+    def build(cls, scene, opts: RaycastOptions, plan, stats, rays: RaySet, *, bounded: bool = False) -> "Frame":
+        """Samplers and tables (cached on the volume, build time reported), and the rays' lattice.
+        ``bounded``: the rays' segments are already clipped to occupied space (PARC's bounds), so
+        their samples are mostly visible and colours are read for every slot (no compact_colours)."""
         vol, tf, op = scene.volume, scene.transfer, scene.compositing
         dtype, device = vol.data.dtype, vol.data.device
         sampler, channels, label_sampler = field_sampler(scene, opts, plan, stats, dtype)
@@ -153,7 +155,7 @@ class Frame:
             if (plan.gradient and opts.gradient == "filter") or (plan.hessian and rec.is_prefiltered(opts.filter)
                                                                  and opts.classification == "post") else None,
             step_table=step_table(scene, rays.step, stats, dtype, device) if fast else None,
-            compact_colours=fast and span is None and compacts_colours(scene, opts, stats),
+            compact_colours=fast and span is None and not bounded and compacts_colours(scene, opts, stats),
             joint_gradients=fast and span is not None and grad_sampler is not None and visible_only
             and getattr(grad_sampler, "channels", 0) == 4)
 

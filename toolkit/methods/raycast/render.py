@@ -71,10 +71,10 @@ class Canvas:
         depth = torch.full((n_pix,), math.inf, **kw) if isinstance(scene.compositing, FirstHit) else None
         return cls(torch.zeros(n_pix, 3, **kw), torch.zeros(n_pix, **kw), depth)
 
-    def march(self, scene, opts: RaycastOptions, stats, rays: RaySet, pl=None) -> None:
+    def march(self, scene, opts: RaycastOptions, stats, rays: RaySet, pl=None, *, bounded: bool = False) -> None:
         """March ``rays`` (work budget already checked) and write their pixels; ``pl``: the scene's
-        plan (made here if None)."""
-        frame = Frame.build(scene, opts, make_plan(scene) if pl is None else pl, stats, rays)
+        plan (made here if None); ``bounded``: see :meth:`Frame.build`."""
+        frame = Frame.build(scene, opts, make_plan(scene) if pl is None else pl, stats, rays, bounded=bounded)
         counters = self.counters
         for k, v in {"rays": len(rays), "rays_terminated_early": 0, **(frame.span_work or {})}.items():
             counters[k] = counters.get(k, 0) + v
