@@ -220,9 +220,10 @@ class SlabSampler:
         with contiguous rows) -> ``(C, R, S)``. ``planes`` is scratch space (y and z are overwritten)."""
         _, r, s = planes.shape
         x, y, z = planes[0], planes[1], planes[2]
-        # truncation is floor for z >= 0 and maps rounding noise below 0 to slice 0; the last pair
-        # (slice D-1 with itself) serves z at or a rounding error past the far face: no clamp needed
-        i0 = z.trunc()
+        # floor, with rounding noise below 0 mapped to slice 0 (what truncation gives for z > -1, but
+        # floor is vectorised here and trunc is not: 0.4 against 1.55 ns a sample); the last pair
+        # (slice D-1 with itself) serves z at or a rounding error past the far face: no upper clamp
+        i0 = z.floor().clamp_min_(0)
         fz = z.sub_(i0)
         y.addcmul_(i0, self._slice_rows)  # row of slice i0 in the tall image
         # a batch of two only helps when intra-op threads split it; with one thread it is a copy
