@@ -13,6 +13,7 @@ import torch
 from ...compositing import FirstHit, on_background
 from ...plan import plan as make_plan
 from .._rays import RaySet, cast_rays, check_bands_work, check_ray_work, row_bands
+from .._workers import map_on_workers
 from .frame import Frame
 from .march import march_chunk
 from .options import RaycastOptions
@@ -89,8 +90,8 @@ class Canvas:
         todo = torch.arange(len(rays), device=device)
         size = _chunk_size(len(todo), chunk_rays, opts.workers)
         chunks = [todo[start:start + size] for start in range(0, len(todo), size)]
-        for idx, (c, a_, d_, n, terminated, work) in zip(chunks, _map_chunks(lambda idx: march_chunk(frame, idx),
-                                                                              chunks, opts.workers)):
+        marched = map_on_workers(lambda idx: march_chunk(frame, idx), chunks, opts.workers)
+        for idx, (c, a_, d_, n, terminated, work) in zip(chunks, marched):
             pixel = rays.pixel[idx]
             self.colour[pixel] = c
             self.alpha[pixel] = a_
@@ -138,21 +139,3 @@ def _chunk_size(n_rays: int, chunk_rays: int, workers: int | None) -> int:
     n_chunks = -(-max(n_rays, 1) // chunk_rays)
     n_chunks = -(-n_chunks // workers) * workers
     return max(1, -(-n_rays // n_chunks))
-
-
-def _map_chunks(render_chunk, chunks: list, workers: int | None):
-    """``render_chunk`` over ``chunks``, in order; with several workers, chunks run concurrently on
-    a thread pool with torch's intra-op threads set to one (restored after), so each worker thread
-    keeps one core busy with whole chunks instead of all threads sharing every small op."""
-    workers = torch.get_num_threads() if workers is None else int(workers)
-    workers = min(workers, len(chunks))
-    if workers <= 1:
-        return [render_chunk(c) for c in chunks]
-    from concurrent.futures import ThreadPoolExecutor
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        with ThreadPoolExecutor(workers) as pool:
-            return list(pool.map(render_chunk, chunks))
-    finally:
-        torch.set_num_threads(threads)

@@ -9,6 +9,7 @@ import torch.nn.functional as F
 
 from ...compositing import Alpha, MinIP, MIP, on_background
 from ...plan import plan as make_plan
+from .._workers import map_on_workers
 from .options import _AXES, _principal, ShearWarpOptions
 from .factorization import _Factor, factorize
 from .rays import _make_rays, _segment
@@ -245,12 +246,11 @@ class _Frame:
             colour, alpha, meets, samples = self._composite_part(iu, iv, todo, self.counters)
             self.samples += samples
             return colour, alpha, meets
-        from ..raycast.render import _map_chunks
         counts = [dict.fromkeys(("face_samples", "tile_chunks_sampled", "tile_chunks_empty",
                                  "tile_chunks_terminated"), 0) for _ in parts]
-        out = _map_chunks(lambda k: self._composite_part(iu[parts[k][0]:parts[k][1]], iv[parts[k][0]:parts[k][1]],
-                                                          todo[:, parts[k][0]:parts[k][1]], counts[k]),
-                          list(range(len(parts))), len(parts))
+        out = map_on_workers(lambda k: self._composite_part(iu[parts[k][0]:parts[k][1]], iv[parts[k][0]:parts[k][1]],
+                                                            todo[:, parts[k][0]:parts[k][1]], counts[k]),
+                             list(range(len(parts))), len(parts))
         for c in counts:
             for key, v in c.items():
                 self.counters[key] += v
