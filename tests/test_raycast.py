@@ -443,9 +443,10 @@ def test_colours_at_the_visible_samples_equal_every_slots(monkeypatch, method, s
         seen.append(frame.compact_colours)
         return frame
     monkeypatch.setattr(frame_mod.Frame, "build", classmethod(spy))
-    monkeypatch.setattr(frame_mod, "COMPACT_OCCUPANCY", 2.0)    # always compact
+    samples_mod = importlib.import_module("toolkit.methods.raycast.samples")
+    monkeypatch.setattr(samples_mod, "COMPACT_OCCUPANCY", 2.0)    # always compact
     compact = toolkit.render(scene, method, skipping=None)
-    monkeypatch.setattr(frame_mod, "COMPACT_OCCUPANCY", 0.0)    # never
+    monkeypatch.setattr(samples_mod, "COMPACT_OCCUPANCY", 0.0)    # never
     whole = toolkit.render(scene, method, skipping=None)
     if method == "parc":   # its rays are bounded to occupied space: colours read for every slot
         assert seen and not any(seen)
@@ -454,6 +455,19 @@ def test_colours_at_the_visible_samples_equal_every_slots(monkeypatch, method, s
     assert max_abs_diff(compact.image, whole.image) < 1e-6
     assert float((compact.alpha - whole.alpha).abs().max()) < 1e-6
     assert compact.stats.samples == whole.stats.samples
+
+
+def test_brute_force_frames_build_no_skipping_structure():
+    """Choosing whether to compact colours estimates the visible share from a sample of voxels:
+    a frame without skipping builds no pyramid, occupancy or distance field (they are volume-sized)."""
+    from toolkit.methods.raycast.sources import visible_share
+    scene = toolkit.scenes.load("nested_shells", size=48, width=24).replace(shading=toolkit.BlinnPhong())
+    res = toolkit.render(scene, "raycast")
+    assert "skipping" not in res.stats.stages
+    kinds = {k[0] for k in scene.volume._cache}
+    assert "visible_share" in kinds and not kinds & {"minmax_pyramid", "occupancy", "distance_field", "occupied_share"}
+    full = float((scene.transfer.classify(scene.volume.data.reshape(-1))[..., 3] > 0).float().mean())
+    assert abs(visible_share(scene) - full) < 0.02      # 2^16 of 110,592 voxels drawn
 
 
 def test_interleaved_gradient_sampler_equals_the_planar_one():

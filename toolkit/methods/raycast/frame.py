@@ -16,9 +16,9 @@ from ... import reconstruction as rec
 from ...transfer import TransferFunction1D, ValueTable
 from .._rays import RaySet
 from .options import RaycastOptions
-from .samples import COMPACT_OCCUPANCY
+from . import samples
 from .sources import GRADIENT_CACHE_VOXELS, dense_path, derivative_sampler, field_sampler, gradient_sampler, \
-    make_skipper, occupied_share, preintegration, shades_visible_only, skipping_kind, step_table
+    make_skipper, preintegration, shades_visible_only, skipping_kind, step_table, visible_share
 
 
 @dataclass(frozen=True, eq=False)
@@ -155,7 +155,7 @@ class Frame:
             if (plan.gradient and opts.gradient == "filter") or (plan.hessian and rec.is_prefiltered(opts.filter)
                                                                  and opts.classification == "post") else None,
             step_table=step_table(scene, rays.step, stats, dtype, device) if fast else None,
-            compact_colours=fast and span is None and not bounded and compacts_colours(scene, opts, stats),
+            compact_colours=fast and span is None and not bounded and compacts_colours(scene),
             joint_gradients=fast and span is not None and grad_sampler is not None and visible_only
             and getattr(grad_sampler, "channels", 0) == 4)
 
@@ -289,14 +289,14 @@ class Frame:
         return {"h" + "xyz"[a] + "xyz"[b]: h[i] / (sp[a] * sp[b]) for i, (a, b) in enumerate(pairs)}
 
 
-def compacts_colours(scene, opts, stats) -> bool:
+def compacts_colours(scene) -> bool:
     """Whether a brute-force frame of the fast path reads colours at its visible samples only:
-    where fewer than :data:`.samples.COMPACT_OCCUPANCY` of the volume's cells are visible (most
-    samples then are transparent), for volumes of at most :data:`.sources.GRADIENT_CACHE_VOXELS`
-    voxels (the per-cell occupancy it reads is a volume's worth of flags). One choice per frame:
-    every run of every chunk composites the same way, so the image does not follow the grouping."""
-    return scene.volume.data.numel() <= GRADIENT_CACHE_VOXELS and \
-        occupied_share(scene, opts, stats) < COMPACT_OCCUPANCY
+    where fewer than :data:`.samples.COMPACT_OCCUPANCY` of the volume's voxels are visible (most
+    samples then are transparent; :func:`.sources.visible_share`, which builds nothing
+    volume-sized, so a frame without skipping does not pay for skipping's structures), for volumes
+    of at most :data:`.sources.GRADIENT_CACHE_VOXELS` voxels. One choice per frame: every run of
+    every chunk composites the same way, so the image does not follow the grouping."""
+    return scene.volume.data.numel() <= GRADIENT_CACHE_VOXELS and visible_share(scene) < samples.COMPACT_OCCUPANCY
 
 
 def spans(skipper, rays: RaySet, counters: dict):

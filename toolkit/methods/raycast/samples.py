@@ -119,11 +119,13 @@ def classify_premultiplied(frame, f, idx, partial, masked):
 
 
 #: a brute-force frame (no skipping stretch) reads colours at its visible samples only where fewer
-#: than this share of the volume's cells are visible under the TF: the others' colour is 0, and
-#: compacting (the visible samples' indices, a gather and a scatter-add each) costs about four
-#: slots' worth per visible sample against three table rows, a product and a sum for every slot.
-#: Decided per frame, never per run, so that the image does not depend on how rays are grouped
-COMPACT_OCCUPANCY = 0.25
+#: than this share of the volume's voxels are visible under the TF (:func:`.sources.visible_share`):
+#: the others' colour is 0, and compacting (the visible samples' indices, a gather and a
+#: scatter-add each) costs more per visible sample than reading every slot's colour does per slot,
+#: so it pays only where most samples are transparent (at 64³ -> 128² it paid on the bench scenes
+#: with 8-12% visible voxels and not on mni_brain's 21%, unshaded). Decided per frame, never per
+#: run, so that the image does not depend on how rays are grouped
+COMPACT_OCCUPANCY = 0.15
 
 
 #: a run whose visible samples are at least this share of its samples is shaded whole (the

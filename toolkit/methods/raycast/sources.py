@@ -286,6 +286,26 @@ def skipping_kind(scene, opts, stats) -> str | None:
     return "distance" if opts.skipping == "auto" else opts.skipping
 
 
+#: voxels :func:`visible_share` classifies (drawn at random, the same ones every time)
+SHARE_SAMPLE = 1 << 16
+
+
+def visible_share(scene) -> float:
+    """The share of the volume's voxels visible under the 1-D TF (opacity above 0), estimated
+    from :data:`SHARE_SAMPLE` voxels drawn with a fixed seed (a strided sample can alias with the
+    grid: every 256th voxel of a 256³ volume is one column); cached per data version and TF.
+    Nothing volume-sized is built: it steers a speed choice, not the image."""
+    vol, tf = scene.volume, scene.transfer
+
+    def build():
+        flat = vol.data.reshape(-1)
+        if flat.numel() > SHARE_SAMPLE:
+            pick = torch.randint(flat.numel(), (SHARE_SAMPLE,), generator=torch.Generator().manual_seed(0))
+            flat = flat.index_select(0, pick.to(flat.device))
+        return float((tf.classify(flat)[..., 3] > 0).float().mean())
+    return vol.cached(("visible_share", tf.key), build)
+
+
 def occupied_share(scene, opts, stats) -> float:
     """The share of the volume's cells visible under the TF (with ``opts.filter``'s halo; over the
     prefiltered filters' coefficients), from the cached occupancy (build time reported)."""
