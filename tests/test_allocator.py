@@ -1,6 +1,8 @@
 """toolkit.tune_allocator: glibc malloc keeps large freed buffers in the process (opt-in; `dvr` calls
-it), the bench records it, and it refuses bad values by name."""
+it), the bench records it, and it refuses bad values by name. (The thresholds it sets stay set for
+the rest of the test process: glibc has no call that restores its dynamic defaults; harmless.)"""
 import ctypes
+import ctypes.util
 import sys
 
 import pytest
@@ -10,7 +12,14 @@ from toolkit import allocator
 from toolkit.bench import machine_info
 
 
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc malloc thresholds are Linux-only")
+def _glibc() -> bool:
+    try:
+        return sys.platform.startswith("linux") and hasattr(ctypes.CDLL(ctypes.util.find_library("c")), "mallopt")
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not _glibc(), reason="glibc malloc thresholds (Linux with glibc only)")
 def test_tune_allocator_sets_glibc_thresholds_and_the_bench_records_them(monkeypatch):
     monkeypatch.setattr(allocator, "_state", {})
     assert machine_info()["allocator"] == "default"

@@ -176,8 +176,8 @@ def test_skipping_study_puts_time_beside_samples_against_brute_force(tiny_run):
         assert on["resolved_options"]["skipping"] == "octree" and off["skipping_time"] == 1
         assert on["skipping_baseline"] == off["id"] == off["skipping_baseline"]
         # timed interleaved with the run without skipping: the median of the rounds' ratios
-        assert on["paired_baseline"] == off["id"] and on["paired_ratio_min"] <= on["skipping_time"] <= on["paired_ratio_max"]
-        assert on["skipping_time"] == on["paired_ratio"] and on["runs"] == TINY["repeats"]
+        assert on["paired_baseline"] == off["id"] and on["skipping_time"] == on["paired_ratio"]
+        assert on["runs"] == TINY["repeats"]
         assert on["skipping_samples"] == pytest.approx(on["samples"] / off["samples"]) and on["samples"] <= off["samples"]
         assert on["skipping_ssim_change"] == pytest.approx(on["ssim"] - off["ssim"], abs=1e-12)
         assert f"| raycast | octree | {sig(on['seconds'])} | {sig(on['skipping_time'])}× |" in sections[s]
@@ -202,7 +202,15 @@ def test_paired_runs_interleave_the_baseline_and_take_the_rounds_ratios():
     assert calls == ["on", "off", "off", "on", "on", "off", "off", "on", "on", "off"]
     assert t["runs"] == 4 and t["paired_ratio_min"] < 2 < t["paired_ratio_max"]
     assert t["paired_ratio"] == pytest.approx(2.0, rel=0.01)
-    assert t["paired_seconds"] > 0 and t["min"] <= t["seconds"] <= t["max"]
+    assert t["paired_seconds"] > 0 and "warmup_only" not in t
+    # the slow rule (slow_seconds, slow_repeats) looks at both warm-ups: a slow baseline takes
+    # slow_repeats rounds, none at all leaves the warm-ups as the one round
+    calls.clear()
+    _, t = paired_runs(frame("on", 0.1), frame("off", 50.0), 4, 10.0, 1)
+    assert t["runs"] == 1 and len(calls) == 4
+    calls.clear()
+    _, t = paired_runs(frame("on", 0.1), frame("off", 50.0), 4, 10.0, 0)
+    assert calls == ["on", "off"] and t["warmup_only"] and t["runs"] == 1
 
 
 def test_skipping_summary_calls_slower_only_when_every_paired_round_was():

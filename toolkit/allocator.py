@@ -1,18 +1,16 @@
 """Keep large freed buffers in the process instead of handing them back to the system each frame.
 
 glibc's malloc serves requests above its mmap threshold (dynamic, at most 32 MiB by default) with
-fresh pages from the kernel and returns them on ``free``; a frame that allocates and frees its
-canvases, slabs or planes pays a page fault per 4 KiB page for them again the next time. Splatting
-at 64³ → 128² spent a quarter of its CPU time in the kernel that way (Marschner–Lobb: 52 of 221 ms
-system time, 17.8 K page faults per frame; with the thresholds below 0.3 ms and about 200), and its
-512³ frame took 109 s instead of 199 s, with the same peak memory. The other methods already reuse
-their memory and lose nothing.
+fresh pages from the kernel and returns them on ``free``; a frame that allocates and frees large
+canvases, slabs or planes pays a page fault per 4 KiB page for them again the next time (splatting's
+canvases are the case in point: its frames spent much of their time in the kernel that way).
 
 :func:`tune_allocator` raises the two thresholds for the whole process, so it is opt-in: ``dvr``
 (every subcommand) and the benchmark scripts call it, and the bench records whether it was on
-(:func:`allocator_info`). A program that embeds the toolkit calls it once at start-up. Peak memory
-does not grow (freed blocks are reused, not added to); up to ``trim_mib`` of freed memory may stay
-resident after a frame.
+(:func:`allocator_info`). A program that embeds the toolkit calls it once at start-up. Freed blocks
+are reused rather than returned, so up to ``trim_mib`` of freed memory may stay resident after a
+frame, and fragmentation can keep more (``benchmarks/memory.py`` measures peaks with it on, as
+``dvr`` runs, or off with ``--default-allocator``).
 """
 from __future__ import annotations
 

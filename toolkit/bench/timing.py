@@ -71,14 +71,19 @@ def paired_runs(fn, base_fn, repeats: int, slow_seconds: float, slow_repeats: in
     machine whose speed drifts over minutes slows both alike. Returns ``(last result of fn, timing
     dict)``: ``fn``'s own median / min / max as :func:`timed_runs` gives them, plus
     ``paired_seconds`` (the baseline's median in the same rounds) and ``paired_ratio`` /
-    ``paired_ratio_min`` / ``paired_ratio_max`` (median and spread of the rounds' ``fn ÷ baseline``)."""
+    ``paired_ratio_min`` / ``paired_ratio_max`` (median and spread of the rounds' ``fn ÷ baseline``).
+    The slow rule looks at both warm-ups; with no timed round left, the two warm-ups' frames are the
+    one round and the timing says ``warmup_only``."""
     t0 = time.perf_counter()
     first = fn()
     warm = time.perf_counter() - t0
-    base_fn()
-    n = repeats if first.stats.seconds <= slow_seconds else min(repeats, slow_repeats)
-    res, times, base_times = first, [], []
-    for i in range(max(n, 1)):
+    base_first = base_fn()
+    slow = max(first.stats.seconds, base_first.stats.seconds) > slow_seconds
+    n = min(repeats, slow_repeats) if slow else repeats
+    res, times, base_times, extra = first, [], [], {}
+    if n == 0:
+        times, base_times, extra = [first.stats.seconds], [base_first.stats.seconds], {"warmup_only": True}
+    for i in range(n):
         if i % 2 == 0:
             base_times.append(base_fn().stats.seconds)
         res = fn()
@@ -88,7 +93,7 @@ def paired_runs(fn, base_fn, repeats: int, slow_seconds: float, slow_repeats: in
     ratios = [t / b for t, b in zip(times, base_times) if b > 0]
     timing = {"seconds": statistics.median(times), "min": min(times), "max": max(times), "runs": len(times),
               "precompute_seconds": first.stats.precompute_seconds, "warmup_seconds": warm,
-              "paired_seconds": statistics.median(base_times)}
+              "paired_seconds": statistics.median(base_times), **extra}
     if ratios:
         timing.update(paired_ratio=statistics.median(ratios), paired_ratio_min=min(ratios),
                       paired_ratio_max=max(ratios))
