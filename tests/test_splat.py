@@ -1125,3 +1125,39 @@ def test_tensor_bspline_renders_smooth_scenes(fov, operator):
     res = toolkit.render(scene, "splat", kernel="tensor_bspline")
     assert torch.isfinite(res.image).all()
     assert ssim(res.image, ref.image) > 0.99
+
+
+# -- the fast paths against their plain twins ------------------------------------------------------
+def test_lattice_projection_equals_projecting_world_points():
+    """The orthographic camera's index-affine projection gives the centres and depths that
+    projecting each voxel's world point does (anisotropic spacing, an origin, an oblique view)."""
+    from toolkit.methods.splat.ewa import LatticeProjection, _ray_space
+    vol = Volume(torch.rand(5, 7, 9), spacing=(0.7, 1.3, 2.1), origin=(-3.0, 1.5, 0.25))
+    cam = Camera.orbit(vol, 37, -23, width=40, height=30)
+    ijk = torch.cartesian_prod(torch.arange(5), torch.arange(7), torch.arange(9))
+    world = torch.tensor(vol.origin, dtype=torch.float64) + ijk.flip(1).double() * torch.tensor(vol.spacing, dtype=torch.float64)
+    q, z, _, _ = _ray_space(cam, world)
+    lat = LatticeProjection(cam, vol.origin, vol.spacing)
+    assert float((lat.centres(ijk) - q).abs().max()) < 1e-9
+    assert float((lat.depths(ijk) - z).abs().max()) < 1e-9
+
+
+@pytest.mark.parametrize("shaded", [False, True])
+def test_grouped_sorted_canvases_and_cropped_runs_equal_the_plain_route(monkeypatch, shaded):
+    """Sheets splatted in groups onto canvases cut to their voxels (sorted by sheet) and runs of
+    sheets composited over their non-zero rectangle give the image of one group per chunk in the
+    voxels' order composited over the whole window."""
+    import importlib
+    raster = importlib.import_module("toolkit.methods.splat.raster")
+    splat_render = importlib.import_module("toolkit.methods.splat.render")
+    scene = toolkit.scenes.load("marschner_lobb", size=20, width=40)
+    scene = scene.replace(shading=toolkit.BlinnPhong() if shaded else None)
+    monkeypatch.setattr(raster, "SMALL_CANVAS_CELLS", 0)          # always grouped, sorted, cut
+    monkeypatch.setattr(splat_render, "_RECT_SHARE", 1.0)         # always the non-zero rectangle
+    fast = toolkit.render(scene, "splat")
+    monkeypatch.setattr(raster, "SMALL_CANVAS_CELLS", 1 << 62)    # one group in the voxels' order
+    monkeypatch.setattr(splat_render, "_RECT_SHARE", -1.0)        # the whole window
+    plain = toolkit.render(scene, "splat")
+    assert float((fast.image - plain.image).abs().max()) < 1e-6
+    assert float((fast.alpha - plain.alpha).abs().max()) < 1e-6
+    assert float(plain.alpha.max()) > 0.1
