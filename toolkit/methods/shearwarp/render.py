@@ -106,7 +106,8 @@ def render(scene, opts: ShearWarpOptions, stats):
     t, ntx, wp = tiles.t, tiles.ntx, fac.padded_width
     for k, (ty0, ty1) in enumerate(bands):
         ids = torch.arange(ty0 * ntx, ty1 * ntx, device=device)
-        colour, a_band, meets = frame.composite_tiles(iu_t[ids], iv_t[ids], todo[:, ids])
+        # a banded frame (a large image, bounded memory) composites each band in one run of tiles
+        colour, a_band, meets = frame.composite_tiles(iu_t[ids], iv_t[ids], todo[:, ids], split=len(bands) == 1)
         c = 0 if carry is None else carry.shape[1]
         inter = colour.new_empty(4, c + (ty1 - ty0) * t, wp)
         if carry is not None:
@@ -232,16 +233,17 @@ class _Frame:
         (self.counters if counters is None else counters)["face_samples"] += sum(len(e.ray) for e in rays.ends)
         return rays
 
-    def composite_tiles(self, iu, iv, todo):
+    def composite_tiles(self, iu, iv, todo, split: bool = True):
         """The tiles at ``iu (B, 1, t)``, ``iv (B, t, 1)`` composited: colour ``(3, B, t, t)``,
         opacity ``(B, t, t)`` and whether each pixel's ray meets the box ``(B, t, t)`` bool;
         ``todo (n_chunks, B)``: see :func:`.composite._alpha_setup`. The tiles are independent: with
         several torch threads, runs of tiles of about equal work go to worker threads of one
         intra-op thread each (:func:`_tile_parts`), where the planes are cached whole (planes
         interpolated per chunk, over the rectangle a group of tiles reads, give grid coordinates
-        normalized over that rectangle: their float32 rounding would follow the runs)."""
+        normalized over that rectangle: their float32 rounding would follow the runs), and where
+        ``split``: runs in parallel hold a working set each, which banded frames leave out."""
         whole = self.src.planes is not None and self.src.sampler is None
-        parts = _tile_parts(todo, torch.get_num_threads() if whole else 1)
+        parts = _tile_parts(todo, torch.get_num_threads() if whole and split else 1)
         if len(parts) == 1:
             colour, alpha, meets, samples = self._composite_part(iu, iv, todo, self.counters)
             self.samples += samples
