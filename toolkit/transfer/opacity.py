@@ -61,7 +61,10 @@ class ValueTable:
         """The largest distance between a value and the table entry read for it (domain units)."""
         return (self.domain[1] - self.domain[0]) / (2 * (self.bins - 1))
 
+    def bin_index(self, value: torch.Tensor) -> torch.Tensor:
+        """Values ``(...)`` -> the nearest table entry's column ``(...)`` int32."""
+        return torch.addcmul(self._c, value, self._k).clamp_(0, self.bins - 1).to(torch.int32)
+
     def lookup(self, value: torch.Tensor) -> torch.Tensor:
         """Values ``(...)`` -> ``(4, ...)``: r, g, b, ``log_scale·ln(1 - α)``."""
-        i = torch.addcmul(self._c, value, self._k).clamp_(0, self.bins - 1).to(torch.int32)
-        return self.table.index_select(1, i.reshape(-1)).reshape(4, *value.shape)
+        return self.table.index_select(1, self.bin_index(value).reshape(-1)).reshape(4, *value.shape)

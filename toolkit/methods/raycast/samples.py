@@ -53,7 +53,7 @@ def step_bins(frame, value, masked):
     ``past (R - i0, S)`` is true (past a ray's end): they read the table's spare all-zero column (no
     colour, no opacity), cheaper than weighting four planes by a mask; or None."""
     table = frame.step_table
-    i = torch.addcmul(table._c, value, table._k).clamp_(0, table.bins - 1).to(torch.int32)
+    i = table.bin_index(value)
     if masked is not None:
         i0, past = masked
         i[i0:].masked_fill_(past, table.bins)
